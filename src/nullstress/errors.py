@@ -1,0 +1,41 @@
+"""Exceptions of nullstress. Every error a user can cause says what was expected and how to fix it."""
+
+
+class NullstressError(Exception):
+    """Base class of all errors raised by nullstress."""
+
+
+class InputError(NullstressError, ValueError):
+    """A parameter or input file is not what was expected."""
+
+
+class FormatError(InputError):
+    """An HDF5 file does not follow the nullstress network schema (docs/format.md)."""
+
+
+class LammpsError(NullstressError, RuntimeError):
+    """LAMMPS failed. Carries LAMMPS's own message, the input script and the stage."""
+
+    def __init__(self, message, script=None, stage=None):
+        self.lammps_message = str(message)
+        self.script = script
+        self.stage = stage
+        where = []
+        if script:
+            where.append(f"script {script}")
+        if stage:
+            where.append(f"stage '{stage}'")
+        prefix = f"LAMMPS failed ({', '.join(where)}): " if where else "LAMMPS failed: "
+        super().__init__(prefix + self.lammps_message)
+
+
+class SettleError(NullstressError, RuntimeError):
+    """A pack did not reach the static criterion within its step budget."""
+
+
+class UnderdeterminedError(NullstressError, ArithmeticError):
+    """The equilibrium equations have soft modes: geometry cannot fix the forces."""
+
+
+class LoopError(NullstressError, ArithmeticError):
+    """A support graph has a closed loop, so the unidirectional (top-down) solve is impossible."""

@@ -1,0 +1,1 @@
+"""How packs are made: LAMMPS pours (``pour``), geometric sequential deposition (``sequential``), lattices."""
