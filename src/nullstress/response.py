@@ -1,0 +1,628 @@
+"""Perturbation-response experiments and their profile metrics (issue 6; paper §6.4, Fig. 1).
+
+Push one grain with a small force ``δF`` and measure where the extra force arrives: on the floor and on
+horizontal cuts between the source and the floor. A null-stress (isostatic, frictionless) pack sends it down a
+light cone -- two peaks at ``±√λ h`` in 2D (§4.2) -- while an elastic (frictional) pack spreads it into one
+broad peak under the source, the Flamant profile of an elastic half-plane.
+
+Conventions
+-----------
+* The push on source ``s`` is ``δF = -ε m_s g e_vertical`` (an extra weight, ``direction="vertical"``) or
+  ``+ε m_s g e_x`` (``"horizontal"``). ``F = ε m_s g`` is its magnitude; every load below is divided by it.
+* The *load* carried by a boundary or a cut is the force component along the push that the lower side
+  exerts on the upper side, sign flipped so that it sums to ``+1`` (the sum rule: the floor receives exactly
+  the applied force). Floor: the force of the floor (walls named ``floor`` or with normal ``-vertical``, and
+  fixed grains) on the grains. Cut at height ``y_c``: the force of the lower grain on the upper grain of every
+  contact whose branch crosses ``y_c``, located at the crossing point.
+* ``h`` is the height of the source centre above the floor level (the median height of the floor contact
+  points). Profiles are ``p(X) h / F`` against ``X = x / h`` in 2D (so ``∫ p dX = 1``) and ``p(ρ) h² / F``
+  against ``ρ = r / h`` in 3D (``∫ p 2π ρ dρ = 1``).
+
+References on the same axes: :func:`flamant` (2D), :func:`boussinesq` (3D), the isostatic solver's Green
+function (:func:`green_function_response`, exact for rigid frictionless grains) and the mean-field cone at
+``√λ`` (:func:`meanfield_cone`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .network import ContactNetwork
+
+__all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "choose_sources", "push_vector",
+           "SourceResponse", "stiffness_responses", "from_networks", "response_from_forces", "bin_profile",
+           "profile_metrics", "Ensemble", "ensemble", "width_exponent", "meanfield_cone", "green_function_response",
+           "plot_profiles", "FLAMANT_FWHM"]
+
+#: Full width at half maximum of the Flamant profile over h: (1+X²)^-2 = 1/2 at X² = √2 - 1.
+FLAMANT_FWHM = 2.0 * math.sqrt(math.sqrt(2.0) - 1.0)
+
+
+# ------------------------------------------------------------------------------------------- references
+def flamant(X):
+    """Flamant vertical stress under a point force on an elastic half-plane, ``σ_zz h / F`` at ``X = x/h``.
+
+    ``σ_zz(x) = (2F/π) h³ / (x² + h²)²`` (PHYSICS.md "Reference solutions"); ``∫ dX = 1``.
+    """
+    X = np.asarray(X, float)
+    return (2.0 / np.pi) / (1.0 + X**2) ** 2
+
+
+def boussinesq(rho):
+    """Boussinesq vertical stress on an elastic half-space, ``σ_zz h² / F`` at ``ρ = r/h``.
+
+    ``σ_zz(r) = (3F/2π) h³ / (r² + h²)^(5/2)``; ``∫ 2πρ dρ = 1``.
+    """
+    rho = np.asarray(rho, float)
+    return (3.0 / (2.0 * np.pi)) / (1.0 + rho**2) ** 2.5
+
+
+def meanfield_cone(lam, dim=2):
+    """Peak offset ``√λ`` (in units of ``h``) of the mean-field light cone (paper §4.2)."""
+    if lam is None or not np.isfinite(lam) or lam < 0:
+        return float("nan")
+    return float(np.sqrt(lam))
+
+
+# ------------------------------------------------------------------------------------------- geometry
+def floor_contacts(network: ContactNetwork):
+    """Floor contacts: ``(wall_mask (Nw,), fixed_mask (Nc,))``.
+
+    A wall contact is a floor contact if its wall is named ``floor`` or its normal points down; a contact
+    with a fixed grain (a rough floor) is one too.
+    """
+    v = network.vertical
+    names = np.array(list(network.wall_names) + [""], dtype=object)
+    lab = network.wall_labels
+    wm = (names[np.minimum(lab, len(names) - 1)] == "floor") if network.n_walls else np.zeros(0, bool)
+    if network.n_walls:
+        wm = wm | (network.wall_normals[:, v] < -0.99)
+    fx = network.fixed[network.pairs[:, 0]] ^ network.fixed[network.pairs[:, 1]] if network.n_contacts \
+        else np.zeros(0, bool)
+    return wm, fx
+
+
+def floor_level(network: ContactNetwork) -> float:
+    """Median height of the floor contact points (flat floor) or of the fixed grains' tops (rough floor)."""
+    v = network.vertical
+    wm, fx = floor_contacts(network)
+    if wm.any():
+        g = network.wall_grains[wm]
+        pts = network.positions[g, v] + network.radii[g] * network.wall_normals[wm, v]
+        return float(np.median(pts))
+    if network.fixed.any():
+        f = network.fixed
+        return float(np.median(network.positions[f, v] + network.radii[f]))
+    return float(network.box_lo[v])
+
+
+def choose_sources(network: ContactNetwork, k: int, *, height=None, margin=5.0, seed=0, tolerance=0.5):
+    """Up to ``k`` source grains at height ``height`` (mean diameters above the floor), far from the sides.
+
+    Parameters
+    ----------
+    height : float, optional
+        Target height of the source centre above :func:`floor_level`. Default: half the pile height.
+    margin : float
+        Minimum distance to a non-periodic side wall, in mean diameters (issue: at least 5).
+    tolerance : float
+        Accepted ``|height - target|`` in mean diameters (widened until ``k`` grains qualify, up to 3x).
+
+    Returns
+    -------
+    (k,) int64 rows, spread over the width (sorted by horizontal position).
+
+    Raises
+    ------
+    InputError
+        If no free grain with contacts qualifies.
+    """
+    net = network
+    if k < 1:
+        raise InputError(f"--sources must be >= 1; got {k}")
+    d0 = net.mean_diameter
+    v = net.vertical
+    y0 = floor_level(net)
+    ok = (~net.fixed) & (net.coordination() >= net.dim)
+    for a in range(net.dim - 1):
+        if not net.periodic[a]:
+            x = net.positions[:, a]
+            ok &= (x - net.box_lo[a] >= margin * d0) & (net.box_hi[a] - x >= margin * d0)
+    hgt = (net.positions[:, v] - y0) / d0
+    if height is None:
+        height = 0.5 * float(hgt[ok].max()) if ok.any() else 0.0
+    cand = np.zeros(0, np.int64)
+    for tol in (tolerance, 2 * tolerance, 3 * tolerance):
+        cand = np.nonzero(ok & (np.abs(hgt - height) <= tol))[0]
+        if len(cand) >= k:
+            break
+    if len(cand) == 0:
+        raise InputError(f"no grain at height {height:g} d above the floor (±{3 * tolerance:g} d) at least "
+                         f"{margin:g} d from the side walls; choose another --height (pile height "
+                         f"{hgt[~net.fixed].max():.1f} d)")
+    rng = np.random.default_rng(seed)
+    # spread: sort by x and take evenly spaced picks, with a random offset
+    cand = cand[np.argsort(net.positions[cand, 0])]
+    if len(cand) > k:
+        step = len(cand) / k
+        pick = (np.floor(rng.uniform(0, step) + step * np.arange(k))).astype(np.int64)
+        cand = cand[np.minimum(pick, len(cand) - 1)]
+    return cand
+
+
+def push_vector(network: ContactNetwork, source: int, eps: float, direction="vertical") -> np.ndarray:
+    """The push ``δF`` (d,) on ``source``: ``-ε m g`` along the vertical or ``+ε m g`` along x."""
+    g = float(network.metadata.get("gravity", 0.0) or 0.0)
+    if g <= 0:
+        w = np.linalg.norm(network.body_forces[source])
+        if w <= 0:
+            raise InputError("cannot scale the push: the network has no 'gravity' metadata and the source "
+                             "grain no body force")
+        mg = float(w)
+    else:
+        mg = float(network.masses[source] * g)
+    out = np.zeros(network.dim)
+    if direction == "vertical":
+        out[network.vertical] = -eps * mg
+    elif direction == "horizontal":
+        out[0] = eps * mg
+    else:
+        raise InputError(f"direction must be 'vertical' or 'horizontal'; got {direction!r}")
+    return out
+
+
+# ------------------------------------------------------------------------------------------- one source
+@dataclass
+class SourceResponse:
+    """The measured response to one push.
+
+    Attributes
+    ----------
+    source : int
+        Row of the pushed grain. ``h`` its height above the floor level.
+    push : (d,) float
+        The applied ``δF``; ``F = |push|``.
+    floor_offsets : (n_f, d-1) float
+        Horizontal offset (minimum image) of each floor contact point from the source.
+    floor_loads : (n_f,) float
+        Load of each floor contact along the push, over ``F`` (sums to 1 for a balanced response).
+    cuts : dict
+        ``depth_fraction -> (offsets (n, d-1), loads (n,))`` on horizontal cuts at ``y_s - fraction h``.
+    d_normal_forces, d_wall_normal_forces : arrays
+        Contact and wall normal-force changes (force units).
+    above_fraction : float
+        Share of ``Σ|Δf|`` carried by contacts whose two grains are both above the source centre.
+    linearity, contacts_changed, residual : float, int, float
+        ``|Δ(+ε) + Δ(-ε)| / |Δ(+ε)|`` and contacts made or broken (LAMMPS; 0 and nan for linear methods),
+        and the force-balance residual of the response relative to ``F``.
+    """
+
+    source: int
+    h: float
+    push: np.ndarray
+    floor_offsets: np.ndarray
+    floor_loads: np.ndarray
+    cuts: dict
+    d_normal_forces: np.ndarray
+    d_wall_normal_forces: np.ndarray
+    above_fraction: float
+    linearity: float = 0.0
+    contacts_changed: int = 0
+    residual: float = float("nan")
+    method: str = "stiffness"
+
+    @property
+    def F(self) -> float:
+        return float(np.linalg.norm(self.push))
+
+    @property
+    def floor_sum(self) -> float:
+        return float(self.floor_loads.sum())
+
+    @property
+    def floor_abs_sum(self) -> float:
+        """``Σ|p|``: 1 for an all-positive response; large when the response alternates in sign."""
+        return float(np.abs(self.floor_loads).sum())
+
+
+def _min_image(dx, network, axes):
+    L = network.box_hi[axes] - network.box_lo[axes]
+    per = network.periodic[axes]
+    return dx - per * L * np.round(dx / L)
+
+
+def response_from_forces(network: ContactNetwork, source: int, push, contact_force_changes,
+                         wall_force_changes, d_normal_forces, d_wall_normal_forces, *,
+                         depth_fractions=(0.25, 0.5, 0.75), method="stiffness", residual=float("nan"),
+                         linearity=0.0, contacts_changed=0) -> SourceResponse:
+    """Floor and cut profiles from the change of every contact force vector (on grain ``i``) and wall force.
+
+    This is shared by every method: the stiffness matrix, LAMMPS differences and solver Green functions.
+    """
+    net = network
+    d, v = net.dim, net.vertical
+    hor = np.arange(d - 1)
+    push = np.asarray(push, float)
+    F = float(np.linalg.norm(push))
+    if F <= 0:
+        raise InputError("the push must be non-zero")
+    e = -push / F  # unit vector of the load: sums of loads along e are +1
+    xs = net.positions[source]
+    y0 = floor_level(net)
+    h = float(xs[v] - y0)
+    if h <= 0:
+        raise InputError(f"source {source} is not above the floor (h = {h:g})")
+    dFc = np.asarray(contact_force_changes, float)
+    dFw = np.asarray(wall_force_changes, float)
+    wm, fx = floor_contacts(net)
+    # floor walls: force of the floor on the grain, along -push direction... measured as the load it carries
+    g = net.wall_grains[wm]
+    pts_w = net.positions[g] + net.radii[g][:, None] * net.wall_normals[wm]
+    loads_w = dFw[wm] @ e
+    # fixed-grain contacts: force of the fixed grain on the free one
+    i, j = net.pairs[fx, 0], net.pairs[fx, 1]
+    i_free = ~net.fixed[i]
+    on_free = np.where(i_free[:, None], dFc[fx], -dFc[fx])
+    free = np.where(i_free, i, j)
+    nrm = np.where(i_free[:, None], net.normals[fx], -net.normals[fx])
+    pts_f = net.positions[free] + net.radii[free][:, None] * nrm
+    loads_f = on_free @ e
+    pts = np.concatenate([pts_w, pts_f])
+    loads = np.concatenate([loads_w, loads_f]) / F
+    offs = _min_image(pts[:, hor] - xs[hor], net, hor)
+    # cuts: contacts whose branch crosses y_c; the lower grain's force on the upper one
+    cuts = {}
+    yi = net.positions[net.pairs[:, 0], v]
+    ly = net.branch_vectors[:, v]
+    yj = yi + ly
+    for fr in depth_fractions:
+        yc = xs[v] - fr * h
+        cross = (np.minimum(yi, yj) < yc) & (np.maximum(yi, yj) >= yc) & (ly != 0)
+        s = (yc - yi[cross]) / ly[cross]
+        xc = net.positions[net.pairs[cross, 0]][:, hor] + s[:, None] * net.branch_vectors[cross][:, hor]
+        # force on the upper grain: i is upper where ly < 0 (then the force on i is the lower grain's push)
+        up_is_i = ly[cross] < 0
+        f_on_upper = np.where(up_is_i[:, None], dFc[cross], -dFc[cross])
+        cuts[float(fr)] = (_min_image(xc - xs[hor], net, hor), (f_on_upper @ e) / F)
+    # response above the source
+    above = (net.positions[net.pairs[:, 0], v] > xs[v]) & (net.positions[net.pairs[:, 1], v] > xs[v])
+    tot = np.abs(d_normal_forces).sum()
+    above_fraction = float(np.abs(d_normal_forces[above]).sum() / tot) if tot > 0 else 0.0
+    return SourceResponse(int(source), h, push, offs, loads, cuts, np.asarray(d_normal_forces),
+                          np.asarray(d_wall_normal_forces), above_fraction, linearity, contacts_changed,
+                          residual, method)
+
+
+def stiffness_responses(network: ContactNetwork, sources, eps=1e-3, direction="vertical", *, matrix=None,
+                        prestress=True, depth_fractions=(0.25, 0.5, 0.75), progress=None):
+    """Linear responses of ``network`` to a push on each source, from one factorisation of its stiffness.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+        A static pack with ``k_n``, ``k_t``, ``friction`` and ``gravity`` in its metadata.
+    sources : sequence of int
+    eps : float
+        Push in units of the source's weight. The result is linear in ``eps``; it only sets the units.
+    matrix : StiffnessMatrix, optional
+        Reuse a matrix built by :func:`nullstress.stiffness.build`.
+    progress : callable, optional
+        Called with an iterable of sources, returns an iterable (e.g. ``tqdm``).
+
+    Returns
+    -------
+    list of SourceResponse
+    """
+    from . import stiffness
+    K = matrix if matrix is not None else stiffness.build(network, prestress=prestress)
+    out = []
+    it = progress(list(sources)) if progress else sources
+    for s in it:
+        Fv = np.zeros((network.n_grains, network.dim))
+        Fv[s] = push_vector(network, s, eps, direction)
+        r = K.solve(Fv)
+        out.append(response_from_forces(network, s, Fv[s], r.contact_force_changes, r.wall_force_changes,
+                                        r.normal_forces, r.wall_normal_forces, depth_fractions=depth_fractions,
+                                        method="stiffness", residual=r.residual))
+    return out
+
+
+def _force_vectors(net: ContactNetwork):
+    fc = -net.normal_forces[:, None] * net.normals + net.tangential_forces
+    fw = -net.wall_normal_forces[:, None] * net.wall_normals + net.wall_tangential_forces
+    return fc, fw
+
+
+def _contact_keys(net):
+    return net.ids[net.pairs[:, 0]] * (int(net.ids.max()) + 1) + net.ids[net.pairs[:, 1]]
+
+
+def _wall_keys(net):
+    return net.ids[net.wall_grains] * 64 + net.wall_labels
+
+
+def from_networks(before: ContactNetwork, after: ContactNetwork, source: int, push, *, minus=None,
+                  depth_fractions=(0.25, 0.5, 0.75), method="lammps") -> SourceResponse:
+    """Response as the difference of two static networks (e.g. LAMMPS before and after ``fix addforce``).
+
+    Contacts are matched by the LAMMPS ids of their grains (walls by grain id and wall label); a contact
+    present in only one network counts as made or broken, with its whole force as the change. With
+    ``minus`` (the state under ``-push``), ``linearity = |Δ(+) + Δ(-)| / |Δ(+)|`` over all contact and wall
+    normal forces, and the response is the antisymmetric part ``(Δ(+) - Δ(-)) / 2`` (second order cancels).
+    """
+    if before.n_grains != after.n_grains or np.any(before.ids != after.ids):
+        raise InputError("the two networks must hold the same grains in the same rows (same LAMMPS ids)")
+
+    def diff(aft):
+        kb, ka = _contact_keys(before), _contact_keys(aft)
+        union = np.union1d(kb, ka)
+        fcb, fwb = _force_vectors(before)
+        fca, fwa = _force_vectors(aft)
+        ib = np.searchsorted(union, kb)
+        ia = np.searchsorted(union, ka)
+        dF = np.zeros((len(union), before.dim))
+        dF[ia] += fca
+        dF[ib] -= fcb
+        dfn = np.zeros(len(union))
+        dfn[ia] += aft.normal_forces
+        dfn[ib] -= before.normal_forces
+        changed = len(union) - len(np.intersect1d(kb, ka))
+        wb, wa = _wall_keys(before), _wall_keys(aft)
+        wu = np.union1d(wb, wa)
+        jb, ja = np.searchsorted(wu, wb), np.searchsorted(wu, wa)
+        dW = np.zeros((len(wu), before.dim))
+        dW[ja] += fwa
+        dW[jb] -= fwb
+        dwn = np.zeros(len(wu))
+        dwn[ja] += aft.wall_normal_forces
+        dwn[jb] -= before.wall_normal_forces
+        changed += len(wu) - len(np.intersect1d(wb, wa))
+        # back onto the rows of `before` (made contacts are dropped from the profiles but counted)
+        return dF[ib], dW[jb], dfn[ib], dwn[jb], dfn, dwn, changed
+
+    dF, dW, dfn, dwn, allf, allw, changed = diff(after)
+    lin = 0.0
+    if minus is not None:
+        mF, mW, mfn, mwn, allfm, allwm, changed_m = diff(minus)
+        changed = max(changed, changed_m)
+        num = np.sqrt(np.sum((dfn + mfn) ** 2) + np.sum((dwn + mwn) ** 2))
+        den = np.sqrt(np.sum(dfn**2) + np.sum(dwn**2))
+        lin = float(num / den) if den > 0 else float("nan")
+        dF, dW, dfn, dwn = (dF - mF) / 2, (dW - mW) / 2, (dfn - mfn) / 2, (dwn - mwn) / 2
+    push = np.asarray(push, float)
+    resp = response_from_forces(before, source, push, dF, dW, dfn, dwn, depth_fractions=depth_fractions,
+                                method=method, linearity=lin, contacts_changed=int(changed))
+    resp.residual = abs(resp.floor_sum - 1.0)
+    return resp
+
+
+def green_function_response(network: ContactNetwork, source: int, push, *, support=None,
+                            depth_fractions=(0.25, 0.5, 0.75)) -> SourceResponse:
+    """The isostatic solver's Green function (exact for rigid frictionless grains) as a :class:`SourceResponse`.
+
+    Uses :func:`nullstress.isostatic.green_function`; raises ``InputError`` if that module is not available.
+    """
+    try:
+        from . import isostatic
+    except ImportError as exc:  # pragma: no cover - module written in parallel
+        raise InputError(f"the isostatic solver is not available ({exc})") from None
+    gf = isostatic.green_function(network, source, np.asarray(push, float), support=support)
+    fn = np.asarray(gf.normal_forces if hasattr(gf, "normal_forces") else gf[0], float)
+    fw = np.asarray(gf.wall_normal_forces if hasattr(gf, "wall_normal_forces") else gf[1], float)
+    dFc = -fn[:, None] * network.normals
+    dFw = -fw[:, None] * network.wall_normals
+    return response_from_forces(network, source, push, dFc, dFw, fn, fw, depth_fractions=depth_fractions,
+                                method="green_function", residual=0.0)
+
+
+# ------------------------------------------------------------------------------------------- profiles
+def bin_profile(offsets, loads, h, dim, edges):
+    """Binned load density: ``p h / F`` per unit ``X`` (2D) or ``p h² / F`` per unit area (3D).
+
+    ``offsets`` (n, d-1) are absolute; ``edges`` are in units of ``h`` (2D: signed ``X``; 3D: radial ``ρ``).
+    """
+    offsets = np.asarray(offsets, float).reshape(len(loads), -1)
+    if dim == 2:
+        X = offsets[:, 0] / h
+        w = np.diff(edges)
+    else:
+        X = np.linalg.norm(offsets, axis=1) / h
+        w = np.pi * np.diff(np.asarray(edges) ** 2)
+    s, _ = np.histogram(X, bins=edges, weights=loads)
+    return s / w
+
+
+def _symmetrise(X, p, dim):
+    if dim == 3:
+        return X, p
+    half = len(X) // 2
+    ps = 0.5 * (p[half:] + p[:half][::-1])
+    return X[half:], ps
+
+
+def profile_metrics(centres, p, dim=2) -> dict:
+    """Peak offset, λ from the peaks, FWHM, two-peak index of a profile (binned at ``centres``, units of h).
+
+    2D profiles are symmetrised first (``X -> |X|``; bins must be symmetric about 0, even in number).
+
+    * ``peaks_over_h``: ``|X|`` of the maximum; the peaks sit at ``±`` it (2D), the ring at it (3D).
+    * ``lambda_from_peaks``: ``(peak separation / 2h)² = peaks_over_h²`` (the cone ``±√λ h``, §4.2).
+    * ``fwhm_over_h``: twice the outermost ``|X|`` where the profile falls to half its maximum (linear
+      interpolation). Flamant: ``2 √(√2 - 1) = 1.287``.
+    * ``two_peak_index``: value at zero offset over the peak value (1 for a single central peak, < 1 for two
+      peaks or a ring with a dip between them).
+    """
+    X, ps = _symmetrise(np.asarray(centres, float), np.asarray(p, float), dim)
+    if not np.any(np.isfinite(ps)) or np.nanmax(ps) <= 0:
+        nan = float("nan")
+        return {"peaks_over_h": nan, "lambda_from_peaks": nan, "fwhm_over_h": nan, "two_peak_index": nan}
+    k = int(np.nanargmax(ps))
+    pk = ps[k]
+    # value at zero: extrapolate the first bin (|X| = ΔX/2) is the best estimate of the centre
+    p0 = ps[0]
+    half = pk / 2
+    beyond = np.nonzero(ps[k:] < half)[0]
+    if len(beyond):
+        m = k + beyond[0]
+        x_half = X[m - 1] + (ps[m - 1] - half) * (X[m] - X[m - 1]) / (ps[m - 1] - ps[m])
+    else:
+        x_half = float("nan")
+    return {"peaks_over_h": float(X[k]) if k > 0 else 0.0, "lambda_from_peaks": float(X[k]) ** 2 if k > 0 else 0.0,
+            "fwhm_over_h": float(2 * x_half), "two_peak_index": float(p0 / pk)}
+
+
+def width_exponent(depths, widths) -> float:
+    """Slope of ``log width`` against ``log depth`` (1 propagating or elastic, 1/2 diffusive)."""
+    depths, widths = np.asarray(depths, float), np.asarray(widths, float)
+    ok = np.isfinite(widths) & (widths > 0) & (depths > 0)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(depths[ok]), np.log(widths[ok]), 1)[0])
+
+
+@dataclass
+class Ensemble:
+    """Ensemble-averaged profiles and metrics of many :class:`SourceResponse` (sources and packs).
+
+    Attributes
+    ----------
+    dim : int
+    edges, centres : (nb+1,), (nb,) float
+        Bin edges and centres in units of ``h`` (2D: signed ``X``; 3D: radial ``ρ``).
+    floor : (n_src, nb) float
+        Per-source floor profiles; ``floor_mean``, ``floor_sem`` their mean and standard error.
+    cuts : dict
+        ``fraction -> (n_src, nb)`` per-source profiles on cuts, in units of that cut's depth ``fraction h``.
+    metrics : dict
+        Each metric of the mean floor profile as ``{"value", "sem"}`` (sem: bootstrap over sources), plus
+        per-source means with standard errors of ``floor_abs_sum``, ``floor_sum``, ``above_fraction``,
+        ``linearity``, ``contacts_changed``, ``h``; ``width_exponent`` from the cut and floor widths.
+    """
+
+    dim: int
+    edges: np.ndarray
+    centres: np.ndarray
+    floor: np.ndarray
+    cuts: dict
+    metrics: dict
+    per_source: dict = field(default_factory=dict)
+
+    @property
+    def floor_mean(self):
+        return self.floor.mean(axis=0)
+
+    @property
+    def floor_sem(self):
+        n = len(self.floor)
+        return self.floor.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.full(self.floor.shape[1], np.nan)
+
+
+def _mean_sem(x):
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return {"value": float("nan"), "sem": float("nan")}
+    return {"value": float(x.mean()), "sem": float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")}
+
+
+def ensemble(responses, *, bin_width=0.1, x_max=None, n_boot=200, seed=0) -> Ensemble:
+    """Bin every response, average over the ensemble, and measure the metrics with standard errors.
+
+    Parameters
+    ----------
+    responses : list of SourceResponse (all of the same dimension)
+    bin_width : float
+        Bin width in units of ``h``.
+    x_max : float, optional
+        Profile half-range in units of ``h``; default 3 (the Flamant profile is below 1% of its peak there).
+    """
+    if not responses:
+        raise InputError("no responses to average")
+    dim = len(responses[0].push)
+    x_max = 3.0 if x_max is None else float(x_max)
+    nb = max(2, int(round(x_max / bin_width)))
+    edges = np.linspace(-nb * bin_width, nb * bin_width, 2 * nb + 1) if dim == 2 else \
+        np.linspace(0.0, nb * bin_width, nb + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    floor = np.array([bin_profile(r.floor_offsets, r.floor_loads, r.h, dim, edges) for r in responses])
+    fracs = sorted(responses[0].cuts)
+    cuts = {fr: np.array([bin_profile(r.cuts[fr][0], r.cuts[fr][1], fr * r.h, dim, edges) for r in responses])
+            for fr in fracs}
+    mean = floor.mean(axis=0)
+    met = profile_metrics(centres, mean, dim)
+    rng = np.random.default_rng(seed)
+    n = len(floor)
+    boots = []
+    if n > 1:
+        for _ in range(n_boot):
+            pick = rng.integers(0, n, n)
+            boots.append(profile_metrics(centres, floor[pick].mean(axis=0), dim))
+    metrics = {}
+    for key, val in met.items():
+        b = np.array([bb[key] for bb in boots]) if boots else np.array([])
+        b = b[np.isfinite(b)]
+        metrics[key] = {"value": val, "sem": float(b.std(ddof=1)) if len(b) > 1 else float("nan")}
+    per = {"floor_abs_sum": [r.floor_abs_sum for r in responses], "floor_sum": [r.floor_sum for r in responses],
+           "above_fraction": [r.above_fraction for r in responses], "linearity": [r.linearity for r in responses],
+           "contacts_changed": [r.contacts_changed for r in responses], "h": [r.h for r in responses],
+           "residual": [r.residual for r in responses]}
+    for key, vals in per.items():
+        metrics[key] = _mean_sem(vals)
+    # width against depth: FWHM of the mean cut profiles (in units of each cut's depth) times the depth
+    hm = float(np.mean([r.h for r in responses]))
+    depths, widths = [], []
+    for fr in fracs:
+        w = profile_metrics(centres, cuts[fr].mean(axis=0), dim)["fwhm_over_h"]
+        depths.append(fr * hm)
+        widths.append(w * fr * hm)
+    depths.append(hm)
+    widths.append(met["fwhm_over_h"] * hm)
+    metrics["width_exponent"] = {"value": width_exponent(depths, widths), "sem": float("nan")}
+    metrics["cut_fwhm"] = {"depths": depths, "widths": widths}
+    return Ensemble(dim, edges, centres, floor, cuts, metrics,
+                    {k: np.asarray(v, float) for k, v in per.items()})
+
+
+# ------------------------------------------------------------------------------------------- figure
+def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True, title=None):
+    """Floor profiles (mean ± sem) of one or more ensembles with Flamant/Boussinesq, Green function, cone.
+
+    ``ensembles`` maps a label (e.g. ``"mu=0.5"``) to an :class:`Ensemble`; ``green`` is an optional
+    :class:`Ensemble` of Green-function responses; ``lam`` the mean-field ``λ`` for the cone markers.
+    """
+    from .plots import _plt, save
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    first = next(iter(ensembles.values()))
+    X = first.centres
+    Xf = np.linspace(X.min(), X.max(), 400)
+    ref = flamant(Xf) if first.dim == 2 else boussinesq(Xf)
+    ax = axes[0]
+    for lab, en in ensembles.items():
+        ax.errorbar(en.centres, en.floor_mean, yerr=en.floor_sem, fmt="o-", ms=2, lw=1, capsize=1, label=lab)
+    if green is not None:
+        ax.plot(green.centres, green.floor_mean, "k:", lw=1, label="isostatic Green function")
+    ax.plot(Xf, ref, "k--", lw=1, label="Flamant" if first.dim == 2 else "Boussinesq")
+    if lam is not None and np.isfinite(lam):
+        for s in (-1, 1) if first.dim == 2 else (1,):
+            ax.axvline(s * np.sqrt(lam), color="tab:gray", lw=0.8, ls="-.")
+    ax.axhline(0, color="0.7", lw=0.5)
+    ax.set_xlabel("x / h" if first.dim == 2 else "r / h")
+    ax.set_ylabel("floor load  p h / F" if first.dim == 2 else "floor load  p h² / F")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for fr, prof in first.cuts.items():
+        ax.plot(first.centres, prof.mean(axis=0), lw=1, label=f"cut at depth {fr:g} h")
+    ax.plot(first.centres, first.floor_mean, "k-", lw=1.2, label="floor")
+    ax.plot(Xf, ref, "k--", lw=1)
+    ax.set_xlabel("offset / depth")
+    ax.set_ylabel("load × depth / F")
+    ax.set_title(next(iter(ensembles)), fontsize=8)
+    ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    save(fig, path, overwrite=overwrite)
