@@ -288,3 +288,184 @@ def read_h5(path, kind=None) -> dict:
         if kind is not None and fmt != f"nullstress.{kind}":
             raise FormatError(f"{p}: format={fmt!r}; expected 'nullstress.{kind}'")
         return _read_tree(f)
+
+
+# ---------------------------------------------------------------------------------------------- LAMMPS dumps
+# Reading the dumps of a LAMMPS run (``nullstress import-lammps``; ``docs/lammps.md`` lists the script lines
+# that write them). Per-atom dumps are read with MDAnalysis; local dumps (one row per contact) with numpy.
+
+def _last_frame_header(path):
+    """``(timestep, box_lo (3,), box_hi (3,), periodic (3,), item_line, first_data_line, n_rows)`` of the
+    last frame of a LAMMPS text dump."""
+    lines = Path(path).read_text().splitlines()
+    starts = [k for k, ln in enumerate(lines) if ln.startswith("ITEM: TIMESTEP")]
+    if not starts:
+        raise FormatError(f"{path}: not a LAMMPS text dump (no 'ITEM: TIMESTEP' line)")
+    k = starts[-1]
+    step = int(lines[k + 1])
+    n = int(lines[k + 3])
+    bb = lines[k + 4].split()
+    if bb[:3] != ["ITEM:", "BOX", "BOUNDS"]:
+        raise FormatError(f"{path}: expected 'ITEM: BOX BOUNDS' at line {k + 5}; got {lines[k + 4]!r}")
+    if "xy" in bb:
+        raise FormatError(f"{path}: triclinic boxes are not supported; use an orthogonal box")
+    flags = bb[3:6]
+    lo = np.array([float(lines[k + 5 + a].split()[0]) for a in range(3)])
+    hi = np.array([float(lines[k + 5 + a].split()[1]) for a in range(3)])
+    periodic = np.array([f == "pp" for f in flags], bool)
+    return step, lo, hi, periodic, lines[k + 8], lines, k + 9, n
+
+
+def _table(path, names_expected=None):
+    step, lo, hi, per, item, lines, first, n = _last_frame_header(path)
+    cols = item.split()[2:]
+    data = np.loadtxt(lines[first:first + n], ndmin=2) if n else np.zeros((0, len(cols)))
+    if data.shape[1] != len(cols):
+        raise FormatError(f"{path}: the header names {len(cols)} columns but rows have {data.shape[1]}")
+    return step, lo, hi, per, cols, data
+
+
+def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None, metadata=None):
+    """A :class:`ContactNetwork` from the last frame of LAMMPS dumps.
+
+    Parameters
+    ----------
+    atoms : path
+        Per-atom ``custom`` dump with ``id``, ``x y z`` and ``radius`` (and ``mass``, else unit density),
+        read with MDAnalysis (``additional_columns`` keep ``x y z`` in double precision).
+    contacts : path or None
+        ``dump local`` with columns, in this order: ``patom1 patom2`` (compute property/local), then
+        compute pair/local ``fx fy fz`` (normal force on patom1), optionally ``p1 p2 p3`` (tangential force on
+        patom1) and ``p10 p11 p12`` (``x_i - x_j``). An optional leading ``index`` column is ignored.
+        ``None``: contacts found geometrically (overlap > 0), with zero forces.
+    walls : path or None
+        Per-atom dump ``id f_NAME[1] ... f_NAME[7]`` for each ``fix NAME ... wall/gran ... contacts`` (touching
+        flag, force on the grain, contact point on the wall); ``NAME`` becomes the wall label name.
+    gravity : float
+        Body force ``-m g`` along the vertical (last axis).
+    dim : 2, 3 or None
+        ``None``: 2 if every z coordinate is 0, else 3.
+
+    Returns
+    -------
+    ContactNetwork
+        Only touching, force-bearing contacts (when forces are given); PHYSICS.md sign conventions.
+    """
+    import warnings
+    try:
+        import MDAnalysis as mda
+    except ImportError:  # pragma: no cover
+        raise InputError("reading LAMMPS dumps needs MDAnalysis: pip install MDAnalysis") from None
+    atoms = Path(atoms)
+    if not atoms.exists():
+        raise InputError(f"{atoms} does not exist; expected a LAMMPS per-atom custom dump")
+    step, lo, hi, periodic, item, _, _, _ = _last_frame_header(atoms)
+    cols = item.split()[2:]
+    need = [c for c in ("id", "x", "y", "z", "radius") if c not in cols]
+    if need:
+        raise FormatError(f"{atoms}: the dump lacks column(s) {', '.join(need)}; write it with "
+                          f"`dump ID all custom N FILE id type x y z radius mass` (docs/lammps.md)")
+    extra = ["x", "y", "z", "radius"] + (["mass"] if "mass" in cols else [])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u = mda.Universe(str(atoms), format="LAMMPSDUMP", additional_columns=extra)
+        ts = u.trajectory[-1]
+        ids = np.asarray(u.atoms.ids, np.int64)
+        x3 = np.stack([np.asarray(ts.data[c], float) for c in ("x", "y", "z")], axis=1)
+        radius = np.asarray(ts.data["radius"], float)
+        mass = np.asarray(ts.data["mass"], float) if "mass" in extra else None
+    order = np.argsort(ids, kind="stable")  # rows sorted by LAMMPS id
+    ids, x3, radius = ids[order], x3[order], radius[order]
+    mass = None if mass is None else mass[order]
+    if dim is None:
+        dim = 2 if np.all(x3[:, 2] == 0) else 3
+    d = int(dim)
+    if d not in (2, 3):
+        raise InputError(f"dim={dim}: expected 2 or 3")
+    x = x3[:, :d]
+    if mass is None:
+        mass = np.pi * radius**2 if d == 2 else 4 / 3 * np.pi * radius**3
+    body = np.zeros((len(ids), d))
+    body[:, -1] = -mass * float(gravity)
+    box_lo, box_hi, per = lo[:d], hi[:d], periodic[:d]
+    L = box_hi - box_lo
+    kw = {}
+    if contacts is not None:
+        cstep, _, _, _, ccols, c = _table(contacts)
+        if cstep != step:
+            raise FormatError(f"{contacts}: last frame is step {cstep} but {atoms} ends at step {step}")
+        if ccols and ccols[0] == "index":
+            c = c[:, 1:]
+        if c.shape[1] not in (5, 8, 11):
+            raise FormatError(f"{contacts}: expected 5, 8 or 11 columns (patom1 patom2 fx fy fz [p1 p2 p3] "
+                              f"[p10 p11 p12]); got {c.shape[1]} (see docs/lammps.md)")
+        ii = np.searchsorted(ids, c[:, 0].astype(np.int64))
+        jj = np.searchsorted(ids, c[:, 1].astype(np.int64))
+        if len(c) and (ii.max() >= len(ids) or np.any(ids[ii] != c[:, 0]) or np.any(ids[jj] != c[:, 1])):
+            raise FormatError(f"{contacts}: names atom ids absent from {atoms}")
+        Fn = c[:, 2:5][:, :d]
+        Ft = c[:, 5:8][:, :d] if c.shape[1] >= 8 else np.zeros((len(c), d))
+        if c.shape[1] == 11:
+            branch = -c[:, 8:11][:, :d]  # p10..p12 = x_i - x_j
+        else:
+            branch = x[jj] - x[ii]
+            branch = branch - per * L * np.round(branch / L)
+        r = np.linalg.norm(branch, axis=1)
+        ok = r > 0
+        n = np.zeros_like(branch)
+        n[ok] = branch[ok] / r[ok, None]
+        fn = -np.einsum("ij,ij->i", Fn, n)  # normal force on i is -f n (PHYSICS.md)
+        ov = radius[ii] + radius[jj] - r
+        keep = ok & (ov > 0) & (fn > 0)
+        kw.update(pairs=np.stack([ii, jj], 1)[keep], branch_vectors=branch[keep], normals=n[keep],
+                  overlaps=ov[keep], normal_forces=fn[keep], tangential_forces=Ft[keep])
+    else:
+        from scipy.spatial import cKDTree
+        if len(ids):
+            span = np.where(per, L, 0.0)
+            xs = x - np.where(per, box_lo, 0.0)
+            tree = cKDTree(np.where(per, np.mod(xs, np.where(per, L, 1.0)), xs),
+                           boxsize=np.where(per, L, np.inf) if per.any() else None)
+            pr = tree.query_pairs(2 * radius.max(), output_type="ndarray")
+            ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(
+                (lambda b: b - per * L * np.round(b / L))(x[pr[:, 1]] - x[pr[:, 0]]), axis=1)
+            kw["pairs"] = pr[ov > 0]
+            del span
+    if walls is not None:
+        wstep, _, _, _, wcols, w = _table(walls)
+        if wstep != step:
+            raise FormatError(f"{walls}: last frame is step {wstep} but {atoms} ends at step {step}")
+        if "id" not in wcols:
+            raise FormatError(f"{walls}: needs an id column (docs/lammps.md)")
+        wid = w[:, wcols.index("id")].astype(np.int64)
+        rows_all = np.searchsorted(ids, wid)
+        names = []
+        for ccol in wcols:
+            if ccol.startswith("f_") and ccol.endswith("[1]"):
+                names.append(ccol[2:-3])
+        wg, wl, wn, wf, wt = [], [], [], [], []
+        for label, name in enumerate(names):
+            try:
+                k = [wcols.index(f"f_{name}[{q}]") for q in range(1, 8)]
+            except ValueError:
+                raise FormatError(f"{walls}: fix {name} needs columns f_{name}[1] .. f_{name}[7]") from None
+            a = w[:, k]
+            t = a[:, 0] > 0
+            rows = rows_all[t]
+            F = a[t, 1:4][:, :d]
+            v = a[t, 4:7][:, :d] - x[rows]
+            nv = v / np.linalg.norm(v, axis=1)[:, None]
+            f = -np.einsum("ij,ij->i", F, nv)
+            good = f > 0
+            wg.append(rows[good]); wl.append(np.full(good.sum(), label)); wn.append(nv[good])
+            wf.append(f[good]); wt.append((F + f[:, None] * nv)[good])
+        if names:
+            kw.update(wall_grains=np.concatenate(wg), wall_labels=np.concatenate(wl),
+                      wall_normals=np.concatenate(wn), wall_normal_forces=np.concatenate(wf),
+                      wall_tangential_forces=np.concatenate(wt), wall_names=tuple(names))
+    md = {"protocol": "import-lammps", "dim": d, "grains": int(len(ids)), "gravity": float(gravity),
+          "lammps_step": int(step), "source_atoms": str(atoms), "source_contacts": str(contacts or ""),
+          "source_walls": str(walls or "")}
+    md.update(metadata or {})
+    return ContactNetwork.from_arrays(x, radius, masses=mass, ids=ids, body_forces=body, box_lo=box_lo,
+                                      box_hi=box_hi, periodic=per, metadata=md, **kw)

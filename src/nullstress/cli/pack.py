@@ -1,0 +1,105 @@
+"""``nullstress pack`` (pour a static pack in LAMMPS) and ``nullstress import-lammps`` (a user's own dumps)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ._common import add_json, add_out, emit
+
+ORDER = 10
+
+
+def register(sub):
+    p = sub.add_parser(
+        "pack", help="pour grains under gravity in LAMMPS and settle them to a static pack",
+        description="Pour disks (2D) or spheres (3D) onto a flat floor in LAMMPS (lammps_inputs/pour.lmp), "
+                    "settle until max |net force| < 1e-6 m g and KE per grain < 1e-10 m g d, and write the "
+                    "contact network (docs/format.md). The LAMMPS log goes to FILE.log beside the output.")
+    p.add_argument("--dim", type=int, default=2, help="2 (disks) or 3 (spheres); default 2")
+    p.add_argument("--grains", type=int, default=300, metavar="N", help="number of grains; default 300")
+    p.add_argument("--friction", type=float, default=0.0, metavar="MU",
+                   help="Coulomb coefficient mu; 0 (default): frictionless, no tangential force")
+    p.add_argument("--seed", type=int, default=1, metavar="S", help="random seed; default 1")
+    p.add_argument("--width", type=float, default=None, metavar="W",
+                   help="channel width in mean diameters; default 20 (2D) or 8 (3D)")
+    p.add_argument("--stiffness", type=float, default=1e4, metavar="KAPPA",
+                   help="kappa = k_n d / (m g); default 1e4")
+    p.add_argument("--radii", default="uniform:0.2", metavar="SPEC",
+                   help="uniform:W (diameters 1-W..1+W, default uniform:0.2), bidisperse:R (ratio R, e.g. 1.4) "
+                        "or mono")
+    p.add_argument("--sides", choices=["walls", "periodic"], default="walls",
+                   help="flat side walls (default) or periodic sides")
+    p.add_argument("--protocol", choices=["bulk"], default="bulk", help="deposition protocol; default bulk")
+    p.add_argument("--max-steps", type=int, default=1_000_000, metavar="STEPS",
+                   help="settle step budget; default 1000000")
+    p.add_argument("--np", type=int, default=1, metavar="P", dest="nprocs",
+                   help="MPI ranks (the mpich wheel's mpirun); default 1")
+    p.add_argument("--dump", action="store_true",
+                   help="also write FILE.atoms.dump, FILE.contacts.dump, FILE.walls.dump (LAMMPS dumps)")
+    add_out(p)
+    add_json(p)
+    p.set_defaults(handler=run_pack)
+
+    q = sub.add_parser(
+        "import-lammps", help="turn dumps of your own LAMMPS run into a network file",
+        description="Read a per-atom custom dump (id, x, y, z, radius[, mass]) with MDAnalysis, and optionally "
+                    "a local dump of property/local patom1 patom2 + pair/local fx fy fz p1 p2 p3 [p10 p11 p12] and "
+                    "a per-atom dump of fix wall/gran ... contacts arrays; see docs/lammps.md for the lines to "
+                    "add to your script. Without --contacts, contacts are found geometrically (overlap > 0) "
+                    "and carry no forces.")
+    q.add_argument("--dump", required=True, metavar="ATOMS", help="per-atom custom dump (last frame is used)")
+    q.add_argument("--contacts", metavar="PAIRS", help="local dump of contacts with forces")
+    q.add_argument("--walls", metavar="WALLS", help="per-atom dump of wall/gran contacts arrays")
+    q.add_argument("--gravity", type=float, default=1.0, metavar="G",
+                   help="gravity g of the run (body force -m g along the vertical); default 1")
+    q.add_argument("--dim", type=int, choices=[2, 3], default=None,
+                   help="dimension; default: 2 if every z is 0, else 3")
+    add_out(q)
+    add_json(q)
+    q.set_defaults(handler=run_import)
+
+
+def _progress_bar(max_steps):
+    from tqdm import tqdm
+    bar = tqdm(total=max_steps, unit="step", file=sys.stderr, dynamic_ncols=True, leave=False,
+               desc="settling", mininterval=0.5)
+    names = {1: "fall", 2: "viscous", 3: "static test"}
+
+    def update(step, phase, ke, fm):
+        bar.update(step - bar.n)
+        bar.set_postfix_str(f"{names.get(phase, phase)}, max|f|/mg={fm:.1e}, KE/mgd={ke:.1e}", refresh=False)
+    return bar, update
+
+
+def run_pack(args):
+    from .. import io
+    from ..packing.pour import PourParams, pour
+    from .info import network_summary
+    out = io.check_output_path(args.out, args.overwrite)  # fail before spending LAMMPS time
+    params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
+                        width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
+                        protocol=args.protocol, max_steps=args.max_steps).validated()
+    stem = out.with_suffix("")
+    bar, update = _progress_bar(params.max_steps)
+    try:
+        net = pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
+                   dumps=str(stem) if args.dump else None)
+    finally:
+        bar.close()
+    io.write_network(out, net, overwrite=args.overwrite)
+    s = network_summary(out)
+    s["log"] = str(stem.with_suffix(".log"))
+    if args.dump:
+        s["dumps"] = [f"{stem}.atoms.dump", f"{stem}.contacts.dump", f"{stem}.walls.dump"]
+    emit(s, args.json, title=f"nullstress pack -> {out}")
+    return 0
+
+
+def run_import(args):
+    from .. import io
+    from .info import network_summary
+    out = io.check_output_path(args.out, args.overwrite)
+    net = io.read_lammps_dumps(args.dump, args.contacts, args.walls, gravity=args.gravity, dim=args.dim)
+    io.write_network(out, net, overwrite=args.overwrite)
+    emit(network_summary(out), args.json, title=f"nullstress import-lammps -> {out}")
+    return 0

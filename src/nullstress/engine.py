@@ -1,0 +1,617 @@
+"""The LAMMPS engine: the only module of nullstress that imports ``lammps``.
+
+API for the modules that build on it (response, compression, relaxation)
+-----------------------------------------------------------------------
+``Simulation(log=PATH)`` is a context manager that owns one LAMMPS instance (one rank, this process). Its
+log goes to ``log`` (a file beside the output), never to the terminal. Every LAMMPS failure becomes
+:class:`nullstress.LammpsError` carrying LAMMPS's message, the script and the stage name.
+
+>>> with Simulation(log="pack.log") as sim:                                   # doctest: +SKIP
+...     sim.run_file(INPUTS / "pack_setup.lmp", {"dim": 2, "grains": 300, "python_driver": 1}, stage="setup")
+...     report = sim.settle(progress=callback)        # loops settle_chunk.lmp until static, or SettleError
+...     net = sim.extract(metadata={...})              # ContactNetwork, forces in PHYSICS.md conventions
+...     sim.add_force(rows=[17], vector=[0, -0.5])     # fix addforce on one grain (rows of ``net``)
+...     sim.restart_settle()                           # viscous + static phases again, from the current state
+...     sim.clear_force()
+...     sim.write_restart("pack.restart")              # keeps contact history (linear_history)
+
+Methods
+    ``command(cmd, stage)`` / ``commands(list, stage)``  run LAMMPS commands.
+    ``set_variables(dict)``  define index variables *before* a script, so they win over its defaults.
+    ``run_file(path, variables, stage)``  run one of ``lammps_inputs/*.lmp``.
+    ``settle(progress, max_steps)`` -> :class:`SettleReport`  loop ``settle_chunk.lmp`` until LAMMPS says
+        static, then check the residual recomputed in Python from the extracted forces; raises SettleError.
+    ``restart_settle(phase=2)``  set the settle state machine back (2: viscous first, 3: static test only)
+        and move the step budget on, for re-settling after a perturbation.
+    ``extract(metadata)`` -> ContactNetwork   per-atom arrays sliced to the local count (never ghost rows),
+        sorted by atom id; only touching, force-bearing contacts; wall contacts from each wall fix.
+    ``add_force(rows, vector, name)`` / ``clear_force(name)``  fix addforce on a group of grains; the
+        applied force is included in ``body_forces`` of the next :meth:`extract`.
+    ``set_gravity(g)``  change gravity (compression by weight); ``set_stiffness(kappa)`` re-issue the contact
+        law of grains and walls with a new kappa (contact history is kept).
+    ``write_restart(path)`` / ``Simulation.from_restart(path, log)``  binary restart, history included.
+    ``load_network(net, **law)``  build a simulation holding exactly the configuration of a ContactNetwork
+        (positions, radii, masses, fixed grains frozen with fix setforce, flat walls where it had walls);
+        for relaxing a geometric pack.
+    ``write_dumps(prefix)``  the dumps ``nullstress import-lammps`` reads (see docs/lammps.md).
+    ``variable(name)``  value of an equal-style (or string) variable.
+
+Multi-rank runs do not go through this class: :func:`run_lmp_mpi` launches the wheel's ``lmp`` under the
+mpich wheel's ``mpirun`` on the same scripts (``pour.lmp`` contains the settle loop and writes dumps) and
+Python imports the dumps (``io.read_lammps_dumps``).
+
+Units are LAMMPS ``lj``: mean diameter ~ 1, density 1, g = 1 by default. The dimensionless stiffness is
+``kappa = k_n d / (m g)`` with ``d`` and ``m`` the diameter and mass of a mean-diameter grain.
+"""
+from __future__ import annotations
+
+import ctypes
+import importlib.metadata
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, LammpsError, SettleError
+from .network import ContactNetwork
+
+__all__ = ["INPUTS", "Simulation", "SettleReport", "preload_mpi", "lammps_module", "lammps_version",
+           "run_lmp_mpi", "mpirun_path", "lmp_path", "WALL_FIXES"]
+
+#: folder of the LAMMPS scripts shipped with nullstress
+INPUTS = Path(__file__).resolve().parents[2] / "lammps_inputs"
+
+#: wall fix ids the pack scripts define, in label order (``wall_names`` of the network)
+WALL_FIXES = ("floor", "xlo", "xhi", "ylo", "yhi")
+
+_LAMMPS = None
+
+
+# ---------------------------------------------------------------------------------------------- loading
+def _mpich_file(name):
+    try:
+        files = importlib.metadata.files("mpich") or []
+    except importlib.metadata.PackageNotFoundError:
+        raise LammpsError("the 'mpich' wheel is not installed, and the lammps wheel needs its libmpi.so.12: "
+                          "run `pip install lammps[mpi]` (or `pip install mpich`) in this environment",
+                          stage="load") from None
+    hits = [f for f in files if f.name == name]
+    if not hits:
+        raise LammpsError(f"the 'mpich' wheel lists no {name}; reinstall it with "
+                          f"`pip install --force-reinstall mpich`", stage="load")
+    return Path(os.path.realpath(hits[0].locate()))
+
+
+def preload_mpi() -> Path:
+    """Load ``libmpi.so.12`` from the mpich wheel with ``RTLD_GLOBAL`` so that ``import lammps`` works.
+
+    The wheel's ``libmpi.so`` is a broken stub; the real library is ``libmpi.so.12`` (in ``<venv>/lib``).
+    """
+    path = _mpich_file("libmpi.so.12")
+    if not path.exists():
+        raise LammpsError(f"{path} (from the mpich wheel) does not exist; reinstall with "
+                          f"`pip install --force-reinstall mpich`", stage="load")
+    try:
+        ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+    except OSError as exc:
+        raise LammpsError(f"cannot load {path}: {exc}", stage="load") from None
+    return path
+
+
+def lammps_module():
+    """The ``lammps`` Python module, imported after :func:`preload_mpi`."""
+    global _LAMMPS
+    if _LAMMPS is None:
+        preload_mpi()
+        try:
+            import lammps
+        except ImportError as exc:
+            raise LammpsError(f"cannot import lammps ({exc}): run `pip install lammps[mpi]`", stage="load") from None
+        _LAMMPS = lammps
+    return _LAMMPS
+
+
+def lammps_version() -> str:
+    """LAMMPS version string of the wheel, e.g. ``"22 Jul 2025 - Update 4 (20250722)"``."""
+    with Simulation() as sim:
+        return sim.version
+
+
+def mpirun_path() -> Path:
+    """The mpich wheel's ``mpirun``."""
+    p = _mpich_file("mpirun")
+    if not p.exists():
+        raise LammpsError(f"mpirun of the mpich wheel not found at {p}", stage="mpirun")
+    return p
+
+
+def lmp_path() -> Path:
+    """The wheel's ``lmp`` launcher (beside this Python)."""
+    for cand in (Path(sys.executable).parent / "lmp", shutil.which("lmp")):
+        if cand and Path(cand).exists():
+            return Path(cand)
+    raise LammpsError("the lammps wheel's `lmp` executable was not found beside python", stage="mpirun")
+
+
+# ---------------------------------------------------------------------------------------------- results
+@dataclass
+class SettleReport:
+    """How a settle ended.
+
+    Attributes
+    ----------
+    steps : int          total LAMMPS steps so far (timestep counter)
+    phase : int          1 fall, 2 viscous, 3 static test
+    max_force_mg : float LAMMPS's max |net force| / mean grain weight
+    ke_mgd : float       kinetic energy (translational + rotational) per grain / (m g d)
+    residual_mg : float  max residual recomputed in Python from the extracted contact forces
+    wall_time_s : float
+    history : list of (step, phase, ke_mgd, max_force_mg)
+    """
+
+    steps: int
+    phase: int
+    max_force_mg: float
+    ke_mgd: float
+    residual_mg: float = float("nan")
+    wall_time_s: float = 0.0
+    history: list = field(default_factory=list)
+
+
+def _fmt(v):
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+# ---------------------------------------------------------------------------------------------- Simulation
+class Simulation:
+    """One LAMMPS instance (this process, one rank) and the operations nullstress needs on it.
+
+    Parameters
+    ----------
+    log : path or None
+        LAMMPS log file; ``None`` discards the log. The screen output is always off.
+    cmdargs : sequence of str
+        Extra LAMMPS command-line arguments.
+
+    Notes
+    -----
+    See the module docstring for the API. Per-atom arrays are always sliced to ``nlocal`` (with periodic
+    boundaries LAMMPS's arrays also hold ghost rows, which would appear as phantom grains) and sorted by
+    atom id (LAMMPS reorders atoms).
+    """
+
+    def __init__(self, log=None, cmdargs=()):
+        lmp = lammps_module()
+        self._mod = lmp
+        self.log = None if log is None else Path(log)
+        args = ["-log", str(self.log) if self.log else "none", "-screen", "none", "-nocite", *cmdargs]
+        try:
+            self.lmp = lmp.lammps(cmdargs=args)
+        except Exception as exc:  # LAMMPS raises a bare Exception
+            raise LammpsError(exc, stage="start") from None
+        self.script = None
+        self.variables = {}
+        self._forces = {}
+        self._law = None
+        self.version = f"{self.lmp.version()}"
+
+    # -- context manager
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def close(self):
+        if getattr(self, "lmp", None) is not None:
+            self.lmp.close()
+            self.lmp = None
+
+    # -- commands
+    def command(self, cmd: str, stage: str = "command"):
+        """Run one LAMMPS command; failures become :class:`LammpsError`."""
+        try:
+            self.lmp.command(cmd)
+        except Exception as exc:
+            raise LammpsError(exc, script=self.script, stage=stage) from None
+
+    def commands(self, cmds, stage: str = "command"):
+        for c in cmds:
+            self.command(c, stage)
+
+    def set_variables(self, variables: dict, stage: str = "variables"):
+        """Define index variables before a script runs, so they override the script's defaults."""
+        for k, v in (variables or {}).items():
+            self.command(f"variable {k} index {_fmt(v)}", stage)
+            self.variables[k] = v
+
+    def run_file(self, path, variables=None, stage=None):
+        """Run a LAMMPS input file (relative names are looked up in :data:`INPUTS`)."""
+        path = Path(path)
+        if not path.is_absolute() and not path.exists():
+            path = INPUTS / path
+        if not path.exists():
+            raise InputError(f"LAMMPS input {path} does not exist")
+        self.set_variables({"inputs": str(path.parent), **(variables or {})})
+        old, self.script = self.script, str(path)
+        try:
+            self.lmp.file(str(path))
+        except Exception as exc:
+            raise LammpsError(exc, script=str(path), stage=stage or path.stem) from None
+        finally:
+            self.script = old if old else str(path)
+
+    def variable(self, name: str):
+        """Value of a variable: float for equal-style, str for string-like styles (index, string)."""
+        try:
+            v = self.lmp.extract_variable(name)  # the wrapper detects the style itself
+        except Exception as exc:
+            raise LammpsError(exc, script=self.script, stage="variable") from None
+        if v is None:
+            raise LammpsError(f"variable {name} is not defined", script=self.script, stage="variable")
+        return v
+
+    def _num(self, name):
+        v = self.variable(name)
+        return float(v)
+
+    @property
+    def step(self) -> int:
+        return int(self.lmp.get_thermo("step"))
+
+    @property
+    def dim(self) -> int:
+        return int(self.lmp.extract_setting("dimension"))
+
+    @property
+    def nprocs(self) -> int:
+        return int(self.lmp.extract_setting("world_size"))
+
+    # -- settle
+    def settle(self, progress=None, max_steps=None, stage="settle") -> SettleReport:
+        """Loop ``settle_chunk.lmp`` until the static criterion holds, then check it in Python.
+
+        Parameters
+        ----------
+        progress : callable(step, phase, ke_mgd, max_force_mg) or None
+            Called after every chunk (a progress bar).
+        max_steps : int or None
+            Step budget (LAMMPS timestep counter); default the script's ``max_steps``.
+
+        Returns
+        -------
+        SettleReport
+
+        Raises
+        ------
+        SettleError
+            If the budget runs out; the message says how far it got.
+        """
+        if max_steps is not None:
+            self.command(f"variable max_steps delete", stage)
+            self.command(f"variable max_steps equal {int(max_steps)}", stage)
+        budget = int(self._num("max_steps"))
+        ftol = self._num("ftol")
+        t0 = time.perf_counter()
+        hist = []
+        while True:
+            self.run_file(INPUTS / "settle_chunk.lmp", stage=stage)
+            step, phase = self.step, int(self.variable("phase"))
+            ke, fm = self._num("kerel"), self._num("frel")
+            hist.append((step, phase, ke, fm))
+            if progress is not None:
+                progress(step, phase, ke, fm)
+            settled = int(self.variable("settled"))
+            if settled == 1:
+                # static is measured, not assumed: recompute the residual from the extracted forces
+                res = self.extract().max_residual()
+                if res < ftol:
+                    return SettleReport(step, phase, fm, ke, res, time.perf_counter() - t0, hist)
+                self.command("variable settled string 0", stage)
+                if step >= budget:
+                    settled = -1
+            if settled == -1:
+                names = {1: "fall", 2: "viscous", 3: "static test"}
+                raise SettleError(
+                    f"not static after {step} steps (budget {budget}): phase {phase} ({names.get(phase)}), "
+                    f"max |net force| = {fm:.3g} mg (needed < {ftol:g}), kinetic energy per grain = "
+                    f"{ke:.3g} m g d (needed < {self._num('ketol'):g}); raise the budget (--max-steps) or "
+                    f"loosen the pack (fewer grains, softer kappa)")
+
+    def restart_settle(self, phase: int = 2, extra_steps=None, stage="resettle"):
+        """Put the settle state machine back to ``phase`` (2: viscous, 3: static test) and extend the
+        budget by ``extra_steps`` (default: the original budget) from the current step."""
+        extra = int(extra_steps if extra_steps is not None else self.variables.get("max_steps", 1000000))
+        if phase == 2:
+            self.command(f"fix visc all viscous {self._num('gammav')!r}", stage)
+            if self.dim == 2:
+                self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
+        self.commands([f"variable phase string {int(phase)}", "variable settled string 0",
+                       "variable max_steps delete", f"variable max_steps equal {self.step + extra}"], stage)
+
+    # -- per-atom arrays
+    def _atoms(self):
+        L = self.lmp
+        n = int(L.extract_global("nlocal"))
+        if self.nprocs != 1:
+            raise LammpsError("extract() works on one rank; multi-rank runs go through run_lmp_mpi + dumps",
+                              stage="extract")
+        ids = np.array(L.numpy.extract_atom("id")[:n], dtype=np.int64)
+        order = np.argsort(ids, kind="stable")
+        get = lambda name: np.array(L.numpy.extract_atom(name)[:n])[order]  # noqa: E731 -- local rows only
+        return ids[order], order, get
+
+    def _applied(self, ids, d):
+        F = np.zeros((len(ids), d))
+        for rows_ids, vec in self._forces.values():
+            F[np.searchsorted(ids, rows_ids)] += vec
+        return F
+
+    def extract(self, metadata=None) -> ContactNetwork:
+        """The current state as a :class:`ContactNetwork` (PHYSICS.md sign conventions).
+
+        Notes
+        -----
+        ``compute pair/local fx fy fz`` is the normal force on ``patom1`` (damping included); ``p1 p2 p3`` the
+        tangential force on ``patom1``; ``p10..p12 = x_i - x_j``. With ``n = (x_j - x_i)/|...|`` the normal
+        force on i is ``-f n``, so ``f = -F . n``. A wall fix's ``contacts`` array holds per atom
+        ``[touching, fx, fy, fz, px, py, pz, r]`` with ``p`` the contact point on the wall: the wall normal
+        is ``(p - x)/|p - x|`` and the wall force on the grain is ``-f_w n_w + t_w``.
+        """
+        lm = self._mod
+        L = self.lmp
+        d = self.dim
+        ids, order, get = self._atoms()
+        x = get("x")[:, :d]
+        radius = get("radius")
+        mass = get("rmass")
+        g = self._num("g") if self._has_var("g") else 1.0
+        body = np.zeros((len(ids), d))
+        body[:, -1] = -mass * g
+        body += self._applied(ids, d)
+        # grain-grain contacts: local rows of the two computes line up (both `cutoff radius`)
+        self.command("run 0 post no", "extract")  # make the local computes current for this state
+        prop = L.numpy.extract_compute("cprop", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)
+        pl = L.numpy.extract_compute("cpl", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)
+        prop = np.zeros((0, 2)) if prop is None else np.array(prop).reshape(-1, 2)
+        pl = np.zeros((0, 9)) if pl is None else np.array(pl).reshape(-1, 9)
+        Fn, Ft, dxij = pl[:, 0:3][:, :d], pl[:, 3:6][:, :d], pl[:, 6:9][:, :d]
+        branch = -dxij  # x_j - x_i (LAMMPS gives x_i - x_j, minimum image)
+        r = np.linalg.norm(branch, axis=1)
+        ii = np.searchsorted(ids, prop[:, 0].astype(np.int64))
+        jj = np.searchsorted(ids, prop[:, 1].astype(np.int64))
+        ok = r > 0
+        nrm = np.zeros_like(branch)
+        nrm[ok] = branch[ok] / r[ok, None]
+        fn = -np.einsum("ij,ij->i", Fn, nrm)
+        overlap = radius[ii] + radius[jj] - r
+        keep = ok & (overlap > 0) & (fn > 0)  # touching and force-bearing only
+        # walls
+        wg, wl, wn, wf, wt, names = [], [], [], [], [], []
+        for name in WALL_FIXES:
+            if not L.has_id("fix", name):
+                continue
+            label = len(names)
+            names.append(name)
+            a = np.array(L.numpy.extract_fix(name, lm.LMP_STYLE_ATOM, lm.LMP_TYPE_ARRAY)[: len(ids)])[order]
+            touch = a[:, 0] > 0
+            rows = np.nonzero(touch)[0]
+            F = a[rows, 1:4][:, :d]
+            v = a[rows, 4:7][:, :d] - x[rows]
+            nv = v / np.linalg.norm(v, axis=1)[:, None]
+            f = -np.einsum("ij,ij->i", F, nv)
+            t = F + f[:, None] * nv
+            good = f > 0
+            wg.append(rows[good]); wl.append(np.full(good.sum(), label)); wn.append(nv[good])
+            wf.append(f[good]); wt.append(t[good])
+        box = L.extract_box()  # (lo, hi, xy, yz, xz, periodicity, box_change)
+        box_lo, box_hi = np.array(box[0][:d], float), np.array(box[1][:d], float)
+        periodic = np.array(box[5][:d], bool)
+        cat = lambda lst, shape: np.concatenate(lst) if lst else np.zeros(shape)  # noqa: E731
+        return ContactNetwork.from_arrays(
+            x, radius, masses=mass, ids=ids, body_forces=body, fixed=self._fixed_mask(ids),
+            box_lo=box_lo, box_hi=box_hi, periodic=periodic,
+            pairs=np.stack([ii[keep], jj[keep]], axis=1), normals=nrm[keep], branch_vectors=branch[keep],
+            overlaps=overlap[keep], normal_forces=fn[keep], tangential_forces=Ft[keep],
+            wall_grains=cat(wg, (0,)).astype(np.int64), wall_labels=cat(wl, (0,)).astype(np.int64),
+            wall_normals=cat(wn, (0, d)), wall_normal_forces=cat(wf, (0,)), wall_tangential_forces=cat(wt, (0, d)),
+            wall_names=tuple(names), metadata=metadata)
+
+    def _has_var(self, name):
+        try:
+            self.variable(name)
+            return True
+        except LammpsError:
+            return False
+
+    def _fixed_mask(self, ids):
+        fixed = getattr(self, "_fixed_ids", None)
+        m = np.zeros(len(ids), bool)
+        if fixed is not None and len(fixed):
+            m[np.searchsorted(ids, fixed)] = True
+        return m
+
+    # -- perturbations
+    def _rows_to_ids(self, rows):
+        ids, _, _ = self._atoms()
+        rows = np.atleast_1d(np.asarray(rows, np.int64))
+        if rows.size and (rows.min() < 0 or rows.max() >= len(ids)):
+            raise InputError(f"rows must be in 0..{len(ids) - 1}; got {rows.min()}..{rows.max()}")
+        return ids[rows]
+
+    def add_force(self, rows, vector, name="push", stage="add_force"):
+        """Apply a constant force ``vector`` (d,) to each grain of ``rows`` (rows of :meth:`extract`).
+
+        Uses ``fix addforce`` on a group made of those atom ids; re-adds ``enforce2d`` last in 2D. The
+        force is active from the next run (runs here use ``pre yes``) and enters ``body_forces``.
+        """
+        d = self.dim
+        vec = np.asarray(vector, float).reshape(-1)
+        if vec.shape != (d,):
+            raise InputError(f"vector.shape={vec.shape}; expected shape = ({d},)")
+        sel = self._rows_to_ids(rows)
+        if name in self._forces:
+            self.clear_force(name)
+        self.command(f"group g_{name} id " + " ".join(str(i) for i in sel), stage)
+        v3 = list(vec) + [0.0] * (3 - d)
+        self.command(f"fix f_{name} g_{name} addforce {v3[0]!r} {v3[1]!r} {v3[2]!r}", stage)
+        if d == 2:
+            self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
+        self._forces[name] = (np.sort(sel), vec)
+
+    def clear_force(self, name="push", stage="clear_force"):
+        """Remove a force added by :meth:`add_force` (no-op if absent)."""
+        if name in self._forces:
+            self.commands([f"unfix f_{name}", f"group g_{name} delete"], stage)
+            del self._forces[name]
+
+    def set_gravity(self, g: float, stage="gravity"):
+        """Change gravity to ``g`` (the weight unit of the settle criteria changes with it)."""
+        d = self.dim
+        vec = "0 -1 0" if d == 2 else "0 0 -1"
+        self.commands(["unfix grav", f"fix grav all gravity {float(g)!r} vector {vec}",
+                       "variable g delete", f"variable g equal {float(g)!r}"], stage)
+        if d == 2:
+            self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
+        self.variables["g"] = float(g)
+
+    # -- files
+    def write_restart(self, path, stage="write_restart"):
+        """Binary restart (atoms, contact history of pair granular and wall fixes)."""
+        self.command(f"write_restart {path}", stage)
+
+    def write_dumps(self, prefix, stage="dumps"):
+        """Write ``prefix.atoms.dump``, ``prefix.contacts.dump``, ``prefix.walls.dump`` (pack_output.lmp)."""
+        self.commands(["variable write_dumps delete", "variable write_dumps equal 1",
+                       "variable dumps delete", f"variable dumps string {prefix}"], stage)
+        self.run_file(INPUTS / "pack_output.lmp", stage=stage)
+
+    @classmethod
+    def from_restart(cls, path, log=None, variables=None):
+        """A simulation continuing from a restart written by :meth:`write_restart` of a pack.
+
+        Re-creates the contact law, walls, gravity, integrator and measurements with ``restart.lmp``;
+        ``variables`` must repeat the pack's protocol variables (the network metadata has them).
+        """
+        sim = cls(log=log)
+        sim.run_file(INPUTS / "restart.lmp", {"restart_file": str(path), **(variables or {})}, stage="restart")
+        return sim
+
+    def load_network(self, net: ContactNetwork, variables=None, stage="load"):
+        """Load exactly the configuration of ``net``: positions, radii, masses, fixed grains, walls.
+
+        Writes a LAMMPS data file and runs ``load.lmp`` with the protocol ``variables`` (kappa, mu, g, ...).
+        Fixed grains are frozen (``fix setforce 0``, zero velocity) and excluded from integration.
+        """
+        import tempfile
+        d = net.dim
+        tmp = tempfile.NamedTemporaryFile("w", suffix=".data", delete=False)
+        lo, hi = np.zeros(3), np.zeros(3)
+        lo[:d], hi[:d] = net.box_lo, net.box_hi
+        if d == 2:
+            lo[2], hi[2] = -0.5, 0.5
+        with tmp:
+            tmp.write("nullstress network\n\n")
+            tmp.write(f"{net.n_grains} atoms\n1 atom types\n\n")
+            for k, a in enumerate("xyz"):
+                tmp.write(f"{lo[k]!r} {hi[k]!r} {a}lo {a}hi\n")
+            tmp.write("\nAtoms # sphere\n\n")
+            x3 = np.zeros((net.n_grains, 3))
+            x3[:, :d] = net.positions
+            vol = np.pi * net.radii**2 if d == 2 else 4 / 3 * np.pi * net.radii**3
+            dens = net.masses / vol
+            for i in range(net.n_grains):  # small text file; one line per grain
+                tmp.write(f"{net.ids[i]} 1 {2 * net.radii[i]!r} {dens[i]!r} {x3[i, 0]!r} {x3[i, 1]!r} {x3[i, 2]!r}\n")
+        per = net.periodic
+        v = {"dim": d, "data_file": tmp.name, "periodic": int(bool(per[0])),
+             "walls": " ".join(sorted(set(net.wall_names[k] for k in np.unique(net.wall_labels)))) or "floor",
+             "width": float(net.box_hi[0] - net.box_lo[0])}
+        v.update(variables or {})
+        self._fixed_ids = np.sort(net.ids[net.fixed])
+        self.run_file(INPUTS / "load.lmp", v, stage=stage)
+        if net.fixed.any():
+            self.command("group fixed id " + " ".join(str(i) for i in self._fixed_ids), stage)
+            self.commands(["group mobile subtract all fixed", "velocity fixed set 0 0 0",
+                           "fix freeze fixed setforce 0.0 0.0 0.0", "unfix integrate",
+                           "fix integrate mobile nve/sphere" + (" disc" if d == 2 else "")], stage)
+            if d == 2:
+                self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
+        os.unlink(tmp.name)
+
+
+# ---------------------------------------------------------------------------------------------- MPI
+_SETTLE_RE = re.compile(r"^nullstress-settle step (\d+) phase (\d) ke_mgd (\S+) fmax_mg (\S+)")
+
+
+def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=None, timeout=None):
+    """Run ``mpirun -np P lmp -in lammps_inputs/SCRIPT -var ...`` and follow its log.
+
+    Parameters
+    ----------
+    nprocs : int
+    variables : dict
+        ``-var`` overrides (e.g. ``write_dumps=1, dumps=PREFIX``).
+    log : path
+        LAMMPS log file (the screen goes to ``/dev/null``).
+    progress : callable(step, phase, ke_mgd, max_force_mg) or None
+        Called for each settle chunk LAMMPS reports in its log.
+
+    Returns
+    -------
+    (steps, wall_time_s)
+
+    Raises
+    ------
+    LammpsError
+        With the ``ERROR`` line of the log if LAMMPS fails; :class:`SettleError` if it ran out of budget.
+    """
+    cmd = [str(mpirun_path()), "-np", str(int(nprocs)), str(lmp_path()), "-in", str(INPUTS / script),
+           "-log", str(log), "-screen", "none", "-nocite", "-var", "inputs", str(INPUTS)]
+    for k, v in variables.items():
+        cmd += ["-var", str(k), _fmt(v)]
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", "1")
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    seen, last = 0, 0
+    while True:
+        try:
+            proc.wait(timeout=0.3)
+            done = True
+        except subprocess.TimeoutExpired:
+            done = False
+        if Path(log).exists():
+            lines = Path(log).read_text(errors="replace").splitlines()
+            for ln in lines[seen:]:
+                m = _SETTLE_RE.match(ln)
+                if m:
+                    last = int(m.group(1))
+                    if progress is not None:
+                        progress(last, int(m.group(2)), float(m.group(3)), float(m.group(4)))
+            seen = len(lines)
+        if done:
+            break
+        if timeout is not None and time.perf_counter() - t0 > timeout:
+            proc.kill()
+            raise LammpsError(f"mpirun did not finish within {timeout} s", script=script, stage="mpirun")
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    text = Path(log).read_text(errors="replace") if Path(log).exists() else ""
+    errs = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
+    if proc.returncode != 0 or errs:
+        msg = errs[-1] if errs else (err.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+        if "not static" in msg:
+            raise SettleError(msg.removeprefix("ERROR: "))
+        raise LammpsError(msg, script=str(INPUTS / script), stage=f"mpirun -np {nprocs}")
+    m = re.findall(r"^nullstress-static step (\d+)", text, re.M)
+    return (int(m[-1]) if m else last), time.perf_counter() - t0
