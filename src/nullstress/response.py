@@ -25,6 +25,7 @@ function (:func:`green_function_response`, exact for rigid frictionless grains) 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,7 @@ from .errors import InputError
 from .network import ContactNetwork
 
 __all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "choose_sources", "push_vector",
-           "SourceResponse", "stiffness_responses", "from_networks", "response_from_forces", "bin_profile",
+           "SourceResponse", "stiffness_responses", "lammps_responses", "lammps_session", "pour_session", "meanfield_lambda", "from_networks", "response_from_forces", "bin_profile",
            "profile_metrics", "Ensemble", "ensemble", "width_exponent", "meanfield_cone", "green_function_response",
            "plot_profiles", "FLAMANT_FWHM"]
 
@@ -399,23 +400,149 @@ def from_networks(before: ContactNetwork, after: ContactNetwork, source: int, pu
     return resp
 
 
+# ------------------------------------------------------------------------------------------- LAMMPS
+def _add_force(sim, row, vec):
+    """``fix addforce`` on one grain through :meth:`Simulation.add_force`, with plain floats.
+
+    (Works around ``add_force`` formatting numpy scalars with ``repr``, which LAMMPS rejects.)
+    """
+    vec = [float(x) for x in np.asarray(vec, float).ravel()]
+    try:
+        sim.add_force([int(row)], vec)
+        return
+    except Exception as exc:  # noqa: BLE001 -- fall back only on the known formatting failure
+        if "np.float64" not in str(exc):
+            raise
+    d = sim.dim
+    sel = sim._rows_to_ids([int(row)])
+    sim.clear_force("push")
+    v3 = vec + [0.0] * (3 - d)
+    sim.command("group g_push id " + " ".join(str(int(i)) for i in sel), "add_force")
+    sim.command(f"fix f_push g_push addforce {v3[0]!r} {v3[1]!r} {v3[2]!r}", "add_force")
+    if d == 2:
+        sim.commands(["unfix e2d", "fix e2d all enforce2d"], "add_force")
+    sim._forces["push"] = (np.sort(sel), np.asarray(vec, float))
+
+
+def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="vertical", *, progress=None,
+                     depth_fractions=(0.25, 0.5, 0.75), timing=None):
+    """Ground truth: push each source in the settled LAMMPS state with ``fix addforce``, re-settle, subtract.
+
+    Protocol per source (issue 6): ``+δF`` -> re-settle (viscous then static phase, the same measured static
+    criterion as the pack) -> extract; ``-δF`` -> re-settle -> extract; force off -> re-settle -> extract, the
+    baseline of the next source (so slow drift of the unperturbed state does not accumulate). The response is
+    ``(Δ(+) - Δ(-)) / 2`` and ``linearity = |Δ(+) + Δ(-)| / |Δ(+)|`` (:func:`from_networks`). The same LAMMPS
+    instance is used throughout, so tangential contact history is kept.
+
+    Parameters
+    ----------
+    sim : nullstress.engine.Simulation
+        Holding the settled pack ``base`` (as returned by ``sim.extract``).
+    eps : float
+        Push in units of the source's weight ``m g``.
+    timing : dict, optional
+        Filled with ``steps`` and ``seconds`` lists of every re-settle.
+
+    Returns
+    -------
+    list of SourceResponse
+    """
+    md = dict(base.metadata)
+    out = []
+    it = progress(list(sources)) if progress else sources
+    for s in it:
+        push = push_vector(base, s, eps, direction)
+        states = []
+        for vec in (push, -push, None):
+            s0 = sim.step
+            t0 = time.perf_counter()
+            if vec is None:
+                sim.clear_force("push")
+            else:
+                _add_force(sim, s, vec)
+            sim.restart_settle()
+            sim.settle()
+            states.append(sim.extract(metadata=md))
+            if timing is not None:
+                timing.setdefault("steps", []).append(sim.step - s0)
+                timing.setdefault("seconds", []).append(time.perf_counter() - t0)
+        out.append(from_networks(base, states[0], s, push, minus=states[1], depth_fractions=depth_fractions))
+        base = states[2]
+    return out
+
+
+def lammps_session(network: ContactNetwork, restart=None, log=None):
+    """A :class:`~nullstress.engine.Simulation` holding ``network``'s pack, settled, and its baseline network.
+
+    With ``restart`` (a restart file written by the pack step) the contact history is exact; otherwise the
+    configuration is loaded with :meth:`Simulation.load_network` and re-settled (frictionless packs: the same
+    state; frictional packs: the tangential history is rebuilt, so the returned baseline, not ``network``, is
+    the state the responses are measured about).
+    """
+    from . import engine
+    md = dict(network.metadata)
+    lv = {k[6:]: v for k, v in md.items() if k.startswith("param_")}
+    if restart is not None:
+        sim = engine.Simulation.from_restart(restart, log=log, variables=lv)
+    else:
+        sim = engine.Simulation(log=log)
+        sim.load_network(network, variables=lv)
+    sim.restart_settle()
+    sim.settle()
+    return sim, sim.extract(metadata=md)
+
+
 def green_function_response(network: ContactNetwork, source: int, push, *, support=None,
                             depth_fractions=(0.25, 0.5, 0.75)) -> SourceResponse:
     """The isostatic solver's Green function (exact for rigid frictionless grains) as a :class:`SourceResponse`.
 
-    Uses :func:`nullstress.isostatic.green_function`; raises ``InputError`` if that module is not available.
+    Uses :func:`nullstress.isostatic.green_function` with ``support`` (default: the §6.1 ``lowest`` support
+    graph of ``network``). Nothing above the source responds (the solve is unidirectional).
     """
-    try:
-        from . import isostatic
-    except ImportError as exc:  # pragma: no cover - module written in parallel
-        raise InputError(f"the isostatic solver is not available ({exc})") from None
-    gf = isostatic.green_function(network, source, np.asarray(push, float), support=support)
-    fn = np.asarray(gf.normal_forces if hasattr(gf, "normal_forces") else gf[0], float)
-    fw = np.asarray(gf.wall_normal_forces if hasattr(gf, "wall_normal_forces") else gf[1], float)
+    from . import isostatic
+    if support is None:
+        support = isostatic.support_graph(network, rule="lowest")
+    gf = isostatic.green_function(network, support, int(source), np.asarray(push, float))
+    fn = np.asarray(gf.normal_forces, float)
+    fw = np.asarray(gf.wall_normal_forces, float)
     dFc = -fn[:, None] * network.normals
     dFw = -fw[:, None] * network.wall_normals
     return response_from_forces(network, source, push, dFc, dFw, fn, fw, depth_fractions=depth_fractions,
-                                method="green_function", residual=0.0)
+                                method="green_function", residual=float(gf.residual_mg))
+
+
+def meanfield_lambda(network: ContactNetwork, support=None) -> float:
+    """Mean-field ``λ = τ^011 / τ^000`` of the bulk (paper §4.2; :mod:`nullstress.meanfield`), or nan."""
+    try:
+        from . import isostatic, meanfield
+        if support is None:
+            support = isostatic.support_graph(network, rule="lowest")
+        mf = meanfield.mean_field(network, support)
+        return float(meanfield.axial(mf.tau).lam)
+    except Exception:  # noqa: BLE001 -- a reference curve only; absent when the pack has no valid support
+        return float("nan")
+
+
+def pour_session(params, log=None):
+    """Pour and settle a pack in LAMMPS and keep the instance: ``(Simulation, network, SettleReport)``.
+
+    The same steps as :func:`nullstress.packing.pour.pour` (one rank, in process), but the caller owns the
+    simulation, so responses can be measured in exactly the settled state with its contact history.
+    """
+    from . import engine
+    from .packing import pour as _pour
+    p = params.validated()
+    lv = _pour.lammps_variables(p)
+    sim = engine.Simulation(log=log)
+    try:
+        sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lv, "python_driver": 1}, stage="setup")
+        rep = sim.settle()
+        md = _pour._metadata(p, lv, sim._num("kn"), sim._num("kt"), sim._num("dt"), rep.steps,
+                             rep.wall_time_s, sim.version, 1)
+        return sim, sim.extract(metadata=md), rep
+    except BaseException:
+        sim.close()
+        raise
 
 
 # ------------------------------------------------------------------------------------------- profiles
@@ -626,3 +753,111 @@ def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     save(fig, path, overwrite=overwrite)
+
+
+# ------------------------------------------------------------------------------------------- experiment
+def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical", *, height=None,
+            method="stiffness", seed=0, bin_width=0.1, x_max=3.0, green=True, progress=None, log=None,
+            restart=None):
+    """The whole experiment on one pack: choose sources, measure responses, average, compare references.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+        A static pack with ``k_n``, ``k_t``, ``friction``, ``gravity`` in its metadata.
+    method : {"stiffness", "lammps"}
+        Stiffness-matrix linear response (one factorisation) or LAMMPS ``fix addforce`` (ground truth).
+    green : bool
+        Also compute the isostatic Green function of every source (frictionless packs; skipped with a note
+        in the summary if the support graph has loops or rattlers).
+
+    Returns
+    -------
+    (summary dict, HDF5 tree dict, Ensemble, Ensemble or None)
+    """
+    if method not in ("stiffness", "lammps"):
+        raise InputError(f"--method {method!r}: expected 'stiffness' or 'lammps'")
+    if not eps > 0:
+        raise InputError(f"--force {eps}: expected ε > 0 (the push in units of the source's weight)")
+    sources = choose_sources(network, n_sources, height=height, seed=seed)
+    base = network
+    t0 = time.perf_counter()
+    timing = {}
+    if method == "stiffness":
+        resp = stiffness_responses(network, sources, eps, direction, progress=progress)
+    else:
+        sim, base = lammps_session(network, restart=restart, log=log)
+        with sim:
+            resp = lammps_responses(sim, base, sources, eps, direction, progress=progress, timing=timing)
+    wall = time.perf_counter() - t0
+    ens = ensemble(resp, bin_width=bin_width, x_max=x_max)
+    gens, note = None, ""
+    fric = float(base.metadata.get("friction", 0.0) or 0.0)
+    lam = float("nan")
+    if green and fric == 0 and direction == "vertical":
+        try:
+            from . import isostatic
+            sup = isostatic.support_graph(base, rule="lowest")
+            gr = [green_function_response(base, s, r.push, support=sup) for s, r in zip(sources, resp)]
+            gens = ensemble(gr, bin_width=bin_width, x_max=x_max)
+            lam = meanfield_lambda(base, sup)
+        except Exception as exc:  # noqa: BLE001 -- a reference, not the measurement
+            note = f"green function not available: {str(exc).splitlines()[0][:160]}"
+    m = ens.metrics
+    summary = {"method": method, "direction": direction, "eps": eps, "sources": len(resp),
+               "h_mean": m["h"]["value"], "friction": fric, "stiffness": base.metadata.get("stiffness"),
+               "linearity": m["linearity"], "contacts_changed": m["contacts_changed"],
+               "fwhm_over_h": m["fwhm_over_h"], "two_peak_index": m["two_peak_index"],
+               "peaks_over_h": m["peaks_over_h"], "lambda_from_peaks": m["lambda_from_peaks"],
+               "floor_abs_sum": m["floor_abs_sum"], "floor_sum": m["floor_sum"],
+               "above_fraction": m["above_fraction"], "width_exponent": m["width_exponent"],
+               "flamant_fwhm_over_h": FLAMANT_FWHM if base.dim == 2 else float("nan"),
+               "lambda_meanfield": lam, "wall_time_s": wall}
+    if gens is not None:
+        summary["green_fwhm_over_h"] = gens.metrics["fwhm_over_h"]
+        summary["green_two_peak_index"] = gens.metrics["two_peak_index"]
+        summary["green_floor_abs_sum"] = gens.metrics["floor_abs_sum"]
+    if timing:
+        summary["resettle_steps_mean"] = float(np.mean(timing["steps"]))
+        summary["pack_steps"] = base.metadata.get("lammps_steps")
+    if note:
+        summary["note"] = note
+    tree = response_tree(base, resp, ens, gens, summary)
+    return summary, tree, ens, gens
+
+
+def response_tree(network, responses, ens: Ensemble, gens, summary) -> dict:
+    """The HDF5 layout of a response file (``io.write_h5(kind="response")``); see the CLI's ``--help``."""
+    ref = flamant(ens.centres) if ens.dim == 2 else boussinesq(ens.centres)
+    flat = {}
+    for k, v in summary.items():
+        if isinstance(v, dict):
+            flat[k] = v.get("value", float("nan"))
+            flat[k + "_sem"] = v.get("sem", float("nan"))
+        elif v is not None:
+            flat[k] = v
+    tree = {
+        "attrs": {"n_grains": network.n_grains, "dim": network.dim,
+                  **{f"meta_{k}": v for k, v in network.metadata.items()
+                     if k in ("friction", "stiffness", "k_n", "k_t", "gravity", "seed", "protocol", "sides")}},
+        "sources": {"row": np.array([r.source for r in responses], np.int64),
+                    "id": network.ids[[r.source for r in responses]],
+                    "h": np.array([r.h for r in responses]),
+                    "push": np.array([r.push for r in responses]),
+                    **{k: np.asarray(v) for k, v in ens.per_source.items() if k != "h"}},
+        "profile": {"edges": ens.edges, "centres": ens.centres, "floor": ens.floor, "floor_mean": ens.floor_mean,
+                    "floor_sem": ens.floor_sem, "reference": ref,
+                    "attrs": {"reference": "flamant" if ens.dim == 2 else "boussinesq",
+                              "units": "p h / F against x / h (2D); p h^2 / F against r / h (3D)"}},
+        "cuts": {f"depth_{fr:g}": {"floor": prof, "attrs": {"depth_fraction": float(fr)}}
+                 for fr, prof in ens.cuts.items()},
+        "metrics": {"attrs": flat},
+    }
+    # full per-contact changes (rows of the pack's /contacts and /walls) when every source shares the rows
+    if len({len(r.d_normal_forces) for r in responses}) == 1 and len({len(r.d_wall_normal_forces)
+                                                                       for r in responses}) == 1:
+        tree["response"] = {"d_normal_force": np.array([r.d_normal_forces for r in responses]),
+                            "d_wall_normal_force": np.array([r.d_wall_normal_forces for r in responses])}
+    if gens is not None:
+        tree["green"] = {"floor": gens.floor, "floor_mean": gens.floor_mean, "floor_sem": gens.floor_sem}
+    return tree

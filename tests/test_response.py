@@ -1,0 +1,108 @@
+"""Response experiments: references, metrics, and LAMMPS fix addforce as ground truth (small 2D packs)."""
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from nullstress import response as rs
+from nullstress import stiffness as st
+from nullstress.packing.pour import PourParams
+
+
+# ------------------------------------------------------------------------------------------- pure numpy
+def test_references_are_normalised_and_flamant_width():
+    assert abs(quad(rs.flamant, -np.inf, np.inf)[0] - 1) < 1e-10
+    assert abs(quad(lambda r: 2 * np.pi * r * rs.boussinesq(r), 0, np.inf)[0] - 1) < 1e-10
+    edges = np.linspace(-3, 3, 601)
+    c = 0.5 * (edges[1:] + edges[:-1])
+    m = rs.profile_metrics(c, rs.flamant(c))
+    assert abs(m["fwhm_over_h"] - rs.FLAMANT_FWHM) < 1e-3
+    assert m["peaks_over_h"] == 0.0 and abs(m["two_peak_index"] - 1) < 1e-3
+
+
+def test_two_peak_metrics_find_the_cone():
+    c = np.linspace(-2.975, 2.975, 120)
+    lam = 0.36
+    p = np.exp(-(c - np.sqrt(lam)) ** 2 / 0.02) + np.exp(-(c + np.sqrt(lam)) ** 2 / 0.02)
+    m = rs.profile_metrics(c, p)
+    assert abs(m["peaks_over_h"] - 0.6) < 0.03 and abs(m["lambda_from_peaks"] - lam) < 0.04
+    assert m["two_peak_index"] < 1e-3
+    assert rs.width_exponent([1, 2, 4], [3, 6, 12]) == pytest.approx(1.0)
+    assert rs.width_exponent([1, 4, 16], [1, 2, 4]) == pytest.approx(0.5)
+
+
+def test_from_networks_recovers_a_known_change():
+    from tests.test_stiffness import triangular
+    net = triangular(12, 8)
+    K = st.build(net)
+    src = int(np.argmax(net.positions[:, 1]))
+    push = np.array([0.0, -1e-3])
+    F = np.zeros((net.n_grains, 2)); F[src] = push
+    r = K.solve(F)
+    after = net.with_forces(net.normal_forces + r.normal_forces, [])
+    minus = net.with_forces(net.normal_forces - r.normal_forces, [])
+    R = rs.from_networks(net, after, src, push, minus=minus)
+    assert R.linearity < 1e-12 and R.contacts_changed == 0
+    np.testing.assert_allclose(R.d_normal_forces, r.normal_forces, atol=1e-15)
+    # a broken contact is counted
+    R2 = rs.from_networks(net, net.filter_contacts(np.arange(net.n_contacts) != 5), src, push)
+    assert R2.contacts_changed == 1
+
+
+# ------------------------------------------------------------------------------------------- LAMMPS
+@pytest.fixture(scope="module", params=[0.0, 0.5], ids=["frictionless", "mu0.5"])
+def lammps_pack(request, tmp_path_factory):
+    """A small settled periodic 2D pack kept in its LAMMPS instance, with responses of two sources."""
+    mu = request.param
+    p = PourParams(dim=2, grains=200, friction=mu, width=16, sides="periodic", stiffness=1e4, seed=3)
+    sim, base, rep = rs.pour_session(p, log=tmp_path_factory.mktemp("lmp") / "log.lammps")
+    with sim:
+        sources = rs.choose_sources(base, 2, height=5)
+        timing = {}
+        lmp = rs.lammps_responses(sim, base, sources, eps=1e-2, timing=timing)
+    return mu, base, sources, lmp, rep, timing
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_lammps_response_is_linear(lammps_pack):
+    mu, base, sources, lmp, rep, timing = lammps_pack
+    for r in lmp:
+        # |Δ(+ε) + Δ(-ε)| / |Δ(+ε)| is second order in ε: ε = 1e-2 m g gives ~1e-2
+        assert r.linearity < 0.05
+        assert r.contacts_changed == 0
+        # sum rule: the floor gets the push, to the static tolerance (ftol m g per grain over ε m g)
+        assert abs(r.floor_sum - 1) < 1e-2
+    # a re-settle after a push costs less than the original settle
+    assert max(timing["steps"]) < rep.steps
+
+
+def test_stiffness_matrix_matches_lammps(lammps_pack):
+    """The prestressed stiffness matrix reproduces fix addforce (frictionless and frictional) to well under
+    the O(ε) nonlinearity; without the prestress term the frictionless answer is far off."""
+    mu, base, sources, lmp, rep, timing = lammps_pack
+    K = rs.stiffness_responses(base, sources, eps=1e-2)
+    for a, b in zip(K, lmp):
+        assert abs(a.floor_sum - 1) < 1e-9
+        assert _rel(a.floor_loads, b.floor_loads) < 0.02
+        assert _rel(a.d_normal_forces, b.d_normal_forces) < 0.03
+    if mu == 0:
+        K0 = rs.stiffness_responses(base, sources, eps=1e-2, prestress=False)
+        assert min(_rel(a.floor_loads, b.floor_loads) for a, b in zip(K0, lmp)) > 0.1
+
+
+def test_green_function_response_below_source_only():
+    """The solver's Green function on a sequential lattice pack: nothing above the source, exact sum rule,
+    and the same answer as the stiffness matrix of that (isostatic) lattice in the rigid limit."""
+    from nullstress.packing.lattices import triangular_lattice
+    net, sup = triangular_lattice(12, 10, angle=np.deg2rad(35))
+    src = int(np.nonzero(net.positions[:, 1] > net.positions[:, 1].max() - 0.1)[0][6])
+    push = np.array([0.0, -1.0])
+    g = rs.green_function_response(net, src, push, support=sup)
+    assert g.above_fraction == 0.0
+    assert abs(g.floor_sum - 1) < 1e-10
+    # isostatic network: forces are fixed by geometry, so any stiffness gives the same Δf (prestress off)
+    net = net.replace(metadata={**net.metadata, "k_n": 1e4, "k_t": 0.0, "friction": 0.0})
+    k = rs.stiffness_responses(net, [src], eps=1.0 / net.masses[src], prestress=False)[0]
+    np.testing.assert_allclose(k.d_normal_forces, g.d_normal_forces, atol=1e-8)
