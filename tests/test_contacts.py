@@ -169,3 +169,20 @@ def test_contact_statistics_keys():
     assert s["Z_bulk"] == 2 and s["sliding_fraction"] == 0
     # unbiased counting box: error at most |spacing - d| / box height ~ 0.05 / 5
     assert s["packing_fraction"] == pytest.approx(np.pi / 4 / (0.99 * 1.05), rel=0.012)
+
+
+def test_cli_contacts_json_and_errors(tmp_path, capsys):
+    import json
+    from nullstress import write_network
+    from nullstress.cli import main
+    p = tmp_path / "lat.h5"
+    write_network(p, square_lattice(12, 0.99, 1.05))
+    assert main(["contacts", str(p), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["Z_bulk"] == 2 and s["excess_per_grain"] == pytest.approx(-1.0)   # Z = 2 < 2d: 1 missing per grain
+    assert s["sliding_fraction"] == 0 and len(s["near_contacts"]["g"]) == 10
+    assert main(["contacts", str(tmp_path / "missing.h5")]) == 2
+    out = tmp_path / "c.h5"
+    assert main(["compress", str(p), "--strain-steps", "1e-3,abc", "--out", str(out)]) == 2
+    assert "expected comma-separated numbers" in capsys.readouterr().err
+    assert not out.exists()

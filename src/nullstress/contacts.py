@@ -230,7 +230,7 @@ class NearContacts:
                 "Z_cumulative": self.Z_cumulative[1:]}
 
 
-def near_contacts(network: ContactNetwork, h_max: float = 0.2, bins: int = 20, margin: float = 3.0,
+def near_contacts(network: ContactNetwork, h_max: float = 0.2, bins: int = 10, margin: float = 3.0,
                   gaps: GapPairs | None = None) -> NearContacts:
     """Gap distribution ``g(h)`` and cumulative near contacts ``Z(h)`` of the bulk grains.
 
@@ -478,7 +478,7 @@ def power_law_fit(x, y, y_err=None, absolute_sigma: bool = True) -> PowerLawFit:
 
 
 # ---------------------------------------------------------------------------------------------- summary
-def contact_statistics(network: ContactNetwork, *, margin: float = 3.0, h_max: float = 0.2, bins: int = 20,
+def contact_statistics(network: ContactNetwork, *, margin: float = 3.0, h_max: float = 0.2, bins: int = 10,
                        mu: float | None = None) -> dict:
     """Everything ``nullstress contacts`` prints: counts, bulk Z, excess, sliding, φ, P(f) tail, g, Z(h).
 

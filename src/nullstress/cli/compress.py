@@ -1,0 +1,171 @@
+"""``nullstress compress`` (compression-induced contacts, §6.3) and ``nullstress contacts`` (contact statistics).
+
+Compression file (``io.write_h5(kind="compression")``)::
+
+    /            attrs: format="nullstress.compression", version=1, units="lj", source, method="gravity",
+                        margin, dim, friction, grains, seed, reference_gravity, reference_stiffness,
+                        reference_gamma_overlap(_all), reference_dZ_global, g_contact, g_contact_window,
+                        packing_fraction_ref
+    /steps/<column> (K,)   one row per compression step: gravity_factor, gravity, gamma_overlap (bulk
+                           <overlap / (R_i + R_j)>), gamma_overlap_all (all contacts), gamma_height, Z_bulk,
+                           dZ (Z_bulk - 2d), excess_per_grain ((N_c + N_w - dM)/M), dZ_global (2 x excess),
+                           packing_fraction, pressure (tr sigma / d, bulk Love stress), bulk_grains, contacts,
+                           wall_contacts, max_residual_mg, centre_height, rigidity_length(_measured)
+    /fit         attrs: A, beta, beta_err, logA_err, chi2, dof, n_points (dZ_global = A gamma_overlap_all^beta)
+                        and the same with prefix bulk_ (dZ = A gamma_overlap^beta)
+    /near/h_lo, /near/h_hi, /near/g, /near/Z_cumulative (B,)   near-contact table of the reference pack
+    /rigidity/stepNNN/sizes, M, N_ext, N_0, windows (S,)   window means per size;
+                 attrs: dZ, length (scaling estimate), length_measured (N_0 = 0 crossing), a, b
+"""
+from __future__ import annotations
+
+from ._common import add_json, add_out, emit
+
+ORDER = 60
+
+
+def _floats(text, flag):
+    from ..errors import InputError
+    try:
+        vals = [float(t) for t in str(text).split(",") if t.strip()]
+    except ValueError:
+        vals = []
+    if not vals:
+        raise InputError(f"{flag} {text!r}: expected comma-separated numbers, e.g. {flag} 1e-3,3e-3,1e-2")
+    return vals
+
+
+def register(sub):
+    p = sub.add_parser("compress", help="compress a pack by steps of gravity; dZ vs strain, rigidity length",
+                       description="Compress a settled pack in steps (raising gravity = lowering kappa), re-settle "
+                                   "each step to the static criterion, measure strain, bulk Z - 2d, isostatic "
+                                   "excess, packing fraction, pressure, and fit dZ = A gamma^beta (paper §6.3).")
+    p.add_argument("pack", metavar="PACK.h5")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--strain-steps", metavar="S1,S2,...", help="target strains (mean overlap per contact distance)")
+    g.add_argument("--gravity-factors", metavar="G1,G2,...", help="gravity at each step relative to the pack's")
+    p.add_argument("--margin", type=float, default=3.0, help="bulk margin in mean diameters (default 3)")
+    p.add_argument("--no-rigidity", action="store_true", help="skip the subregion counting")
+    p.add_argument("--max-steps", type=int, default=None, help="LAMMPS step budget of each re-settle")
+    p.add_argument("--figure", metavar="FIG.png", help="dZ against gamma on log axes, with the 4 gamma line and the fit")
+    p.add_argument("--networks", metavar="PREFIX", help="also write each step's network to PREFIX_kNN.h5")
+    add_out(p)
+    add_json(p)
+    p.set_defaults(handler=run_compress)
+
+    c = sub.add_parser("contacts", help="contact statistics: Z, excess, sliding fraction, P(f), near contacts",
+                       description="Bulk Z, isostatic excess, sliding fraction (|t| >= 0.99 mu f), packing fraction, "
+                                   "force distribution tail, gap pair correlation g(h) and cumulative near "
+                                   "contacts Z(h) of a network file.")
+    c.add_argument("file", metavar="PACK.h5")
+    c.add_argument("--margin", type=float, default=3.0, help="bulk margin in mean diameters (default 3)")
+    c.add_argument("--h-max", type=float, default=0.2, help="largest gap of the near-contact table (default 0.2)")
+    c.add_argument("--bins", type=int, default=10, help="gap bins (default 10)")
+    c.add_argument("--mu", type=float, default=None, help="friction coefficient (default: the file's metadata)")
+    c.add_argument("--figure", metavar="FIG.png", help="P(f/<f>) and Z(h)")
+    add_json(c)
+    c.set_defaults(handler=run_contacts)
+
+
+def _check_png(path, overwrite):
+    from ..io import check_output_path
+    if path:
+        check_output_path(path, overwrite=True)
+
+
+def run_compress(args):
+    import numpy as np
+    from .. import compression, contacts, io
+    from ..io import check_output_path
+
+    check_output_path(args.out, args.overwrite)
+    _check_png(args.figure, True)
+    net = io.read_network(args.pack)
+    kw = ({"strain_steps": _floats(args.strain_steps, "--strain-steps")} if args.strain_steps
+          else {"gravity_factors": _floats(args.gravity_factors, "--gravity-factors")})
+    res = compression.compress(net, margin=args.margin, rigidity=not args.no_rigidity, max_steps=args.max_steps,
+                               **kw)
+    near = contacts.near_contacts(net, margin=args.margin)   # the pack as given: the §6.3 prediction
+    tree = compression.result_tree(res, source=args.pack)
+    tree["attrs"].update({"g_contact": near.g_contact(), "g_contact_window": float(near.h_edges[1]),
+                          "packing_fraction_ref": near.packing_fraction})
+    tree["near"] = near.table()
+    io.write_h5(args.out, tree, kind="compression", overwrite=args.overwrite)
+    if args.networks:
+        for k, n in enumerate(res.networks):
+            io.write_network(f"{args.networks}_k{k:02d}.h5", n, overwrite=args.overwrite)
+    if args.figure:
+        compression_figure(res, near, args.figure)
+    s = {"file": args.out}
+    s.update(res.summary())
+    s["g_contact"] = near.g_contact()
+    s["prediction_paper_per_gamma"] = float(contacts.predicted_delta_z(near.packing_fraction, near.g_contact(), 1.0,
+                                                                        net.dim, "paper"))
+    emit(s, args.json, title=f"nullstress compress {args.pack}")
+    return 0
+
+
+def compression_figure(res, near, path):
+    """δZ against γ on log axes: measured (whole pack and bulk), 4γ, the §6.3 prediction, the fit."""
+    import numpy as np
+    from .. import contacts, plots
+    t = res.table()
+    fig, ax = plots.figure(figsize=(5, 4))
+    g = t["gamma_overlap_all"]
+    ok = t["dZ_global"] > 0
+    ax.loglog(g[ok], t["dZ_global"][ok], "o", label="measured, whole pack: 2(N_c+N_w-dM)/M")
+    okb = t["dZ"] > 0
+    ax.loglog(t["gamma_overlap"][okb], t["dZ"][okb], "s", mfc="none", label="measured, bulk: Z - 2d")
+    gg = np.logspace(np.log10(max(g.min(), 1e-6)) - 0.3, np.log10(g.max()) + 0.3, 50)
+    ax.loglog(gg, 4 * gg, "k--", label="4γ (paper, 3D)")
+    d = res.parameters["dim"]
+    ax.loglog(gg, contacts.predicted_delta_z(near.packing_fraction, near.g_contact(), gg, d, "paper"), "k:",
+              label=f"{2 if d == 2 else 6}φg(2R)γ, g={near.g_contact():.2g}")
+    f = res.fit
+    if np.isfinite(f.get("beta", np.nan)):
+        ax.loglog(gg, f["A"] * gg ** f["beta"], "C0-", label=f"fit β = {f['beta']:.2f} ± {f['beta_err']:.2f}")
+    ax.set_xlabel("γ (mean overlap / contact distance)")
+    ax.set_ylabel("δZ")
+    ax.legend(fontsize=7)
+    plots.save(fig, path)
+
+
+def run_contacts(args):
+    from .. import contacts, io
+    _check_png(args.figure, True)
+    net = io.read_network(args.file)
+    st = contacts.contact_statistics(net, margin=args.margin, h_max=args.h_max, bins=args.bins, mu=args.mu)
+    if args.figure:
+        contacts_figure(net, st, args.figure)
+    if args.json:
+        emit(st, True)
+        return 0
+    table = st.pop("near_contacts")
+    st.pop("force_distribution", None)
+    emit(st, False, title=f"nullstress contacts {args.file}")
+    print("  near contacts (bulk):   h_lo      h_hi       g(h)      Z(h_hi)")
+    for a, b, g, z in zip(table["h_lo"], table["h_hi"], table["g"], table["Z_cumulative"]):
+        print(f"  {'':22}{a:8.4f}  {b:8.4f}  {g:9.4g}  {z:9.4f}")
+    return 0
+
+
+def contacts_figure(net, st, path):
+    import numpy as np
+    from .. import plots
+    fig, (a1, a2) = plots.figure(1, 2, figsize=(8, 3.5))
+    fd = st.get("force_distribution")
+    if fd is not None:
+        x = 0.5 * (fd["x_edges"][1:] + fd["x_edges"][:-1])
+        ok = fd["P"] > 0
+        a1.semilogy(x[ok], fd["P"][ok], "o")
+        if np.isfinite(st.get("tail_rate", np.nan)):
+            a1.semilogy(x, np.exp(-st["tail_rate"] * (x - 1)) * np.interp(1, x, fd["P"]), "k--",
+                        label=f"exp(-{st['tail_rate']:.2f} f/<f>)")
+            a1.legend(fontsize=7)
+    a1.set_xlabel("f / <f>")
+    a1.set_ylabel("P(f / <f>)")
+    t = st["near_contacts"]
+    a2.plot(np.concatenate([[0], t["h_hi"]]), np.concatenate([[st["Z_bulk"]], t["Z_cumulative"]]), "o-")
+    a2.set_xlabel("gap h / lj")
+    a2.set_ylabel("Z(h), bulk")
+    plots.save(fig, path)
