@@ -373,6 +373,11 @@ def parse_spec(data: dict, text: str = "", source: str = "spec") -> CampaignSpec
         outputs[o.output] = o.name
     names = {o.name for o in ops}
 
+    for o in ops:
+        need = {"source", "pack", "network"} & o.fields()
+        if need and not (names & set(SOURCES)):
+            raise InputError(f"[campaign] operations: '{o.name}' reads a pack; add 'pack' or 'sequential'")
+
     # parameters: known names and types; a parameter no operation uses is refused (it would be a typo).
     params = data.get("parameters", {})
     _check_type("[parameters]", params, dict)
@@ -403,11 +408,6 @@ def parse_spec(data: dict, text: str = "", source: str = "spec") -> CampaignSpec
         if len(set(map(repr, vals))) != len(vals):
             raise InputError(f"[parameters] {key}: a value appears twice after normalisation: {vals!r}")
         norm[key] = vals
-
-    for o in ops:
-        need = {"source", "pack", "network"} & o.fields()
-        if need and not (names & set(SOURCES)):
-            raise InputError(f"[campaign] operations: '{o.name}' reads a pack; add 'pack' or 'sequential'")
 
     timeout = float(camp.get("timeout", 3600.0))
     if timeout <= 0:
@@ -646,7 +646,7 @@ class _Failure(Exception):
         self.reason, self.tail, self.returncode = reason, tail, returncode
 
 
-def _run_command(argv, job, step_name, timeout, fh, record):
+def _run_command(argv, job, step_name, timeout, fh, record, limit=None):
     """Run one command in its own process group; kill the group on timeout or interruption."""
     logs = Path(job.path) / LOG_DIR
     logs.mkdir(exist_ok=True)
@@ -666,7 +666,7 @@ def _run_command(argv, job, step_name, timeout, fh, record):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-        raise _Failure(f"timed out after {timeout:g} s (process group killed)", _tail(err_path)) from None
+        raise _Failure(f"timed out after {limit or timeout:g} s (process group killed)", _tail(err_path)) from None
     except BaseException:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
@@ -708,7 +708,7 @@ def execute(job, spec, op):
                 left = timeout - (time.monotonic() - t0)
                 if left <= 0:
                     raise _Failure(f"timed out after {timeout:g} s (before step {step})")
-                s = _run_command(argv, job, step, left, fh, record)
+                s = _run_command(argv, job, step, left, fh, record, limit=timeout)
                 summaries[op.steps[i][0] if len(op.steps) > 1 else op.name] = s
             if "out" not in op.fields():
                 _write_json(job.fn(op.output), summaries if len(op.steps) > 1 else (summaries[op.name] or {}))
