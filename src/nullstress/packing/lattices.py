@@ -16,8 +16,10 @@ Choices (documented because a lattice is not a generic pack):
   row, left to right" is a valid sequential order. With both sides closed (``sides="both"``) each row is a
   chain between two boundaries and carries one state of self-stress (hyperstatic by ``ny``); with
   ``sides="left"`` the right side is open and the network is exactly isostatic and sequential.
-* The sheared square lattice and the buckled square lattice (Fig. 3) are built the same way from a
-  rhombus (parallelogram) lattice ``x_{i,k} = H_i + V_k`` of unit bonds: with four unit sides every cell
+* The buckled square lattice of Fig. 3 is the square lattice of a sequential pack standing on a corner
+  (supporters at ±45 deg, one grain per cell), buckled so that bond angles alternate (four grains per
+  cell); see :func:`buckled_square_lattice`.
+* The sheared square lattice is built from a rhombus (parallelogram) lattice ``x_{i,k} = H_i + V_k`` of unit bonds: with four unit sides every cell
   must be a rhombus, so horizontal bond ``h_i`` depends only on the column and vertical bond ``v_k`` only
   on the row. Their sides are columns of fixed grains (the lattice continued), because tilted columns do
   not line up on a flat wall.
@@ -319,28 +321,84 @@ def sheared_square_lattice(nx, ny, shear=0.25, sides="both", gravity=1.0):
                            protocol="lattice:sheared_square", extra_metadata={"shear": s})
 
 
-def buckled_square_lattice(ncx, ncy, tilt=0.2, sides="both", gravity=1.0):
+def buckled_square_lattice(ncx, ncy, buckle=0.15, gravity=1.0):
     """The buckled square lattice of the paper's Fig. 3: four grains per unit cell (§4).
 
-    The square lattice is distorted along its soft modes: rows zig-zag (horizontal bonds
-    ``(c, ±t)``) and columns zig-zag (vertical bonds ``(±t, c)``), ``t = tilt``, ``c = sqrt(1 - t^2)``.
-    The unit cell is 2 x 2 grains. Under a vertical load the forces at the bottom alternate left and right
-    from site to site, yet over a whole cell the mean-field stress holds (§4).
+    The square lattice of a sequential pack stands on a corner: every grain rests on two grains below, on
+    bonds at ``±alpha`` from the vertical (one grain per cell at ``alpha = 45 deg``, where the mean-field
+    Ansatz is exact). Buckling along its soft modes alternates the bond angles: along each of the two bond
+    families the angle alternates ``45 deg + buckle``, ``45 deg - buckle``, so cells become rhombuses of
+    two shapes, the unit cell holds 2 x 2 grains, and the bottom row of sites has alternating wide and narrow
+    spacing (Fig. 3 caption). Under a vertical load the forces on the bottom sites alternate left and
+    right, yet the stress across a whole cell is the mean force times the length (§4).
 
     Parameters
     ----------
     ncx, ncy : int
-        Unit cells across and up (``2 ncx`` free columns, ``2 ncy`` free rows).
-    tilt : float
-        ``0 < tilt < 0.5``.
+        Unit cells across (periodic sides, ``2 ncx`` grains per row) and up (``2 ncy`` free rows above the
+        fixed bottom row).
+    buckle : float
+        ``0 <= buckle < pi/12`` radians (at 15 deg the narrow neighbours on a row touch).
+
+    Returns
+    -------
+    network, support
+        Row ``n K + j`` is grain ``j`` of level ``n`` (``K = 2 ncx``); level 0 is fixed. Grain ``(p, q)`` sits at
+        ``P_p + Q_q`` with ``P`` the sum of the up-right bonds ``a_p = (sin a_p, cos a_p)`` and ``Q`` of the
+        up-left bonds ``b_q = (-sin a_q, cos a_q)``; its supporters are ``(p-1, q)`` (contact ``2u``) and
+        ``(p, q-1)`` (contact ``2u + 1``) for the ``u``-th free grain.
     """
-    t = float(tilt)
-    if not 0 <= t < 0.5:
-        raise InputError(f"tilt={tilt!r}; expected 0 <= tilt < 0.5")
-    c = np.sqrt(1 - t * t)
     ncx, ncy = _int("ncx", ncx, 1), _int("ncy", ncy, 1)
-    return rhombus_lattice([[c, t], [c, -t]], [[t, c], [-t, c]], 2 * ncx, 2 * ncy, sides, gravity,
-                           protocol="lattice:buckled_square", extra_metadata={"tilt": t, "cells": [ncx, ncy]})
+    dl = float(buckle)
+    if not 0 <= dl < np.pi / 12:
+        raise InputError(f"buckle={buckle!r}; expected 0 <= buckle < pi/12 radians (row neighbours touch at 15 deg)")
+    al = np.array([np.pi / 4 + dl, np.pi / 4 - dl])
+    A = np.stack([np.sin(al), np.cos(al)], 1)          # up-right bonds a_0, a_1
+    B = np.stack([-np.sin(al), np.cos(al)], 1)         # up-left bonds b_0, b_1
+
+    def P(p, bonds):
+        k, r = np.divmod(p, 2)
+        return k[:, None] * bonds.sum(axis=0) + r[:, None] * bonds[0]
+
+    K = 2 * ncx
+    nlev = 2 * ncy + 1
+    n, j = np.meshgrid(np.arange(nlev), np.arange(K), indexing="ij")
+    n, j = n.ravel(), j.ravel()
+    m = 2 * j + ((n + 1) % 2)          # level 0: the flat row of alternating wide and narrow spacing
+    p, q = (n + m) // 2, (n - m) // 2
+    pos = P(p, A) + P(q, B)
+    Lx = K * (np.sin(al).sum())
+    pos[:, 0] = np.mod(pos[:, 0], Lx)
+    pos[:, 1] += 0.5 - pos[:, 1].min()
+    N = len(pos)
+
+    def row(nn, mm):
+        return nn * K + (np.mod(mm - ((nn + 1) % 2), 2 * K)) // 2
+
+    up = np.nonzero(n >= 1)[0]
+    left = row(n[up] - 1, m[up] - 1)                     # (p-1, q): down-left
+    right = row(n[up] - 1, m[up] + 1)                    # (p, q-1): down-right
+    pairs = np.stack([np.stack([left, up], 1), np.stack([right, up], 1)], 1).reshape(-1, 2)
+    fixed = n == 0
+    radii = np.full(N, 0.5)
+    masses = np.pi * radii**2
+    bf = np.zeros((N, 2))
+    bf[~fixed, 1] = -masses[~fixed] * gravity
+    net = ContactNetwork.from_arrays(pos, radii, masses=masses, body_forces=bf, fixed=fixed, pairs=pairs,
+                                     box_lo=[0.0, 0.0], box_hi=[Lx, pos[:, 1].max() + 0.5],
+                                     periodic=[True, False],
+                                     metadata={"protocol": "lattice:buckled_square", "buckle": dl,
+                                               "cells": [ncx, ncy], "gravity": float(gravity), "K": K})
+    _check_no_extra_contacts(net.positions, net.radii, net.pairs, net.box_lo, net.box_hi, net.periodic, net.fixed)
+    kind = -np.ones((N, 2), np.int8)
+    index = -np.ones((N, 2), np.int64)
+    u = np.arange(len(up))
+    kind[up] = 0
+    index[up, 0] = 2 * u
+    index[up, 1] = 2 * u + 1
+    order = -np.ones(N, np.int64)
+    order[up] = u
+    return net, _support(order, kind, index)
 
 
 # ---------------------------------------------------------------------------------------------- triangular

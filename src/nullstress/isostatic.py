@@ -1,0 +1,1014 @@
+"""Counting, forces from geometry, support graphs and Green functions (paper §2, §4, §6.1).
+
+Conventions are those of ``shared/PHYSICS.md``. The force of contact ``c`` on grain ``i`` is
+``-f_c n_c + t_c`` and on ``j`` the opposite; a wall contact puts ``-f_w n_w + t_w`` on its grain. Balance of
+free grain ``a``: ``sum of contact forces + load_a = 0``. With the equilibrium matrix ``A`` (``d M`` rows,
+one column per normal contact with at least one free end, then one per wall contact) this reads
+``A f = -load``.
+
+Numerical rank
+--------------
+``scipy`` has no sparse rank-revealing QR. The rank is obtained from inertia (Sylvester's law): the number
+of eigenvalues of the positive semi-definite ``G = A A^T`` (soft modes) and ``K = A^T A`` (self-stress)
+below ``tau = tol^2 * lambda_max`` equals the number of negative pivots of an ``L D L^T`` factorisation of
+``G - tau I`` (resp. ``K - tau I``). The factorisation is SuperLU's ``splu`` in symmetric mode with pure
+diagonal pivoting under a fill-reducing symmetric ordering; the code checks that no off-diagonal pivot
+was taken (``perm_r == perm_c``), which is what makes the pivot signs the inertia. A singular value of
+``A`` counts as zero when it is below ``tol`` (default ``1e-6``) times the largest. Exact zero modes come
+out at round-off (``~1e-16 lambda_max``), ten orders below ``tau``; a genuine mode is mis-counted only if
+``sigma_min(A) < 1e-6 sigma_max``, which does happen on deep frozen sequential packs whose forces grow
+exponentially with depth (there the balance equations are numerically close to singular, and the count
+reports it: ``rank_from_soft != rank_from_self_stress``). Both counts are reported.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
+
+from .errors import InputError, LoopError, UnderdeterminedError
+from .network import ContactNetwork, Support
+
+__all__ = ["equilibrium_matrix", "count", "solve_forces", "ForceSolution", "support_graph", "support_levels",
+           "loop_statistics", "propagate", "PropagateResult", "green_function", "floor_profile",
+           "subregion_counts", "EquilibriumMatrix"]
+
+
+# ============================================================================================= matrix
+@dataclass(frozen=True, eq=False)
+class EquilibriumMatrix:
+    """The sparse equilibrium matrix ``A`` (paper §2) and the maps from its rows and columns to the network.
+
+    Attributes
+    ----------
+    A : scipy.sparse.csr_matrix, shape (d M, n_columns)
+        ``A f = -load`` on the free grains.
+    free_rows : (M,) int64
+        Network row of each free grain (equation block ``a`` is rows ``d a .. d a + d - 1``).
+    contacts : (n_c,) int64
+        Network contact index of each grain-contact column (contacts with at least one free end).
+    n_normal : int
+        Number of normal columns: ``len(contacts) + n_walls``; tangential columns (if any) follow.
+    tangent_basis : (Nc, d-1, d), (Nw, d-1, d) arrays or None
+    """
+
+    A: sp.csr_matrix
+    free_rows: np.ndarray
+    contacts: np.ndarray
+    n_walls: int
+    n_normal: int
+    tangent_basis: tuple | None = None
+
+
+def _tangents(n):
+    """Orthonormal tangent vectors perpendicular to each unit normal: (K, d-1, d)."""
+    K, d = n.shape
+    if d == 2:
+        return np.stack([-n[:, 1], n[:, 0]], axis=1)[:, None, :]
+    # 3D: cross with the axis least aligned with n
+    ax = np.zeros_like(n)
+    ax[np.arange(K), np.argmin(np.abs(n), axis=1)] = 1.0
+    t1 = np.cross(n, ax)
+    t1 /= np.linalg.norm(t1, axis=1)[:, None]
+    t2 = np.cross(n, t1)
+    return np.stack([t1, t2], axis=1)
+
+
+def equilibrium_matrix(network: ContactNetwork, friction: bool = False) -> EquilibriumMatrix:
+    """Build ``A``: ``d M`` rows (free grains), one column per normal contact, walls and free-fixed included.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    friction : bool
+        Add ``d - 1`` tangential columns per contact and wall contact (frictional networks, §6.2).
+
+    Notes
+    -----
+    Column of contact ``c = (i, j)``: ``-n_c`` in the rows of ``i``, ``+n_c`` in those of ``j`` (force per unit
+    compressive ``f_c``); rows of fixed grains are left out. Wall column: ``-n_w``. Tangential column along
+    ``t``: ``+t`` on ``i``, ``-t`` on ``j``, ``+t`` on a wall's grain.
+    """
+    d = network.dim
+    free = ~network.fixed
+    fidx = -np.ones(network.n_grains, np.int64)
+    fidx[free] = np.arange(int(free.sum()))
+    M = int(free.sum())
+    pi, pj = network.pairs[:, 0], network.pairs[:, 1]
+    act = np.nonzero(free[pi] | free[pj])[0]
+    i, j = pi[act], pj[act]
+    n = network.normals[act]
+    nc = len(act)
+    nw = network.n_walls
+
+    def block(vec_i, ends_i, vec_j, ends_j, vec_w, col0):
+        rows, cols, vals = [], [], []
+        for vec, ends, cofs in ((vec_i, ends_i, np.arange(nc)), (vec_j, ends_j, np.arange(nc))):
+            ok = fidx[ends] >= 0
+            r = (fidx[ends[ok]][:, None] * d + np.arange(d)).ravel()
+            rows.append(r)
+            cols.append(np.repeat(col0 + cofs[ok], d))
+            vals.append(vec[ok].ravel())
+        wr = fidx[network.wall_grains]
+        rows.append((wr[:, None] * d + np.arange(d)).ravel())
+        cols.append(np.repeat(col0 + nc + np.arange(nw), d))
+        vals.append(vec_w.ravel())
+        return rows, cols, vals
+
+    rows, cols, vals = block(-n, i, n, j, -network.wall_normals, 0)
+    ncol = nc + nw
+    tb = None
+    if friction:
+        tc = _tangents(n) if nc else np.zeros((0, d - 1, d))
+        tw = _tangents(network.wall_normals) if nw else np.zeros((0, d - 1, d))
+        tb = (tc, tw)
+        for k in range(d - 1):
+            r2, c2, v2 = block(tc[:, k], i, -tc[:, k], j, tw[:, k], ncol)
+            rows += r2
+            cols += c2
+            vals += v2
+            ncol += nc + nw
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(d * M, ncol))
+    return EquilibriumMatrix(A, np.nonzero(free)[0], act, nw, nc + nw, tb)
+
+
+# ============================================================================================= inertia
+def _count_below(S, tau):
+    """Number of eigenvalues of the symmetric PSD sparse matrix ``S`` below ``tau`` (Sylvester inertia).
+
+    Returns ``(count, method)``. Uses SuperLU with diagonal pivoting on ``S - tau I``; falls back to a dense
+    eigen-decomposition for small matrices if SuperLU took an off-diagonal pivot.
+    """
+    n = S.shape[0]
+    if n == 0:
+        return 0, "empty"
+    T = (S - tau * sp.identity(n, format="csc")).tocsc()
+    try:
+        lu = spla.splu(T, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+        if np.array_equal(lu.perm_r, lu.perm_c):
+            return int((lu.U.diagonal() < 0).sum()), "superlu-ldlt-inertia"
+    except RuntimeError:
+        pass
+    if n <= 4000:
+        ev = np.linalg.eigvalsh(S.toarray())
+        return int((ev < tau).sum()), "dense-eigvalsh"
+    raise ArithmeticError("sparse inertia count failed (SuperLU pivoted off the diagonal) and the matrix is "
+                          f"too large ({n}) for a dense check; pass a different tol")
+
+
+def _gersh(S):
+    return float(np.abs(S).sum(axis=1).max()) if S.shape[0] else 1.0
+
+
+# ============================================================================================= count
+def count(network: ContactNetwork, friction: bool = False, tol: float = 1e-6) -> dict:
+    """The counting report of paper §2: constraints, rank, soft modes, states of self-stress.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    friction : bool
+        Count tangential forces as unknowns too (``d`` unknowns per contact).
+    tol : float
+        Singular values of ``A`` below ``tol * sigma_max`` count as zero (module notes).
+
+    Returns
+    -------
+    dict
+        ``M``, ``fixed``, ``N_c`` (free-free contacts), ``N_w`` (wall plus free-fixed contacts), ``dM``,
+        ``unknowns`` (columns of ``A``), ``rank``, ``soft_modes = dM - rank``, ``self_stress = unknowns - rank``,
+        ``Z = 2 N_c / M``, ``Z_with_walls``, ``excess_total = N_c + N_w - d M``, ``excess_per_grain``,
+        ``rattlers`` (free grains with fewer than 2 contacts), ``rank_from_soft``,
+        ``rank_from_self_stress`` (the two inertia counts; equal when the rank is well separated), ``method``.
+    """
+    E = equilibrium_matrix(network, friction)
+    A = E.A.tocsc()
+    dM, N = A.shape
+    G = (A @ A.T).tocsc()
+    K = (A.T @ A).tocsc()
+    lam = max(_gersh(G), 1e-300)
+    tau = tol**2 * lam
+    n_soft, m1 = _count_below(G, tau)
+    n_ss, m2 = _count_below(K, tau)
+    rank_g, rank_k = dM - n_soft, N - n_ss
+    out = dict(network.counts())
+    out = {"M": out["grains"], "fixed": out["fixed"], "N_c": out["contacts"], "N_w": out["wall_contacts"],
+           "dM": dM, "unknowns": N, "friction": bool(friction), "rank": int(min(rank_g, rank_k)),
+           "soft_modes": int(dM - min(rank_g, rank_k)), "self_stress": int(N - min(rank_g, rank_k)),
+           "Z": out["Z"], "Z_with_walls": out["Z_with_walls"], "excess_total": out["excess_total"],
+           "excess_per_grain": out["excess_per_grain"],
+           "rattlers": int(((network.coordination() < 2) & ~network.fixed).sum()),
+           "rank_from_soft": int(rank_g), "rank_from_self_stress": int(rank_k), "tol": tol,
+           "method": f"inertia of A A^T and A^T A below tol^2 lambda_max ({m1}, {m2})"}
+    return out
+
+
+# ============================================================================================= solve
+@dataclass(frozen=True, eq=False)
+class ForceSolution:
+    """Forces from geometry, with how they were obtained (in the manner of ``scipy.sparse.linalg.lsqr``).
+
+    Attributes
+    ----------
+    normal_forces : (Nc,) float
+        Compressive normal force on every network contact (0 on contacts between two fixed grains).
+    wall_normal_forces : (Nw,) float
+    tangential_forces, wall_tangential_forces : (Nc, d), (Nw, d) float or None
+        Only with ``friction=True``.
+    status : str
+        ``"isostatic"`` (unique forces) or ``"hyperstatic"`` (``self_stress`` states; min-norm forces).
+    self_stress, soft_modes, rank : int
+        Soft modes the load does not excite are allowed (e.g. horizontal sliding on a flat floor).
+    residual_mg : float
+        Largest per-grain balance residual over the mean grain weight.
+    tensile : (k,) int64; tensile_walls : (k',) int64
+        Contacts (and wall contacts) whose force came out negative.
+    method : str
+    """
+
+    normal_forces: np.ndarray
+    wall_normal_forces: np.ndarray
+    status: str
+    self_stress: int
+    soft_modes: int
+    rank: int
+    residual_mg: float
+    tensile: np.ndarray
+    tensile_walls: np.ndarray
+    method: str
+    tangential_forces: np.ndarray | None = None
+    wall_tangential_forces: np.ndarray | None = None
+    support_rule: str | None = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_tensile(self) -> int:
+        return int(len(self.tensile) + len(self.tensile_walls))
+
+    def network(self, network: ContactNetwork) -> ContactNetwork:
+        """``network`` carrying these forces."""
+        return network.with_forces(self.normal_forces, self.wall_normal_forces, self.tangential_forces,
+                                   self.wall_tangential_forces)
+
+    def to_group(self) -> dict:
+        """The ``/solution`` group of ``docs/format.md``."""
+        attrs = {"status": self.status, "method": self.method, "residual_mg": float(self.residual_mg),
+                 "self_stress": int(self.self_stress), "soft_modes": int(self.soft_modes),
+                 "n_tensile": self.n_tensile}
+        if self.support_rule is not None:
+            attrs["support_rule"] = self.support_rule
+        return {"normal_force": np.asarray(self.normal_forces, float),
+                "wall_normal_force": np.asarray(self.wall_normal_forces, float), "attrs": attrs}
+
+    def summary(self) -> dict:
+        f = np.concatenate([self.normal_forces, self.wall_normal_forces])
+        return {"status": self.status, "self_stress": self.self_stress, "soft_modes": self.soft_modes,
+                "rank": self.rank, "residual_mg": self.residual_mg, "n_tensile": self.n_tensile,
+                "max_force": float(np.abs(f).max()) if len(f) else 0.0, "method": self.method,
+                **({"support_rule": self.support_rule} if self.support_rule else {}), **self.info}
+
+
+def _load(network, load):
+    if load is None:
+        return np.asarray(network.body_forces, float)
+    L = np.asarray(load, float)
+    if L.shape != (network.n_grains, network.dim):
+        raise InputError(f"load.shape={L.shape}; expected shape = ({network.n_grains}, {network.dim}) "
+                         "(one force per grain row; rows of fixed grains are ignored)")
+    return L
+
+
+def _residual_mg(A, x, b, d, weight):
+    r = (A @ x + b).reshape(-1, d)
+    return float(np.linalg.norm(r, axis=1).max() / weight) if len(r) else 0.0, r
+
+
+def _name_modes(network, E, r, k=5):
+    """Name the grains where the unbalanced load (its projection on the soft modes) is largest."""
+    mag = np.linalg.norm(r, axis=1)
+    top = np.argsort(mag)[::-1][:k]
+    top = top[mag[top] > 0]
+    rows = E.free_rows[top]
+    z = network.coordination()
+    return ", ".join(f"row {int(q)} (id {int(network.ids[q])}, {int(z[q])} contacts)" for q in rows)
+
+
+def solve_forces(network: ContactNetwork, load=None, *, weights=None, friction: bool = False,
+                 tol: float = 1e-6, atol_mg: float = 1e-6) -> ForceSolution:
+    """Contact forces from geometry alone (paper §2): solve ``A f = -load``.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    load : (N, d) array, optional
+        Force on each grain row (default ``network.body_forces``: gravity plus any applied force).
+    weights : (n_columns,) array, optional
+        Positive weights ``w``: the hyperstatic solution minimises ``sum f^2 / w`` (default all 1: min-norm).
+    friction : bool
+        Solve for tangential forces too (always hyperstatic).
+    tol : float
+        Relative singular-value threshold of the rank count (see module notes).
+    atol_mg : float
+        Largest balance residual (over the mean weight) accepted before the load is declared to excite a
+        soft mode.
+
+    Returns
+    -------
+    ForceSolution
+
+    Raises
+    ------
+    UnderdeterminedError
+        The load has a component on a soft mode (the equations have no solution); the message names the
+        grains where the unbalanced force is largest.
+
+    Notes
+    -----
+    Isostatic (``N = d M`` and no soft mode): the unique solution, by sparse LU of ``A``. Otherwise the
+    weighted minimum-norm solution ``f = W A^T y`` with ``(A W A^T + delta I) y = -load`` and one step of
+    iterative refinement; ``delta = 1e-14 lambda_max`` only regularises soft modes that the load does not
+    excite. Min-norm is *not* the physical answer of a hyperstatic pack (that depends on its history).
+    """
+    E = equilibrium_matrix(network, friction)
+    A = E.A.tocsc()
+    dM, N = A.shape
+    d = network.dim
+    L = _load(network, load)
+    b = L[E.free_rows].ravel()
+    weight = network.mean_weight
+    G = (A @ A.T).tocsc()
+    lam = max(_gersh(G), 1e-300)
+    n_soft, _ = _count_below(G, tol**2 * lam)
+    rank = dM - n_soft
+    n_ss = N - rank
+    if n_soft == 0 and N == dM and weights is None:
+        x = spla.splu(A).solve(-b)
+        method = "sparse LU of A (square, nonsingular)"
+    else:
+        w = np.ones(N) if weights is None else np.asarray(weights, float)
+        if w.shape != (N,) or np.any(w <= 0):
+            raise InputError(f"weights must be {N} positive numbers (one per column of A); got shape {w.shape}")
+        W = sp.diags(w)
+        AW = (A @ W).tocsc()
+        S = (AW @ A.T).tocsc()
+        S = S + (1e-14 * lam) * sp.identity(dM, format="csc")
+        lu = spla.splu(S)
+        y = lu.solve(-b)
+        x = AW.T @ y
+        # iterative refinement: the normal equations square the condition number
+        for _ in range(2):
+            r = -b - A @ x
+            x = x + AW.T @ lu.solve(r)
+        method = "weighted min-norm (normal equations, sparse LU)" if weights is not None else \
+                 "min-norm (normal equations, sparse LU)"
+    res, r = _residual_mg(A, x, b, d, weight)
+    if res > atol_mg:
+        raise UnderdeterminedError(
+            f"the load excites {n_soft} soft mode(s) (of rank {rank} < dM = {dM}): no balanced forces exist, "
+            f"residual {res:.3g} mg; largest unbalanced grains: {_name_modes(network, E, r)}. Remove rattlers "
+            "(grains with fewer than d contacts) or give the pack boundaries that hold these modes")
+    fn = np.zeros(network.n_contacts)
+    nc = len(E.contacts)
+    fn[E.contacts] = x[:nc]
+    fw = x[nc:nc + E.n_walls].copy()
+    ft = fwt = None
+    if friction:
+        tc, tw = E.tangent_basis
+        ft = np.zeros((network.n_contacts, d))
+        fwt = np.zeros((network.n_walls, d))
+        off = E.n_normal
+        for k in range(d - 1):
+            ft[E.contacts] += x[off:off + nc, None] * tc[:, k]
+            fwt += x[off + nc:off + nc + E.n_walls, None] * tw[:, k]
+            off += nc + E.n_walls
+    scale = max(float(np.abs(x[:E.n_normal]).max()) if E.n_normal else 0.0, 1e-300)
+    thr = -1e-12 * scale
+    tens = E.contacts[x[:nc] < thr]
+    tensw = np.nonzero(fw < thr)[0]
+    status = "isostatic" if n_ss == 0 else "hyperstatic"
+    return ForceSolution(fn, fw, status, int(n_ss), int(n_soft), int(rank), res, tens, tensw, method, ft, fwt,
+                         info={"columns": int(N), "dM": int(dM)})
+
+
+# ============================================================================================= support graph
+def _grain_contacts(network):
+    """For each free grain, every contact: (grain rows, kind, index, outward unit vector, contact point)."""
+    d = network.dim
+    pi, pj = network.pairs[:, 0], network.pairs[:, 1]
+    nc = network.n_contacts
+    g = np.concatenate([pi, pj, network.wall_grains])
+    kind = np.concatenate([np.zeros(2 * nc, np.int8), np.ones(network.n_walls, np.int8)])
+    idx = np.concatenate([np.arange(nc), np.arange(nc), np.arange(network.n_walls)])
+    nout = np.concatenate([network.normals, -network.normals, network.wall_normals]).reshape(-1, d)
+    other = np.concatenate([pj, pi, -np.ones(network.n_walls, np.int64)])
+    keep = ~network.fixed[g]
+    g, kind, idx, nout, other = g[keep], kind[keep], idx[keep], nout[keep], other[keep]
+    point = network.positions[g] + network.radii[g][:, None] * nout
+    return g, kind, idx, nout, other, point
+
+
+def support_graph(network: ContactNetwork, rule: str = "lowest", recorded: Support | None = None,
+                  independence: float = 1e-6) -> Support:
+    """The support graph: ``d`` supporting contacts per free grain (paper §3, §6.1).
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    rule : {"lowest", "sequential"}
+        ``"lowest"`` (§6.1): each grain's ``d`` lowest contact points (walls and fixed grains included),
+        taken in order of height and skipping any contact whose direction is dependent on those already
+        taken (``|det| < independence``). ``"sequential"``: the supporters recorded by deposition
+        (``recorded``, e.g. ``io.read_support(path)``), checked against the network.
+    recorded : Support, optional
+
+    Returns
+    -------
+    Support
+        ``order`` is a topological order of the graph (supporters first) where it has no loops; grains on
+        loops and above them get ``order = -2``. Grains with fewer than ``d`` independent contacts keep
+        ``kind = -1`` in the missing slots.
+    """
+    d = network.dim
+    N = network.n_grains
+    if rule == "sequential":
+        if recorded is None:
+            raise InputError("rule='sequential' needs the supporters recorded at deposition: pass "
+                             "recorded=io.read_support(path) (the file's /support group), or use rule='lowest'")
+        _validate_support(network, recorded)
+        return recorded
+    if rule != "lowest":
+        raise InputError(f"rule={rule!r}; expected 'lowest' or 'sequential'")
+    g, kind, idx, nout, other, point = _grain_contacts(network)
+    v = network.vertical
+    o = np.lexsort((point[:, v], g))
+    g, kind, idx, nout, point = g[o], kind[o], idx[o], nout[o], point[o]
+    start = np.searchsorted(g, np.arange(N))
+    cnt = np.bincount(g, minlength=N)
+    K = np.full((N, d), -1, np.int8)
+    I = np.full((N, d), -1, np.int64)
+    # fast path: the d lowest contacts when they are independent
+    free = np.nonzero(~network.fixed & (cnt >= d))[0]
+    sel = start[free][:, None] + np.arange(d)
+    B = nout[sel]                                          # (m, d, d): rows are directions
+    det = np.abs(np.linalg.det(B)) if len(free) else np.zeros(0)
+    good = det > independence
+    K[free[good]] = kind[sel[good]]
+    I[free[good]] = idx[sel[good]]
+    # slow path (rare: e.g. two lowest contacts nearly opposite): greedy scan in height order
+    for r in free[~good]:
+        chosen = []
+        for q in range(start[r], start[r] + cnt[r]):
+            trial = chosen + [q]
+            if len(trial) == 1 or _independent(nout[trial], independence):
+                chosen = trial
+            if len(chosen) == d:
+                break
+        K[r, :len(chosen)] = kind[chosen]
+        I[r, :len(chosen)] = idx[chosen]
+    sup = Support(np.full(N, -1, np.int64), K, I, "lowest")
+    lev = support_levels(network, sup)
+    order = np.full(N, -1, np.int64)
+    ok = lev["level"] > 0
+    o2 = np.lexsort((np.arange(N)[ok], lev["level"][ok]))
+    order[np.nonzero(ok)[0][o2]] = np.arange(int(ok.sum()))
+    order[(lev["level"] < 0) & ~network.fixed] = -2
+    return Support(order, K, I, "lowest")
+
+
+def _independent(B, eps):
+    s = np.linalg.svd(B, compute_uv=False)
+    return s[-1] > eps
+
+
+def _validate_support(network, sup):
+    N, d = network.n_grains, network.dim
+    if sup.kind.shape != (N, d):
+        raise InputError(f"support.kind.shape={sup.kind.shape}; expected shape = ({N}, {d})")
+    k0 = sup.kind == 0
+    k1 = sup.kind == 1
+    if np.any(sup.index[k0] >= network.n_contacts) or np.any(sup.index[k1] >= network.n_walls) or \
+            np.any(sup.index[k0 | k1] < 0):
+        raise InputError("support.index out of range of /contacts or /walls")
+    rows = np.nonzero(k0)[0]
+    c = sup.index[k0]
+    if not np.all((network.pairs[c, 0] == rows) | (network.pairs[c, 1] == rows)):
+        bad = rows[~((network.pairs[c, 0] == rows) | (network.pairs[c, 1] == rows))][0]
+        raise InputError(f"support of row {bad} names a contact that does not touch it")
+    rows = np.nonzero(k1)[0]
+    if not np.all(network.wall_grains[sup.index[k1]] == rows):
+        raise InputError("support names a wall contact of another grain")
+
+
+def _support_edges(network, sup):
+    """Supported-grain -> supporting-free-grain edges (rows), with slot and outward normals (N, d, d)."""
+    d = network.dim
+    N = network.n_grains
+    nout = np.zeros((N, d, d))
+    k0 = sup.kind == 0
+    k1 = sup.kind == 1
+    rows0, slot0 = np.nonzero(k0)
+    c = sup.index[rows0, slot0]
+    s = np.where(network.pairs[c, 0] == rows0, 1.0, -1.0)
+    nout[rows0, slot0] = network.normals[c] * s[:, None]
+    rows1, slot1 = np.nonzero(k1)
+    nout[rows1, slot1] = network.wall_normals[sup.index[rows1, slot1]]
+    tgt = sup.supporters(network)
+    tgt = np.where((tgt >= 0) & ~network.fixed[np.maximum(tgt, 0)], tgt, -1)
+    return tgt, nout
+
+
+def support_levels(network: ContactNetwork, support: Support) -> dict:
+    """Depth of every grain in the support graph: ``level = 1 + max(level of its free supporters)``.
+
+    Fixed grains have level 0, grains resting only on the boundary level 1. Grains on loops, and every
+    grain that rests on a loop, get level ``-1``. Computed frontier by frontier (Kahn's algorithm), linear in
+    the number of grains.
+
+    Returns
+    -------
+    dict with ``level`` (N,) int64, ``targets`` (N, d) free-supporter rows or -1, ``stuck`` (rows with -1)
+    """
+    N = network.n_grains
+    tgt, _ = _support_edges(network, support)
+    free = ~network.fixed
+    missing = free & np.any(support.kind < 0, axis=1)
+    # pending[r]: free supporters of r not yet processed
+    pending = (tgt >= 0).sum(axis=1)
+    # reverse adjacency: supporter -> supported (CSR)
+    src, slot = np.nonzero(tgt >= 0)
+    dst = tgt[src, slot]
+    o = np.argsort(dst, kind="stable")
+    rev_ptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=N))])
+    rev = src[o]
+    level = np.full(N, -1, np.int64)
+    level[~free] = 0
+    front = np.nonzero(free & (pending == 0) & ~missing)[0]
+    lv = 1
+    pending = pending.copy()
+    blocked = missing.copy()
+    while len(front):
+        level[front] = lv
+        # children of the frontier
+        lens = rev_ptr[front + 1] - rev_ptr[front]
+        if lens.sum() == 0:
+            break
+        ch = rev[np.repeat(rev_ptr[front], lens) + _ragged_arange(lens)]
+        np.subtract.at(pending, ch, 1)
+        cand = np.unique(ch)
+        front = cand[(pending[cand] == 0) & ~blocked[cand]]
+        lv += 1
+    stuck = np.nonzero(free & (level < 0))[0]
+    return {"level": level, "targets": tgt, "stuck": stuck, "missing": np.nonzero(missing)[0]}
+
+
+def _ragged_arange(lens):
+    """Concatenation of ``arange(l)`` for each ``l`` in ``lens``."""
+    if len(lens) == 0:
+        return np.zeros(0, np.int64)
+    tot = int(lens.sum())
+    ends = np.cumsum(lens)
+    return np.arange(tot) - np.repeat(ends - lens, lens)
+
+
+def _find_cycle(network, tgt, stuck):
+    """One closed loop among the ``stuck`` grains: follow free supporters that are themselves stuck."""
+    st = np.zeros(network.n_grains, bool)
+    st[stuck] = True
+    start = int(stuck[0])
+    seen = {}
+    r = start
+    path = []
+    while r not in seen:
+        seen[r] = len(path)
+        path.append(r)
+        nxt = [int(q) for q in tgt[r] if q >= 0 and st[q]]
+        if not nxt:
+            return []
+        r = nxt[0]
+    return path[seen[r]:]
+
+
+def loop_statistics(network: ContactNetwork, support: Support) -> dict:
+    """Loops of the support graph and how far support paths rise (paper §6.1's ~1% estimate).
+
+    Returns
+    -------
+    dict
+        ``grains``; ``on_loops`` and ``fraction_on_loops`` (grains in strongly connected components of more
+        than one grain); ``loops`` (number of such components) and ``loop_sizes`` (their size distribution as
+        ``{size: count}``); ``resting_on_loops`` (grains whose support paths reach a loop); ``example_loop``
+        (rows of one loop); ``max_rise``, ``mean_rise`` and ``fraction_rise_ge_1``: the largest height a support
+        path starting at a grain reaches above that grain, in mean diameters; ``mean_step`` and ``rms_step``:
+        the drop ``y_a - y_supporter_contact_centre`` per support step (diameters).
+    """
+    N = network.n_grains
+    d0 = network.mean_diameter
+    v = network.vertical
+    tgt, _ = _support_edges(network, support)
+    free = ~network.fixed
+    src, slot = np.nonzero(tgt >= 0)
+    dst = tgt[src, slot]
+    Gr = sp.csr_matrix((np.ones(len(src)), (src, dst)), shape=(N, N))
+    ncomp, lab = connected_components(Gr, directed=True, connection="strong")
+    size = np.bincount(lab, minlength=ncomp)
+    on = free & (size[lab] > 1)
+    sizes, nsz = np.unique(size[size > 1], return_counts=True)
+    lev = support_levels(network, support)
+    y = network.positions[:, v]
+    # rise on the condensation DAG: top(C) = max(max y in C, top of the components C rests on)
+    ctop = np.full(ncomp, -np.inf)
+    np.maximum.at(ctop, lab, y)
+    csrc, cdst = lab[src], lab[dst]
+    e = csrc != cdst
+    csrc, cdst = csrc[e], cdst[e]
+    # process components from the boundary up: Kahn on the component graph
+    pend = np.bincount(csrc, minlength=ncomp)
+    o = np.argsort(cdst, kind="stable")
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(cdst, minlength=ncomp))])
+    rev = csrc[o]
+    front = np.nonzero(pend == 0)[0]
+    while len(front):
+        lens = ptr[front + 1] - ptr[front]
+        if lens.sum() == 0:
+            break
+        par = np.repeat(front, lens)
+        ch = rev[np.repeat(ptr[front], lens) + _ragged_arange(lens)]
+        np.maximum.at(ctop, ch, ctop[par])
+        np.subtract.at(pend, ch, 1)
+        cand = np.unique(ch)
+        front = cand[pend[cand] == 0]
+    rise = (ctop[lab] - y)[free] / d0
+    # step statistics: drop from each grain to the point where its supporting contact touches
+    g, kind, idx, nout, other, point = _grain_contacts(network)
+    has = support.kind >= 0
+    rows, sl = np.nonzero(has & free[:, None])
+    _, nout_all = _support_edges(network, support)
+    cp = network.positions[rows] + network.radii[rows, None] * nout_all[rows, sl]
+    step = (y[rows] - cp[:, v]) * 2 / d0    # centre-to-centre drop for equal grains, in diameters
+    loop = _find_cycle(network, lev["targets"], lev["stuck"]) if len(lev["stuck"]) else []
+    M = int(free.sum())
+    return {"grains": M, "on_loops": int(on.sum()), "fraction_on_loops": float(on.sum() / M) if M else 0.0,
+            "loops": int((size > 1).sum()), "loop_sizes": {int(s): int(c) for s, c in zip(sizes, nsz)},
+            "resting_on_loops": int(len(lev["stuck"]) - on.sum()), "example_loop": [int(q) for q in loop],
+            "max_rise": float(rise.max()) if M else 0.0, "mean_rise": float(rise.mean()) if M else 0.0,
+            "fraction_rise_ge_1": float((rise >= 1).mean()) if M else 0.0,
+            "mean_step": float(step.mean()) if len(step) else 0.0,
+            "rms_step": float(np.sqrt((step**2).mean())) if len(step) else 0.0,
+            "missing_supporters": int(len(lev["missing"]))}
+
+
+# ============================================================================================= propagate
+@dataclass(frozen=True, eq=False)
+class PropagateResult:
+    """Forces from the §4 unidirectional solve.
+
+    Attributes
+    ----------
+    normal_forces (Nc,), wall_normal_forces (Nw,)
+        Zero on contacts that are not in the support graph.
+    F : (N, d)
+        ``F_a``: the force each grain passes down (its load plus what the grains it supports push on it).
+    levels : int
+        Depth of the support graph.
+    max_local_cond : float
+        Largest condition number of a grain's ``d x d`` matrix of supporting directions.
+    amplification : float
+        ``max |f| / sum |load|``: above 1 the forces exceed the total load (sign alternation, growth with
+        depth); rounding errors grow by the same factor.
+    residual_mg : float
+        Largest per-grain balance residual over the mean weight.
+    """
+
+    normal_forces: np.ndarray
+    wall_normal_forces: np.ndarray
+    F: np.ndarray
+    levels: int
+    max_local_cond: float
+    amplification: float
+    residual_mg: float
+    method: str
+
+    @property
+    def tensile(self):
+        return np.nonzero(self.normal_forces < 0)[0]
+
+    def to_group(self, support_rule):
+        f = np.concatenate([self.normal_forces, self.wall_normal_forces])
+        return {"normal_force": self.normal_forces, "wall_normal_force": self.wall_normal_forces,
+                "attrs": {"status": "isostatic", "method": f"propagate ({self.method})",
+                          "residual_mg": float(self.residual_mg), "self_stress": 0, "soft_modes": 0,
+                          "n_tensile": int((f < 0).sum()), "support_rule": support_rule}}
+
+
+try:  # a compiled serial loop is ~10x faster than numpy level by level (issue 4 benchmark)
+    import numba
+
+    @numba.njit(cache=True)
+    def _prop_kernel(seq, tgt, nout, load, F, fsup):  # pragma: no cover - compiled
+        d = nout.shape[1]
+        for q in range(len(seq)):
+            a = seq[q]
+            for k in range(d):
+                F[a, k] += load[a, k]
+            # solve sum_k f_k nout[a, k, :] = F[a]: columns are the directions (dual basis, §4)
+            if d == 2:
+                a00 = nout[a, 0, 0]; a01 = nout[a, 1, 0]
+                a10 = nout[a, 0, 1]; a11 = nout[a, 1, 1]
+                det = a00 * a11 - a01 * a10
+                f0 = (F[a, 0] * a11 - a01 * F[a, 1]) / det
+                f1 = (a00 * F[a, 1] - a10 * F[a, 0]) / det
+                fsup[a, 0] = f0
+                fsup[a, 1] = f1
+            else:
+                m = np.empty((3, 3))
+                for r in range(3):
+                    for c in range(3):
+                        m[r, c] = nout[a, c, r]
+                det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+                       - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+                       + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+                for c in range(3):
+                    mc = m.copy()
+                    for r in range(3):
+                        mc[r, c] = F[a, r]
+                    dc = (mc[0, 0] * (mc[1, 1] * mc[2, 2] - mc[1, 2] * mc[2, 1])
+                          - mc[0, 1] * (mc[1, 0] * mc[2, 2] - mc[1, 2] * mc[2, 0])
+                          + mc[0, 2] * (mc[1, 0] * mc[2, 1] - mc[1, 1] * mc[2, 0]))
+                    fsup[a, c] = dc / det
+            for k in range(d):
+                g = tgt[a, k]
+                if g >= 0:
+                    for c in range(d):
+                        F[g, c] += fsup[a, k] * nout[a, k, c]
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+
+
+class _Plan:
+    """Everything :func:`propagate` needs from (network, support), computed once and reusable."""
+
+    def __init__(self, network, support):
+        d = network.dim
+        lev = support_levels(network, support)
+        if len(lev["missing"]):
+            r = lev["missing"][:5]
+            raise InputError(f"{len(lev['missing'])} free grain(s) have fewer than d={d} supporters (e.g. rows "
+                             f"{r.tolist()}, ids {network.ids[r].tolist()}): rattlers cannot pass force down; "
+                             "remove them (network.filter) before propagating")
+        if len(lev["stuck"]):
+            loop = _find_cycle(network, lev["targets"], lev["stuck"])
+            ids = network.ids[loop].tolist() if loop else []
+            raise LoopError(f"the support graph has closed loops: {len(lev['stuck'])} grains are on or rest on a "
+                            f"loop, e.g. rows {loop} (ids {ids}); the unidirectional solve needs an acyclic graph "
+                            "(paper §6.1). Use solve_forces instead")
+        self.level = lev["level"]
+        self.tgt, self.nout = _support_edges(network, support)
+        free = ~network.fixed
+        rows = np.nonzero(free)[0]
+        # process from the last supported (deepest level) to the first
+        self.seq = rows[np.argsort(-self.level[rows], kind="stable")]
+        self.levels = int(self.level.max()) if len(rows) else 0
+        B = np.transpose(self.nout[rows], (0, 2, 1))
+        self.max_cond = float(np.linalg.cond(B).max()) if len(rows) else 1.0
+        self.kind = support.kind
+        self.index = support.index
+        self.rows = rows
+
+
+def propagate(network: ContactNetwork, support: Support, load=None, method: str = "auto",
+              _plan: _Plan | None = None) -> PropagateResult:
+    """The unidirectional solve of paper §4: ``f_ag = <F_a | n_ag>_a``, from the last supported grain down.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    support : Support
+        An acyclic support graph (sequential deposition, or :func:`support_graph` ``"lowest"``).
+    load : (N, d) array, optional
+        Default ``network.body_forces``.
+    method : {"auto", "numba", "numpy"}
+        ``numba``: a compiled serial loop in processing order. ``numpy``: level by level, grains of one
+        level solved together with a batched ``d x d`` ``numpy.linalg.solve``.
+
+    Returns
+    -------
+    PropagateResult
+
+    Raises
+    ------
+    LoopError
+        The support graph has a closed loop (named in the message).
+    InputError
+        A free grain has fewer than ``d`` supporters.
+
+    Notes
+    -----
+    ``F_a = load_a + sum_{b supported by a} f_ba n_ba`` (§4); the supporting forces solve
+    ``sum_g f_ag n_ag = F_a``, i.e. ``f_ag`` is the component of ``F_a`` on the dual basis of the
+    ``n_ag`` (unit vectors from ``a`` towards its supporters). Cost ``O(M d^3)``.
+    """
+    plan = _plan if _plan is not None else _Plan(network, support)
+    d = network.dim
+    N = network.n_grains
+    L = _load(network, load)
+    F = np.zeros((N, d))
+    fsup = np.zeros((N, d))
+    if method == "auto":
+        method = "numba" if HAVE_NUMBA else "numpy"
+    if method == "numba":
+        if not HAVE_NUMBA:
+            raise InputError("method='numba' needs numba installed (pip install numba); use method='numpy'")
+        _prop_kernel(plan.seq.astype(np.int64), plan.tgt.astype(np.int64), np.ascontiguousarray(plan.nout),
+                     np.ascontiguousarray(L), F, fsup)
+    elif method == "numpy":
+        lv = plan.level[plan.seq]
+        cuts = np.nonzero(np.diff(lv))[0] + 1
+        for grp in np.split(plan.seq, cuts):
+            Fa = F[grp] + L[grp]
+            F[grp] = Fa
+            B = np.transpose(plan.nout[grp], (0, 2, 1))          # columns: supporting directions
+            f = np.linalg.solve(B, Fa[:, :, None])[:, :, 0]
+            fsup[grp] = f
+            t = plan.tgt[grp]
+            ok = t >= 0
+            contrib = f[:, :, None] * plan.nout[grp]               # reaction pushed onto each supporter
+            for c in range(d):
+                F[:, c] += np.bincount(t[ok], weights=contrib[:, :, c][ok], minlength=N)
+    else:
+        raise InputError(f"method={method!r}; expected 'auto', 'numba' or 'numpy'")
+    fn = np.zeros(network.n_contacts)
+    fw = np.zeros(network.n_walls)
+    rows = plan.rows
+    for k in range(d):
+        kk = plan.kind[rows, k]
+        ii = plan.index[rows, k]
+        fn[ii[kk == 0]] = fsup[rows[kk == 0], k]
+        fw[ii[kk == 1]] = fsup[rows[kk == 1], k]
+    tot = float(np.abs(L[rows]).sum()) or 1.0
+    amp = float(max(np.abs(fn).max(initial=0), np.abs(fw).max(initial=0)) / tot)
+    res = network.with_forces(fn, fw).max_residual() if load is None else _res_with_load(network, fn, fw, L)
+    return PropagateResult(fn, fw, F, plan.levels, plan.max_cond, amp, res, method)
+
+
+def _res_with_load(network, fn, fw, L):
+    net = network.replace(body_forces=L, normal_forces=fn, wall_normal_forces=fw,
+                          tangential_forces=np.zeros_like(network.tangential_forces),
+                          wall_tangential_forces=np.zeros_like(network.wall_tangential_forces))
+    r = np.linalg.norm(net.net_forces(), axis=1)
+    r[network.fixed] = 0
+    return float(r.max() / network.mean_weight) if len(r) else 0.0
+
+
+# ============================================================================================= green
+def green_function(network: ContactNetwork, support: Support, source, force, _plan=None) -> PropagateResult:
+    """Change of every contact and wall force when ``force`` is applied to grain ``source`` (paper §4).
+
+    Parameters
+    ----------
+    source : int or (k,) ints
+        Row(s) of the grain(s) pushed.
+    force : (d,) or (k, d) array
+
+    Returns
+    -------
+    PropagateResult
+        Linear in ``force``. Exactly zero on every contact not reachable downward from the source (nothing
+        above the source changes). Sum rule: the boundary (walls and fixed grains) receives exactly ``force``.
+    """
+    src = np.atleast_1d(np.asarray(source, np.int64))
+    f = np.atleast_2d(np.asarray(force, float))
+    if f.shape[1] != network.dim or len(f) not in (1, len(src)):
+        raise InputError(f"force.shape={np.shape(force)}; expected ({network.dim},) or ({len(src)}, {network.dim})")
+    if np.any((src < 0) | (src >= network.n_grains)) or np.any(network.fixed[src]):
+        raise InputError("source must be rows of free grains")
+    L = np.zeros((network.n_grains, network.dim))
+    np.add.at(L, src, np.broadcast_to(f, (len(src), network.dim)))
+    return propagate(network, support, L, _plan=_plan)
+
+
+def boundary_forces(network: ContactNetwork, normal_forces, wall_normal_forces):
+    """Forces the pack puts on its boundary: ``(points (K, d), forces (K, d))`` for wall and free-fixed contacts.
+
+    A wall contact pushes the wall with ``+f n_w``; a contact between free ``i`` and fixed ``j`` pushes ``j``
+    with ``+f n_c`` (and the opposite for fixed ``i``).
+    """
+    fi, fj = network.fixed[network.pairs[:, 0]], network.fixed[network.pairs[:, 1]]
+    ci = np.nonzero(~fi & fj)[0]          # free i on fixed j
+    cj = np.nonzero(fi & ~fj)[0]          # fixed i under free j
+    g = np.concatenate([network.pairs[ci, 0], network.pairs[cj, 1], network.wall_grains])
+    nout = np.concatenate([network.normals[ci], -network.normals[cj], network.wall_normals])
+    f = np.concatenate([np.asarray(normal_forces)[ci], np.asarray(normal_forces)[cj], np.asarray(wall_normal_forces)])
+    pts = network.positions[g] + network.radii[g][:, None] * nout
+    return pts, f[:, None] * nout
+
+
+def floor_profile(network: ContactNetwork, support: Support, sources, force=None, bins=None):
+    """Floor force profile against horizontal offset, averaged over sources (paper §4.2, §6.4).
+
+    Parameters
+    ----------
+    sources : (k,) ints
+        Rows of the grains pushed one at a time (e.g. all grains in a slab at one depth).
+    force : (d,), optional
+        Default one mean weight straight down.
+    bins : array, optional
+        Offset bin edges in mean diameters (default ``-H..H`` in steps of 1, ``H`` the pack height).
+
+    Returns
+    -------
+    dict
+        ``centers`` (diameters), ``profile`` (mean downward boundary force per bin per unit applied force),
+        ``stderr``, ``depth`` (mean source height above the lowest boundary point, diameters), ``sum_rule``
+        (largest deviation of a source's total boundary force from the applied force, relative).
+    """
+    d, v = network.dim, network.vertical
+    d0 = network.mean_diameter
+    src = np.atleast_1d(np.asarray(sources, np.int64))
+    if force is None:
+        force = np.zeros(d)
+        force[v] = -network.mean_weight
+    force = np.asarray(force, float)
+    plan = _Plan(network, support)
+    pts0, _ = boundary_forces(network, np.zeros(network.n_contacts), np.zeros(network.n_walls))
+    base = pts0[:, v].min() if len(pts0) else network.box_lo[v]
+    if bins is None:
+        H = (network.positions[:, v].max() - base) / d0
+        bins = np.arange(-np.ceil(H) - 0.5, np.ceil(H) + 1.0, 1.0)
+    bins = np.asarray(bins, float)
+    L = network.box_hi - network.box_lo
+    profs = np.zeros((len(src), len(bins) - 1))
+    dev = 0.0
+    for s_i, s in enumerate(src):
+        r = green_function(network, support, s, force, _plan=plan)
+        pts, fb = boundary_forces(network, r.normal_forces, r.wall_normal_forces)
+        dev = max(dev, float(np.linalg.norm(fb.sum(axis=0) - force) / np.linalg.norm(force)))
+        off = pts[:, :v] - network.positions[s, :v]
+        off = off - network.periodic[:v] * L[:v] * np.round(off / L[:v])
+        dist = off[:, 0] if d == 2 else np.linalg.norm(off, axis=1)
+        down = -fb[:, v] / np.abs(force[v])
+        profs[s_i] = np.histogram(dist / d0, bins=bins, weights=down)[0]
+    return {"centers": 0.5 * (bins[1:] + bins[:-1]), "profile": profs.mean(axis=0),
+            "stderr": profs.std(axis=0, ddof=1) / np.sqrt(len(src)) if len(src) > 1 else np.zeros(len(bins) - 1),
+            "depth": float((network.positions[src, v].mean() - base) / d0), "sum_rule": dev,
+            "sources": int(len(src))}
+
+
+# ============================================================================================= subregions
+def subregion_counts(network: ContactNetwork, radii, n_regions: int = 200, seed: int = 0, margin: float = 1.0):
+    """Counting in random compact subregions (paper §2): ``N_0 = M' d - N_int`` against ``N_ext / 2``.
+
+    Parameters
+    ----------
+    radii : sequence of float
+        Region radii in mean diameters (discs in 2D, balls in 3D).
+    n_regions : int
+        Random regions per radius, centres uniform in the bulk (``network.bulk_mask(margin)``'s bounding box
+        shrunk by the radius).
+    seed : int
+
+    Returns
+    -------
+    list of dict
+        Per radius: ``r``, ``regions``, means of ``M'``, ``N_int``, ``N_ext``, ``N_0``, and mean and standard
+        deviation of ``N_0 - N_ext / 2`` (zero on average for an isostatic pack, §2).
+    """
+    rng = np.random.default_rng(seed)
+    d0 = network.mean_diameter
+    d = network.dim
+    bulk = network.bulk_mask(margin)
+    if bulk.sum() < 2:
+        raise InputError("subregion_counts: the pack has no bulk grains; use a larger pack or a smaller margin")
+    lo = network.positions[bulk].min(axis=0)
+    hi = network.positions[bulk].max(axis=0)
+    free = ~network.fixed
+    pi, pj = network.pairs[:, 0], network.pairs[:, 1]
+    Lb = network.box_hi - network.box_lo
+    out = []
+    for r in np.atleast_1d(radii):
+        R = float(r) * d0
+        a, b = lo + R, hi - R
+        if np.any(b <= a):
+            continue
+        c = rng.uniform(a, b, size=(n_regions, d))
+        rows = []
+        for cc in c:
+            dx = network.positions - cc
+            dx = dx - network.periodic * Lb * np.round(dx / Lb)
+            ins = free & (np.einsum("ij,ij->i", dx, dx) <= R * R)
+            ii, jj = ins[pi], ins[pj]
+            Mp = int(ins.sum())
+            Nint = int((ii & jj).sum())
+            Next = int((ii ^ jj).sum() + ins[network.wall_grains].sum())
+            rows.append((Mp, Nint, Next, Mp * d - Nint))
+        A = np.array(rows, float)
+        x = A[:, 3] - A[:, 2] / 2
+        out.append({"r": float(r), "regions": len(A), "M_prime": float(A[:, 0].mean()),
+                    "N_int": float(A[:, 1].mean()), "N_ext": float(A[:, 2].mean()), "N_0": float(A[:, 3].mean()),
+                    "N0_minus_half_Next_mean": float(x.mean()), "N0_minus_half_Next_std": float(x.std(ddof=1)),
+                    "N0_minus_half_Next_stderr": float(x.std(ddof=1) / np.sqrt(len(x)))})
+    return out
