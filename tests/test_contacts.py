@@ -186,3 +186,36 @@ def test_cli_contacts_json_and_errors(tmp_path, capsys):
     assert main(["compress", str(p), "--strain-steps", "1e-3,abc", "--out", str(out)]) == 2
     assert "expected comma-separated numbers" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.lammps
+@pytest.mark.parametrize("mu", [0.0, 0.5])
+def test_lammps_packs_obey_coulomb(mu):
+    """Real LAMMPS pours: no tangential force at all for mu = 0; |t| <= mu f on every contact otherwise."""
+    from nullstress.packing.pour import pour
+    net = pour(dim=2, grains=100, width=10, friction=mu, seed=4)
+    s = sliding_statistics(net)
+    assert s["n_loaded"] == net.n_contacts and s["n_coulomb_violations"] == 0
+    if mu == 0:
+        assert s["sliding_fraction"] == 0 and not np.any(net.tangential_forces)
+    else:
+        assert np.any(net.tangential_forces) and s["max_coulomb_ratio"] <= 1 + 1e-9
+        # walls obey the same law
+        tw = np.linalg.norm(net.wall_tangential_forces, axis=1)
+        assert np.all(tw <= mu * net.wall_normal_forces * (1 + 1e-9))
+    st = contact_statistics(net)
+    assert st["excess_per_grain"] >= -1e-12 if mu == 0 else st["excess_per_grain"] < 0
+
+
+def test_depth_normalised_forces_remove_a_linear_gradient():
+    """Forces growing linearly with depth (triangular lattice, exact): every slab ratio has mean 1, and
+    with a slab of one row every force equals its slab mean."""
+    from nullstress.packing.lattices import triangular_lattice, triangular_lattice_forces
+    from nullstress.contacts import depth_normalised_forces
+    net, _ = triangular_lattice(12, 20)
+    f, fw = triangular_lattice_forces(net)
+    net = net.with_forces(f, fw)
+    x = depth_normalised_forces(net, slab=0.5)
+    assert len(x) > 0 and np.allclose(x, 1.0, atol=1e-12)
+    x2 = depth_normalised_forces(net, slab=4.0)
+    assert x2.mean() == pytest.approx(1.0, rel=1e-12) and x2.std() > 0    # each slab averages to 1

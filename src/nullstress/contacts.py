@@ -23,7 +23,7 @@ from .network import ContactNetwork
 
 __all__ = ["GapPairs", "NearContacts", "gap_pairs", "near_contacts", "predicted_delta_z",
            "sliding_statistics", "force_distribution", "power_law_fit", "PowerLawFit", "bulk_region",
-           "contact_statistics", "unit_ball_volume", "unit_sphere_area"]
+           "contact_statistics", "depth_normalised_forces", "unit_ball_volume", "unit_sphere_area"]
 
 
 # ---------------------------------------------------------------------------------------------- geometry
@@ -331,7 +331,7 @@ def sliding_statistics(network: ContactNetwork, mu: float | None = None, thresho
     Returns
     -------
     dict with ``mu``, ``n_loaded`` (contacts with ``f > 0``), ``n_sliding``, ``sliding_fraction``,
-    ``max_coulomb_ratio`` (``max |t| / (μ f)``; NaN for μ = 0), ``max_tangential_over_normal``
+    ``fraction_above_0.9`` (``|t| >= 0.9 μ f``), ``max_coulomb_ratio`` (``max |t| / (μ f)``; NaN for μ = 0), ``max_tangential_over_normal``
     (``max |t| / f``), ``n_coulomb_violations`` (``|t| > μ f (1 + tol) + tol·<f>``).
 
     Notes
@@ -359,8 +359,10 @@ def sliding_statistics(network: ContactNetwork, mu: float | None = None, thresho
     else:
         slide = np.zeros(n, bool)
         ratio = float("nan")
+    near = (tl >= 0.9 * mu * fl) if mu > 0 else np.zeros(n, bool)
     return {"mu": mu, "n_loaded": n, "n_sliding": int(slide.sum()),
             "sliding_fraction": float(slide.mean()) if n else float("nan"),
+            "fraction_above_0.9": float(near.mean()) if n else float("nan"),
             "max_coulomb_ratio": ratio,
             "max_tangential_over_normal": float((tl / fl).max()) if n else float("nan"),
             "n_coulomb_violations": int(viol.sum())}
@@ -406,6 +408,27 @@ def force_distribution(forces, bins: int = 30, x_max: float | None = None, tail_
         beta = err = float("nan")
     return {"x_edges": edges, "P": P, "mean_force": fm, "tail_rate": float(beta),
             "tail_rate_err": float(err), "n_tail": int(len(ex)), "tail_from": float(tail_from)}
+
+
+def depth_normalised_forces(network: ContactNetwork, slab: float = 2.0, margin: float = 3.0) -> np.ndarray:
+    """Bulk contact forces divided by the mean force of their depth slab, ``f / <f>(z)``.
+
+    Under gravity the mean force grows with depth, so the global ``P(f / <f>)`` mixes depths; dividing each
+    force by the mean over contacts whose midpoint lies in the same horizontal slab (``slab`` mean diameters
+    thick) gives the distribution at fixed pressure. Only contacts touching a bulk grain are used.
+    """
+    if not slab > 0:
+        raise InputError(f"slab={slab!r}; expected a slab thickness > 0 in mean diameters")
+    b = network.bulk_mask(margin)
+    i, j = network.pairs[:, 0], network.pairs[:, 1]
+    use = (b[i] | b[j]) & (network.normal_forces > 0)
+    if not use.any():
+        return np.zeros(0)
+    z = network.positions[i, -1] + 0.5 * network.branch_vectors[:, -1]
+    k = np.floor((z[use] - z[use].min()) / (slab * network.mean_diameter)).astype(np.int64)
+    f = network.normal_forces[use]
+    mean = np.bincount(k, weights=f) / np.maximum(np.bincount(k), 1)
+    return f / mean[k]
 
 
 # ---------------------------------------------------------------------------------------------- fits
@@ -486,7 +509,9 @@ def contact_statistics(network: ContactNetwork, *, margin: float = 3.0, h_max: f
     -------
     dict
         Scalars ``Z_bulk``, ``excess_per_grain`` (``(N_c + N_w - d M) / M``, §2), ``sliding_fraction``,
-        ``packing_fraction`` (bulk, the unbiased counting box of :func:`bulk_region`), ``friction``, ``g_contact`` (first gap bin), ``tail_rate`` ... and under
+        ``packing_fraction`` (bulk, the unbiased counting box of :func:`bulk_region`), ``tail_rate`` (rate
+        ``β`` of ``P(x) ∝ e^{-β x}`` for ``x = f / <f>(z) > 1``, bulk forces over their depth slab's mean,
+        :func:`depth_normalised_forces`; ``tail_rate_global`` with the global mean), ``friction``, ``g_contact`` (first gap bin), ``tail_rate`` ... and under
         ``"near_contacts"`` the table of :meth:`NearContacts.table`, under ``"force_distribution"`` the
         histogram.
     """
@@ -507,15 +532,19 @@ def contact_statistics(network: ContactNetwork, *, margin: float = 3.0, h_max: f
         raise InputError("the network has tangential forces but no metadata 'friction': pass mu explicitly")
     sl = sliding_statistics(network, mu)
     out.update({"sliding_fraction": sl["sliding_fraction"], "n_sliding": sl["n_sliding"],
+                "fraction_above_0.9_coulomb": sl["fraction_above_0.9"],
                 "max_coulomb_ratio": sl["max_coulomb_ratio"], "n_coulomb_violations": sl["n_coulomb_violations"]})
     nc = near_contacts(network, h_max=h_max, bins=bins, margin=margin)
     out["g_contact"] = nc.g_contact()
     out["g_contact_window"] = float(nc.h_edges[1])
     out["Z_near_at_h_max"] = float(nc.Z_cumulative[-1])
     if network.n_contacts and np.any(network.normal_forces > 0):
-        fd = force_distribution(network.normal_forces)
-        out.update({"mean_force": fd["mean_force"], "tail_rate": fd["tail_rate"],
-                    "tail_rate_err": fd["tail_rate_err"]})
+        fg = force_distribution(network.normal_forces)
+        out.update({"mean_force": fg["mean_force"], "tail_rate_global": fg["tail_rate"],
+                    "tail_rate_global_err": fg["tail_rate_err"]})
+        loc = depth_normalised_forces(network, margin=margin)
+        fd = force_distribution(loc) if len(loc) else fg
+        out.update({"tail_rate": fd["tail_rate"], "tail_rate_err": fd["tail_rate_err"], "n_tail": fd["n_tail"]})
         out["force_distribution"] = {"x_edges": fd["x_edges"], "P": fd["P"]}
     out["near_contacts"] = nc.table()
     return out
