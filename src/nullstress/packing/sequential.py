@@ -1,0 +1,1198 @@
+"""Random sequential deposition with exact support trees (paper §3), and the channel soft mode (§2, Fig. 2).
+
+Each grain enters at a random horizontal position above the pile, falls vertically to its first touch,
+rolls under gravity keeping its contacts (on one sphere along a great circle, on two along the circle that
+keeps both, against a side wall), and stops for good once its weight is held by positive forces on exactly
+``d`` supporters: earlier grains, side walls or fixed floor grains (Visscher and Bolsterli; Jullien,
+Pavlovitch and Meakin). The support graph is recorded as the pack grows, so the deposition order is a
+topological order of it by construction.
+
+The compiled inner loop
+-----------------------
+Geometry is always three-component: a 2D pack lives in the ``x-z`` plane with ``y = 0`` and one cell in
+``y``, so one code path serves both dimensions. Each grain moves through a sequence of exact motions:
+
+* free fall (no contact kept): straight down until the first touch;
+* rolling on one sphere (great circle in the vertical plane through both centres);
+* rolling on two constraints, sphere-sphere or sphere-wall (3D only): along the circle that keeps both;
+
+and stops when gravity lies strictly inside the cone of ``d`` contact normals (all self-weight
+coefficients positive, paper §3). Every event (a new touch, a contact whose constraint force would turn
+negative, the equator of a sphere) is the first root of ``P cos(phi) + Q sin(phi) = K`` along the current
+circle, so positions are exact to round-off. Contacts are recomputed geometrically after each move (gap
+below ``tolc``), and the motion is chosen as the first admissible one: rest on ``d`` contacts with positive
+coefficients (the lowest such set if there are more, e.g. in crystals), else keep ``d-1``, ..., ``0``
+contacts with positive constraint forces and an initial velocity that does not push into any other
+contact (the unilateral-constraint rule).
+
+Status codes returned by :func:`_deposit`: 0 done, 1 grid too short (grow and resume), 2 fell through the
+floor, 3 stuck (no admissible motion), 4 too many events for one grain.
+
+Public API: :func:`sequential`, :func:`self_weight_coefficients`, :func:`full_load_forces`,
+:func:`full_load_profile`, :func:`channel_soft_mode`, :func:`max_topology_delta`, :func:`lid_height`.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MAXC = 32        # contacts remembered at one position (crystals have at most 12)
+MAXSTEP = 400    # events per grain before giving up
+
+# geo (float): Wx, Wy, csx, csy, csz, rmax, tolc, tolv, tolcoef
+# igeo (int):  d, ncx, ncy, ncz, periodic, walls
+
+
+@njit(cache=True)
+def _mi(dx, L, per):
+    if per:
+        dx -= L * np.floor(dx / L + 0.5)
+    return dx
+
+
+@njit(cache=True)
+def _cells(c, k, n, per, out):
+    """Distinct cell indices within ``k`` of ``c`` along one axis (periodic or clamped)."""
+    m = 0
+    if per:
+        if 2 * k + 1 >= n:
+            for t in range(n):
+                out[t] = t
+            return n
+        for o in range(-k, k + 1):
+            out[m] = (c + o) % n
+            m += 1
+        return m
+    lo = max(c - k, 0)
+    hi = min(c + k, n - 1)
+    for t in range(lo, hi + 1):
+        out[m] = t
+        m += 1
+    return m
+
+
+@njit(cache=True)
+def _cell(x, cs, n, per):
+    c = int(np.floor(x / cs))
+    if per:
+        c = c % n
+    elif c < 0:
+        c = 0
+    elif c >= n:
+        c = n - 1
+    return c
+
+
+@njit(cache=True)
+def _first_root(P, Q, K, phimax):
+    """Smallest ``phi`` in ``(0, phimax]`` with ``P cos(phi) + Q sin(phi) = K``; ``inf`` if none."""
+    H = np.sqrt(P * P + Q * Q)
+    if H < 1e-300:
+        return np.inf
+    c = K / H
+    if c > 1.0 or c < -1.0:
+        return np.inf
+    psi = np.arctan2(Q, P)
+    a = np.arccos(c)
+    best = np.inf
+    two = 2.0 * np.pi
+    for s in (psi + a, psi - a):
+        t = s % two
+        if t < 1e-13:
+            t += two
+        if t <= phimax and t < best:
+            best = t
+    return best
+
+
+@njit(cache=True)
+def _reentry_root(P, Q, K, phimax):
+    """For a surface touched at ``phi = 0`` and left behind: the root away from 0, if the circle comes back."""
+    H = np.sqrt(P * P + Q * Q)
+    if H < 1e-300:
+        return np.inf
+    c = min(1.0, max(-1.0, K / H))
+    psi = np.arctan2(Q, P)
+    a = np.arccos(c)
+    two = 2.0 * np.pi
+    best = np.inf
+    far = -1.0
+    for s in (psi + a, psi - a):
+        t = s % two
+        dist0 = min(t, two - t)
+        if dist0 > far:
+            far = dist0
+            best = t
+    if far < 1e-9 or best > phimax:
+        return np.inf
+    return best
+
+
+@njit(cache=True)
+def _in(x, arr, n):
+    for k in range(n):
+        if arr[k] == x:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz):
+    """All grains and walls within ``tolc`` of a sphere of radius ``r`` at ``p``."""
+    Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
+    d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
+    nC = 0
+    mx = _cells(_cell(p[0], csx, ncx, per), 1, ncx, per, bx)
+    my = _cells(_cell(p[1], csy, ncy, per), 1, ncy, per, by)
+    mz = _cells(_cell(p[2], csz, ncz, False), 1, ncz, False, bz)
+    for a in range(mx):
+        for b in range(my):
+            for c in range(mz):
+                j = head[bx[a], by[b], bz[c]]
+                while j >= 0:
+                    dx = _mi(pos[j, 0] - p[0], Wx, per)
+                    dy = _mi(pos[j, 1] - p[1], Wy, per) if d == 3 else 0.0
+                    dz = pos[j, 2] - p[2]
+                    dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    if dist - r - rad[j] < tolc and nC < MAXC:
+                        Ct[nC] = 0
+                        Ci[nC] = j
+                        Cd[nC, 0] = dx
+                        Cd[nC, 1] = dy
+                        Cd[nC, 2] = dz
+                        Cu[nC, 0] = dx / dist
+                        Cu[nC, 1] = dy / dist
+                        Cu[nC, 2] = dz / dist
+                        nC += 1
+                    j = nxt[j]
+    if walls:
+        nw = 2 if d == 2 else 4
+        for w in range(nw):
+            ax = w // 2
+            L = Wx if ax == 0 else Wy
+            gap = p[ax] - r if w % 2 == 0 else L - r - p[ax]
+            if gap < tolc and nC < MAXC:
+                Ct[nC] = 1
+                Ci[nC] = w
+                for k in range(3):
+                    Cu[nC, k] = 0.0
+                    Cd[nC, k] = 0.0
+                s = -1.0 if w % 2 == 0 else 1.0
+                Cu[nC, ax] = s
+                Cd[nC, ax] = s * r
+                nC += 1
+    return nC
+
+
+@njit(cache=True)
+def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
+    """Height of the first touch falling straight down from ``p`` (contacts ``Ci`` excluded)."""
+    Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
+    d, ncx, ncy, ncz, per = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1
+    mx = _cells(_cell(p[0], csx, ncx, per), 1, ncx, per, bx)
+    my = _cells(_cell(p[1], csy, ncy, per), 1, ncy, per, by)
+    best = -np.inf
+    jb = -1
+    rz = _cell(p[2], csz, ncz, False)
+    while rz >= 0:
+        if (rz + 1) * csz + r + rmax < best:
+            break
+        for a in range(mx):
+            for b in range(my):
+                j = head[bx[a], by[b], rz]
+                while j >= 0:
+                    skip = False
+                    for k in range(nC):
+                        if Ct[k] == 0 and Ci[k] == j:
+                            skip = True
+                    if not skip:
+                        dx = _mi(pos[j, 0] - p[0], Wx, per)
+                        dy = _mi(pos[j, 1] - p[1], Wy, per) if d == 3 else 0.0
+                        h2 = dx * dx + dy * dy
+                        R = r + rad[j]
+                        if h2 < R * R:
+                            zc = pos[j, 2] + np.sqrt(R * R - h2)
+                            if zc <= p[2] + tolc and zc > best:
+                                best = zc
+                                jb = j
+                    j = nxt[j]
+        rz -= 1
+    return best, jb
+
+
+@njit(cache=True)
+def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, nC, S, nS, rel, nrel,
+                  bx, by, bz):
+    """First event along the circle ``c0 + rho (cos phi e1 + sin phi e2)``: a touch or a release.
+
+    Contacts kept (``S``) stay touching by construction; contacts left behind (in ``C`` but not ``S``) are
+    obstacles again where the circle comes back to them.
+    """
+    Wx, Wy, csx, csy, csz, rmax = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
+    d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
+    c0 = p + c0r
+    best = np.pi
+    kind = -1
+    mx = _cells(_cell(c0[0], csx, ncx, per), 2, ncx, per, bx)
+    my = _cells(_cell(c0[1], csy, ncy, per), 2, ncy, per, by)
+    mz = _cells(_cell(c0[2], csz, ncz, False), 2, ncz, False, bz)
+    for a in range(mx):
+        for b in range(my):
+            for c in range(mz):
+                j = head[bx[a], by[b], bz[c]]
+                while j >= 0:
+                    state = 0  # 0 free obstacle, 1 left behind, 2 kept
+                    for k in range(nC):
+                        if Ct[k] == 0 and Ci[k] == j:
+                            state = 2 if _in(k, S, nS) else 1
+                    if state < 2:
+                        dx = _mi(pos[j, 0] - c0[0], Wx, per)
+                        dy = _mi(pos[j, 1] - c0[1], Wy, per) if d == 3 else 0.0
+                        dz = pos[j, 2] - c0[2]
+                        dd = dx * dx + dy * dy + dz * dz
+                        R = r + rad[j]
+                        if np.sqrt(dd) < rho + R:
+                            P = dx * e1[0] + dy * e1[1] + dz * e1[2]
+                            Q = dx * e2[0] + dy * e2[1] + dz * e2[2]
+                            K = (rho * rho + dd - R * R) / (2.0 * rho)
+                            if state == 0:
+                                t = _first_root(P, Q, K, np.pi)
+                            else:
+                                t = _reentry_root(P, Q, K, np.pi)
+                            if t < best:
+                                best = t
+                                kind = 0
+                    j = nxt[j]
+    if walls:
+        nw = 2 if d == 2 else 4
+        for w in range(nw):
+            state = 0
+            for k in range(nC):
+                if Ct[k] == 1 and Ci[k] == w:
+                    state = 2 if _in(k, S, nS) else 1
+            if state == 2:
+                continue
+            ax = w // 2
+            L = Wx if ax == 0 else Wy
+            target = r if w % 2 == 0 else L - r
+            if state == 0:
+                t = _first_root(e1[ax], e2[ax], (target - c0[ax]) / rho, np.pi)
+            else:
+                t = _reentry_root(e1[ax], e2[ax], (target - c0[ax]) / rho, np.pi)
+            if t < best:
+                best = t
+                kind = 1
+    for k in range(nrel):
+        t = _first_root(rel[k, 0], rel[k, 1], rel[k, 2], np.pi)
+        if t < best:
+            best = t
+            kind = 2
+    return best, kind
+
+
+@njit(cache=True)
+def _solve(U, g, d, out):
+    """Coefficients ``a`` of ``g = sum_k a_k U[k]`` for ``d`` vectors (2D uses the x-z components)."""
+    if d == 2:
+        a0, a1 = U[0, 0], U[1, 0]
+        b0, b1 = U[0, 2], U[1, 2]
+        det = a0 * b1 - a1 * b0
+        if abs(det) < 1e-14:
+            return False
+        out[0] = (g[0] * b1 - a1 * g[2]) / det
+        out[1] = (a0 * g[2] - g[0] * b0) / det
+        return True
+    m00, m01, m02 = U[0, 0], U[1, 0], U[2, 0]
+    m10, m11, m12 = U[0, 1], U[1, 1], U[2, 1]
+    m20, m21, m22 = U[0, 2], U[1, 2], U[2, 2]
+    det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20)
+    if abs(det) < 1e-14:
+        return False
+    out[0] = (g[0] * (m11 * m22 - m12 * m21) - m01 * (g[1] * m22 - m12 * g[2]) + m02 * (g[1] * m21 - m11 * g[2])) / det
+    out[1] = (m00 * (g[1] * m22 - m12 * g[2]) - g[0] * (m10 * m22 - m12 * m20) + m02 * (m10 * g[2] - g[1] * m20)) / det
+    out[2] = (m00 * (m11 * g[2] - g[1] * m21) - m01 * (m10 * g[2] - g[1] * m20) + g[0] * (m10 * m21 - m11 * m20)) / det
+    return True
+
+
+@njit(cache=True)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def _admissible_velocity(v, Cu, nC, S, nS, tolv):
+    for m in range(nC):
+        if _in(m, S, nS):
+            continue
+        if v[0] * Cu[m, 0] + v[1] * Cu[m, 1] + v[2] * Cu[m, 2] > tolv:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _rest_set(Cu, nC, d, g, tolcoef, S, coef):
+    """The lowest set of ``d`` contacts holding the weight with positive coefficients (paper §3)."""
+    U = np.empty((3, 3))
+    a = np.empty(3)
+    best = -np.inf
+    found = False
+    idx = np.zeros(3, np.int64)
+    if nC < d:
+        return False
+    # enumerate d-subsets of range(nC)
+    for i0 in range(nC):
+        for i1 in range(i0 + 1, nC):
+            rng2 = nC if d == 3 else i1 + 2
+            for i2 in range(i1 + 1, rng2):
+                idx[0] = i0
+                idx[1] = i1
+                idx[2] = i2
+                for k in range(d):
+                    for c in range(3):
+                        U[k, c] = Cu[idx[k], c]
+                if not _solve(U, g, d, a):
+                    continue
+                ok = True
+                low = 0.0
+                for k in range(d):
+                    if a[k] <= tolcoef:
+                        ok = False
+                    low -= U[k, 2]
+                if ok and low > best + 1e-12:
+                    best = low
+                    found = True
+                    for k in range(d):
+                        S[k] = idx[k]
+                        coef[k] = a[k]
+                if d == 2:
+                    break
+    return found
+
+
+@njit(cache=True)
+def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
+            sup_t, sup_i, ext_t, ext_i, n_ext, coefs):
+    """Deposit grains ``start..stop-1`` (rows of ``pos``/``rad``) onto the grains already in the grid.
+
+    Returns ``(status, row)``: status 0 when every grain is placed, otherwise the row where it stopped.
+    """
+    Wx, Wy, csx, csy, csz, rmax, tolc, tolv, tolcoef = (geo[0], geo[1], geo[2], geo[3], geo[4], geo[5],
+                                                        geo[6], geo[7], geo[8])
+    d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
+    g = np.array([0.0, 0.0, -1.0])
+    Ct = np.zeros(MAXC, np.int64)
+    Ci = np.zeros(MAXC, np.int64)
+    Cd = np.zeros((MAXC, 3))
+    Cu = np.zeros((MAXC, 3))
+    bx = np.zeros(64, np.int64)
+    by = np.zeros(64, np.int64)
+    bz = np.zeros(64, np.int64)
+    S = np.zeros(3, np.int64)
+    coef = np.zeros(3)
+    p = np.zeros(3)
+    c0r = np.zeros(3)
+    e1 = np.zeros(3)
+    e2 = np.zeros(3)
+    t = np.zeros(3)
+    v = np.zeros(3)
+    rel = np.zeros((3, 3))
+    for i in range(start, stop):
+        r = rad[i]
+        # entry above the local top of the pile
+        p[0] = entries[i, 0]
+        p[1] = entries[i, 1]
+        mx = _cells(_cell(p[0], csx, ncx, per), 1, ncx, per, bx)
+        my = _cells(_cell(p[1], csy, ncy, per), 1, ncy, per, by)
+        top = 0.0
+        for a in range(mx):
+            for b in range(my):
+                if colmax[bx[a], by[b]] > top:
+                    top = colmax[bx[a], by[b]]
+        p[2] = top + r + 1e-9
+        if int(np.floor((p[2] + 2 * rmax) / csz)) >= ncz - 1:
+            return 1, i
+        falling = True
+        nC = 0
+        tb = tieb[i]
+        done = False
+        for step in range(MAXSTEP):
+            if falling:
+                zc, jb = _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by)
+                if jb < 0:
+                    return 2, i
+                p[2] = zc
+            nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
+            # 1. rest on d contacts
+            if _rest_set(Cu, nC, d, g, tolcoef, S, coef):
+                for k in range(d):
+                    sup_t[i, k] = Ct[S[k]]
+                    sup_i[i, k] = Ci[S[k]]
+                    coefs[i, k] = coef[k]
+                ne = 0
+                for m in range(nC):
+                    if not _in(m, S, d) and ne < ext_t.shape[1]:
+                        ext_t[i, ne] = Ct[m]
+                        ext_i[i, ne] = Ci[m]
+                        ne += 1
+                n_ext[i] = ne
+                done = True
+                break
+            moved = False
+            # 2. keep two constraints (3D): circle through both
+            if d == 3:
+                for q0 in range(nC):
+                    if moved:
+                        break
+                    for q1 in range(nC):
+                        if q1 == q0 or Ct[q0] != 0:
+                            continue
+                        if Ct[q1] == 0 and q1 < q0:
+                            continue
+                        # q0 is a sphere j; q1 a sphere k or a wall
+                        if Ct[q1] == 0:
+                            for c in range(3):
+                                t[c] = Cd[q1, c] - Cd[q0, c]
+                        else:
+                            for c in range(3):
+                                t[c] = Cu[q1, c]
+                        nt = np.sqrt(_dot(t, t))
+                        ah = t / nt
+                        sj = _dot(Cd[q0], ah)
+                        for c in range(3):
+                            c0r[c] = Cd[q0, c] - sj * ah[c]
+                        rho = np.sqrt(_dot(c0r, c0r))
+                        if rho < 1e-12:
+                            continue
+                        for c in range(3):
+                            e1[c] = -c0r[c] / rho
+                        # t = ah x e1
+                        t[0] = ah[1] * e1[2] - ah[2] * e1[1]
+                        t[1] = ah[2] * e1[0] - ah[0] * e1[2]
+                        t[2] = ah[0] * e1[1] - ah[1] * e1[0]
+                        gt = _dot(g, t)
+                        sg = 1.0 if gt > 0 else -1.0
+                        if abs(gt) < 1e-12:
+                            sg = 1.0 if tb < 0.5 else -1.0
+                        # sigma, tau of u = sigma ah - tau e1 for both constraints
+                        Rj = np.sqrt(_dot(Cd[q0], Cd[q0]))
+                        sig_j = (sj - _dot(c0r, ah)) / Rj
+                        tau_j = rho / Rj
+                        if Ct[q1] == 0:
+                            Rk = np.sqrt(_dot(Cd[q1], Cd[q1]))
+                            sig_k = (_dot(Cd[q1], ah) - _dot(c0r, ah)) / Rk
+                            tau_k = rho / Rk
+                        else:
+                            sig_k = 1.0
+                            tau_k = 0.0
+                        alpha = _dot(g, ah)
+                        beta0 = _dot(g, e1)
+                        det = sig_k * tau_j - sig_j * tau_k
+                        if abs(det) < 1e-14:
+                            continue
+                        aj = (-alpha * tau_k - sig_k * beta0) / det
+                        ak = (sig_j * beta0 + tau_j * alpha) / det
+                        if aj <= tolcoef or ak <= tolcoef:
+                            continue
+                        ok = False
+                        for flip in range(2):
+                            for c in range(3):
+                                e2[c] = sg * t[c]
+                            S[0] = q0
+                            S[1] = q1
+                            if _admissible_velocity(e2, Cu, nC, S, 2, tolv):
+                                ok = True
+                                break
+                            if abs(gt) >= 1e-12:
+                                break
+                            sg = -sg
+                        if not ok:
+                            continue
+                        nrel = 0
+                        if abs(sig_k) > 1e-14:
+                            rel[nrel, 0] = _dot(g, e1)
+                            rel[nrel, 1] = _dot(g, e2)
+                            rel[nrel, 2] = -alpha * tau_k / sig_k
+                            nrel += 1
+                        if abs(sig_j) > 1e-14:
+                            rel[nrel, 0] = _dot(g, e1)
+                            rel[nrel, 1] = _dot(g, e2)
+                            rel[nrel, 2] = -tau_j * alpha / sig_j
+                            nrel += 1
+                        phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo,
+                                                  Ct, Ci, nC, S, 2, rel, nrel, bx, by, bz)
+                        if kind < 0:
+                            return 3, i
+                        cp, sp = np.cos(phi), np.sin(phi)
+                        for c in range(3):
+                            p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
+                        moved = True
+                        break
+            # 3. keep one sphere: great circle
+            if not moved:
+                for q0 in range(nC):
+                    if Ct[q0] != 0:
+                        continue
+                    rho = np.sqrt(_dot(Cd[q0], Cd[q0]))
+                    for c in range(3):
+                        c0r[c] = Cd[q0, c]
+                        e1[c] = -Cd[q0, c] / rho
+                    a0 = -_dot(g, e1)  # = g . u_j, the self-weight share on this sphere
+                    if a0 <= tolcoef:
+                        continue
+                    ge = _dot(g, e1)
+                    for c in range(3):
+                        t[c] = g[c] - ge * e1[c]
+                    nt = np.sqrt(_dot(t, t))
+                    ok = False
+                    S[0] = q0
+                    if nt > 1e-9:
+                        for c in range(3):
+                            e2[c] = t[c] / nt
+                        ok = _admissible_velocity(e2, Cu, nC, S, 1, tolv)
+                    else:
+                        # balanced on the very top: roll off in a direction fixed by the seed
+                        for trial in range(16):
+                            if d == 2:
+                                s = 1.0 if (tb < 0.5) == (trial % 2 == 0) else -1.0
+                                v[0] = s
+                                v[1] = 0.0
+                                v[2] = 0.0
+                            else:
+                                ang = 2 * np.pi * (tb + trial / 16.0)
+                                v[0] = np.cos(ang)
+                                v[1] = np.sin(ang)
+                                v[2] = 0.0
+                            vv = _dot(v, e1)
+                            for c in range(3):
+                                e2[c] = v[c] - vv * e1[c]
+                            ne2 = np.sqrt(_dot(e2, e2))
+                            for c in range(3):
+                                e2[c] /= ne2
+                            if _admissible_velocity(e2, Cu, nC, S, 1, tolv):
+                                ok = True
+                                break
+                    if not ok:
+                        continue
+                    rel[0, 0] = _dot(g, e1)
+                    rel[0, 1] = _dot(g, e2)
+                    rel[0, 2] = 0.0
+                    phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo,
+                                              Ct, Ci, nC, S, 1, rel, 1, bx, by, bz)
+                    if kind < 0:
+                        return 3, i
+                    cp, sp = np.cos(phi), np.sin(phi)
+                    for c in range(3):
+                        p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
+                    moved = True
+                    break
+            if moved:
+                falling = False
+                if per:
+                    p[0] = p[0] % Wx
+                    if d == 3:
+                        p[1] = p[1] % Wy
+                continue
+            # 4. free fall, leaving every contact
+            if _admissible_velocity(g, Cu, nC, S, 0, tolv):
+                falling = True
+                continue
+            return 3, i
+        if not done:
+            return 4, i
+        for c in range(3):
+            pos[i, c] = p[c]
+        cx = _cell(p[0], csx, ncx, per)
+        cy = _cell(p[1], csy, ncy, per)
+        cz = _cell(p[2], csz, ncz, False)
+        nxt[i] = head[cx, cy, cz]
+        head[cx, cy, cz] = i
+        if p[2] + r > colmax[cx, cy]:
+            colmax[cx, cy] = p[2] + r
+    return 0, stop
+
+
+@njit(cache=True)
+def _build_grid(pos, rad, n, geo, igeo, head, nxt, colmax):
+    """Insert rows ``0..n-1`` into an empty grid."""
+    csx, csy, csz = geo[2], geo[3], geo[4]
+    ncx, ncy, ncz, per = igeo[1], igeo[2], igeo[3], igeo[4] == 1
+    for i in range(n):
+        cx = _cell(pos[i, 0], csx, ncx, per)
+        cy = _cell(pos[i, 1], csy, ncy, per)
+        cz = _cell(pos[i, 2], csz, ncz, False)
+        nxt[i] = head[cx, cy, cz]
+        head[cx, cy, cz] = i
+        if pos[i, 2] + rad[i] > colmax[cx, cy]:
+            colmax[cx, cy] = pos[i, 2] + rad[i]
+
+
+@njit(cache=True)
+def _top_down(order_rows, sup_rows, normals, body, d, out_F, out_f):
+    """Unidirectional full-load solve (paper §4): grains from last to first, ``f = <F|n>`` on supporters.
+
+    ``order_rows`` lists free rows in deposition order; ``sup_rows[i, k]`` is the supporting row (or -1 for
+    a wall/floor), ``normals[i, k]`` the unit vector from ``i`` to supporter ``k``; ``body`` the body force.
+    ``out_F`` must hold the body forces on entry. ``out_F[i]`` is then the total force grain ``i`` passes down, ``out_f[i, k]`` its force on supporter ``k``
+    (compressive positive).
+    """
+    U = np.empty((3, 3))
+    a = np.empty(3)
+    F = np.empty(3)
+    for q in range(len(order_rows) - 1, -1, -1):
+        i = order_rows[q]
+        # F_alpha = f_ext + sum of the pushes of the grains alpha supports (accumulated in out_F[i])
+        for c in range(3):
+            F[c] = out_F[i, c]
+        for k in range(d):
+            for c in range(3):
+                U[k, c] = normals[i, k, c]
+        _solve(U, F, d, a)
+        for k in range(d):
+            out_f[i, k] = a[k]
+            s = sup_rows[i, k]
+            if s >= 0:
+                for c in range(3):
+                    out_F[s, c] += a[k] * normals[i, k, c]
+
+
+# ================================================================================================ Python API
+import time  # noqa: E402
+
+from scipy.spatial import cKDTree  # noqa: E402
+
+from ..errors import InputError  # noqa: E402
+from ..network import ContactNetwork, Support  # noqa: E402
+
+__all__ = ["sequential", "parse_radii", "self_weight_coefficients", "full_load_forces", "full_load_profile",
+           "lid_height", "channel_soft_mode", "max_topology_delta", "same_topology"]
+
+TOL_CONTACT = 1e-11   # gap (mean diameters) below which two surfaces touch (spec: supports within 1e-10)
+_TOLV = 1e-9          # a released contact may not be approached faster than this (unit speed)
+_TOLCOEF = 1e-12      # a supporting coefficient must exceed this (units of the grain weight)
+_STATUS = {2: "a grain fell through the floor (a hole in the floor layer)",
+           3: "a grain found no admissible motion (a degenerate contact set)",
+           4: f"a grain needed more than {MAXSTEP} motion events"}
+SIDES = ("walls", "periodic")
+FLOORS = ("rough", "lattice")
+
+
+def parse_radii(spec):
+    """Parse a size distribution: ``"uniform:W"``, ``"bidisperse:RATIO"`` or ``"mono"``.
+
+    Returns ``(kind, parameter, largest_radius)`` for unit mean diameter. ``uniform:W`` draws diameters
+    uniformly in ``[1 - W, 1 + W]``; ``bidisperse:RATIO`` draws small and large grains (diameter ratio
+    ``RATIO``) with probability 1/2 each; ``mono`` gives unit diameters.
+    """
+    s = str(spec).strip().lower()
+    kind, _, par = s.partition(":")
+    try:
+        if kind == "mono" and not par:
+            return "mono", 0.0, 0.5
+        if kind == "uniform":
+            w = float(par or 0.2)
+            if not 0 <= w < 1:
+                raise ValueError
+            return "uniform", w, 0.5 * (1 + w)
+        if kind == "bidisperse":
+            q = float(par or 1.4)
+            if not q >= 1:
+                raise ValueError
+            return "bidisperse", q, q / (1 + q)
+    except ValueError:
+        pass
+    raise InputError(f"radii={spec!r} not recognised. It must be one of 'uniform:W' (0 <= W < 1, diameters in "
+                     f"[1-W, 1+W]), 'bidisperse:RATIO' (RATIO >= 1) or 'mono'")
+
+
+def _draw_radii(spec, n, rng):
+    kind, par, _ = parse_radii(spec)
+    if kind == "mono":
+        return np.full(n, 0.5)
+    if kind == "uniform":
+        return 0.5 * rng.uniform(1 - par, 1 + par, n)
+    small = 1.0 / (1 + par)  # radius of the small grain for unit mean diameter
+    return np.where(rng.random(n) < 0.5, small, par * small)
+
+
+def _floor_2d(floor, spec, W, periodic, rng):
+    """Fixed floor of touching disks resting on the line ``z = 0`` (so the floor grains touch each other)."""
+    n = max(3 if periodic else 1, int(round(W)))
+    if floor == "lattice":
+        r = np.full(n, W / (2 * n))
+    else:
+        r = _draw_radii(spec, n, rng)
+        # two disks resting on a line touch at horizontal distance 2 sqrt(r r'); rescale so the chain
+        # closes on itself (periodic) or spans wall to wall: lengths scale with the radii
+        rn = np.roll(r, -1)
+        h = 2 * np.sqrt(r * rn)
+        total = h.sum() if periodic else r[0] + h[:-1].sum() + r[-1]
+        r = r * (W / total)
+    rn = np.roll(r, -1)
+    x = r[0] + np.concatenate([[0.0], np.cumsum(2 * np.sqrt(r * rn))[:-1]])
+    pos = np.zeros((n, 3))
+    pos[:, 0] = x % W if periodic else x
+    pos[:, 2] = r
+    return pos, r, 1.0
+
+
+def _floor_3d(floor, spec, Wx, Wy, periodic, rng):
+    """Fixed triangular layer, pitch ``a = Wx / round(Wx)``; the y width is adjusted to whole rows.
+
+    ``lattice``: equal touching spheres of diameter ``a``. ``rough``: spheres of the grain distribution
+    (scaled by ``a``) on the same sites, resting on the plane ``z = 0`` or lifted just enough to rest on
+    their neighbours (three sub-lattices placed in turn), so the layer is bumpy and its grains touch.
+    """
+    nx = max(1, int(round(Wx)))
+    a = Wx / nx
+    hrow = a * np.sqrt(3) / 2
+    if periodic:
+        ny = max(2, 2 * int(round(Wy / (2 * hrow))))
+        Wy_eff = ny * hrow
+        ys = np.arange(ny) * hrow
+        xs = [(np.arange(nx) + 0.5 * (m % 2)) * a for m in range(ny)]
+    else:
+        ny = max(1, 1 + int(round((Wy - a) / hrow)))
+        Wy_eff = a + (ny - 1) * hrow
+        ys = a / 2 + np.arange(ny) * hrow
+        xs = [(np.arange(nx) + 0.5) * a if m % 2 == 0 else (np.arange(nx - 1) + 1.0) * a for m in range(ny)]
+    xy = np.concatenate([np.column_stack([x, np.full(len(x), y)]) for x, y in zip(xs, ys)])
+    n = len(xy)
+    if floor == "lattice":
+        r = np.full(n, a / 2)
+        z = r.copy()
+    else:
+        r = a * _draw_radii(spec, n, rng)
+        z = r.copy()
+        # three-colour the triangular lattice: colour A rests on the plane, B is lifted onto its A
+        # neighbours, C onto its A and B neighbours; lifts are bounded (no cascade) and grains touch
+        m_of = np.concatenate([np.full(len(x), m) for m, x in enumerate(xs)])
+        k_of = np.concatenate([np.arange(len(x)) for x in xs])
+        colour = (k_of - m_of // 2 - m_of) % 3
+        tree = cKDTree(xy, boxsize=[Wx, Wy_eff] if periodic else None)
+        pairs = tree.query_pairs(2 * r.max(), output_type="ndarray")
+        nb = [[] for _ in range(n)]
+        for i, j in pairs:
+            nb[i].append(j)
+            nb[j].append(i)
+        L = np.array([Wx, Wy_eff])
+        done = np.zeros(n, bool)
+        for i in np.argsort(colour, kind="stable"):
+            for j in nb[i]:
+                if not done[j]:
+                    continue
+                dxy = xy[i] - xy[j]
+                if periodic:
+                    dxy -= L * np.round(dxy / L)
+                h2 = dxy @ dxy
+                R = r[i] + r[j]
+                if h2 < R * R:
+                    z[i] = max(z[i], z[j] + np.sqrt(R * R - h2))
+            done[i] = True
+    pos = np.column_stack([xy, z])
+    return pos, r, Wy_eff
+
+
+def _check_args(dim, grains, width, radii, sides, floor):
+    if dim not in (2, 3):
+        raise InputError(f"dim={dim!r}; expected 2 (disks) or 3 (spheres)")
+    if sides not in SIDES:
+        raise InputError(f"sides={sides!r} not recognised. It must be one of {', '.join(SIDES)}")
+    if floor not in FLOORS:
+        raise InputError(f"floor={floor!r} not recognised. It must be one of {', '.join(FLOORS)}")
+    try:
+        grains = int(grains)
+    except (TypeError, ValueError):
+        raise InputError(f"grains={grains!r}; expected a whole number >= 1") from None
+    if grains < 1:
+        raise InputError(f"grains={grains}; expected at least 1 grain")
+    w = np.atleast_1d(np.asarray(width, dtype=float))
+    if w.size == 1:
+        w = np.repeat(w, dim - 1)
+    if w.shape != (dim - 1,) or not np.all(np.isfinite(w)):
+        raise InputError(f"width={width!r}; expected one number (or {dim - 1} for the x and y widths)")
+    kind, par, rmax = parse_radii(radii)
+    dmax = 2 * rmax
+    if np.any(w < dmax):
+        raise InputError(f"width={w.min():g} is below the largest grain diameter {dmax:g}: a grain would not fit "
+                         f"between the sides; use --width >= {dmax:g}")
+    # the cell list sees a neighbour once only if a periodic box is wider than the interaction range
+    need = 4 * dmax if sides == "periodic" else (3 * dmax if dim == 3 else dmax)
+    if np.any(w < need):
+        why = ("periodic sides need a width of at least 4 largest diameters (minimum image)" if sides == "periodic"
+               else "a 3D floor layer needs a width of at least 3 largest diameters")
+        raise InputError(f"width={w.min():g} too small: {why}; use --width >= {need:g}")
+    return grains, w
+
+
+def _streams(seed):
+    ss = np.random.SeedSequence(seed)
+    return [np.random.default_rng(s) for s in ss.spawn(4)]  # radii, entries, tie-breaks, floor
+
+
+def _draw_sequence(dim, grains, radii, seed):
+    """The free grains' radii, entry fractions and tie-break numbers: independent of the width."""
+    r_rng, e_rng, t_rng, _ = _streams(seed)
+    return _draw_radii(radii, grains, r_rng), e_rng.random((grains, 2)), t_rng.random(grains)
+
+
+def _run(dim, floor_pos, floor_rad, rad, frac, tieb, Wx, Wy, periodic, walls):
+    """Deposit grains with radii ``rad`` at entry fractions ``frac`` onto the floor; returns raw arrays."""
+    n0, M = len(floor_rad), len(rad)
+    N = n0 + M
+    pos = np.zeros((N, 3))
+    pos[:n0] = floor_pos
+    radall = np.concatenate([floor_rad, rad])
+    entries = np.zeros((N, 2))
+    ex = frac[:, 0] * Wx if periodic else rad + frac[:, 0] * (Wx - 2 * rad)
+    ey = (frac[:, 1] * Wy if periodic else rad + frac[:, 1] * (Wy - 2 * rad)) if dim == 3 else 0.0
+    entries[n0:, 0] = ex
+    entries[n0:, 1] = ey
+    tb = np.concatenate([np.zeros(n0), tieb])
+    rmax = radall.max()
+    cs = 2 * rmax
+    ncx = max(1, int(Wx // cs))
+    ncy = max(1, int(Wy // cs)) if dim == 3 else 1
+    area = Wx * (Wy if dim == 3 else 1.0)
+    vol = (np.pi * rad**2).sum() if dim == 2 else (4 / 3 * np.pi * rad**3).sum()
+    height = (floor_pos[:, 2] + floor_rad).max() + vol / (area * 0.4) + 4 * cs
+    ncz = int(height / cs) + 4
+    geo = np.array([Wx, Wy if dim == 3 else 1.0, Wx / ncx, (Wy / ncy) if dim == 3 else 1.0, cs, rmax,
+                    TOL_CONTACT, _TOLV, _TOLCOEF])
+    sup_t = -np.ones((N, 3), np.int64)
+    sup_i = -np.ones((N, 3), np.int64)
+    ext_t = -np.ones((N, 8), np.int64)
+    ext_i = -np.ones((N, 8), np.int64)
+    n_ext = np.zeros(N, np.int64)
+    coefs = np.zeros((N, 3))
+    placed = n0
+    while True:
+        igeo = np.array([dim, ncx, ncy, ncz, int(periodic), int(walls)], np.int64)
+        head = -np.ones((ncx, ncy, ncz), np.int64)
+        nxt = -np.ones(N, np.int64)
+        colmax = np.zeros((ncx, ncy))
+        _build_grid(pos, radall, placed, geo, igeo, head, nxt, colmax)
+        status, row = _deposit(pos, radall, placed, N, entries, tb, geo, igeo, head, nxt, colmax,
+                               sup_t, sup_i, ext_t, ext_i, n_ext, coefs)
+        if status == 0:
+            break
+        if status == 1:
+            placed = row
+            ncz *= 2
+            continue
+        raise RuntimeError(f"sequential deposition failed at grain {row - n0}: {_STATUS[status]}; "
+                           f"this is a bug, please report it with the seed")
+    return pos, radall, sup_t, sup_i, ext_t, ext_i, n_ext, coefs
+
+
+def _assemble(dim, pos, radall, n0, sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, periodic, metadata):
+    """Network (supports first, then degenerate extra contacts) and its Support."""
+    N = len(radall)
+    d = dim
+    cols = [0, 2] if d == 2 else [0, 1, 2]
+    rows = np.arange(n0, N)
+    # all contacts recorded by the later grain: supports (d per grain) then extras
+    st, si = sup_t[n0:, :d], sup_i[n0:, :d]
+    ke = np.arange(ext_t.shape[1])[None, :] < n_ext[n0:, None]
+    I = np.concatenate([np.repeat(rows, d), np.repeat(rows, ext_t.shape[1])[ke.ravel()]])
+    T = np.concatenate([st.ravel(), ext_t[n0:][ke]])
+    J = np.concatenate([si.ravel(), ext_i[n0:][ke]])
+    is_sup = np.concatenate([np.ones(st.size, bool), np.zeros(int(ke.sum()), bool)])
+    g = T == 0
+    w = T == 1
+    cidx = np.cumsum(g) - 1
+    widx = np.cumsum(w) - 1
+    pairs = np.column_stack([I[g], J[g]])
+    L = np.array([Wx, Wy, 1.0])
+    bv = pos[pairs[:, 1]] - pos[pairs[:, 0]]
+    if periodic:
+        bv[:, :2] -= L[:2] * np.round(bv[:, :2] / L[:2])
+    bv = bv[:, cols]
+    normals = bv / np.linalg.norm(bv, axis=1)[:, None]
+    wall_normals_all = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0]], float)[:, cols]
+    wall_names = ["xlo", "xhi"] if d == 2 else ["xlo", "xhi", "ylo", "yhi"]
+    index = np.where(g, cidx, widx).reshape(-1)[: st.size].reshape(-1, d)
+    kind = np.full((N, d), -1, np.int8)
+    idx = -np.ones((N, d), np.int64)
+    kind[n0:] = st
+    idx[n0:] = index
+    order = -np.ones(N, np.int64)
+    order[n0:] = np.arange(N - n0)
+    fixed = np.zeros(N, bool)
+    fixed[:n0] = True
+    P = pos[:, cols]
+    top = float((P[:, -1] + radall).max())
+    box_lo = np.zeros(d)
+    box_hi = np.array(([Wx] if d == 2 else [Wx, Wy]) + [top])
+    md = dict(metadata)
+    md["degenerate_contacts"] = int((~is_sup[g]).sum())
+    md["degenerate_wall_contacts"] = int((~is_sup[w]).sum())
+    md["degenerate_contact_index"] = np.nonzero(~is_sup[g])[0].tolist()
+    md["forces"] = ("zero: the full-load forces come from nullstress.isostatic (or "
+                    "packing.sequential.full_load_forces); self-weight shares from self_weight_coefficients")
+    net = ContactNetwork.from_arrays(
+        P, radall, fixed=fixed, box_lo=box_lo, box_hi=box_hi,
+        periodic=np.array([periodic] * (d - 1) + [False]), pairs=pairs, branch_vectors=bv, normals=normals,
+        wall_grains=I[w], wall_labels=J[w], wall_normals=wall_normals_all[J[w]], wall_names=wall_names,
+        metadata=md, gravity=1.0)
+    return net, Support(order, kind, idx, "sequential")
+
+
+def _build_floor(dim, floor, radii, w, periodic, seed):
+    f_rng = _streams(seed)[3]
+    if dim == 2:
+        return _floor_2d(floor, radii, float(w[0]), periodic, f_rng)
+    return _floor_3d(floor, radii, float(w[0]), float(w[1]), periodic, f_rng)
+
+
+def sequential(dim, grains, width, radii="uniform:0.2", seed=0, sides="walls", floor="rough", *,
+               _floor_override=None):
+    """Random sequential deposition: each grain comes to rest on exactly ``d`` supporters (paper §3).
+
+    Parameters
+    ----------
+    dim : {2, 3}
+    grains : int
+        Number of free grains ``M`` (the floor grains come in addition, fixed).
+    width : float or (d-1,) floats
+        Horizontal size in mean diameters. In 3D the y width is rounded to whole rows of the triangular
+        floor layer (the value used is ``metadata["width"]``).
+    radii : str
+        ``"uniform:W"``, ``"bidisperse:RATIO"`` or ``"mono"`` (unit mean diameter), see :func:`parse_radii`.
+    seed : int
+        Fixes radii, entry points (as fractions of the width), tie-breaks and the floor, each from its own
+        stream: the same seed at another width deposits the same sequence (channel soft mode).
+    sides : {"walls", "periodic"}
+    floor : {"rough", "lattice"}
+        ``rough``: fixed touching grains of the same size distribution; ``lattice``: a row (2D) or a
+        triangular layer (3D) of equal touching grains. Floor grains are ``fixed`` rows; their contacts
+        with free grains are boundary contacts.
+
+    Returns
+    -------
+    network : ContactNetwork
+        Every contact the geometry creates (supports, and degenerate touching pairs such as side neighbours
+        in a crystal, listed in ``metadata["degenerate_contact_index"]``). Normal forces are left zero.
+    support : Support
+        ``order`` = deposition order, ``kind``/``index`` = the ``d`` supporting contacts of each grain.
+
+    Raises
+    ------
+    InputError
+        Unknown ``sides``/``floor``/``radii``, ``grains < 1``, or a width below the largest diameter.
+
+    Notes
+    -----
+    Supports touch to within ``TOL_CONTACT`` mean diameters (exact up to round-off in practice). A grain
+    exactly on top of one sphere rolls off in a direction fixed by the seed; if more than ``d`` contacts
+    form at once (crystals), the lowest ``d`` with positive weight coefficients are the supporters.
+    """
+    grains, w = _check_args(dim, grains, width, radii, sides, floor)
+    periodic = sides == "periodic"
+    t0 = time.perf_counter()
+    if _floor_override is None:
+        fpos, frad, Wy = _build_floor(dim, floor, radii, w, periodic, seed)
+    else:
+        fpos, frad, Wy = _floor_override
+    rad, frac, tieb = _draw_sequence(dim, grains, radii, seed)
+    Wx = float(w[0])
+    pos, radall, sup_t, sup_i, ext_t, ext_i, n_ext, _ = _run(dim, fpos, frad, rad, frac, tieb, Wx, Wy,
+                                                             periodic, not periodic)
+    elapsed = time.perf_counter() - t0
+    md = {"protocol": "sequential", "dim": dim, "grains": grains,
+          "width": [Wx] if dim == 2 else [Wx, Wy], "radii": str(radii), "seed": int(seed), "sides": sides,
+          "floor": floor, "floor_grains": len(frad), "tol_contact": TOL_CONTACT,
+          "wall_time_s": elapsed, "grains_per_second": grains / elapsed if elapsed > 0 else float("inf")}
+    return _assemble(dim, pos, radall, len(frad), sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, periodic, md)
+
+
+# ================================================================================================ analysis
+def _supporting_normals(network: ContactNetwork, support: Support):
+    """(N, d) supporter rows (-1 for walls and fixed grains) and (N, d, 3) unit vectors to the supporters."""
+    N, d = network.n_grains, network.dim
+    nout = np.zeros((N, d, 3))
+    cols = [0, 2] if d == 2 else [0, 1, 2]
+    rows_sup = -np.ones((N, d), np.int64)
+    free = support.order >= 0
+    for k in range(d):
+        kk, ii = support.kind[:, k], support.index[:, k]
+        g = free & (kk == 0)
+        c = ii[g]
+        i = np.nonzero(g)[0]
+        # normals point pair[0] -> pair[1]; flip where this grain is the second member
+        sgn = np.where(network.pairs[c, 0] == i, 1.0, -1.0)
+        nout[np.ix_(i, [k], cols)] = (sgn[:, None] * network.normals[c])[:, None, :]
+        other = np.where(sgn > 0, network.pairs[c, 1], network.pairs[c, 0])
+        rows_sup[i, k] = np.where(network.fixed[other], -1, other)
+        w = free & (kk == 1)
+        nout[np.ix_(np.nonzero(w)[0], [k], cols)] = network.wall_normals[ii[w]][:, None, :]
+    return rows_sup, nout
+
+
+def self_weight_coefficients(network: ContactNetwork, support: Support) -> np.ndarray:
+    """(N, d): each grain's own weight split on its ``d`` supporters, in units of its weight (paper §3).
+
+    Solves ``sum_k a_k n_k = -e_vertical`` for the unit vectors ``n_k`` from the grain to its supporters,
+    recomputed from the network geometry. All ``a_k > 0`` means gravity lies inside the supporters' cone.
+    Rows of fixed grains are NaN.
+    """
+    d = network.dim
+    _, nout = _supporting_normals(network, support)
+    cols = [0, 2] if d == 2 else [0, 1, 2]
+    B = np.transpose(nout[:, :, cols], (0, 2, 1))
+    free = support.order >= 0
+    g = np.zeros(d)
+    g[-1] = -1.0
+    out = np.full((network.n_grains, d), np.nan)
+    out[free] = np.linalg.solve(B[free], np.broadcast_to(g, (int(free.sum()), d))[:, :, None])[:, :, 0]
+    return out
+
+
+def full_load_forces(network: ContactNetwork, support: Support, method="auto"):
+    """Contact and wall normal forces under the full weight with the supports frozen (paper §4).
+
+    Uses :func:`nullstress.isostatic.propagate` when available (``method="auto"`` or ``"isostatic"``);
+    ``method="local"`` runs this module's own compiled top-down loop (kept as an independent check).
+    Returns ``(normal_forces (Nc,), wall_normal_forces (Nw,))``; compressive is positive.
+    """
+    if method in ("auto", "isostatic"):
+        try:
+            from ..isostatic import propagate
+        except ImportError:
+            if method == "isostatic":
+                raise
+        else:
+            res = propagate(network, support)
+            return np.asarray(res.normal_forces), np.asarray(res.wall_normal_forces)
+    d = network.dim
+    rows_sup, nout = _supporting_normals(network, support)
+    cols = [0, 2] if d == 2 else [0, 1, 2]
+    F = np.zeros((network.n_grains, 3))
+    F[:, cols] = network.body_forces
+    fsup = np.zeros((network.n_grains, d))
+    order_rows = np.argsort(np.where(support.order >= 0, support.order, -1), kind="stable")
+    order_rows = order_rows[support.order[order_rows] >= 0]
+    _top_down(order_rows, rows_sup, nout, np.zeros((network.n_grains, 3)), d, F, fsup)
+    fn = np.zeros(network.n_contacts)
+    fw = np.zeros(network.n_walls)
+    free = support.order >= 0
+    for k in range(d):
+        kk, ii = support.kind[:, k], support.index[:, k]
+        fn[ii[free & (kk == 0)]] = fsup[free & (kk == 0), k]
+        fw[ii[free & (kk == 1)]] = fsup[free & (kk == 1), k]
+    return fn, fw
+
+
+def full_load_profile(network: ContactNetwork, support: Support, bin_width=2.0, method="auto",
+                      fit_from=10.0) -> dict:
+    """Tensile fraction and force amplitude against depth under the full weight, supports frozen.
+
+    Depth of a contact is ``top - z`` of its midpoint, in mean diameters, with ``top`` the highest grain
+    surface. Per bin: number of contacts, fraction with ``f < 0``, rms ``|f|`` / mean weight. The growth
+    length ``xi`` fits ``log rms|f| = c + depth / xi`` over bins deeper than ``fit_from`` (an all-positive
+    pack has ``|f|`` linear in depth, hence a large ``xi`` that grows with the fit range).
+    """
+    fn, fw = full_load_forces(network, support, method)
+    mid = network.positions[network.pairs[:, 0]] + 0.5 * network.branch_vectors
+    D = network.mean_diameter
+    top = float((network.positions[:, -1] + network.radii)[~network.fixed].max())
+    depth = (top - mid[:, -1]) / D
+    keep = network.internal_mask | network.boundary_mask
+    depth, f = depth[keep], fn[keep] / network.mean_weight
+    nb = max(1, int(np.ceil(depth.max() / bin_width))) if len(depth) else 1
+    b = np.minimum((depth / bin_width).astype(int), nb - 1)
+    cnt = np.bincount(b, minlength=nb)
+    neg = np.bincount(b, weights=(f < 0).astype(float), minlength=nb)
+    ms = np.bincount(b, weights=f * f, minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = neg / cnt
+        rms = np.sqrt(ms / cnt)
+    centres = (np.arange(nb) + 0.5) * bin_width
+    ok = (cnt > 0) & (centres > fit_from) & (rms > 0)
+    xi = float("nan")
+    if ok.sum() >= 3:
+        slope, _ = np.polyfit(centres[ok], np.log(rms[ok]), 1)
+        xi = float(1.0 / slope) if slope > 0 else float("inf")
+    return {"depth": centres, "count": cnt, "tensile_fraction": frac, "rms_force_mg": rms,
+            "tensile_fraction_total": float(np.mean(f < 0)) if len(f) else 0.0,
+            "max_abs_force_mg": float(np.abs(f).max()) if len(f) else 0.0,
+            "growth_length": xi, "method": method}
+
+
+# ================================================================================================ channel
+def lid_height(network: ContactNetwork) -> float:
+    """Height of a flat horizontal lid resting on the top grains: ``max(z + r)`` over free grains."""
+    free = ~network.fixed
+    return float((network.positions[free, -1] + network.radii[free]).max())
+
+
+def same_topology(a: tuple, b: tuple) -> bool:
+    """True if two ``(network, support)`` packs have the same contacts, wall contacts and supporters."""
+    na, sa = a
+    nb, sb = b
+    if na.n_grains != nb.n_grains or na.n_contacts != nb.n_contacts or na.n_walls != nb.n_walls:
+        return False
+    return bool(np.array_equal(na.pairs, nb.pairs) and np.array_equal(na.wall_grains, nb.wall_grains)
+                and np.array_equal(na.wall_labels, nb.wall_labels)
+                and np.array_equal(sa.kind, sb.kind) and np.array_equal(sa.index, sb.index))
+
+
+def _channel(dim, grains, width, delta, radii, seed, floor):
+    """Two packs in a walled channel, widths ``L`` and ``L + delta``: same grains, same entry fractions,
+    the same floor (built for ``L``); the ``xhi`` wall moves out by ``delta``."""
+    grains, w = _check_args(dim, grains, width, radii, "walls", floor)
+    fl = _build_floor(dim, floor, radii, w, False, seed)
+    a = sequential(dim, grains, w, radii, seed, "walls", floor, _floor_override=fl)
+    w2 = w.copy()
+    w2[0] += delta
+    b = sequential(dim, grains, w2, radii, seed, "walls", floor, _floor_override=fl)
+    return a, b
+
+
+def channel_soft_mode(grains, width, delta, radii="uniform:0.2", seed=0, floor="rough", dim=2) -> dict:
+    """The channel soft mode (paper §2, Fig. 2): widen a walled channel by ``delta``, measure the lid's rise.
+
+    The same seed deposits the same radii at the same entry fractions in widths ``L`` and ``L + delta``
+    (the right wall ``xhi`` moves; floor and left wall stay). While the contact topology survives, the
+    grains move continuously and a flat lid on the top grains rises by ``epsilon`` (negative: the top
+    comes down as the channel widens). Virtual work of this zero-energy mode with a lid force ``f^y`` and a
+    wall force ``f^x`` (both compressive, pushing on the pack) gives ``f^x delta + f^y epsilon = 0``, i.e.
+    the paper's ``f^x / f^y = |epsilon| / delta`` with ``epsilon`` the lid's descent.
+
+    Returns a dict: ``delta``, ``epsilon`` (signed rise), ``ratio = -epsilon / delta``, ``same_topology``,
+    ``top_grain`` (row under the lid at width L), ``packs`` (the two ``(network, support)`` pairs).
+    """
+    a, b = _channel(dim, grains, width, delta, radii, seed, floor)
+    eps = lid_height(b[0]) - lid_height(a[0])
+    free = ~a[0].fixed
+    top = int(np.nonzero(free)[0][np.argmax((a[0].positions[:, -1] + a[0].radii)[free])])
+    return {"delta": float(delta), "epsilon": float(eps), "ratio": float(-eps / delta) if delta else float("nan"),
+            "same_topology": same_topology(a, b), "top_grain": top, "packs": (a, b)}
+
+
+def max_topology_delta(grains, width, radii="uniform:0.2", seed=0, floor="rough", dim=2, start=1e-9,
+                       rtol=1e-3) -> float:
+    """Largest channel widening ``delta`` for which the contact topology survives (to relative ``rtol``).
+
+    Doubles ``delta`` from ``start`` until the topology changes, then bisects. Raises InputError if the
+    topology already changes at ``start``.
+    """
+    grains, w = _check_args(dim, grains, width, radii, "walls", floor)
+    fl = _build_floor(dim, floor, radii, w, False, seed)
+    ref = sequential(dim, grains, w, radii, seed, "walls", floor, _floor_override=fl)
+
+    def ok(dl):
+        w2 = w.copy()
+        w2[0] += dl
+        return same_topology(ref, sequential(dim, grains, w2, radii, seed, "walls", floor, _floor_override=fl))
+
+    if not ok(start):
+        raise InputError(f"the topology already changes at delta={start:g}; pass a smaller start")
+    lo, hi = start, 2 * start
+    while ok(hi):
+        lo, hi = hi, 2 * hi
+        if hi > w[0]:
+            return float(lo)
+    while hi - lo > rtol * lo:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return float(lo)
