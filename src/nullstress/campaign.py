@@ -86,6 +86,12 @@ PARAMETERS = {p.name: p for p in (
     Parameter("floor", "any", "floor of a sequential pack (see `nullstress sequential --help`)"),
     Parameter("sources", "int", "number of perturbation sources of `respond`"),
     Parameter("force", "float", "perturbation force of `respond`, in units of mg"),
+    Parameter("direction", "str", "push of `respond`: vertical or horizontal"),
+    Parameter("height", "float", "source height of `respond`, in mean diameters"),
+    Parameter("method", "str", "`respond` method: stiffness or lammps"),
+    Parameter("strain_steps", "str", "`compress` target strains, 'S1,S2,...'"),
+    Parameter("gravity_factors", "str", "`compress` gravity factors, 'G1,G2,...'"),
+    Parameter("support", "str", "support rule of `meanfield`: sequential or lowest"),
 )}
 
 
@@ -138,8 +144,9 @@ class Operation:
     output : str
         File name inside the job directory. If no step writes ``{out}``, the steps' JSON summaries are
         written there (atomically) as one JSON object keyed by step.
-    flags : tuple of (param, flag)
-        State-point parameters passed as ``flag value`` when the state point has them.
+    flags : tuple of (param, flag, step)
+        State-point parameters passed as ``flag value`` when the state point has them, to every step
+        (``step`` None) or to the step running that sub-command.
     mpi : bool
         Whether the operation runs LAMMPS on ``{np}`` ranks (so a job script reserves ``np`` cores for it).
     timeout, attempts : float or None, int or None
@@ -159,8 +166,9 @@ class Operation:
                 for _, f, _, _ in string.Formatter().parse(item) if f}
 
 
-def _flags(*names):
-    return tuple((n, "--" + n.replace("_", "-")) for n in names)
+def _flags(*names, step=None):
+    """(parameter, flag, step) triples: ``--name-with-dashes value``, on every step or only on ``step``."""
+    return tuple((n, "--" + n.replace("_", "-"), step) for n in names)
 
 
 # pack and sequential both make pack.h5: later operations do not care which one made it.
@@ -174,11 +182,13 @@ BUILTIN = {
                        "relaxed.h5", mpi=True),
     "solve": Operation("solve", (("solve", "{pack}", "--out", "{out}", "--json"),), "solved.h5"),
     "respond": Operation("respond", (("respond", "{pack}", "--out", "{out}", "--json"),), "response.h5",
-                         _flags("sources", "force")),
-    "compress": Operation("compress", (("compress", "{pack}", "--out", "{out}", "--json"),), "compressed.h5"),
+                         _flags("sources", "force", "direction", "height", "method", "seed")),
+    "compress": Operation("compress", (("compress", "{pack}", "--out", "{out}", "--json"),), "compressed.h5",
+                          _flags("strain_steps", "gravity_factors")),
     # analyse: summaries only; the wrapper writes them to analysis.json. Uses the solved file if there is one.
     "analyse": Operation("analyse", (("info", "{network}", "--json"), ("contacts", "{pack}", "--json"),
-                                     ("meanfield", "{network}", "--json")), "analysis.json"),
+                                     ("meanfield", "{network}", "--json")), "analysis.json",
+                         _flags("support", step="meanfield") + (("friction", "--mu", "contacts"),)),
 }
 SOURCES = ("pack", "sequential")
 SPECIAL_FIELDS = {"out", "np", "python", "pack", "source", "network"}
@@ -383,7 +393,7 @@ def parse_spec(data: dict, text: str = "", source: str = "spec") -> CampaignSpec
     _check_type("[parameters]", params, dict)
     used = {}
     for o in ops:
-        for p, _ in o.flags:
+        for p, _, _ in o.flags:
             used.setdefault(p, PARAMETERS[p].kind)
         for f in o.fields():
             if f in SPECIAL_FIELDS or f in names:
@@ -394,6 +404,9 @@ def parse_spec(data: dict, text: str = "", source: str = "spec") -> CampaignSpec
             if f not in params:
                 raise InputError(f"[operation.{o.name}]: uses {{{f}}} but [parameters] has no '{f}'")
             used.setdefault(f, PARAMETERS[f].kind if f in PARAMETERS else "any")
+    if "compress" in names and not {"strain_steps", "gravity_factors"} & set(params):
+        raise InputError("[parameters]: operation 'compress' needs 'strain_steps' or 'gravity_factors' "
+                         "(e.g. strain_steps = \"0.001,0.002,0.004\")")
     norm = {}
     for key, values in params.items():
         if key not in used:
@@ -484,8 +497,8 @@ def command_lines(spec, op, sp, jobdir, np_=None):
             argv = [_render(s, ctx) for s in step[1:]]
         else:
             argv = [sys.executable, "-m", "nullstress"] + [_render(s, ctx) for s in step]
-            for p, flag in op.flags:
-                if p in sp:
+            for p, flag, only in op.flags:
+                if p in sp and only in (None, step[0]):
                     argv += [flag, _value_str(sp[p])]
         lines.append(argv)
     return lines
@@ -625,12 +638,15 @@ def _last_json(stdout_path):
 
 
 def small_summary(obj, prefix=""):
-    """Scalars and short lists of a JSON summary, flattened to ``a.b`` keys: what fits in ``job.doc``."""
+    """Scalars and short lists of a JSON summary, flattened to ``a/b`` keys: what fits in ``job.doc``.
+
+    (signac refuses dots in document keys: a dot in a key becomes ``_``.)
+    """
     out = {}
     for k, v in (obj or {}).items():
-        key = f"{prefix}{k}"
+        key = prefix + str(k).replace(".", "_")
         if isinstance(v, dict):
-            out.update(small_summary(v, key + "."))
+            out.update(small_summary(v, key + "/"))
         elif isinstance(v, (list, tuple)):
             if len(v) <= SUMMARY_MAX_LIST and all(isinstance(x, (int, float, str, bool)) or x is None
                                                   for x in v):
@@ -725,19 +741,30 @@ def execute(job, spec, op):
         except BaseException:
             _clean_job(job, spec, op, fh)
             raise
-        flat = {}
-        for k, s in summaries.items():
-            flat.update(small_summary(s, "" if len(summaries) == 1 else f"{k}."))
-        results = dict(job.doc.get("results", {}))
-        results[op.name] = {"summary": flat, "seconds": round(time.monotonic() - t0, 3),
-                            "finished": time.time(), "commands": cmds}
-        job.doc["results"] = results
-        failures = dict(job.doc.get("failures", {}))
-        if op.name in failures:
-            failures[op.name] = dict(failures[op.name], resolved=True)
-            job.doc["failures"] = failures
+        try:
+            _record_success(job, op, summaries, cmds, time.monotonic() - t0)
+        except Exception as exc:  # e.g. a summary job.doc cannot hold: the result is not trusted
+            _record_failure(job, op, f"cannot record the result: {type(exc).__name__}: {exc}", "", None,
+                            time.monotonic() - t0, cmds)
+            _clean_job(job, spec, op, fh)
+            return "failed"
         _write_lock(fh, {})
         return "done"
+
+
+def _record_success(job, op, summaries, cmds, seconds):
+    """Record a success in ``job.doc["results"]`` (and mark an earlier failure of ``op`` resolved)."""
+    flat = {}
+    for k, s in summaries.items():
+        flat.update(small_summary(s, "" if len(summaries) == 1 else f"{k}/"))
+    results = dict(job.doc.get("results", {}))
+    results[op.name] = {"summary": flat, "seconds": round(seconds, 3),
+                        "finished": time.time(), "commands": cmds}
+    job.doc["results"] = results
+    failures = dict(job.doc.get("failures", {}))
+    if op.name in failures:
+        failures[op.name] = dict(failures[op.name], resolved=True)
+        job.doc["failures"] = failures
 
 
 def _write_json(path, obj):
@@ -790,7 +817,11 @@ def project_class(spec):
 
         def make(op=op, needs=needs):
             def operation(job):
-                execute(job, spec, op)
+                try:
+                    execute(job, spec, op)
+                except Exception as exc:  # never abort flow's run: the other jobs go on
+                    print(f"nullstress campaign: job {job.id} operation {op.name}: {type(exc).__name__}: "
+                          f"{exc}", file=sys.stderr)
             operation.__name__ = op.name
             operation.__doc__ = f"campaign operation {op.name}: {op.steps}"
             directives = {"np": (lambda job: current_np(spec)) if op.mpi else 1,
@@ -1224,7 +1255,12 @@ def submit_campaign(directory, pretend=True, template=None, np=None, partition=N
     if partition:
         kwargs["partition"] = partition
     buf = _stdio.StringIO()
-    with contextlib.redirect_stdout(buf):
+    import logging
+    flog = logging.getLogger("flow.project")
+    level = flog.level
+    flog.setLevel(logging.ERROR)  # flow warns that nullstress ships no 'templates' package: true and harmless
+    with contextlib.redirect_stdout(buf), contextlib.ExitStack() as stack:
+        stack.callback(flog.setLevel, level)
         project.submit(pretend=pretend, bundle_size=bundle, parallel=parallel, names=names or [GROUP], num=num,
                        **kwargs)
     return buf.getvalue()
