@@ -97,3 +97,13 @@ def test_compress_from_file_reproduces_reference(tmp_path):
     assert res.states[1]["excess_per_grain"] > s0["excess_per_grain"]
     with pytest.raises(InputError):
         compress(net.replace(metadata={}), gravity_factors=[2.0])
+
+
+@pytest.mark.parametrize("builder, dZ", [(triangular_lattice, 0), (hexagonal_lattice, 2)])
+def test_depth_profile_on_lattices(builder, dZ):
+    from nullstress.compression import depth_profile
+    net, _ = builder(12, 24)
+    p = depth_profile(net, slab=2.0)
+    assert len(p["dZ"]) >= 4 and np.all(p["dZ"] == dZ)
+    assert np.all(np.abs(p["gamma"]) < 1e-12) and np.all(np.diff(p["height"]) > 0)
+    assert p["grains"].sum() == net.bulk_mask(3.0).sum()

@@ -51,7 +51,7 @@ from .errors import InputError
 from .network import ContactNetwork
 
 __all__ = ["compression_state", "bulk_pressure", "subregion_counts", "rigidity_length", "fit_delta_z",
-           "gravity_factors_for_strains", "compress", "compress_simulation", "pour_and_compress",
+           "gravity_factors_for_strains", "depth_profile", "compress", "compress_simulation", "pour_and_compress",
            "CompressionResult", "result_tree", "STATE_KEYS"]
 
 STATE_KEYS = ("gravity_factor", "gravity", "gamma_overlap", "gamma_overlap_all", "gamma_height", "Z_bulk", "dZ",
@@ -126,6 +126,39 @@ def compression_state(network: ContactNetwork, margin: float = 3.0, first: Conta
             "pressure": bulk_pressure(network, margin)["pressure"], "bulk_grains": bs["bulk_grains"],
             "contacts": c["contacts"], "wall_contacts": c["wall_contacts"],
             "max_residual_mg": network.max_residual(), "centre_height": H}
+
+
+def depth_profile(network: ContactNetwork, slab: float = 2.0, margin: float = 3.0) -> dict:
+    """Strain and excess coordination of the bulk grains by depth: one pack gives a range of ``γ``.
+
+    Under gravity the overlap grows with depth, so slabs of bulk grains (``slab`` mean diameters thick,
+    counted from the lowest bulk grain) sample ``δZ(γ)`` at several strains. Per slab: ``height`` (mean
+    centre height), ``grains``, ``gamma`` (mean ``δ_c / (R_i + R_j)`` over the contacts of its grains,
+    each contact once per grain) and ``dZ`` (mean coordination minus ``2d``).
+    """
+    if not slab > 0:
+        raise InputError(f"slab={slab!r}; expected a slab thickness > 0 in mean diameters")
+    b = network.bulk_mask(margin)
+    if not b.any():
+        raise InputError("depth_profile: no bulk grains; use a larger pack or a smaller margin")
+    x = network.positions[:, -1]
+    k = np.full(network.n_grains, -1, np.int64)
+    k[b] = np.floor((x[b] - x[b].min()) / (slab * network.mean_diameter)).astype(np.int64)
+    ns = int(k.max()) + 1
+    pi, pj = network.pairs[:, 0], network.pairs[:, 1]
+    strain = network.overlaps / (network.radii[pi] + network.radii[pj])
+    ends = np.concatenate([pi, pj])
+    ke = k[ends]
+    se = np.concatenate([strain, strain])
+    ok = ke >= 0
+    cnt = np.bincount(ke[ok], minlength=ns)
+    gam = np.bincount(ke[ok], weights=se[ok], minlength=ns) / np.maximum(cnt, 1)
+    z = network.coordination()
+    g = np.bincount(k[b], minlength=ns)
+    zs = np.bincount(k[b], weights=z[b], minlength=ns) / np.maximum(g, 1)
+    hs = np.bincount(k[b], weights=x[b], minlength=ns) / np.maximum(g, 1)
+    keep = g > 0
+    return {"height": hs[keep], "grains": g[keep], "gamma": gam[keep], "dZ": zs[keep] - 2 * network.dim}
 
 
 # ---------------------------------------------------------------------------------------------- windows
@@ -258,6 +291,7 @@ class CompressionResult:
     rigidity: list
     parameters: dict
     networks: list
+    depth: list = None
 
     def table(self) -> dict:
         """Column arrays of ``states`` (keys of :data:`STATE_KEYS` that are present)."""
@@ -328,7 +362,7 @@ def compress_simulation(sim, reference: ContactNetwork, factors, *, margin: floa
     md0 = dict(reference.metadata)
     g0 = float(md0.get("gravity", 1.0))
     kappa0 = float(md0.get("stiffness", np.nan))
-    states, nets, rig = [], [], []
+    states, nets, rig, depth = [], [], [], []
     for k, G in enumerate(np.asarray(factors, float)):
         sim.set_gravity(g0 * G)
         sim.restart_settle(phase=2, extra_steps=max_steps)
@@ -346,6 +380,10 @@ def compress_simulation(sim, reference: ContactNetwork, factors, *, margin: floa
                 rig.append(rl)
             except InputError:
                 rig.append(None)
+        try:
+            depth.append(depth_profile(net, margin=margin))
+        except InputError:
+            depth.append(None)
         states.append(st)
         nets.append(net)
         if progress is not None:
@@ -501,4 +539,7 @@ def result_tree(result: CompressionResult, source: str = "") -> dict:
                                         "a": r["a"], "b": r["b"]}}
     if rig:
         tree["rigidity"] = rig
+    dep = {f"step{k:03d}": {**p, "attrs": {}} for k, p in enumerate(result.depth or []) if p is not None}
+    if dep:
+        tree["depth"] = dep
     return tree

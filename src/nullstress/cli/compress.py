@@ -16,6 +16,8 @@ Compression file (``io.write_h5(kind="compression")``)::
     /near/h_lo, /near/h_hi, /near/g, /near/Z_cumulative (B,)   near-contact table of the reference pack
     /rigidity/stepNNN/sizes, M, N_ext, N_0, windows (S,)   window means per size;
                  attrs: dZ, length (scaling estimate), length_measured (N_0 = 0 crossing), a, b
+    /depth/stepNNN/height, grains, gamma, dZ (L,)   bulk slabs 2 diameters thick (compression.depth_profile);
+                 /fit attrs slabs_* fit dZ = A gamma^beta over the slabs of all steps
 """
 from __future__ import annotations
 
