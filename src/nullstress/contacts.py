@@ -331,7 +331,7 @@ def sliding_statistics(network: ContactNetwork, mu: float | None = None, thresho
     Returns
     -------
     dict with ``mu``, ``n_loaded`` (contacts with ``f > 0``), ``n_sliding``, ``sliding_fraction``,
-    ``fraction_above_0.9`` (``|t| >= 0.9 μ f``), ``max_coulomb_ratio`` (``max |t| / (μ f)``; NaN for μ = 0), ``max_tangential_over_normal``
+    ``near_coulomb_fraction`` (``|t| >= 0.9 μ f``), ``max_coulomb_ratio`` (``max |t| / (μ f)``; NaN for μ = 0), ``max_tangential_over_normal``
     (``max |t| / f``), ``n_coulomb_violations`` (``|t| > μ f (1 + tol) + tol·<f>``).
 
     Notes
@@ -362,7 +362,7 @@ def sliding_statistics(network: ContactNetwork, mu: float | None = None, thresho
     near = (tl >= 0.9 * mu * fl) if mu > 0 else np.zeros(n, bool)
     return {"mu": mu, "n_loaded": n, "n_sliding": int(slide.sum()),
             "sliding_fraction": float(slide.mean()) if n else float("nan"),
-            "fraction_above_0.9": float(near.mean()) if n else float("nan"),
+            "near_coulomb_fraction": float(near.mean()) if n else float("nan"),
             "max_coulomb_ratio": ratio,
             "max_tangential_over_normal": float((tl / fl).max()) if n else float("nan"),
             "n_coulomb_violations": int(viol.sum())}
@@ -532,7 +532,7 @@ def contact_statistics(network: ContactNetwork, *, margin: float = 3.0, h_max: f
         raise InputError("the network has tangential forces but no metadata 'friction': pass mu explicitly")
     sl = sliding_statistics(network, mu)
     out.update({"sliding_fraction": sl["sliding_fraction"], "n_sliding": sl["n_sliding"],
-                "fraction_above_0.9_coulomb": sl["fraction_above_0.9"],
+                "near_coulomb_fraction": sl["near_coulomb_fraction"],
                 "max_coulomb_ratio": sl["max_coulomb_ratio"], "n_coulomb_violations": sl["n_coulomb_violations"]})
     nc = near_contacts(network, h_max=h_max, bins=bins, margin=margin)
     out["g_contact"] = nc.g_contact()
