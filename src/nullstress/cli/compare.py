@@ -1,0 +1,72 @@
+"""``nullstress compare``: the main job (frictionless vs frictional packs, response vs every prediction)."""
+from __future__ import annotations
+
+from ._common import emit
+
+ORDER = 1
+
+
+def register(sub):
+    p = sub.add_parser(
+        "compare", help="the main job: frictionless vs frictional LAMMPS packs, push response vs predictions",
+        description="Pour 2D LAMMPS packs without and with friction, push grains at height h, and set the floor "
+                    "response beside the isostatic Green function, the mean-field light cone (±√λ h) and the "
+                    "elastic (Flamant) profile. With no arguments: 1000 disks, mu = 0 and 0.5, 2 seeds each, "
+                    "12 sources per pack (about 5-10 minutes on 2 cores). Writes a report folder with "
+                    "summary.md, summary.json, figures, the pack and response files.")
+    p.add_argument("--out", default="compare-report", metavar="DIR", help="report folder; default compare-report")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing report")
+    p.add_argument("--dim", type=int, default=2, help="2 or 3; default 2")
+    p.add_argument("--grains", type=int, default=1000, metavar="N", help="grains per pack; default 1000")
+    p.add_argument("--width", type=float, default=40.0, metavar="W", help="periodic width; default 40")
+    p.add_argument("--frictions", default="0,0.5", metavar="MU,MU", help="Coulomb coefficients; default 0,0.5")
+    p.add_argument("--seeds", default="1,2", metavar="S,S", help="seeds; default 1,2")
+    p.add_argument("--stiffness", type=float, default=1e4, metavar="KAPPA", help="kappa = k_n d/(m g); default 1e4")
+    p.add_argument("--sources", type=int, default=12, metavar="K", help="pushed grains per pack; default 12")
+    p.add_argument("--height", type=float, default=10.0, metavar="H", help="source height above the floor; default 10")
+    p.add_argument("--force", type=float, default=1e-2, metavar="EPS", dest="eps",
+                   help="push in units of the source's weight; default 0.01")
+    p.add_argument("--lammps-check", type=int, default=1, metavar="K",
+                   help="sources per friction re-settled in LAMMPS as ground truth; default 1 (0: none)")
+    p.add_argument("--parallel", type=int, default=2, metavar="P", help="packs poured at once; default 2")
+    p.add_argument("--quick", action="store_true", help="a 2-minute smoke run: 300 grains, width 30, h = 7, 1 seed")
+    p.add_argument("--json", action="store_true", help="print the summary table as JSON")
+    p.set_defaults(handler=run)
+
+
+def _floats(s, name):
+    from ..errors import InputError
+    try:
+        return tuple(float(x) for x in str(s).split(",") if x.strip())
+    except ValueError:
+        raise InputError(f"--{name} {s!r}: expected comma-separated numbers, e.g. 0,0.5") from None
+
+
+def run(args):
+    from ..compare import CompareConfig, compare
+    cfg = CompareConfig(dim=args.dim, grains=args.grains, width=args.width,
+                        frictions=_floats(args.frictions, "frictions"),
+                        seeds=tuple(int(s) for s in _floats(args.seeds, "seeds")), stiffness=args.stiffness,
+                        sources=args.sources, height=args.height, eps=args.eps, lammps_check=args.lammps_check,
+                        parallel=args.parallel)
+    if args.quick:
+        cfg.grains, cfg.width, cfg.height, cfg.seeds, cfg.sources = 300, 30.0, 7.0, cfg.seeds[:1], 8
+    s = compare(args.out, cfg, overwrite=args.overwrite, progress=not args.json)
+    if args.json:
+        emit({"table": s["table"], "lammps_checks": s["lammps_checks"], "wall_time_s": s["wall_time_s"]}, True)
+        return 0
+    cols = ["friction", "Z", "excess_per_grain", "lambda_geometry", "lambda_from_peaks", "fwhm_over_h",
+            "two_peak_index", "verdict"]
+    print(f"nullstress compare -> {args.out}/summary.md")
+    print("  " + "  ".join(f"{c:>17}" for c in cols))
+    for row in s["table"]:
+        vals = []
+        for c in cols:
+            v = row[c]
+            vals.append(f"{v:>17.4g}" if isinstance(v, float) else f"{str(v):>17}")
+        print("  " + "  ".join(vals))
+    for c in s["lammps_checks"]:
+        print(f"  LAMMPS check mu={c['friction']:g} source {c['source']}: stiffness vs LAMMPS floor loads "
+              f"differ by {c['stiffness_vs_lammps_rel']:.3g} (relative)")
+    print(f"  wall time {s['wall_time_s']:.0f} s")
+    return 0
