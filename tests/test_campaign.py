@@ -347,6 +347,17 @@ def test_submit_pretend_writes_a_slurm_script(tmp_path):
     assert r.returncode == 0 and r.stdout.count("#SBATCH --ntasks=1") == 2
 
 
+def test_job_script_command_runs_the_chain(tmp_path):
+    """The line a job script runs (flow's entry point in this package) runs one state point's operations."""
+    cli("init", pocket_spec(tmp_path, seeds=[1, 2]), tmp_path / "c")
+    jobs = jobs_by_seed(tmp_path / "c")
+    r = subprocess.run([sys.executable, "-m", "nullstress.campaign", "run", "-o", "campaign", "-j", jobs[2].id],
+                       cwd=tmp_path / "c", capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert set(jobs[2].doc["results"]) == {"make", "probe"} and "results" not in jobs[1].doc
+    assert runs(tmp_path) == [2]
+
+
 # ------------------------------------------------------------------------------------------ LAMMPS
 @pytest.mark.lammps
 def test_lammps_pack_campaign_with_a_failing_pour(tmp_path):
