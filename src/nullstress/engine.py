@@ -167,8 +167,10 @@ class SettleReport:
 def _fmt(v):
     if isinstance(v, bool):
         return "1" if v else "0"
-    if isinstance(v, float):
-        return repr(v)
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, np.integer):
+        return str(int(v))
     return str(v)
 
 
@@ -334,7 +336,8 @@ class Simulation:
         budget by ``extra_steps`` (default: the original budget) from the current step."""
         extra = int(extra_steps if extra_steps is not None else self.variables.get("max_steps", 1000000))
         if phase == 2:
-            self.command(f"fix visc all viscous {self._num('gammav')!r}", stage)
+            self.commands([f"fix visc all viscous {self._num('gammav')!r}",
+                           f"fix vrot all viscous/sphere {self._num('gammar')!r}"], stage)
             if self.dim == 2:
                 self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
         self.commands([f"variable phase string {int(phase)}", "variable settled string 0",
@@ -397,6 +400,13 @@ class Simulation:
         fn = -np.einsum("ij,ij->i", Fn, nrm)
         overlap = radius[ii] + radius[jj] - r
         keep = ok & (overlap > 0) & (fn > 0)  # touching and force-bearing only
+        # canonical order (i < j, sorted by i then j): independent of LAMMPS's neighbour-list order
+        sw = ii > jj
+        ii, jj = np.where(sw, jj, ii), np.where(sw, ii, jj)
+        s_ = np.where(sw, -1.0, 1.0)[:, None]
+        branch, nrm, Ft = branch * s_, nrm * s_, Ft * s_
+        keep = np.nonzero(keep)[0]
+        keep = keep[np.lexsort((jj[keep], ii[keep]))]
         # walls
         wg, wl, wn, wf, wt, names = [], [], [], [], [], []
         for name in WALL_FIXES:
@@ -464,7 +474,7 @@ class Simulation:
         if name in self._forces:
             self.clear_force(name)
         self.command(f"group g_{name} id " + " ".join(str(i) for i in sel), stage)
-        v3 = list(vec) + [0.0] * (3 - d)
+        v3 = [float(c) for c in vec] + [0.0] * (3 - d)
         self.command(f"fix f_{name} g_{name} addforce {v3[0]!r} {v3[1]!r} {v3[2]!r}", stage)
         if d == 2:
             self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
@@ -525,18 +535,22 @@ class Simulation:
             tmp.write("nullstress network\n\n")
             tmp.write(f"{net.n_grains} atoms\n1 atom types\n\n")
             for k, a in enumerate("xyz"):
-                tmp.write(f"{lo[k]!r} {hi[k]!r} {a}lo {a}hi\n")
+                tmp.write(f"{float(lo[k])!r} {float(hi[k])!r} {a}lo {a}hi\n")
             tmp.write("\nAtoms # sphere\n\n")
             x3 = np.zeros((net.n_grains, 3))
             x3[:, :d] = net.positions
-            vol = np.pi * net.radii**2 if d == 2 else 4 / 3 * np.pi * net.radii**3
-            dens = net.masses / vol
+            # read_data turns a sphere's density into mass with the ball volume even in 2D
+            dens = net.masses / (4 / 3 * np.pi * net.radii**3)
             for i in range(net.n_grains):  # small text file; one line per grain
-                tmp.write(f"{net.ids[i]} 1 {2 * net.radii[i]!r} {dens[i]!r} {x3[i, 0]!r} {x3[i, 1]!r} {x3[i, 2]!r}\n")
+                tmp.write(f"{int(net.ids[i])} 1 {float(2 * net.radii[i])!r} {float(dens[i])!r} "
+                          f"{float(x3[i, 0])!r} {float(x3[i, 1])!r} {float(x3[i, 2])!r}\n")
         per = net.periodic
+        # walls where the pack had them: the floor at the bottom of the box, side walls at its edges
         v = {"dim": d, "data_file": tmp.name, "periodic": int(bool(per[0])),
-             "walls": " ".join(sorted(set(net.wall_names[k] for k in np.unique(net.wall_labels)))) or "floor",
-             "width": float(net.box_hi[0] - net.box_lo[0])}
+             "width": float(net.box_hi[0] - net.box_lo[0]), "wall_floor": float(net.box_lo[-1]),
+             "wall_xlo": float(net.box_lo[0]), "wall_xhi": float(net.box_hi[0])}
+        if d == 3:
+            v.update(wall_ylo=float(net.box_lo[1]), wall_yhi=float(net.box_hi[1]))
         v.update(variables or {})
         self._fixed_ids = np.sort(net.ids[net.fixed])
         self.run_file(INPUTS / "load.lmp", v, stage=stage)

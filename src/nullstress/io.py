@@ -417,6 +417,13 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
         fn = -np.einsum("ij,ij->i", Fn, n)  # normal force on i is -f n (PHYSICS.md)
         ov = radius[ii] + radius[jj] - r
         keep = ok & (ov > 0) & (fn > 0)
+        # canonical order (i < j, sorted by i then j), as nullstress.engine extracts them
+        sw = ii > jj
+        ii, jj = np.where(sw, jj, ii), np.where(sw, ii, jj)
+        s_ = np.where(sw, -1.0, 1.0)[:, None]
+        branch, n, Ft = branch * s_, n * s_, Ft * s_
+        keep = np.nonzero(keep)[0]
+        keep = keep[np.lexsort((jj[keep], ii[keep]))]
         kw.update(pairs=np.stack([ii, jj], 1)[keep], branch_vectors=branch[keep], normals=n[keep],
                   overlaps=ov[keep], normal_forces=fn[keep], tangential_forces=Ft[keep])
     else:

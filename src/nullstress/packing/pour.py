@@ -33,23 +33,25 @@ def parse_radii(spec: str):
     """
     s = str(spec).strip().lower()
     kind, _, val = s.partition(":")
+    usage = f"--radii {spec!r}: expected uniform:W (0 <= W < 1), bidisperse:R (R >= 1) or mono"
     try:
-        if kind == "mono" and not val:
-            return 1.0, 1.0, 0
-        if kind == "uniform":
-            w = float(val) if val else 0.2
-            if not 0 <= w < 1:
-                raise InputError(f"--radii uniform:{val}: the half-width must be in [0, 1) so that radii stay "
-                                 f"> 0; e.g. uniform:0.2 (diameters 0.8..1.2)")
-            return 1.0 - w, 1.0 + w, 0
-        if kind == "bidisperse":
-            r = float(val) if val else 1.4
-            if not r >= 1:
-                raise InputError(f"--radii bidisperse:{val}: the size ratio must be >= 1, e.g. bidisperse:1.4")
-            return 2.0 / (1.0 + r), 2.0 * r / (1.0 + r), 1
+        x = float(val) if val else None
     except ValueError:
-        pass
-    raise InputError(f"--radii {spec!r}: expected uniform:W (0 <= W < 1), bidisperse:R (R >= 1) or mono")
+        raise InputError(usage) from None
+    if kind == "mono" and x is None:
+        return 1.0, 1.0, 0
+    if kind == "uniform":
+        w = 0.2 if x is None else x
+        if not 0 <= w < 1:
+            raise InputError(f"--radii {spec}: the half-width must be in [0, 1) so that radii stay > 0; "
+                             f"e.g. uniform:0.2 (diameters 0.8..1.2)")
+        return 1.0 - w, 1.0 + w, 0
+    if kind == "bidisperse":
+        r = 1.4 if x is None else x
+        if not r >= 1:
+            raise InputError(f"--radii {spec}: the size ratio must be >= 1 (and radii > 0), e.g. bidisperse:1.4")
+        return 2.0 / (1.0 + r), 2.0 * r / (1.0 + r), 1
+    raise InputError(usage)
 
 
 @dataclass

@@ -1,0 +1,113 @@
+"""The LAMMPS engine: loading, errors, logs, extraction against LAMMPS's own forces, perturbations, restarts.
+
+Small packs (100 grains, 2D) so the whole file runs in seconds. Nothing here mocks LAMMPS.
+"""
+import numpy as np
+import pytest
+
+from nullstress import LammpsError, engine
+from nullstress.packing.pour import PourParams, lammps_variables
+
+PARAMS = dict(dim=2, grains=100, width=10, seed=5)
+
+
+def test_preload_uses_the_real_libmpi():
+    path = engine.preload_mpi()
+    assert path.name == "libmpi.so.12" and path.exists()
+    assert engine.lammps_module().__name__ == "lammps"
+
+
+def test_lammps_error_carries_message_script_and_stage(tmp_path):
+    with engine.Simulation(log=tmp_path / "x.log") as sim:
+        with pytest.raises(LammpsError) as ei:
+            sim.command("no_such_command 1 2", stage="probe")
+        assert "Unknown command" in ei.value.lammps_message
+        assert ei.value.stage == "probe"
+        bad = tmp_path / "bad.lmp"
+        bad.write_text("units lj\nfix 1 all nve\n")
+        with pytest.raises(LammpsError) as ei:
+            sim.run_file(bad, stage="bad-script")
+        assert ei.value.script == str(bad) and ei.value.stage == "bad-script"
+        assert "ERROR" in str(ei.value)
+    # the log went to the file, not the terminal
+    assert "LAMMPS" in (tmp_path / "x.log").read_text()
+
+
+@pytest.fixture(scope="module")
+def settled(tmp_path_factory):
+    """A settled frictional 2D pack kept open: (simulation, network, params)."""
+    d = tmp_path_factory.mktemp("engine")
+    p = PourParams(friction=0.5, **PARAMS).validated()
+    sim = engine.Simulation(log=d / "log.lammps")
+    sim.run_file("pack_setup.lmp", {**lammps_variables(p), "python_driver": 1}, stage="setup")
+    rep = sim.settle()
+    yield sim, sim.extract(), p, rep, d
+    sim.close()
+
+
+def test_extracted_forces_reproduce_lammps_net_forces(settled):
+    """Contacts + walls + gravity summed in Python equal LAMMPS's per-atom force, grain by grain."""
+    sim, net, p, rep, _ = settled
+    ids, order, get = sim._atoms()
+    f_lammps = get("f")[:, :2]
+    assert np.array_equal(ids, net.ids)
+    diff = np.abs(net.net_forces() - f_lammps).max() / net.mean_weight
+    assert diff < 1e-9
+    assert rep.residual_mg < p.ftol and rep.ke_mgd < p.ketol and rep.max_force_mg < p.ftol
+    # contacts are touching and force-bearing, normals are unit vectors i -> j
+    assert np.all(net.overlaps > 0) and np.all(net.normal_forces > 0)
+    assert np.allclose(np.linalg.norm(net.normals, axis=1), 1, atol=1e-14)
+    assert np.all(np.einsum("ij,ij->i", net.normals, net.branch_vectors) > 0)
+    # Coulomb: |t| <= mu f
+    assert np.all(np.linalg.norm(net.tangential_forces, axis=1) <= 0.5 * net.normal_forces * (1 + 1e-9))
+
+
+def test_push_one_grain_and_resettle_obeys_the_sum_rule(settled):
+    """A grain pushed down by F: re-settled, static again, and the walls carry the weight plus F (sum rule)."""
+    sim, net, p, rep, _ = settled
+    top = int(np.argmax(net.positions[:, 1]))
+    F = np.array([0.0, -2.0]) * net.mean_weight
+    sim.add_force([top], F, name="push")
+    sim.restart_settle(phase=2)
+    sim.settle()
+    pushed = sim.extract()
+    sim.clear_force("push")
+    assert pushed.max_residual() < p.ftol
+    assert np.allclose(pushed.body_forces[top], net.body_forces[top] + F)
+    wall_total = (-pushed.wall_normal_forces[:, None] * pushed.wall_normals + pushed.wall_tangential_forces).sum(0)
+    # each grain balances to ftol m g, so the totals agree to M ftol m g
+    tol = pushed.n_grains * p.ftol * net.mean_weight
+    assert np.allclose(wall_total, -pushed.body_forces.sum(0), rtol=0, atol=tol)
+    assert np.isclose(wall_total[1] + net.body_forces.sum(0)[1], -F[1], rtol=0, atol=tol)
+
+
+def test_restart_keeps_positions_and_contact_history(settled, tmp_path):
+    sim, _, p, _, _ = settled
+    sim.restart_settle(phase=3)
+    sim.settle()
+    a = sim.extract()
+    sim.write_restart(tmp_path / "pack.restart")
+    with engine.Simulation.from_restart(tmp_path / "pack.restart", log=tmp_path / "r.log",
+                                        variables=lammps_variables(p)) as sim2:
+        b = sim2.extract()
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.pairs, b.pairs)
+    # the tangential springs (linear_history) survive the restart
+    assert np.abs(a.tangential_forces).max() > 1e-3 * a.mean_weight
+    assert np.allclose(a.tangential_forces, b.tangential_forces, rtol=0, atol=1e-12)
+    assert b.max_residual() < p.ftol
+
+
+def test_load_network_is_exact_and_static_when_frictionless(tmp_path):
+    from nullstress.packing.pour import pour
+    p = PourParams(**PARAMS).validated()
+    net = pour(p)
+    lv = {k: v for k, v in lammps_variables(p).items() if k not in ("width", "periodic", "dim")}
+    with engine.Simulation(log=tmp_path / "load.log") as sim:
+        sim.load_network(net, lv)
+        loaded = sim.extract()
+    assert np.array_equal(loaded.ids, net.ids)
+    assert np.array_equal(loaded.positions, net.positions)
+    assert np.allclose(loaded.masses, net.masses, rtol=1e-14)
+    assert np.array_equal(loaded.pairs, net.pairs) and loaded.n_walls == net.n_walls
+    # frictionless forces depend on geometry only: the same forces, up to the velocity damping dropped
+    assert np.allclose(loaded.normal_forces, net.normal_forces, rtol=1e-4, atol=1e-5)
