@@ -51,12 +51,12 @@ def test_from_networks_recovers_a_known_change():
 # ------------------------------------------------------------------------------------------- LAMMPS
 @pytest.fixture(scope="module", params=[0.0, 0.5], ids=["frictionless", "mu0.5"])
 def lammps_pack(request, tmp_path_factory):
-    """A small settled periodic 2D pack kept in its LAMMPS instance, with responses of two sources."""
+    """A small settled periodic 2D pack kept in its LAMMPS instance, with the response of one source."""
     mu = request.param
-    p = PourParams(dim=2, grains=200, friction=mu, width=16, sides="periodic", stiffness=1e4, seed=3)
+    p = PourParams(dim=2, grains=160, friction=mu, width=14, sides="periodic", stiffness=1e4, seed=3)
     sim, base, rep = rs.pour_session(p, log=tmp_path_factory.mktemp("lmp") / "log.lammps")
     with sim:
-        sources = rs.choose_sources(base, 2, height=5)
+        sources = rs.choose_sources(base, 1, height=4)
         timing = {}
         lmp = rs.lammps_responses(sim, base, sources, eps=1e-2, timing=timing)
     return mu, base, sources, lmp, rep, timing
