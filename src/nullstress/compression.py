@@ -397,16 +397,11 @@ def compress_simulation(sim, reference: ContactNetwork, factors, *, margin: floa
               "reference_gravity": g0, "reference_stiffness": kappa0, "dim": reference.dim,
               "friction": float(md0.get("friction", 0.0)), "grains": reference.n_grains,
               "seed": md0.get("seed", -1), "method": "gravity"}
-    return CompressionResult(states, fit, rig, params, nets)
-
-
-def _pack_variables(network: ContactNetwork) -> dict:
-    md = network.metadata
-    v = {k[len("param_"):]: val for k, val in md.items() if k.startswith("param_")}
-    if not v:
-        raise InputError("the pack has no LAMMPS protocol parameters (metadata param_*): compress needs a pack "
-                         "written by 'nullstress pack'")
-    return v
+    # pooled depth slabs of all steps: many strains from each pack (bulk Z - 2d against local strain)
+    pg = np.concatenate([p["gamma"] for p in depth if p is not None] or [np.zeros(0)])
+    pz = np.concatenate([p["dZ"] for p in depth if p is not None] or [np.zeros(0)])
+    fit.update({f"slabs_{k}": v for k, v in fit_delta_z(pg, pz).items()})
+    return CompressionResult(states, fit, rig, params, nets, depth)
 
 
 def _pour_params(network: ContactNetwork):
