@@ -383,3 +383,31 @@ def test_cli_meanfield_json(tmp_path, capsys):
     assert main(["meanfield", str(p)]) == 0
     assert "per slab" in capsys.readouterr().out
     assert main(["meanfield", str(tmp_path / "missing.h5")]) == 2
+
+
+def test_predicted_floor_bins_sum_rule_and_ring():
+    tau3 = mf.geometric_tensor(*fcc_stack(6, 3), "all").tau      # λ = 1/4
+    edges = np.concatenate([[0.0], np.arange(0.5, 12, 1.0)])
+    with pytest.raises(InputError, match="bin edge"):
+        mf.predicted_floor_bins(tau3, 10.0, np.arange(0.0, 12.0, 1.0))   # ring at r = 5.0 on an edge
+    p = mf.predicted_floor_bins(tau3, 10.0, edges)
+    assert p.sum() == pytest.approx(1.0, abs=1e-12)
+    ring = np.searchsorted(edges, 5.0) - 1
+    assert p[ring] > 0 and np.all(p[:ring] < 0) and np.all(p[ring + 1:] == 0)
+    tau2 = mf.geometric_tensor(*L.triangular_lattice(6, 3), "all").tau
+    e2 = np.arange(-10.5, 11.0, 1.0)
+    q = mf.predicted_floor_bins(tau2, 6 * np.sqrt(3), e2)          # rays at ±6
+    np.testing.assert_allclose(q[[4, 16]], [0.5, 0.5], atol=1e-12)
+    assert q.sum() == pytest.approx(1.0)
+
+
+def test_cli_meanfield_on_a_forceless_sequential_pack(tmp_path, capsys):
+    """A geometric pack without forces: the command propagates the self-weight first (paper §4)."""
+    from nullstress import io
+    from nullstress.cli import main
+    net, sup = L.triangular_lattice(8, 8)
+    p = tmp_path / "geo.h5"
+    io.write_network(p, net, support=sup)                           # all forces zero
+    assert main(["meanfield", str(p), "--json", "--slabs", "2"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["forces"] == "propagated" and s["ansatz_ratio"] < 1e-12 and len(s["slabs"]) == 2

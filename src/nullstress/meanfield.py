@@ -29,7 +29,7 @@ from .stress import Region, bulk_region, love_stress, slab_regions
 
 __all__ = ["DualBasis", "dual_basis", "GeometricTensor", "geometric_tensor", "MeanField", "mean_field",
            "NullStress", "null_stress", "violation", "Axial", "axial", "RayResponse", "predict_rays",
-           "floor_profile_2d", "floor_profile_3d", "analyse", "resolve_region"]
+           "floor_profile_2d", "floor_profile_3d", "predicted_floor_bins", "analyse", "resolve_region"]
 
 
 # ---------------------------------------------------------------------------------------------- dual basis
@@ -90,7 +90,8 @@ def dual_basis(network: ContactNetwork, support: Support, cond_max: float = 1e8)
     network, support
         ``support.kind``/``support.index`` name each grain's ``d`` supporting contacts.
     cond_max : float
-        Grains whose support matrix has a larger condition number are marked invalid (degenerate supports).
+        Grains whose unit supporting directions span a volume ``|det| < 1 / cond_max`` are marked invalid
+        (degenerate supports).
 
     Returns
     -------
@@ -132,8 +133,9 @@ def dual_basis(network: ContactNetwork, support: Support, cond_max: float = 1e8)
     valid = np.all(kind >= 0, axis=1) & ~network.fixed
     A = np.swapaxes(n, 1, 2)  # columns are the supporting directions
     A_ok = np.where(valid[:, None, None], A, np.eye(d))
-    cond = np.linalg.cond(A_ok)
-    valid &= np.isfinite(cond) & (cond < cond_max)
+    # columns are unit vectors, so |det A| is the volume they span: a cheap stand-in for 1 / condition number
+    det = np.abs(np.linalg.det(A_ok))
+    valid &= np.isfinite(det) & (det > 1.0 / cond_max)
     A_ok[~valid] = np.eye(d)
     D = np.linalg.inv(A_ok)
     D[~valid] = 0.0
@@ -461,17 +463,74 @@ def floor_profile_3d(lam: float, height: float, r, width: float, force: float = 
     return force * p / (2 * np.pi)
 
 
+def predicted_floor_bins(tau, height: float, bins, force=None):
+    """Predicted floor load per bin per unit applied force, binned like ``isostatic.floor_profile``.
+
+    Parameters
+    ----------
+    tau : (d, d, d)
+        Geometric tensor of the pack (bulk).
+    height : float
+        Source height above the floor, in the units of ``bins`` (``floor_profile`` uses mean diameters).
+    bins : array
+        2D: edges of the signed horizontal offset; 3D: edges of the radial distance.
+    force : (d,), optional
+        2D only (default straight down); 3D is for a vertical force.
+
+    Returns
+    -------
+    (len(bins) - 1,) array
+        2D: each ray's downward load ``a_k e_k^y`` in the bin holding ``h tan θ_k``. 3D: the exact annulus
+        integral of ``sigma^00 = ∂_t G`` (§4.2, 2+1 wave equation, ``c = √λ``, ``t = h``): the load within
+        radius ``R`` is ``C(R) = 1 - c t / √(c²t² - R²)`` inside the cone and 1 beyond, so annuli inside
+        the cone are negative, the annulus holding ``r = c t`` carries the positive ring, and annuli
+        outside nothing; bins from 0 sum to 1.
+    """
+    tau = np.asarray(tau, float)
+    bins = np.asarray(bins, float)
+    d = tau.shape[0]
+    out = np.zeros(len(bins) - 1)
+    if d == 2:
+        F = np.array([0.0, -1.0]) if force is None else np.asarray(force, float)
+        rr = predict_rays(tau, height, F / max(abs(F[1]), 1e-300))
+        for off, Fk in zip(rr.offsets, rr.floor_forces):
+            k = np.searchsorted(bins, off, side="right") - 1
+            if np.isfinite(off) and 0 <= k < len(out):
+                out[k] += -Fk[1]
+        return out
+    ct = np.sqrt(axial(tau).lam) * float(height)
+    if ct > 0 and np.any(np.abs(bins - ct) < 1e-9 * ct):
+        raise InputError(f"the predicted ring r = {ct:g} lies on a bin edge, where the binned Green function is "
+                         f"singular: shift the bins")
+    # load within radius R: C(R) = 1 - ct / sqrt(c²t² - R²) inside the cone, 1 beyond (∂_t of ∫ G dA)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        C = np.where(bins < ct, 1.0 - ct / np.sqrt(np.maximum(ct**2 - bins**2, 1e-300)), 1.0)
+    C = np.where(bins < 0, 0.0, C)
+    return np.diff(C)
+
+
 # ---------------------------------------------------------------------------------------------- summary
 def analyse(network: ContactNetwork, support: Support, n_slabs: int = 4, margin: float = 3.0) -> dict:
-    """Everything ``nullstress meanfield`` prints: τ, ρ, λ, angles, Ansatz ratio, bulk and per slab."""
+    """Everything ``nullstress meanfield`` prints: τ, ρ, λ, angles, Ansatz ratio, bulk and per slab.
+
+    A network without forces (e.g. fresh from geometric deposition) gets its self-weight forces from
+    ``isostatic.propagate`` on ``support`` first (``"forces": "propagated"`` in the result).
+    """
+    forces = "file"
+    if not (np.any(network.normal_forces) or np.any(network.wall_normal_forces)):
+        # a geometric pack without forces: its self-weight forces by the unidirectional solve (§4)
+        from .isostatic import propagate
+        r = propagate(network, support)
+        network = network.with_forces(r.normal_forces, r.wall_normal_forces)
+        forces = "propagated"
     basis = dual_basis(network, support)
-    out = {"dim": network.dim, "support_rule": support.rule, "supported_grains": int(basis.valid.sum()),
-           "free_grains": network.n_free}
+    out = {"dim": network.dim, "support_rule": support.rule, "forces": forces,
+           "supported_grains": int(basis.valid.sum()), "free_grains": network.n_free}
 
     def one(region):
         mf = mean_field(network, support, region, basis)
         ax = axial(mf.tau)
-        s = {"region": mf.region, "grains": mf.n_grains, "rho": mf.rho, "tau": mf.tau, "lambda": ax.lam,
+        s = {"region": mf.region, "region_grains": mf.n_grains, "rho": mf.rho, "tau": mf.tau, "lambda": ax.lam,
              "cone_half_angle_deg": ax.cone_half_angle_deg, "axial_deviation": ax.deviation,
              "ansatz_ratio": mf.ansatz_ratio, "force_mean": mf.force_mean, "sigma_support": mf.sigma_support,
              "sigma_meanfield": mf.sigma_meanfield, "sigma_love": mf.sigma_love}

@@ -219,19 +219,23 @@ def deposit(grid: Grid, points, values, width=None, kernel="gaussian"):
     i0 = np.floor(s).astype(np.int64)
     fr = s - i0
     shape = np.array(grid.shape)
+    if np.any(i0 < np.where(grid.periodic, -np.inf, 0)) or np.any(i0 + 1 >= np.where(grid.periodic, np.inf, shape)):
+        raise InputError("a point lies outside the coarse-graining grid; grains outside the box? "
+                         "check box_lo/box_hi of the network")
+    vT = np.ascontiguousarray(values.T)  # one contiguous row per component for bincount
+    # per-axis (index, weight) of the two cloud-in-cell neighbours, combined corner by corner
+    axis_idx = [[(i0[:, k] + c) % shape[k] if grid.periodic[k] else i0[:, k] + c for c in (0, 1)] for k in range(d)]
+    axis_w = [[1.0 - fr[:, k], fr[:, k]] for k in range(d)]
+    strides = np.cumprod((list(grid.shape[1:]) + [1])[::-1])[::-1]
     out = np.zeros((m, G))
     for corner in itertools.product((0, 1), repeat=d):
-        idx = i0 + np.array(corner)
-        wgt = np.prod(np.where(np.array(corner, bool), fr, 1.0 - fr), axis=1)
-        for k in range(d):
-            if grid.periodic[k]:
-                idx[:, k] %= shape[k]
-        if np.any(idx < 0) or np.any(idx >= shape):
-            raise InputError("a point lies outside the coarse-graining grid; grains outside the box? "
-                             "check box_lo/box_hi of the network")
-        flat = np.ravel_multi_index(tuple(idx.T), grid.shape)
+        flat = axis_idx[0][corner[0]] * strides[0]
+        wgt = axis_w[0][corner[0]]
+        for k in range(1, d):
+            flat = flat + axis_idx[k][corner[k]] * strides[k]
+            wgt = wgt * axis_w[k][corner[k]]
         for a in range(m):
-            out[a] += np.bincount(flat, weights=wgt * values[:, a], minlength=G)
+            out[a] += np.bincount(flat, weights=wgt * vT[a], minlength=G)
     out = out.reshape((m,) + grid.shape) / grid.cell_volume
     if width is None:
         return out

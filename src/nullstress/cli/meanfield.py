@@ -77,7 +77,7 @@ def run_meanfield(args):
     emit(show, False, title=f"nullstress meanfield {args.file} (bulk)")
     print("  per slab (bottom to top): grains rho lambda angles_deg ansatz_ratio")
     for sl in slabs:
-        print(f"    {sl['region']:<7} {sl['grains']:>6d} {sl['rho']:.4g} {sl['lambda']:.4g} "
+        print(f"    {sl['region']:<7} {sl['region_grains']:>6d} {sl['rho']:.4g} {sl['lambda']:.4g} "
               f"{np.round(sl['angles_deg'], 2).tolist()} {sl['ansatz_ratio']:.4g}")
     return 0
 
