@@ -36,53 +36,6 @@ def propagate(net, sup, load=None):
     return out
 
 
-def buckled_diamond(nper, ny, delta_deg=8.0, top_load=None):
-    """Fig. 3 of the paper: the buckled square lattice, drawn as in the figure (square rotated by 45°).
-
-    ``x_{i,j} = A_i + B_j`` with unit bonds ``a_i`` (up-right, ``45° ± δ`` from the vertical by parity of
-    ``i``) and ``b_j`` (up-left, likewise): four grains per 2 x 2 cell; each grain rests on ``(i-1, j)``
-    and ``(i, j-1)``; rows ``i + j = k`` have alternating wide and narrow spacing. Periodic in x, a
-    fixed floor row. Built here because ``lattices.buckled_square_lattice`` is the upright drawing with
-    left supports, whose horizontal forces run into the side wall.
-    """
-    dl = np.radians(delta_deg)
-    phi = np.radians(45.0) + np.array([dl, -dl])
-    a = np.stack([np.sin(phi), np.cos(phi)], 1)
-    b = np.stack([-np.sin(phi), np.cos(phi)], 1)
-
-    def cum(v, i):
-        return (i // 2)[:, None] * (v[0] + v[1]) + (i % 2)[:, None] * v[0]
-
-    ns = 2 * nper
-    k = np.repeat(np.arange(ny + 1), ns)
-    s = np.tile(np.arange(ns), ny + 1)
-    i = -(-k // 2) + s
-    pos = cum(a, i) + cum(b, k - i)
-    Lx = nper * (a[0] + a[1] - b[0] - b[1])[0]
-    pos[:, 0] %= Lx
-
-    def row(kk, ii):
-        return kk * ns + (ii - (-(-kk // 2))) % ns
-
-    up = np.nonzero(k >= 1)[0]
-    pairs = np.stack([np.stack([row(k[up] - 1, i[up] - 1), up], 1),
-                      np.stack([row(k[up] - 1, i[up]), up], 1)], 1).reshape(-1, 2)
-    bf = np.zeros_like(pos)
-    bf[k == ny] = (0.0, -1.0) if top_load is None else top_load
-    net = ContactNetwork.from_arrays(pos, np.full(len(pos), 0.5), body_forces=bf, fixed=k == 0, pairs=pairs,
-                                     box_lo=[0, pos[:, 1].min() - 0.5], box_hi=[Lx, pos[:, 1].max() + 0.5],
-                                     periodic=[True, False])
-    assert np.abs(net.overlaps).max() < 1e-12
-    u = np.arange(len(up))
-    kind = -np.ones((len(pos), 2), np.int8)
-    index = -np.ones((len(pos), 2), np.int64)
-    kind[up] = 0
-    index[up, 0], index[up, 1] = 2 * u, 2 * u + 1
-    order = -np.ones(len(pos), np.int64)
-    order[up] = u
-    return net, Support(order, kind, index, "sequential"), k
-
-
 def fcc_stack(n, layers):
     """Close-packed spheres, ABC stacking, periodic in x and y, each resting on the 3 below (fixed layer 0).
 
@@ -249,42 +202,56 @@ def test_u_from_minors_annihilates_the_span_factor_two():
 
 
 # ---------------------------------------------------------------------------------------------- buckled (Fig. 3)
+def _buckled(load, ncy=5):
+    """Fig. 3 lattice (lattices.buckled_square_lattice, on a corner, 8° buckle) under a uniform load on its top."""
+    net, sup = L.buckled_square_lattice(3, ncy, np.radians(8.0))
+    K = net.metadata["K"]
+    lev, site = np.arange(net.n_grains) // K, np.arange(net.n_grains) % K
+    bf = np.zeros_like(net.body_forces)
+    bf[lev == lev.max()] = load
+    return propagate(net, sup, bf), sup, lev, site
+
+
 def test_buckled_lattice_bottom_forces_oscillate_under_vertical_load():
-    net, sup, k = buckled_diamond(3, 8)
-    n2 = propagate(net, sup)
-    assert n2.max_residual() < 1e-12
-    F = mf.dual_basis(n2, sup).passed_forces[k == 1]          # forces the bottom row passes to the floor
-    assert np.all(np.abs(F[:, 0]) > 0.1)
-    assert np.all(np.sign(F[::2, 0]) == -np.sign(F[1::2, 0]))  # left, right, left, ...
-    np.testing.assert_allclose(F[:, 0].mean(), 0.0, atol=1e-12)
-    # unbuckled (δ = 0): one grain per cell, nothing oscillates
-    n0, s0, k0 = buckled_diamond(3, 8, delta_deg=0.0)
-    np.testing.assert_allclose(mf.dual_basis(propagate(n0, s0), s0).passed_forces[k0 == 1][:, 0], 0.0, atol=1e-12)
+    for buckle, oscillates in ((np.radians(8.0), True), (0.0, False)):
+        net, sup = L.buckled_square_lattice(3, 4, buckle)
+        n2 = propagate(net, sup)                                   # its own weight: a vertical load
+        assert n2.max_residual() < 1e-12
+        fl = np.nonzero(n2.fixed)[0]
+        fl = fl[np.argsort(n2.positions[fl, 0])]
+        F = -st.applied_forces(n2)[fl]                             # force the pack puts on each bottom site
+        np.testing.assert_allclose(F[:, 1], F[:, 1].mean(), rtol=1e-12)   # each site carries the mean weight
+        if oscillates:
+            assert np.abs(F[:, 0]).min() > 0.05 * np.abs(F[:, 1]).mean()
+            assert np.all(np.sign(F[:-1, 0]) == -np.sign(F[1:, 0]))      # left, right, left, ...
+        else:
+            np.testing.assert_allclose(F[:, 0], 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("load", [(0.0, -1.0), (1.0, 0.0)])
-def test_buckled_lattice_mean_field_over_whole_cells_vs_partial(load):
-    """Whole cells (two rows across the periodic width): the soft-mode oscillation, which grows with depth
-    row by row, cancels between the two rows of a cell, so the fluctuation term has the same size in every
-    cell at every depth and for every height of the pack. In single rows (half cells) it grows with depth.
-    Unbuckled: exact everywhere. NB the whole-cell term is small but not zero here (see the report)."""
-    sizes = []
-    for ny in (9, 12):
-        net, sup, k = buckled_diamond(3, ny, top_load=load)
-        n2 = propagate(net, sup)
-        whole = [mf.mean_field(n2, sup, st.Region("c", ((k >= a) & (k < a + 2)).astype(float), 1.0))
-                 for a in range(1, ny - 1)]
-        sizes += [np.linalg.norm(m.sigma_support - m.sigma_meanfield) for m in whole]
-        rows = [mf.mean_field(n2, sup, st.Region("r", (k == a).astype(float), 1.0)).ansatz_ratio
-                for a in range(1, ny)]
-        assert np.all(np.diff(rows[::-1]) > 0)            # half cells: worse and worse with depth
-        assert rows[0] > 5 * max(m.ansatz_ratio for m in whole)
-        assert max(m.ansatz_ratio for m in whole) < 0.05
-    np.testing.assert_allclose(sizes, sizes[0], rtol=1e-10)
-    n0, s0, k0 = buckled_diamond(3, 10, delta_deg=0.0, top_load=load)
-    p0 = propagate(n0, s0)
-    for a in (1, 2, 3):
-        assert mf.mean_field(p0, s0, st.Region("r", (k0 == a).astype(float), 1.0)).ansatz_ratio < 1e-13
+@pytest.mark.parametrize("load", [(0.0, -1.0), (1.0, 0.0), (0.4, -1.0)])
+def test_buckled_lattice_mean_field_exact_over_whole_cells_only(load):
+    """§4: with four grains per cell the F_alpha differ, yet the measured (Love) stress is rho Fbar tau over
+    any region of whole cells (2 sites across, here two levels or one level holding half of the bonds of
+    two), and not over partial cells (1 or 3 sites across)."""
+    n2, sup, lev, site = _buckled(load)
+    F = mf.dual_basis(n2, sup).passed_forces
+    assert np.ptp(F[lev == 4], axis=0).max() > 0.1                  # the mean field is not trivially exact
+
+    def err(w):
+        m = mf.mean_field(n2, sup, st.Region("r", w.astype(float), 1.0))
+        return np.linalg.norm(m.sigma_love - m.sigma_meanfield) / np.linalg.norm(m.sigma_meanfield), m
+
+    for w in ((lev >= 3) & (lev < 5), (lev >= 2) & (lev < 8), (lev >= 3) & (lev < 5) & (site < 2),
+              (lev == 4) & (site >= 2) & (site < 4)):
+        e, m = err(w)
+        assert e < 1e-13 and m.meanfield_error == pytest.approx(e, abs=1e-15)
+    for w in ((lev >= 3) & (lev < 5) & (site < 1), (lev >= 3) & (lev < 5) & (site < 3)):
+        assert err(w)[0] > 0.02
+    # the paper's Ansatz inequality, with each contact at its supported grain, is a different and
+    # stricter diagnostic: nonzero even over whole cells, but depth-independent there
+    ratios = [err((lev >= a) & (lev < a + 2))[1].ansatz_ratio for a in range(1, lev.max() - 1)]
+    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-9)
+    assert 0 < ratios[0] < 0.05
 
 
 # ---------------------------------------------------------------------------------------------- 3D axial

@@ -202,8 +202,15 @@ class MeanField:
     """Measured and mean-field stress of one region (paper §4).
 
     ``sigma_support``: the paper's stress (support contacts, assigned to the supported grain);
-    ``sigma_meanfield = ρ F̄^k τ^kij``; ``sigma_love``: Love stress of all contacts (tangential included);
-    ``ansatz_ratio`` = |sigma_support - sigma_meanfield| / |sigma_meanfield|.
+    ``sigma_meanfield = ρ F̄^k τ^kij``; ``sigma_love``: Love stress of all contacts (tangential included),
+    each contact shared by its grains (or by its branch fraction in a box region);
+    ``ansatz_ratio`` = |sigma_support - sigma_meanfield| / |sigma_meanfield| (the paper's validity
+    inequality); ``meanfield_error`` = |sigma_love - sigma_meanfield| / |sigma_meanfield|.
+
+    The two differ: the Ansatz ratio puts each contact at its supported grain, so a soft-mode force
+    oscillation between neighbouring rows shows in it even over whole cells of a periodic lattice, where
+    the Love stress is exactly the mean-field one (Fig. 3 lattice, tests). Under a load gradient (gravity)
+    ``meanfield_error`` also holds the half-bond offset between the two assignments, ``O(bond / region)``.
     """
 
     region: str
@@ -215,6 +222,7 @@ class MeanField:
     sigma_love: np.ndarray
     ansatz_ratio: float
     n_grains: int
+    meanfield_error: float = float("nan")
 
 
 def mean_field(network: ContactNetwork, support: Support, region="bulk", basis: DualBasis | None = None) -> MeanField:
@@ -237,12 +245,9 @@ def mean_field(network: ContactNetwork, support: Support, region="bulk", basis: 
     s_mf = gt.rho * np.einsum("k,kij->ij", Fbar, gt.tau)
     nm = np.linalg.norm(s_mf)
     ratio = float(np.linalg.norm(s_sup - s_mf) / nm) if nm > 0 else float("nan")
-    s_love = love_stress(network, reg) if reg.lo is not None or reg.centre is not None else _love_grains(network, reg)
-    return MeanField(reg.name, gt.tau, gt.rho, Fbar, s_sup, s_mf, s_love, ratio, gt.n_grains)
-
-
-def _love_grains(network, reg):
-    return love_stress(network, reg)
+    s_love = love_stress(network, reg)
+    err = float(np.linalg.norm(s_love - s_mf) / nm) if nm > 0 else float("nan")
+    return MeanField(reg.name, gt.tau, gt.rho, Fbar, s_sup, s_mf, s_love, ratio, gt.n_grains, err)
 
 
 # ---------------------------------------------------------------------------------------------- 2D null stress
@@ -532,7 +537,7 @@ def analyse(network: ContactNetwork, support: Support, n_slabs: int = 4, margin:
         ax = axial(mf.tau)
         s = {"region": mf.region, "region_grains": mf.n_grains, "rho": mf.rho, "tau": mf.tau, "lambda": ax.lam,
              "cone_half_angle_deg": ax.cone_half_angle_deg, "axial_deviation": ax.deviation,
-             "ansatz_ratio": mf.ansatz_ratio, "force_mean": mf.force_mean, "sigma_support": mf.sigma_support,
+             "ansatz_ratio": mf.ansatz_ratio, "meanfield_error": mf.meanfield_error, "force_mean": mf.force_mean, "sigma_support": mf.sigma_support,
              "sigma_meanfield": mf.sigma_meanfield, "sigma_love": mf.sigma_love}
         if network.dim == 2:
             ns = null_stress(mf.tau)
