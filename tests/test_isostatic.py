@@ -388,3 +388,60 @@ def test_bad_inputs():
         I.support_graph(net, "highest")
     with pytest.raises(InputError, match="source"):
         I.green_function(L.triangular_lattice(4, 3)[0], L.triangular_lattice(4, 3)[1], 0, [0, -1])
+
+
+# ----------------------------------------------------------------------------------------- CLI
+def test_cli_solve_and_count(tmp_path, capsys):
+    import json
+
+    import h5py
+
+    from nullstress import io
+    from nullstress.cli import main
+    net, sup = L.triangular_lattice(5, 4)
+    f, fw = L.triangular_lattice_forces(net)
+    src = tmp_path / "tri.h5"
+    io.write_network(src, net.with_forces(f, fw), support=sup)
+    out = tmp_path / "solved.h5"
+    assert main(["solve", str(src), "--support", "sequential", "--json", "--out", str(out)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["vs_file_median_rel"] < 1e-12 and rep["n_tensile"] == 0
+    sol = io.read_solution(out)
+    assert set(sol["attrs"]) >= {"status", "method", "residual_mg", "self_stress", "soft_modes", "n_tensile",
+                                 "support_rule"}
+    assert rel(sol["normal_force"], f) < 1e-14
+    with h5py.File(src) as a, h5py.File(out) as b:      # everything else left alone
+        assert set(b) == set(a) | {"solution"}
+        assert np.array_equal(a["contacts/normal_force"][()], b["contacts/normal_force"][()])
+    assert io.read_support(out).rule == "sequential"
+    assert main(["count", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["rank"] == rep["dM"] == 40 and rep["self_stress"] == 0
+    # an error is one line, non-zero, and writes nothing
+    bad = tmp_path / "bad.h5"
+    assert main(["solve", str(tmp_path / "missing.h5"), "--out", str(bad)]) == 2
+    assert not bad.exists()
+    assert main(["solve", str(src), "--out", str(out)]) == 2     # exists without --overwrite
+    assert "already exists" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------------------- LAMMPS
+@pytest.mark.lammps
+def test_solver_approaches_lammps_as_stiffness_grows():
+    """2D frictionless LAMMPS packs: softer grains make more redundant contacts, and the geometric solve
+    then differs more from LAMMPS's forces (the excess shrinks like the square root of the mean overlap)."""
+    pytest.importorskip("lammps")
+    from nullstress.packing.pour import PourParams, pour
+    rows = []
+    for kappa in (1e3, 1e4):
+        net = pour(PourParams(dim=2, grains=300, stiffness=kappa, seed=1))
+        c = I.count(net)
+        s = I.solve_forces(net)
+        assert s.residual_mg < 1e-10
+        cmp = I.compare_forces(np.r_[net.normal_forces, net.wall_normal_forces], all_f(s))
+        ov = net.overlaps[net.normal_forces > 0].mean()
+        rows.append((c["excess_total"], cmp["mean_rel"], ov, c["self_stress"]))
+    (e3, d3, o3, k3), (e4, d4, o4, k4) = rows
+    assert e3 > e4 > 0 and k3 > k4                  # hyperstatic, less so when stiffer
+    assert d4 < d3                                   # the solve gets closer to LAMMPS
+    assert o3 / o4 == pytest.approx(10, rel=0.3)     # mean overlap ~ 1 / kappa

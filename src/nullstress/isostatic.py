@@ -34,7 +34,7 @@ from .network import ContactNetwork, Support
 
 __all__ = ["equilibrium_matrix", "count", "solve_forces", "ForceSolution", "support_graph", "support_levels",
            "loop_statistics", "propagate", "PropagateResult", "green_function", "floor_profile",
-           "subregion_counts", "EquilibriumMatrix"]
+           "subregion_counts", "EquilibriumMatrix", "boundary_forces", "compare_forces"]
 
 
 # ============================================================================================= matrix
@@ -778,10 +778,19 @@ class _Plan:
         self.kind = support.kind
         self.index = support.index
         self.rows = rows
+        kk = support.kind[rows].ravel()
+        ii = support.index[rows].ravel()
+        self.cslot = np.nonzero(kk == 0)[0]
+        self.cidx = ii[self.cslot]
+        self.wslot = np.nonzero(kk == 1)[0]
+        self.widx = ii[self.wslot]
+        self.seq64 = self.seq.astype(np.int64)
+        self.tgt64 = self.tgt.astype(np.int64)
+        self.nout = np.ascontiguousarray(self.nout)
 
 
 def propagate(network: ContactNetwork, support: Support, load=None, method: str = "auto",
-              _plan: _Plan | None = None) -> PropagateResult:
+              residual: bool = True, _plan: _Plan | None = None) -> PropagateResult:
     """The unidirectional solve of paper §4: ``f_ag = <F_a | n_ag>_a``, from the last supported grain down.
 
     Parameters
@@ -823,8 +832,7 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
     if method == "numba":
         if not HAVE_NUMBA:
             raise InputError("method='numba' needs numba installed (pip install numba); use method='numpy'")
-        _prop_kernel(plan.seq.astype(np.int64), plan.tgt.astype(np.int64), np.ascontiguousarray(plan.nout),
-                     np.ascontiguousarray(L), F, fsup)
+        _prop_kernel(plan.seq64, plan.tgt64, plan.nout, np.ascontiguousarray(L), F, fsup)
     elif method == "numpy":
         lv = plan.level[plan.seq]
         cuts = np.nonzero(np.diff(lv))[0] + 1
@@ -844,24 +852,26 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
     fn = np.zeros(network.n_contacts)
     fw = np.zeros(network.n_walls)
     rows = plan.rows
-    for k in range(d):
-        kk = plan.kind[rows, k]
-        ii = plan.index[rows, k]
-        fn[ii[kk == 0]] = fsup[rows[kk == 0], k]
-        fw[ii[kk == 1]] = fsup[rows[kk == 1], k]
+    fs = fsup[rows].ravel()
+    fn[plan.cidx] = fs[plan.cslot]
+    fw[plan.widx] = fs[plan.wslot]
     tot = float(np.abs(L[rows]).sum()) or 1.0
     amp = float(max(np.abs(fn).max(initial=0), np.abs(fw).max(initial=0)) / tot)
-    res = network.with_forces(fn, fw).max_residual() if load is None else _res_with_load(network, fn, fw, L)
+    res = _residual_normal(network, fn, fw, L) if residual else float("nan")
     return PropagateResult(fn, fw, F, plan.levels, plan.max_cond, amp, res, method)
 
 
-def _res_with_load(network, fn, fw, L):
-    net = network.replace(body_forces=L, normal_forces=fn, wall_normal_forces=fw,
-                          tangential_forces=np.zeros_like(network.tangential_forces),
-                          wall_tangential_forces=np.zeros_like(network.wall_tangential_forces))
-    r = np.linalg.norm(net.net_forces(), axis=1)
+def _residual_normal(network, fn, fw, L):
+    """Largest per-grain ``|load + normal contact forces|`` over the mean weight (PHYSICS.md signs)."""
+    N, d = network.n_grains, network.dim
+    fc = fn[:, None] * network.normals
+    F = np.array(L, float)
+    for k in range(d):
+        F[:, k] += (np.bincount(network.pairs[:, 1], fc[:, k], N) - np.bincount(network.pairs[:, 0], fc[:, k], N)
+                    - np.bincount(network.wall_grains, fw * network.wall_normals[:, k], N))
+    r = np.linalg.norm(F, axis=1)
     r[network.fixed] = 0
-    return float(r.max() / network.mean_weight) if len(r) else 0.0
+    return float(r.max() / network.mean_weight) if N else 0.0
 
 
 # ============================================================================================= green
@@ -1012,3 +1022,36 @@ def subregion_counts(network: ContactNetwork, radii, n_regions: int = 200, seed:
                     "N0_minus_half_Next_mean": float(x.mean()), "N0_minus_half_Next_std": float(x.std(ddof=1)),
                     "N0_minus_half_Next_stderr": float(x.std(ddof=1) / np.sqrt(len(x)))})
     return out
+
+
+# ============================================================================================= comparison
+def _weighted_quantile(x, w, q):
+    o = np.argsort(x)
+    cw = np.cumsum(w[o])
+    return float(x[o][np.searchsorted(cw, q * cw[-1])]) if len(x) else float("nan")
+
+
+def compare_forces(reference, candidate) -> dict:
+    """Force-weighted relative difference of two force lists (e.g. LAMMPS's and the solver's).
+
+    Parameters
+    ----------
+    reference, candidate : (K,) arrays
+        Normal forces on the same contacts (and wall contacts); only contacts with ``reference > 0`` count.
+
+    Returns
+    -------
+    dict
+        ``median_rel`` and ``p95_rel``: quantiles of ``|candidate - reference| / reference`` weighted by
+        ``reference`` (so that the contacts carrying the load dominate); ``mean_rel``:
+        ``sum |candidate - reference| / sum reference``; ``contacts`` compared.
+    """
+    ref = np.asarray(reference, float)
+    can = np.asarray(candidate, float)
+    if ref.shape != can.shape:
+        raise InputError(f"compare_forces: shapes differ ({ref.shape} vs {can.shape})")
+    m = ref > 0
+    r = np.abs(can[m] - ref[m]) / ref[m]
+    return {"median_rel": _weighted_quantile(r, ref[m], 0.5), "p95_rel": _weighted_quantile(r, ref[m], 0.95),
+            "mean_rel": float(np.abs(can[m] - ref[m]).sum() / ref[m].sum()) if m.any() else float("nan"),
+            "contacts": int(m.sum())}

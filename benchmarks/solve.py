@@ -1,0 +1,174 @@
+"""Benchmark of the isostatic solver (issue 4). Not a timed test; run by hand.
+
+    python benchmarks/solve.py                 # the issue's sizes: propagate 1e5, 1e6; solve_forces 1e4, 1e5
+    python benchmarks/solve.py --small         # a quick check that it works (seconds)
+    python benchmarks/solve.py --lammps 2000   # also time LAMMPS relaxing a pack of that size to 1e-6 m g
+
+Packs: exact 2D sequential packs built geometrically (each grain placed on two neighbours of the layer
+below, periodic sides; ``stacked_sequential_pack``), so every size has an exact support tree and is exactly
+isostatic. ``propagate`` is timed with the compiled serial loop and with numpy level by level;
+``solve_forces`` is timed against ``scipy.sparse.linalg.spsolve`` and ``lsqr`` on the same matrix
+(printed as ratios). Cost growth is reported as the exponent between consecutive sizes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from nullstress import ContactNetwork, Support
+from nullstress import isostatic as I
+
+
+def stacked_sequential_pack(n_grains, width=None, seed=0):
+    """An exact 2D sequential pack of about ``n_grains`` disks, vectorised layer by layer.
+
+    A periodic floor of fixed disks; every layer puts one disk on each neighbouring pair of the layer below
+    (upper intersection of the two contact circles). Radii are drawn per layer and the horizontal order is
+    kept, so layers stay well separated: each grain touches exactly its two supporters.
+    """
+    rng = np.random.default_rng(seed)
+    nx = int(width or max(8, int(np.sqrt(n_grains))))
+    layers = max(1, n_grains // nx)
+    r0 = rng.uniform(0.45, 0.55, nx)
+    gap = 1.3 - 0.5 * (r0 + np.roll(r0, -1)) * 2
+    x0 = np.cumsum(np.r_[0, (r0 + np.roll(r0, -1) + gap)[:-1]])
+    Lx = x0[-1] + r0[-1] + r0[0] + gap[-1]
+    X = [np.stack([x0, np.full(nx, 0.5)], 1)]
+    R = [r0]
+    pairs = []
+    base = 0
+    for _ in range(layers):
+        p, r = X[-1], R[-1]
+        q = np.roll(np.arange(nx), -1)
+        dx = p[q] - p
+        dx[:, 0] -= Lx * np.round(dx[:, 0] / Lx)
+        D = np.linalg.norm(dx, axis=1)
+        rn = np.maximum(rng.uniform(0.45, 0.55, nx), 0.5 * (D - r - r[q]) + 0.02)
+        ra, rb = r + rn, r[q] + rn
+        t = (ra**2 - rb**2 + D**2) / (2 * D)
+        h = np.sqrt(np.maximum(ra**2 - t**2, 0))
+        e = dx / D[:, None]
+        new = p + t[:, None] * e + h[:, None] * np.stack([-e[:, 1], e[:, 0]], 1)
+        new[:, 0] %= Lx
+        top = base + nx
+        pairs.append(np.stack([np.stack([base + np.arange(nx), top + np.arange(nx)], 1),
+                               np.stack([base + q, top + np.arange(nx)], 1)], 1).reshape(-1, 2))
+        X.append(new)
+        R.append(rn)
+        base = top
+    pos = np.concatenate(X)
+    rad = np.concatenate(R)
+    N = len(pos)
+    fixed = np.zeros(N, bool)
+    fixed[:nx] = True
+    pairs = np.concatenate(pairs)
+    net = ContactNetwork.from_arrays(pos, rad, fixed=fixed, pairs=pairs, gravity=1.0, box_lo=[0, 0],
+                                     box_hi=[Lx, pos[:, 1].max() + 1], periodic=[True, False])
+    kind = np.full((N, 2), -1, np.int8)
+    index = np.full((N, 2), -1, np.int64)
+    kind[nx:] = 0
+    index[nx:] = np.arange(2 * (N - nx)).reshape(-1, 2)
+    order = np.where(fixed, -1, np.arange(N) - nx)
+    return net, Support(order, kind, index, "sequential")
+
+
+LSQR_ITERS = 3000   # lsqr needs ~3 sqrt(N) x N work on these packs; capped, its accuracy is reported
+
+
+def _t(fn, repeat=1):
+    best = np.inf
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def bench_propagate(sizes):
+    rows = []
+    for n in sizes:
+        net, sup = stacked_sequential_pack(n)
+        tp, plan = _t(lambda: I._Plan(net, sup))
+        I.propagate(net, sup, _plan=plan)  # compile / warm up
+        tn, r = _t(lambda: I.propagate(net, sup, _plan=plan, method="numba"), 3)
+        tv, r2 = _t(lambda: I.propagate(net, sup, _plan=plan, method="numpy"), 1)
+        M = net.n_free
+        rows.append({"what": "propagate", "grains": M, "levels": r.levels, "plan_s": tp, "numba_s": tn,
+                     "numba_grains_per_s": M / tn, "numpy_s": tv, "numpy_grains_per_s": M / tv,
+                     "amplification": r.amplification, "residual_mg": r.residual_mg,
+                     "numba_vs_numpy_rel": float(np.abs(r.normal_forces - r2.normal_forces).max()
+                                                 / np.abs(r2.normal_forces).max())})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def bench_solve(sizes, with_lsqr=True):
+    rows = []
+    for n in sizes:
+        net, sup = stacked_sequential_pack(n)
+        ts, s = _t(lambda: I.solve_forces(net))
+        E = I.equilibrium_matrix(net)
+        A = E.A.tocsc()
+        b = -net.body_forces[E.free_rows].ravel()
+        tsp, x = _t(lambda: spla.spsolve(A, b))
+        row = {"what": "solve_forces", "grains": net.n_free, "solve_forces_s": ts, "status": s.status,
+               "residual_mg": s.residual_mg, "spsolve_s": tsp, "ratio_solve_forces_over_spsolve": ts / tsp}
+        tc, c = _t(lambda: I.count(net))
+        row["count_s"] = tc
+        row["rank_ok"] = c["rank"] == c["dM"]
+        if with_lsqr:
+            tl, out = _t(lambda: spla.lsqr(A, b, atol=1e-12, btol=1e-12, iter_lim=LSQR_ITERS))
+            row.update({"lsqr_s": tl, "lsqr_istop": int(out[1]), "lsqr_iters": int(out[2]),
+                        "ratio_solve_forces_over_lsqr": ts / tl,
+                        "lsqr_rel_err": float(np.abs(out[0][:len(E.contacts)] - s.normal_forces[E.contacts]).max()
+                                              / np.abs(s.normal_forces).max())})
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def growth(rows, key):
+    out = []
+    for a, b in zip(rows, rows[1:]):
+        out.append(float(np.log(b[key] / a[key]) / np.log(b["grains"] / a["grains"])))
+    return out
+
+
+def bench_lammps(n):
+    from nullstress.packing.pour import PourParams, pour
+    t0 = time.perf_counter()
+    net = pour(PourParams(dim=2, grains=n, stiffness=1e4, seed=1))
+    tl = time.perf_counter() - t0
+    ts, s = _t(lambda: I.solve_forces(net))
+    row = {"what": "lammps_vs_solve", "grains": net.n_free, "lammps_pour_and_relax_s": tl,
+           "lammps_residual_mg": net.max_residual(), "solve_forces_s": ts, "solve_status": s.status,
+           "solve_residual_mg": s.residual_mg, "ratio_lammps_over_solve": tl / ts}
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--small", action="store_true", help="smallest sizes only (a check that it works)")
+    ap.add_argument("--lammps", type=int, default=0, metavar="N", help="also time LAMMPS on an N-grain pack")
+    a = ap.parse_args(argv)
+    if a.small:
+        pr = bench_propagate([10_000, 40_000])
+        sr = bench_solve([2_000, 8_000])
+    else:
+        pr = bench_propagate([100_000, 1_000_000])
+        sr = bench_solve([10_000, 100_000], with_lsqr=True)
+    print(json.dumps({"propagate_growth_exponent": growth(pr, "numba_s"),
+                      "solve_forces_growth_exponent": growth(sr, "solve_forces_s"),
+                      "count_growth_exponent": growth(sr, "count_s")}))
+    if a.lammps:
+        bench_lammps(a.lammps)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""``nullstress solve`` (forces from geometry) and ``nullstress count`` (the §2 counting report)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ._common import add_json, add_out, emit
+
+ORDER = 30
+
+
+def register(sub):
+    p = sub.add_parser(
+        "solve", help="compute contact forces from the pack's geometry alone (isostatic solver)",
+        description="Solve the equilibrium equations A f = -load for the normal contact forces (paper §2). "
+                    "Without --support: the sparse solve (unique if isostatic; min-norm if hyperstatic, which is "
+                    "not the physical answer). With --support: the unidirectional top-down solve of §4 on the "
+                    "support graph (sequential: the /support group recorded by deposition; lowest: each grain's "
+                    "d lowest contacts, §6.1). Writes a copy of IN.h5 with a /solution group; every other group "
+                    "is left as it was. If the file already has forces (e.g. from LAMMPS), prints the "
+                    "force-weighted median and 95th-percentile relative difference.")
+    p.add_argument("file", metavar="IN.h5")
+    p.add_argument("--support", choices=["lowest", "sequential"], default=None,
+                   help="use the unidirectional solve on this support graph instead of the sparse solve")
+    p.add_argument("--tol", type=float, default=1e-6,
+                   help="relative singular-value threshold of the rank count; default 1e-6")
+    add_out(p)
+    add_json(p)
+    p.set_defaults(handler=run_solve)
+
+    q = sub.add_parser(
+        "count", help="count constraints: rank, soft modes, self-stress, Z, isostatic excess",
+        description="The counting report of paper §2: free grains M, contacts N_c, wall and fixed-grain contacts "
+                    "N_w, d M, the rank of the equilibrium matrix, soft modes d M - rank, states of self-stress "
+                    "N - rank, Z and the excess per grain. --support lowest adds the loop statistics of the "
+                    "support graph (§6.1).")
+    q.add_argument("file", metavar="IN.h5")
+    q.add_argument("--friction", action="store_true", help="count tangential forces as unknowns too")
+    q.add_argument("--support", choices=["lowest", "sequential"], default=None,
+                   help="also report loops and rise statistics of this support graph")
+    q.add_argument("--tol", type=float, default=1e-6,
+                   help="relative singular-value threshold of the rank count; default 1e-6")
+    add_json(q)
+    q.set_defaults(handler=run_count)
+
+
+def _support(path, net, rule):
+    from .. import io, isostatic
+    rec = io.read_support(path) if rule == "sequential" else None
+    if rule == "sequential" and rec is None:
+        from ..errors import InputError
+        raise InputError(f"{path} has no /support group (recorded supporters); use --support lowest")
+    return isostatic.support_graph(net, rule, recorded=rec)
+
+
+def run_solve(args):
+    from .. import io, isostatic
+    from ..io import check_output_path
+    check_output_path(args.out, args.overwrite)
+    net = io.read_network(args.file)
+    ref = np.concatenate([net.normal_forces, net.wall_normal_forces])
+    if args.support:
+        sup = _support(args.file, net, args.support)
+        res = isostatic.propagate(net, sup)
+        group = res.to_group(sup.rule)
+        summary = {"status": "isostatic (unidirectional)", "method": group["attrs"]["method"],
+                   "support_rule": sup.rule, "levels": res.levels, "residual_mg": res.residual_mg,
+                   "n_tensile": group["attrs"]["n_tensile"], "max_local_cond": res.max_local_cond,
+                   "amplification": res.amplification}
+        sol = np.concatenate([res.normal_forces, res.wall_normal_forces])
+    else:
+        res = isostatic.solve_forces(net, tol=args.tol)
+        group = res.to_group()
+        summary = res.summary()
+        sol = np.concatenate([res.normal_forces, res.wall_normal_forces])
+    if np.any(ref > 0):
+        cmp = isostatic.compare_forces(ref, sol)
+        summary.update({"vs_file_median_rel": cmp["median_rel"], "vs_file_p95_rel": cmp["p95_rel"],
+                        "vs_file_mean_rel": cmp["mean_rel"]})
+    io.add_groups(args.file, args.out, {"solution": group}, overwrite=args.overwrite)
+    summary["out"] = str(args.out)
+    emit(summary, args.json, title=f"nullstress solve {args.file}")
+    return 0
+
+
+def run_count(args):
+    from .. import io, isostatic
+    net = io.read_network(args.file)
+    rep = {"file": str(args.file)}
+    rep.update(isostatic.count(net, friction=args.friction, tol=args.tol))
+    if args.support:
+        sup = _support(args.file, net, args.support)
+        st = isostatic.loop_statistics(net, sup)
+        rep.update({f"support_{k}": v for k, v in st.items()})
+    emit(rep, args.json, title=f"nullstress count {args.file}")
+    return 0
