@@ -378,3 +378,13 @@ def test_cli_meanfield_on_a_forceless_sequential_pack(tmp_path, capsys):
     assert main(["meanfield", str(p), "--json", "--slabs", "2"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["forces"] == "propagated" and s["ansatz_ratio"] < 1e-12 and len(s["slabs"]) == 2
+
+
+def test_ensure_forces_propagates_or_solves():
+    net, sup = L.pocket_disk(theta=0.5)
+    W = -net.body_forces[0, 1]
+    for s_, how in ((sup, "propagated"), (None, "solved (isostatic)")):
+        n2, h = mf.ensure_forces(net, s_)
+        assert h == how
+        np.testing.assert_allclose(n2.normal_forces, W / (2 * np.cos(0.5)), rtol=1e-12)
+    assert mf.ensure_forces(n2, sup)[1] == "file"

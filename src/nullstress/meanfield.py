@@ -29,7 +29,8 @@ from .stress import Region, bulk_region, love_stress, slab_regions
 
 __all__ = ["DualBasis", "dual_basis", "GeometricTensor", "geometric_tensor", "MeanField", "mean_field",
            "NullStress", "null_stress", "violation", "Axial", "axial", "RayResponse", "predict_rays",
-           "floor_profile_2d", "floor_profile_3d", "predicted_floor_bins", "analyse", "resolve_region"]
+           "floor_profile_2d", "floor_profile_3d", "predicted_floor_bins", "ensure_forces", "analyse",
+           "resolve_region"]
 
 
 # ---------------------------------------------------------------------------------------------- dual basis
@@ -515,19 +516,34 @@ def predicted_floor_bins(tau, height: float, bins, force=None):
 
 
 # ---------------------------------------------------------------------------------------------- summary
+def ensure_forces(network: ContactNetwork, support: Support | None = None):
+    """The network itself if it carries forces, else its self-weight forces: ``(network, how)``.
+
+    A geometric pack (e.g. fresh from sequential deposition) has no forces. They come from the
+    unidirectional solve on ``support`` (paper §4, ``how="propagated"``), or, if the support graph has
+    loops (§6.1) or is not given, from ``isostatic.solve_forces`` (``how="solved (<status>)"``).
+    """
+    if np.any(network.normal_forces) or np.any(network.wall_normal_forces):
+        return network, "file"
+    from . import isostatic
+    from .errors import LoopError
+    if support is not None:
+        try:
+            r = isostatic.propagate(network, support)
+            return network.with_forces(r.normal_forces, r.wall_normal_forces), "propagated"
+        except LoopError:
+            pass
+    r = isostatic.solve_forces(network)
+    return network.with_forces(r.normal_forces, r.wall_normal_forces), f"solved ({r.status})"
+
+
 def analyse(network: ContactNetwork, support: Support, n_slabs: int = 4, margin: float = 3.0) -> dict:
     """Everything ``nullstress meanfield`` prints: τ, ρ, λ, angles, Ansatz ratio, bulk and per slab.
 
-    A network without forces (e.g. fresh from geometric deposition) gets its self-weight forces from
-    ``isostatic.propagate`` on ``support`` first (``"forces": "propagated"`` in the result).
+    A network without forces (e.g. fresh from geometric deposition) gets its self-weight forces first
+    (:func:`ensure_forces`; ``"forces"`` in the result says how).
     """
-    forces = "file"
-    if not (np.any(network.normal_forces) or np.any(network.wall_normal_forces)):
-        # a geometric pack without forces: its self-weight forces by the unidirectional solve (§4)
-        from .isostatic import propagate
-        r = propagate(network, support)
-        network = network.with_forces(r.normal_forces, r.wall_normal_forces)
-        forces = "propagated"
+    network, forces = ensure_forces(network, support)
     basis = dual_basis(network, support)
     out = {"dim": network.dim, "support_rule": support.rule, "forces": forces,
            "supported_grains": int(basis.valid.sum()), "free_grains": network.n_free}

@@ -26,7 +26,8 @@ cuts at ``3w``; the shift makes the kernel continuous, which finite-difference d
 Stress field files (``nullstress stress``, ``io.write_h5(kind="stress")``)::
 
     /            attrs: format="nullstress.stress", version=1, units="lj", source, width, kernel, cutoff,
-                        quadrature, walls, dim, cells (cells across the box per direction)
+                        quadrature, walls, dim, cells (cells across the box per direction),
+                        forces ("file" | "propagated" | "solved (<status>)": where the forces came from)
     /grid/x, /grid/y (, /grid/z)   (n_k,) cell-centre coordinates of each axis (padded domain)
     /grid        attrs: spacing (d,), periodic (d,)
     /fields/sigma        (n_x, n_y[, n_z], d, d)  Love stress, all contacts, tangential forces included

@@ -105,8 +105,12 @@ def run_stress(args):
         except InputError:
             if args.support is not None:
                 raise
+    from ..meanfield import ensure_forces
+    net, how = ensure_forces(net, sup)
     tree, summary = fields_tree(net, args.width, cells, kernel=args.kernel, walls=args.walls, support=sup,
                                 source=str(args.file))
+    summary["forces"] = how
+    tree["attrs"]["forces"] = how
     pngs = []
     if args.png:  # refuse before writing anything
         from pathlib import Path
