@@ -111,3 +111,24 @@ def test_load_network_is_exact_and_static_when_frictionless(tmp_path):
     assert np.array_equal(loaded.pairs, net.pairs) and loaded.n_walls == net.n_walls
     # frictionless forces depend on geometry only: the same forces, up to the velocity damping dropped
     assert np.allclose(loaded.normal_forces, net.normal_forces, rtol=1e-4, atol=1e-5)
+
+
+def test_softer_contacts_resettle_with_larger_overlaps(tmp_path):
+    """Hooke law f = k_n overlap: after kappa -> kappa/2 and a re-settle, the same load sits on about twice
+    the overlap (force per contact from the same weight), and the pack is static again."""
+    p = PourParams(**PARAMS).validated()
+    with engine.Simulation(log=tmp_path / "k.log") as sim:
+        sim.run_file("pack_setup.lmp", {**lammps_variables(p), "python_driver": 1}, stage="setup")
+        sim.settle()
+        a = sim.extract()
+        kn0 = sim._num("kn")
+        kn1 = sim.set_stiffness(p.stiffness / 2)
+        assert np.isclose(kn1, kn0 / 2)
+        sim.restart_settle(phase=2)
+        sim.settle()
+        b = sim.extract()
+    assert b.max_residual() < p.ftol
+    # each contact obeys its law exactly: f = k_n overlap (frictionless, static: no damping left)
+    assert np.allclose(a.normal_forces, kn0 * a.overlaps, rtol=1e-4)
+    assert np.allclose(b.normal_forces, kn1 * b.overlaps, rtol=1e-4)
+    assert np.isclose(b.overlaps.mean() / a.overlaps.mean(), 2.0, rtol=0.2)

@@ -49,15 +49,20 @@ def test_geometric_contacts_without_a_contact_dump(dumped, tmp_path):
 
 
 def test_hand_run_of_pour_lmp_imports(tmp_path):
-    """`lmp -in lammps_inputs/pour.lmp` by hand gives dumps that import into a static network."""
+    """`lmp -in lammps_inputs/pour.lmp` by hand (periodic sides) gives dumps that import into a static
+    network, and the geometric contacts across the periodic boundary are the force-bearing ones."""
     prefix = tmp_path / "hand"
     cmd = [str(engine.lmp_path()), "-in", str(engine.INPUTS / "pour.lmp"), "-var", "inputs", str(engine.INPUTS),
-           "-var", "grains", "50", "-var", "width", "8", "-var", "write_dumps", "1", "-var", "dumps", str(prefix),
+           "-var", "grains", "50", "-var", "width", "8", "-var", "periodic", "1", "-var", "write_dumps", "1", "-var", "dumps", str(prefix),
            "-log", str(tmp_path / "log.lammps"), "-screen", "none"]
     subprocess.run(cmd, check=True, timeout=300)
     net = io.read_lammps_dumps(f"{prefix}.atoms.dump", f"{prefix}.contacts.dump", f"{prefix}.walls.dump")
     assert net.n_grains == 50 and net.max_residual() < 1e-6
-    assert set(net.wall_names) == {"floor", "xlo", "xhi"}
+    assert set(net.wall_names) == {"floor"} and net.periodic.tolist() == [True, False]
+    across = np.abs(net.positions[net.pairs[:, 1], 0] - net.positions[net.pairs[:, 0], 0]) > 4
+    assert across.any()  # some contacts wrap around the periodic boundary
+    geo = io.read_lammps_dumps(f"{prefix}.atoms.dump")
+    assert np.array_equal(geo.pairs, net.pairs)
 
 
 def test_bad_dumps(tmp_path, capsys):

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from nullstress import InputError, io
+from nullstress import InputError, SettleError, io
 from nullstress.cli import main
 from nullstress.packing.pour import PourParams, parse_radii, pour
 
@@ -157,6 +157,13 @@ def test_bad_output_paths(tmp_path, capsys):
     assert "--overwrite" in capsys.readouterr().err and f.read_bytes() == b"keep"
     with pytest.raises(InputError):
         PourParams(grains=-3).validated()
+
+
+def test_out_of_budget_says_how_far_it_got(tmp_path, capsys):
+    with pytest.raises(SettleError, match=r"not static after \d+ steps .*phase .*max \|net force\|"):
+        pour(dim=2, grains=40, width=8, max_steps=3000)
+    assert main(["pack", "--grains", "40", "--width", "8", "--max-steps", "3000", "--out", str(tmp_path / "x.h5")]) == 2
+    assert "not static" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
 
 
 def test_two_mpi_ranks_make_a_static_pack(tmp_path, capsys):

@@ -27,8 +27,9 @@ Methods
         sorted by atom id; only touching, force-bearing contacts; wall contacts from each wall fix.
     ``add_force(rows, vector, name)`` / ``clear_force(name)``  fix addforce on a group of grains; the
         applied force is included in ``body_forces`` of the next :meth:`extract`.
-    ``set_gravity(g)``  change gravity (compression by weight); ``set_stiffness(kappa)`` re-issue the contact
-        law of grains and walls with a new kappa (contact history is kept).
+    ``set_gravity(g)``  change gravity (compression by weight; k_n stays, so kappa falls as 1/g);
+        ``set_stiffness(kappa)`` re-issue the contact law of grains and walls with a new kappa at the current
+        g (pair contact history kept, wall tangential history restarts, time step follows) -> new k_n.
     ``write_restart(path)`` / ``Simulation.from_restart(path, log)``  binary restart, history included.
     ``load_network(net, **law)``  build a simulation holding exactly the configuration of a ContactNetwork
         (positions, radii, masses, fixed grains frozen with fix setforce, flat walls where it had walls);
@@ -495,6 +496,25 @@ class Simulation:
         if d == 2:
             self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
         self.variables["g"] = float(g)
+
+    def set_stiffness(self, kappa: float, stage="stiffness"):
+        """Re-issue the contact law of grains and walls with ``kappa = k_n d / (m g)`` at the current g.
+
+        Runs ``contact_law.lmp`` again (``redefine = 1``): pair contact history is kept, the wall fixes
+        are re-created (their tangential history restarts) and the time step follows the new contact time.
+        Returns the new ``k_n``.
+        """
+        kappa = float(kappa)
+        if not kappa > 0:
+            raise InputError(f"kappa={kappa}: expected > 0")
+        g = self._num("g")
+        self.commands(["variable kappa delete", f"variable kappa index {kappa!r}", "variable kn delete",
+                       f"variable kn equal {kappa!r}*v_mref*{g!r}/v_dmean",
+                       "variable redefine delete", "variable redefine index 1"], stage)
+        self.run_file(INPUTS / "contact_law.lmp", stage=stage)
+        self.commands(["variable redefine delete", "variable redefine index 0"], stage)
+        self.variables["kappa"] = kappa
+        return self._num("kn")
 
     # -- files
     def write_restart(self, path, stage="write_restart"):

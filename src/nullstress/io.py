@@ -429,15 +429,24 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
     else:
         from scipy.spatial import cKDTree
         if len(ids):
-            span = np.where(per, L, 0.0)
-            xs = x - np.where(per, box_lo, 0.0)
-            tree = cKDTree(np.where(per, np.mod(xs, np.where(per, L, 1.0)), xs),
-                           boxsize=np.where(per, L, np.inf) if per.any() else None)
+            # candidate pairs within the largest contact distance (periodic axes wrapped into the box), then
+            # overlap > 0 with minimum-image branch vectors
+            xs = x - box_lo
+            xs = np.where(per, np.mod(xs, np.where(per, L, 1.0)), xs)
+            if per.any():
+                # non-periodic axes get a box far larger than the data so they never wrap
+                span = np.where(per, L, 4.0 * (np.ptp(xs, axis=0) + L + 1.0))
+                xs = np.where(per, xs, xs - xs.min(axis=0))
+                tree = cKDTree(xs, boxsize=span)
+            else:
+                tree = cKDTree(xs)
             pr = tree.query_pairs(2 * radius.max(), output_type="ndarray")
-            ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(
-                (lambda b: b - per * L * np.round(b / L))(x[pr[:, 1]] - x[pr[:, 0]]), axis=1)
-            kw["pairs"] = pr[ov > 0]
-            del span
+            b = x[pr[:, 1]] - x[pr[:, 0]]
+            b = b - per * L * np.round(b / L)
+            ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(b, axis=1)
+            pr = pr[ov > 0]
+            pr = np.sort(pr, axis=1)
+            kw["pairs"] = pr[np.lexsort((pr[:, 1], pr[:, 0]))]
     if walls is not None:
         wstep, _, _, _, wcols, w = _table(walls)
         if wstep != step:
