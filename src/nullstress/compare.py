@@ -83,7 +83,7 @@ def _verdict(m):
     """
     tp = m["two_peak_index"]["value"]
     if m["floor_abs_sum"]["value"] > 2 * abs(m["floor_sum"]["value"]):
-        return f"mixed-sign response (sum|p|/F = {m['floor_abs_sum']['value']:.2g})"
+        return f"mixed-sign response (sum of abs loads = {m['floor_abs_sum']['value']:.2g} F)"
     pk = m["peaks_over_h"]["value"]
     tp_err = m["two_peak_index"]["sem"]
     if not np.isfinite(tp):
@@ -185,10 +185,13 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
         # ground truth: LAMMPS fix addforce on a few sources of the first seed
         if cfg.lammps_check and seed == cfg.seeds[0]:
             src = response.choose_sources(net, cfg.lammps_check, height=cfg.height, seed=int(seed))
-            stiff = response.stiffness_responses(net, src, cfg.eps)
+            # A pack loaded from its file has lost LAMMPS's tangential-spring history, so LAMMPS re-settles
+            # it into a slightly different static state (``base``); the stiffness response is taken about that
+            # same state, so that the check compares the two methods and not two states.
             sim, base = response.lammps_session(net, log=str(path.with_suffix(".respond.log")))
             with sim:
                 lam_resp = response.lammps_responses(sim, base, src, cfg.eps)
+            stiff = response.stiffness_responses(base, src, cfg.eps)
             for a, b in zip(stiff, lam_resp):
                 da, db = np.asarray(a.floor_loads), np.asarray(b.floor_loads)
                 rel = float(np.abs(da - db).sum() / max(np.abs(db).sum(), 1e-300))

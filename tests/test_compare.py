@@ -1,0 +1,56 @@
+"""The main job end to end on a tiny configuration (real LAMMPS packs)."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from nullstress import InputError
+from nullstress.compare import CompareConfig, compare
+
+pytestmark = pytest.mark.lammps
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmp") / "report"
+    cfg = CompareConfig(grains=150, width=24.0, height=6.0, seeds=(1,), sources=4, lammps_check=1, parallel=2)
+    return out, compare(out, cfg, progress=False)
+
+
+def test_report_files_and_table(report):
+    out, s = report
+    for name in ("summary.md", "summary.json", "response_profiles.png", "force_network_mu0.png",
+                 "force_network_mu0.5.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "summary.json").read_text())["table"] == json.loads(json.dumps(s["table"], default=float))
+    frictionless, frictional = s["table"]
+    # every pack is static, and friction leaves the pack below isostatic (hyperstatic forces, fewer contacts)
+    assert frictionless["max_residual_mg"] < 1e-5 and frictional["max_residual_mg"] < 1e-5
+    assert frictional["excess_per_grain"] < frictionless["excess_per_grain"] - 0.1
+    assert abs(frictionless["excess_per_grain"]) < 0.15
+
+
+def test_stiffness_response_matches_lammps(report):
+    _, s = report
+    checks = {c["friction"]: c for c in s["lammps_checks"]}
+    # the frictionless linear response is exact to the finite-push error; friction adds history effects
+    assert checks[0.0]["stiffness_vs_lammps_rel"] < 0.02
+    assert checks[0.5]["stiffness_vs_lammps_rel"] < 0.15
+    assert all(c["contacts_changed"] == 0 for c in checks.values())
+
+
+def test_refuses_existing_report(report):
+    out, _ = report
+    with pytest.raises(InputError, match="--overwrite"):
+        compare(out, CompareConfig(grains=150, width=24.0, height=6.0, seeds=(1,), sources=4))
+    r = subprocess.run([sys.executable, "-m", "nullstress", "compare", "--out", str(out)], capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+
+
+def test_bad_config():
+    with pytest.raises(InputError, match="width"):
+        CompareConfig(width=10, height=10).validated()
+    with pytest.raises(InputError, match="frictions"):
+        CompareConfig(frictions=(-1.0,)).validated()
