@@ -34,9 +34,10 @@ def test_report_files_and_table(report):
 def test_stiffness_response_matches_lammps(report):
     _, s = report
     checks = {c["friction"]: c for c in s["lammps_checks"]}
-    # the frictionless linear response is exact to the finite-push error; friction adds history effects
-    assert checks[0.0]["stiffness_vs_lammps_rel"] < 0.02
-    assert checks[0.5]["stiffness_vs_lammps_rel"] < 0.15
+    # about the same static state the prestressed stiffness matrix is LAMMPS's linear response, up to the
+    # finite push (linearity ~ 3e-3) and the static tolerance
+    assert checks[0.0]["stiffness_vs_lammps_rel"] < 0.01
+    assert checks[0.5]["stiffness_vs_lammps_rel"] < 0.01
     assert all(c["contacts_changed"] == 0 for c in checks.values())
 
 
