@@ -1,0 +1,151 @@
+"""The claims table of the studies, and the small helpers every ``studies/<name>/run.py`` shares.
+
+Run as a script, it collects ``studies/*/results/results.json`` and prints one Markdown table
+(claim | study | measured value ± error | expected | verdict) to stdout::
+
+    python studies/claims.py
+
+Imported by the run scripts (``sys.path`` gets ``studies/``), it gives them the uniform layout:
+:func:`options` (``--quick``), :func:`load_spec` (the ``[quick]`` or ``[full]`` table of ``spec.toml``),
+:func:`claim` and :func:`write_results` (``results/results.json``, ``results/results.md`` and the README's
+section between ``<!-- results -->`` and ``<!-- /results -->``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+STUDIES = Path(__file__).resolve().parent
+VERDICTS = ("supported", "not supported", "partly", "inconclusive")
+START, END = "<!-- results -->", "<!-- /results -->"
+
+
+def options(description: str) -> argparse.Namespace:
+    """Parse the one flag every study takes: ``--quick`` (the few-minute size)."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--quick", action="store_true", help="the quick size of spec.toml (a few minutes)")
+    return ap.parse_args()
+
+
+def load_spec(study_dir: Path, quick: bool) -> dict:
+    """The ``[quick]`` or ``[full]`` table of the study's ``spec.toml`` (plus ``size``)."""
+    spec = tomllib.loads((Path(study_dir) / "spec.toml").read_text())
+    size = "quick" if quick else "full"
+    params = dict(spec[size])
+    params["size"] = size
+    return params
+
+
+def _finite(x):
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def claim(claim: str, measured: str, value, error, expected: str, verdict: str, note: str = "") -> dict:
+    """One row of ``results.json``; ``verdict`` must be one of :data:`VERDICTS`."""
+    if verdict not in VERDICTS:
+        raise ValueError(f"verdict {verdict!r}: expected one of {VERDICTS}")
+    return {"claim": claim, "measured": measured, "value": _finite(value), "error": _finite(error),
+            "expected": expected, "verdict": verdict, "note": note}
+
+
+def fmt(value, error=None) -> str:
+    """``value ± error`` with a sensible number of digits."""
+    if value is None:
+        return "n/a"
+    if error is None:
+        return f"{value:.4g}"
+    return f"{value:.4g} ± {error:.2g}"
+
+
+def md_table(header, rows) -> str:
+    """A Markdown table from a header list and rows of already formatted cells."""
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def write_results(study_dir: Path, name: str, claims: list, sections: str, figures=(), params=None,
+                  seconds: float | None = None) -> dict:
+    """Write ``results/results.json``, ``results/results.md`` and the README's results section.
+
+    ``sections`` is Markdown (the study's own tables); ``figures`` are file names inside ``results/``.
+    Files are written to a temporary name and renamed, so an interrupted run leaves the old ones.
+    """
+    study_dir = Path(study_dir)
+    res = study_dir / "results"
+    res.mkdir(exist_ok=True)
+    doc = {"study": name, "size": (params or {}).get("size"), "params": params or {},
+           "seconds": None if seconds is None else round(seconds, 1), "claims": claims}
+    summary = md_table(["claim", "measured", "value ± error", "expected", "verdict"],
+                       [[c["claim"], c["measured"], fmt(c["value"], c["error"]), c["expected"],
+                         f"**{c['verdict']}**"] for c in claims])
+    notes = "\n".join(f"- *{c['claim']}*: {c['note']}" for c in claims if c["note"])
+    figs = "\n".join(f"![{f}](results/{f})" for f in figures)
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    size = doc["size"] or "?"
+    body = (f"Size: **{size}** ({doc['seconds']} s, {when}); regenerate with `python studies/{name}/run.py"
+            f"{' --quick' if size == 'quick' else ''}`.\n\n{summary}\n\n{notes}\n\n{sections}\n\n{figs}\n")
+    _atomic_text(res / "results.json", json.dumps(doc, indent=1) + "\n")
+    _atomic_text(res / "results.md", f"# {name}: results\n\n" + body.replace("](results/", "]("))
+    readme = study_dir / "README.md"
+    text = readme.read_text()
+    if START in text and END in text:
+        head, rest = text.split(START, 1)
+        _, tail = rest.split(END, 1)
+        _atomic_text(readme, f"{head}{START}\n{body}{END}{tail}")
+    return doc
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def savefig(fig, study_dir: Path, name: str) -> str:
+    """Save a matplotlib figure as ``results/<name>`` (atomic rename) and return the name."""
+    res = Path(study_dir) / "results"
+    res.mkdir(exist_ok=True)
+    tmp = res / ("tmp_" + name)
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, res / name)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return name
+
+
+def collect(root: Path = STUDIES) -> list:
+    """Every study's results.json (``studies/*/results/results.json``), sorted by study name."""
+    docs = []
+    for p in sorted(root.glob("*/results/results.json")):
+        try:
+            docs.append(json.loads(p.read_text()))
+        except (OSError, json.JSONDecodeError) as e:
+            print(f"warning: {p}: {e}", file=sys.stderr)
+    return docs
+
+
+def table(docs) -> str:
+    """The claims table: claim | study | measured value ± error | expected | verdict."""
+    rows = []
+    for d in docs:
+        for c in d.get("claims", []):
+            size = d.get("size")
+            study = f"[{d['study']}](studies/{d['study']}/)" + (f" ({size})" if size else "")
+            rows.append([c["claim"], study, f"{c['measured']}: {fmt(c.get('value'), c.get('error'))}",
+                         c["expected"], f"**{c['verdict']}**"])
+    return md_table(["claim", "study", "measured value ± error", "expected", "verdict"], rows)
+
+
+if __name__ == "__main__":
+    print(table(collect()))
