@@ -57,20 +57,9 @@ def bulk_region(network: ContactNetwork, margin: float = 3.0) -> dict:
     dict with ``mask`` (N,) bool, ``n_bulk``, ``volume``, ``number_density`` (grains per unit volume) and
     ``packing_fraction``; the last three are NaN if fewer than 4 grains are in the bulk.
     """
-    b = network.bulk_mask(margin)
-    out = {"mask": b, "n_bulk": int(b.sum()), "volume": float("nan"), "number_density": float("nan"),
-           "packing_fraction": float("nan")}
-    if b.sum() >= 4:
-        rbar = 0.5 * network.mean_diameter
-        per = np.asarray(network.periodic, bool)
-        lo = np.where(per, network.box_lo, network.positions[b].min(axis=0) + rbar)
-        hi = np.where(per, network.box_hi, network.positions[b].max(axis=0) - rbar)
-        inside = np.all((network.positions >= lo) & (network.positions < hi), axis=1)
-        vol = float(np.prod(hi - lo)) if np.all(hi > lo) else 0.0
-        if vol > 0:
-            out.update(volume=vol, number_density=float(inside.sum() / vol),
-                       packing_fraction=float(_grain_volumes(network)[inside].sum() / vol))
-    return out
+    st = network.bulk_stats(margin)  # the one place the bulk counting box is defined
+    return {"mask": network.bulk_mask(margin), "n_bulk": st["bulk_grains"], "volume": st["bulk_volume"],
+            "number_density": st["number_density"], "packing_fraction": st["packing_fraction"]}
 
 
 # ---------------------------------------------------------------------------------------------- gaps

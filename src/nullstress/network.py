@@ -315,25 +315,36 @@ class ContactNetwork:
         return ok
 
     def bulk_stats(self, margin: float = 3.0) -> dict:
-        """Mean coordination and packing fraction in the bulk (see :meth:`bulk_mask`).
+        """Mean coordination, number density and packing fraction in the bulk (see :meth:`bulk_mask`).
 
-        The packing fraction counts grain volume by centre within the bounding box of the bulk grains,
-        shrunk by one mean radius: a standard centre-counting estimate with error of order one layer of
-        grains over the region size.
+        The packing fraction counts grain volume by centre in a counting box that spans the whole box in
+        periodic directions and, elsewhere, the extent of the bulk centres shrunk by one mean radius on each
+        side. A box whose faces do not pass through grain centres makes centre counting unbiased; the
+        bounding box of the centres themselves would overestimate the density by about ``(k / (k - 1))^d``
+        for a region ``k`` grains across.
+
+        Returns
+        -------
+        dict with ``bulk_grains``, ``Z_bulk`` (contacts per bulk grain, walls included), ``bulk_volume``,
+        ``number_density`` and ``packing_fraction`` (NaN with fewer than 4 bulk grains).
         """
         b = self.bulk_mask(margin)
         z = self.coordination()
-        out = {"bulk_grains": int(b.sum()),
-               "Z_bulk": float(z[b].mean()) if b.any() else float("nan")}
+        nan = float("nan")
+        out = {"bulk_grains": int(b.sum()), "Z_bulk": float(z[b].mean()) if b.any() else nan,
+               "bulk_volume": nan, "number_density": nan, "packing_fraction": nan}
         if b.sum() >= 4:
-            lo = self.positions[b].min(axis=0)
-            hi = self.positions[b].max(axis=0)
-            inside = np.all((self.positions >= lo) & (self.positions <= hi), axis=1)
-            vol = np.pi * self.radii**2 if self.dim == 2 else 4 / 3 * np.pi * self.radii**3
-            region = np.prod(hi - lo)
-            out["packing_fraction"] = float(vol[inside].sum() / region) if region > 0 else float("nan")
-        else:
-            out["packing_fraction"] = float("nan")
+            rbar = 0.5 * self.mean_diameter
+            per = np.asarray(self.periodic, bool)
+            lo = np.where(per, self.box_lo, self.positions[b].min(axis=0) + rbar)
+            hi = np.where(per, self.box_hi, self.positions[b].max(axis=0) - rbar)
+            # periodic directions span the box, but the vertical never does: it is the pile's height range
+            inside = np.all((self.positions >= lo) & (self.positions < hi), axis=1) & ~self.fixed
+            vol_box = float(np.prod(hi - lo)) if np.all(hi > lo) else 0.0
+            if vol_box > 0:
+                vol = np.pi * self.radii**2 if self.dim == 2 else 4 / 3 * np.pi * self.radii**3
+                out.update(bulk_volume=vol_box, number_density=float(inside.sum() / vol_box),
+                           packing_fraction=float(vol[inside].sum() / vol_box))
         return out
 
     # ------------------------------------------------------------------ forces
