@@ -106,3 +106,85 @@ def test_green_function_response_below_source_only():
     net = net.replace(metadata={**net.metadata, "k_n": 1e4, "k_t": 0.0, "friction": 0.0})
     k = rs.stiffness_responses(net, [src], eps=1.0 / net.masses[src], prestress=False)[0]
     np.testing.assert_allclose(k.d_normal_forces, g.d_normal_forces, atol=1e-8)
+
+
+# ------------------------------------------------------------------------------------------- Δσ maps
+def _cut_loads(net, r, width, cells_per_d=4):
+    L = net.box_hi - net.box_lo
+    cells = [int(np.ceil(cells_per_d * L[k])) for k in range(net.dim)]
+    fld = rs.delta_stress(net, r, width=width, cells=cells)
+    v = net.vertical
+    ys = net.positions[r.source, v]
+    # walls="point": the floor's forces act at the centres of the grains touching it (fixed grains: theirs)
+    wm, fx = rs.floor_contacts(net)
+    y0 = max(net.positions[net.wall_grains[wm], v].max() if wm.any() else -np.inf,
+             net.positions[net.fixed, v].max() if net.fixed.any() else -np.inf)
+    cut = 4 * width   # gaussian cutoff: planes farther than this from the sources of Δb see all of them
+    zs = fld.grid.axes[-1]
+    below = zs[(zs > y0 + cut) & (zs < ys - cut)]
+    above = zs[zs > ys + cut]
+    return ([rs.cut_load(fld, z) / r.F for z in below], [rs.cut_load(fld, z) / r.F for z in above])
+
+
+def test_delta_sigma_carries_the_push_across_every_cut():
+    """Sum rule of the coarse-grained Δσ (∂_j Δσ^zj = Δb^z over a periodic plane): every horizontal plane
+    between the source and the floor carries the push, the planes above the source carry nothing."""
+    from tests.test_stiffness import triangular
+    net = triangular(30, 20)
+    top = np.nonzero(net.positions[:, 1] > net.positions[:, 1].max() - 0.1)[0]
+    src = top[len(top) // 2]
+    for push in ([0.0, -1.0], [0.4, -1.0]):
+        eps_src = np.zeros((net.n_grains, 2)); eps_src[src] = push
+        lr = st.build(net).solve(eps_src)
+        r = rs.response_from_forces(net, src, np.array(push), lr.contact_force_changes, lr.wall_force_changes,
+                                    lr.normal_forces, lr.wall_normal_forces)
+        below, above = _cut_loads(net, r, 1.0, 2)
+        Fz = -push[1] / np.linalg.norm(push)   # load along the vertical, over F
+        assert len(below) >= 10
+        np.testing.assert_allclose(below, Fz, atol=1e-3)
+        np.testing.assert_allclose(above, 0.0, atol=1e-3)
+    # delta_network reproduces every force-vector change exactly
+    dn = rs.delta_network(net, r)
+    np.testing.assert_allclose(-dn.normal_forces[:, None] * dn.normals + dn.tangential_forces,
+                               lr.contact_force_changes, atol=1e-14)
+
+
+def test_delta_sigma_sum_rule_on_lammps_pack(lammps_pack):
+    """The same sum rule on the settled LAMMPS pack, for the stiffness response (exact balance) and for the
+    fix addforce response (balanced to the static tolerance, as its floor sum)."""
+    mu, base, sources, lmp, rep, timing = lammps_pack
+    K = rs.stiffness_responses(base, sources, eps=1e-2)
+    for r, tol in ((K[0], 2e-3), (lmp[0], 2e-2)):
+        below, above = _cut_loads(base, r, 0.3, 6)
+        assert len(below) >= 3
+        np.testing.assert_allclose(below, 1.0, atol=tol)
+        np.testing.assert_allclose(above, 0.0, atol=tol)
+
+
+# ------------------------------------------------------------------------------------------- 3D frictional
+@pytest.fixture(scope="module")
+def lammps_pack_3d(tmp_path_factory):
+    """150 frictional (mu = 0.5) spheres in a periodic 5 x 5 box, settled, with one source at height 3 d."""
+    p = PourParams(dim=3, grains=150, friction=0.5, width=5, sides="periodic", stiffness=1e4, seed=3)
+    sim, base, rep = rs.pour_session(p, log=tmp_path_factory.mktemp("lmp3") / "log.lammps")
+    with sim:
+        sources = rs.choose_sources(base, 1, height=3)
+        lmp = rs.lammps_responses(sim, base, sources, eps=1e-2)
+    return base, sources, lmp
+
+
+def test_stiffness_matches_lammps_3d_frictional(lammps_pack_3d):
+    """3D with tangential springs and rotations (3 per sphere): the stiffness matrix against fix addforce."""
+    base, sources, lmp = lammps_pack_3d
+    K = rs.stiffness_responses(base, sources, eps=1e-2)
+    assert st.build(base).rotations
+    for a, b in zip(K, lmp):
+        assert b.linearity < 0.05 and b.contacts_changed == 0
+        assert abs(a.floor_sum - 1) < 1e-9 and abs(b.floor_sum - 1) < 1e-2
+        assert _rel(a.floor_loads, b.floor_loads) < 0.02
+        assert _rel(a.d_normal_forces, b.d_normal_forces) < 0.03
+        # and the Δσ sum rule in 3D (a periodic plane carries the push)
+        below, above = _cut_loads(base, a, 0.2, 8)
+        assert len(below) >= 2
+        np.testing.assert_allclose(below, 1.0, atol=2e-3)
+        np.testing.assert_allclose(above, 0.0, atol=2e-3)

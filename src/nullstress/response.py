@@ -36,7 +36,8 @@ from .network import ContactNetwork
 __all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "choose_sources", "push_vector",
            "SourceResponse", "stiffness_responses", "lammps_responses", "lammps_session", "pour_session", "meanfield_lambda", "from_networks", "response_from_forces", "bin_profile",
            "profile_metrics", "Ensemble", "ensemble", "width_exponent", "meanfield_cone", "green_function_response",
-           "plot_profiles", "FLAMANT_FWHM"]
+           "plot_profiles", "FLAMANT_FWHM", "delta_network", "delta_stress", "cut_load",
+           "plot_delta_sigma", "reference_support"]
 
 #: Full width at half maximum of the Flamant profile over h: (1+X²)^-2 = 1/2 at X² = √2 - 1.
 FLAMANT_FWHM = 2.0 * math.sqrt(math.sqrt(2.0) - 1.0)
@@ -214,6 +215,8 @@ class SourceResponse:
     contacts_changed: int = 0
     residual: float = float("nan")
     method: str = "stiffness"
+    contact_force_changes: np.ndarray | None = field(default=None, repr=False)
+    wall_force_changes: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def F(self) -> float:
@@ -294,7 +297,7 @@ def response_from_forces(network: ContactNetwork, source: int, push, contact_for
     above_fraction = float(np.abs(d_normal_forces[above]).sum() / tot) if tot > 0 else 0.0
     return SourceResponse(int(source), h, push, offs, loads, cuts, np.asarray(d_normal_forces),
                           np.asarray(d_wall_normal_forces), above_fraction, linearity, contacts_changed,
-                          residual, method)
+                          residual, method, dFc, dFw)
 
 
 def stiffness_responses(network: ContactNetwork, sources, eps=1e-3, direction="vertical", *, matrix=None,
@@ -543,6 +546,119 @@ def pour_session(params, log=None):
     except BaseException:
         sim.close()
         raise
+
+
+# ------------------------------------------------------------------------------------------- Δσ maps
+def delta_network(network: ContactNetwork, response: SourceResponse) -> ContactNetwork:
+    """The response as a network: the same geometry carrying the force *changes* and the push as body force.
+
+    Each contact's change of force vector on grain ``i`` (``ΔF_i``, the normal's turn included) is split
+    along the unperturbed normal into ``Δf = -ΔF_i·n`` and ``Δt = ΔF_i - (ΔF_i·n) n``, so that the
+    network's ``-Δf n + Δt`` (PHYSICS.md) is exactly ``ΔF_i``; walls likewise. The body force is the push on
+    the source, zero elsewhere. The grains of this network are in balance when the response is, so the
+    coarse-grained stress of it obeys ``∂_j Δσ^ij = Δb^i`` (paper Eq. (balance)).
+
+    The geometry is the unperturbed one: ``Δσ = Σ_c ΔP_c ⊗ l_c`` to first order, dropping ``P_c ⊗ Δl_c``,
+    which is smaller by the overlap ``f / (k_n d) ~ 1/kappa`` and carries no net force across a cut.
+    """
+    if response.contact_force_changes is None:
+        raise InputError("this response carries no per-contact force vectors (made before they were kept)")
+    dF = np.asarray(response.contact_force_changes, float)
+    dW = np.asarray(response.wall_force_changes, float)
+    n, nw = network.normals, network.wall_normals
+    df = -np.einsum("ck,ck->c", dF, n)
+    dt = dF + df[:, None] * n
+    dfw = -np.einsum("ck,ck->c", dW, nw) if len(dW) else np.zeros(0)
+    dtw = dW + dfw[:, None] * nw if len(dW) else np.zeros((0, network.dim))
+    body = np.zeros((network.n_grains, network.dim))
+    body[response.source] = response.push
+    return network.with_forces(df, dfw, dt, dtw).replace(body_forces=body)
+
+
+def delta_stress(network: ContactNetwork, response: SourceResponse, width=1.0, cells=None, kernel="gaussian"):
+    """Coarse-grained ``Δσ`` of a response (:func:`nullstress.stress.coarse_grain` of :func:`delta_network`).
+
+    ``cells`` defaults to about two cells per mean diameter. Returns the :class:`~nullstress.stress.StressField`
+    (``sigma`` is ``Δσ`` in force units: divide by ``F = |push|`` for the per-unit-load map).
+    """
+    from . import stress
+    if cells is None:
+        L = network.box_hi - network.box_lo
+        cells = [max(4, int(np.ceil(2 * L[k] / network.mean_diameter))) for k in range(network.dim)]
+    return stress.coarse_grain(delta_network(network, response), width, cells, kernel=kernel, walls="point")
+
+
+def cut_load(field, height) -> float:
+    """``∫ Δσ^{zz} dA`` over the horizontal grid plane nearest ``height``: the vertical load crossing it.
+
+    Sum rule: between the source and the floor, farther than the kernel cutoff from both, this is the
+    vertical push ``F`` (``∂_j σ^zj = b^z`` integrated over a periodic plane); above the source it is 0.
+    """
+    g = field.grid
+    v = g.dim - 1
+    zs = g.axes[v]
+    k = int(np.argmin(np.abs(zs - height)))
+    plane = np.take(field.sigma[..., v, v], k, axis=v)
+    return float(plane.sum() * np.prod(np.delete(g.spacing, v)))
+
+
+def plot_delta_sigma(path, network: ContactNetwork, responses, width=1.0, overwrite=True, title=None):
+    """Mean ``Δσ^{zz} h^{d-1} / F`` around the source (2D packs; 3D: the ``y = y_s`` section), Fig. 1's panels.
+
+    Every source's field is shifted so the source sits at the origin (periodic direction) and scaled by
+    its ``F`` and ``h``; the maps are averaged on the common grid of offsets.
+    """
+    from .plots import _plt, save
+    plt = _plt()
+    acc, ext = None, None
+    for r in responses:
+        fld = delta_stress(network, r, width)
+        g = fld.grid
+        v = g.dim - 1
+        szz = fld.sigma[..., v, v] / r.F * r.h ** (g.dim - 1)
+        if g.dim == 3:
+            szz = np.take(szz, int(np.argmin(np.abs(g.axes[1] - network.positions[r.source, 1]))), axis=1)
+        shift = int(round((network.positions[r.source, 0] - g.axes[0][0]) / g.spacing[0])) - g.shape[0] // 2
+        szz = np.roll(szz, -shift, axis=0) if network.periodic[0] else szz
+        acc = szz if acc is None else acc + szz if acc.shape == szz.shape else acc
+        ext = [-g.shape[0] // 2 * g.spacing[0] / r.h, (g.shape[0] - g.shape[0] // 2) * g.spacing[0] / r.h,
+               (g.axes[v][0] - floor_level(network)) / r.h, (g.axes[v][-1] - floor_level(network)) / r.h]
+    acc = acc / len(responses)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    lim = np.nanpercentile(np.abs(acc), 99.5) or 1.0
+    im = ax.imshow(acc.T, origin="lower", extent=ext, cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
+    fig.colorbar(im, ax=ax, label="Δσ^zz h / F" if network.dim == 2 else "Δσ^zz h² / F")
+    ax.set_xlabel("x / h (source at 0)")
+    ax.set_ylabel("height above floor / h")
+    if title:
+        ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    save(fig, path, overwrite=overwrite)
+
+
+def reference_support(network: ContactNetwork, drop_rattlers=True):
+    """The §6.1 ``lowest`` support graph for the Green-function reference, optionally without rattlers.
+
+    Grains with fewer than ``d + 1`` contacts (walls included) carry no determinate share of the load in an
+    isostatic pack; with ``drop_rattlers`` they and their contacts are removed by
+    :meth:`ContactNetwork.filter` (repeatedly, as removing one may make another) before the support graph is
+    built. Closed loops of the support graph are *not* removed: if the graph has them, the isostatic
+    reference does not exist for this pack and the error of :func:`nullstress.isostatic.support_graph` is
+    raised. Returns ``(network_used, support, kept_rows)``; responses must be measured on ``network_used``.
+    """
+    from . import isostatic
+    net = network
+    kept = np.arange(network.n_grains)
+    if drop_rattlers:
+        for _ in range(50):
+            z = net.coordination()   # walls included
+            bad = (~net.fixed) & (z < net.dim + 1)
+            if not bad.any():
+                break
+            keep = ~bad
+            net = net.filter(keep)
+            kept = kept[keep]
+    return net, isostatic.support_graph(net, rule="lowest"), kept
 
 
 # ------------------------------------------------------------------------------------------- profiles
