@@ -3,7 +3,7 @@
     python benchmarks/meanfield.py                       # full: 1e6 contacts on 512², tau on 1e6 grains
     python benchmarks/meanfield.py --contacts 1e5 --grid 128 --grains 1e5 --small   # quick check
 
-Prints the best of ``--repeat`` wall times of ``stress.coarse_grain`` (one core: numpy bincount + FFT),
+Prints the best of ``--repeat`` CPU times (``time.process_time``; set OMP_NUM_THREADS=1 for one core) of ``stress.coarse_grain`` (one core: numpy bincount + FFT),
 its cost per contact over a ladder of sizes (linear cost = flat column), ``meanfield.geometric_tensor`` on
 ``--grains`` grains, and a naive per-grid-point loop on a small case with the speed ratio and the largest
 difference between the two fields (discretisation: cloud-in-cell deposit against exact kernel values).
@@ -40,11 +40,12 @@ def synthetic(n_contacts, rng, dim=2):
 
 
 def best(fn, repeat):
+    """Best CPU time of this process (``time.process_time``: fair on a shared machine) over ``repeat`` runs."""
     t = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        t.append(time.perf_counter() - t0)
+        t.append(time.process_time() - t0)
     return min(t)
 
 
@@ -98,9 +99,9 @@ def main(argv=None):
     cells = 24 if args.small else 48
     fs = st.coarse_grain(small, args.width, cells, quadrature=args.quadrature)
     tf = best(lambda: st.coarse_grain(small, args.width, cells, quadrature=args.quadrature), args.repeat)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     ref = naive_field(small, args.width, fs.grid, args.quadrature)
-    tn = time.perf_counter() - t0
+    tn = time.process_time() - t0
     diff = np.abs(ref - fs.sigma).max() / np.abs(ref).max()
     print(f"naive per-grid-point loop: {small.n_contacts} contacts on {fs.grid.shape}: {tn:.3f} s vs {tf:.4f} s "
           f"(ratio {tn / tf:.0f}x); max |difference| / max = {diff:.2e} (cloud-in-cell vs exact kernel)")

@@ -19,7 +19,7 @@ The "vertical" index 0 of the paper is the *last* coordinate here.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -210,12 +210,18 @@ def deposit(grid: Grid, points, values, width=None, kernel="gaussian"):
     -------
     (m, *grid.shape) array of densities; ``sum * cell_volume`` equals ``values.sum(0)`` exactly.
     """
-    points = np.asarray(points, float)
     values = np.asarray(values, float)
     if values.ndim == 1:
         values = values[:, None]
-    d, G = grid.dim, int(np.prod(grid.shape))
-    m = values.shape[1]
+    out = np.zeros((values.shape[1], int(np.prod(grid.shape))))
+    _cic(grid, points, np.ascontiguousarray(values.T), out)
+    return _convolve(grid, out, width, kernel)
+
+
+def _cic(grid: Grid, points, vT, out):
+    """Add the cloud-in-cell weights of ``points`` times ``vT`` (m, P) to ``out`` (m, G), in place."""
+    points = np.asarray(points, float)
+    d, G = grid.dim, out.shape[1]
     s = (points - grid.origin) / grid.spacing
     i0 = np.floor(s).astype(np.int64)
     fr = s - i0
@@ -223,21 +229,25 @@ def deposit(grid: Grid, points, values, width=None, kernel="gaussian"):
     if np.any(i0 < np.where(grid.periodic, -np.inf, 0)) or np.any(i0 + 1 >= np.where(grid.periodic, np.inf, shape)):
         raise InputError("a point lies outside the coarse-graining grid; grains outside the box? "
                          "check box_lo/box_hi of the network")
-    vT = np.ascontiguousarray(values.T)  # one contiguous row per component for bincount
     # per-axis (index, weight) of the two cloud-in-cell neighbours, combined corner by corner
     axis_idx = [[(i0[:, k] + c) % shape[k] if grid.periodic[k] else i0[:, k] + c for c in (0, 1)] for k in range(d)]
     axis_w = [[1.0 - fr[:, k], fr[:, k]] for k in range(d)]
     strides = np.cumprod((list(grid.shape[1:]) + [1])[::-1])[::-1]
-    out = np.zeros((m, G))
     for corner in itertools.product((0, 1), repeat=d):
         flat = axis_idx[0][corner[0]] * strides[0]
         wgt = axis_w[0][corner[0]]
         for k in range(1, d):
             flat = flat + axis_idx[k][corner[k]] * strides[k]
             wgt = wgt * axis_w[k][corner[k]]
-        for a in range(m):
+        for a in range(len(vT)):
             out[a] += np.bincount(flat, weights=wgt * vT[a], minlength=G)
-    out = out.reshape((m,) + grid.shape) / grid.cell_volume
+    return out
+
+
+def _convolve(grid: Grid, flat_sums, width, kernel):
+    """Densities ``(m, *shape)`` from per-cell sums, convolved (FFT) with the normalised discrete kernel."""
+    d = grid.dim
+    out = flat_sums.reshape((len(flat_sums),) + grid.shape) / grid.cell_volume
     if width is None:
         return out
     K = _discrete_kernel(grid, width, kernel, d)
@@ -388,8 +398,12 @@ def coarse_grain(network: ContactNetwork, width: float, cells, *, kernel: str = 
     starts, l, S = contact_stresses(network, walls)
     extra_pts = starts + l if len(l) else None
     grid = make_grid(network, cells, width, kernel, extra_points=extra_pts)
-    pts, vals = contact_points(starts, l, S, quadrature)
-    sig = deposit(grid, pts, vals, width, kernel)  # (d*d, *shape)
+    # one quadrature node at a time: the same sums as depositing all points at once, in less memory
+    sT = np.ascontiguousarray(S.reshape(len(S), -1).T)
+    sums = np.zeros((d * d, int(np.prod(grid.shape))))
+    for sq, wq in zip(*_quadrature(quadrature)):
+        _cic(grid, starts + sq * l, wq * sT, sums)
+    sig = _convolve(grid, sums, width, kernel)  # (d*d, *shape)
     free = ~network.fixed
     gv = np.hstack([free[:, None].astype(float), applied_forces(network, walls)])
     gfields = deposit(grid, network.positions, gv, width, kernel)
