@@ -39,7 +39,9 @@ Stress field files (``nullstress stress``, ``io.write_h5(kind="stress")``)::
     /fields/tau          (..., d, d, d)  local geometric tensor τ^kij
     /fields/force_mean   (..., d)        local mean force passed down, F̄
     /fields/violation    (...)           2D: |sigma:u| / (|sigma| |u|) with u from the local τ (NaN outside)
-    /summary     attrs: integral_sigma, contact_sum, divergence_rel_error, violation_median (2D)
+    /summary     attrs: grid_shape, spacing, width, kernel, quadrature, walls, integral_rel_error (field
+                        integral vs contact sum), divergence_rel_error (|div sigma - applied| / |applied|,
+                        inner cells), contact_sum (d*d,), violation_median (2D), support_rule
 
 The ``sigma_support`` ... ``violation`` fields are present when a support graph was available.
 """
