@@ -38,6 +38,7 @@ from numba import njit
 
 MAXC = 32        # contacts remembered at one position (crystals have at most 12)
 MAXSTEP = 400    # events per grain before giving up
+MAXCOEF = 1e9    # a rest whose self-weight share exceeds this is a knife-edge wedge, not a support
 
 # geo (float): Wx, Wy, csx, csy, csz, rmax, tolc, tolv, tolcoef
 # igeo (int):  d, ncx, ncy, ncz, periodic, walls
@@ -65,6 +66,29 @@ def _cells(c, k, n, per, out):
         return m
     lo = max(c - k, 0)
     hi = min(c + k, n - 1)
+    for t in range(lo, hi + 1):
+        out[m] = t
+        m += 1
+    return m
+
+
+@njit(cache=True)
+def _span(x, reach, cs, n, per, out):
+    """Distinct cell indices along one axis that meet ``[x - reach, x + reach]``."""
+    lo = int(np.floor((x - reach) / cs))
+    hi = int(np.floor((x + reach) / cs))
+    m = 0
+    if per:
+        if hi - lo + 1 >= n:
+            for t in range(n):
+                out[t] = t
+            return n
+        for t in range(lo, hi + 1):
+            out[m] = t % n
+            m += 1
+        return m
+    lo = max(lo, 0)
+    hi = min(hi, n - 1)
     for t in range(lo, hi + 1):
         out[m] = t
         m += 1
@@ -142,9 +166,10 @@ def _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz):
     Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
     d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
     nC = 0
-    mx = _cells(_cell(p[0], csx, ncx, per), 1, ncx, per, bx)
-    my = _cells(_cell(p[1], csy, ncy, per), 1, ncy, per, by)
-    mz = _cells(_cell(p[2], csz, ncz, False), 1, ncz, False, bz)
+    reach = r + rmax + tolc
+    mx = _span(p[0], reach, csx, ncx, per, bx)
+    my = _span(p[1], reach, csy, ncy, per, by)
+    mz = _span(p[2], reach, csz, ncz, False, bz)
     for a in range(mx):
         for b in range(my):
             for c in range(mz):
@@ -179,7 +204,7 @@ def _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz):
                     Cd[nC, k] = 0.0
                 s = -1.0 if w % 2 == 0 else 1.0
                 Cu[nC, ax] = s
-                Cd[nC, ax] = s * r
+                Cd[nC, ax] = s * (gap + r)  # centre to the wall plane
                 nC += 1
     return nC
 
@@ -189,8 +214,8 @@ def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
     """Height of the first touch falling straight down from ``p`` (contacts ``Ci`` excluded)."""
     Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
     d, ncx, ncy, ncz, per = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1
-    mx = _cells(_cell(p[0], csx, ncx, per), 1, ncx, per, bx)
-    my = _cells(_cell(p[1], csy, ncy, per), 1, ncy, per, by)
+    mx = _span(p[0], r + rmax, csx, ncx, per, bx)
+    my = _span(p[1], r + rmax, csy, ncy, per, by)
     best = -np.inf
     jb = -1
     rz = _cell(p[2], csz, ncz, False)
@@ -210,7 +235,9 @@ def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
                         dy = _mi(pos[j, 1] - p[1], Wy, per) if d == 3 else 0.0
                         h2 = dx * dx + dy * dy
                         R = r + rad[j]
-                        if h2 < R * R:
+                        # a grain passed at a grazing distance (R - h below tolc) is not hit: sqrt would
+                        # amplify round-off (a crystal's slot exactly one diameter wide)
+                        if R * R - h2 > 2.0 * R * tolc:
                             zc = pos[j, 2] + np.sqrt(R * R - h2)
                             if zc <= p[2] + tolc and zc > best:
                                 best = zc
@@ -222,20 +249,22 @@ def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
 
 @njit(cache=True)
 def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, nC, S, nS, rel, nrel,
-                  bx, by, bz):
+                  bx, by, bz, c0):
     """First event along the circle ``c0 + rho (cos phi e1 + sin phi e2)``: a touch or a release.
 
     Contacts kept (``S``) stay touching by construction; contacts left behind (in ``C`` but not ``S``) are
     obstacles again where the circle comes back to them.
     """
-    Wx, Wy, csx, csy, csz, rmax = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
+    Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
     d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
-    c0 = p + c0r
+    for c in range(3):
+        c0[c] = p[c] + c0r[c]
     best = np.pi
     kind = -1
-    mx = _cells(_cell(c0[0], csx, ncx, per), 2, ncx, per, bx)
-    my = _cells(_cell(c0[1], csy, ncy, per), 2, ncy, per, by)
-    mz = _cells(_cell(c0[2], csz, ncz, False), 2, ncz, False, bz)
+    reach = rho + r + rmax
+    mx = _span(c0[0], reach, csx, ncx, per, bx)
+    my = _span(c0[1], reach, csy, ncy, per, by)
+    mz = _span(c0[2], reach, csz, ncz, False, bz)
     for a in range(mx):
         for b in range(my):
             for c in range(mz):
@@ -255,6 +284,13 @@ def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo, Ct, Ci
                             P = dx * e1[0] + dy * e1[1] + dz * e1[2]
                             Q = dx * e2[0] + dy * e2[1] + dz * e2[2]
                             K = (rho * rho + dd - R * R) / (2.0 * rho)
+                            # deepest approach of the full circle: R^2 - min dist^2 = 2 rho (H - K).
+                            # A grazing pass (depth below tolc, e.g. a crystal's slot exactly one
+                            # diameter wide) is not a touch: acos would turn round-off into a stop.
+                            H = np.sqrt(P * P + Q * Q)
+                            if 2.0 * rho * (H - K) < 2.0 * R * tolc:
+                                j = nxt[j]
+                                continue
                             if state == 0:
                                 t = _first_root(P, Q, K, np.pi)
                             else:
@@ -275,6 +311,9 @@ def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo, Ct, Ci
             ax = w // 2
             L = Wx if ax == 0 else Wy
             target = r if w % 2 == 0 else L - r
+            Hw = np.sqrt(e1[ax] ** 2 + e2[ax] ** 2)
+            if rho * (Hw - abs(target - c0[ax]) / rho) < tolc:
+                continue
             if state == 0:
                 t = _first_root(e1[ax], e2[ax], (target - c0[ax]) / rho, np.pi)
             else:
@@ -330,13 +369,10 @@ def _admissible_velocity(v, Cu, nC, S, nS, tolv):
 
 
 @njit(cache=True)
-def _rest_set(Cu, nC, d, g, tolcoef, S, coef):
+def _rest_set(Cu, nC, d, g, tolcoef, S, coef, U, a, idx):
     """The lowest set of ``d`` contacts holding the weight with positive coefficients (paper §3)."""
-    U = np.empty((3, 3))
-    a = np.empty(3)
     best = -np.inf
     found = False
-    idx = np.zeros(3, np.int64)
     if nC < d:
         return False
     # enumerate d-subsets of range(nC)
@@ -355,7 +391,8 @@ def _rest_set(Cu, nC, d, g, tolcoef, S, coef):
                 ok = True
                 low = 0.0
                 for k in range(d):
-                    if a[k] <= tolcoef:
+                    # positive, and not a knife-edge wedge between nearly opposite normals
+                    if a[k] <= tolcoef or a[k] > MAXCOEF:
                         ok = False
                     low -= U[k, 2]
                 if ok and low > best + 1e-12:
@@ -367,6 +404,51 @@ def _rest_set(Cu, nC, d, g, tolcoef, S, coef):
                 if d == 2:
                     break
     return found
+
+
+@njit(cache=True)
+def _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, U, b, out, crd):
+    """Newton-project a resting grain onto its ``d`` support constraints (exact touches).
+
+    Coincident events (a crystal's slot reached at a sphere's equator) are resolved to ~1e-12 only; left
+    alone, such errors would accumulate row after row. The correction is of that size.
+    """
+    Wx, Wy = geo[0], geo[1]
+    for it in range(3):
+        # rows A[k] = grad f_k; solve A delta = -f through _solve (which solves U^T out = b)
+        for k in range(d):
+            m = S[k]
+            if Ct[m] == 0:
+                R = r + rad[Ci[m]]
+                fk = Cd[m, 0] ** 2 + Cd[m, 1] ** 2 + Cd[m, 2] ** 2 - R * R
+                for jj in range(d):
+                    U[jj, crd[k]] = -2.0 * Cd[m, crd[jj]]
+            else:
+                w = Ci[m]
+                ax = w // 2
+                L = Wx if ax == 0 else Wy
+                # Cd of a wall is its normal times r: distance to the wall plane minus r
+                fk = 0.0 if abs(Cd[m, ax]) == 0 else abs(Cd[m, ax]) - r
+                for jj in range(d):
+                    U[jj, crd[k]] = (-np.sign(Cd[m, ax]) if crd[jj] == ax else 0.0)
+            b[crd[k]] = -fk
+        if not _solve(U, b, d, out):
+            return
+        for jj in range(d):
+            c = crd[jj]
+            p[c] += out[jj]
+            for k in range(d):
+                m = S[k]
+                if Ct[m] == 0:
+                    Cd[m, c] -= out[jj]
+                else:
+                    ax = Ci[m] // 2
+                    if c == ax:
+                        Cd[m, c] -= out[jj]
+    if per:
+        p[0] = p[0] % Wx
+        if d == 3:
+            p[1] = p[1] % Wy
 
 
 @njit(cache=True)
@@ -396,13 +478,20 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
     t = np.zeros(3)
     v = np.zeros(3)
     rel = np.zeros((3, 3))
+    ah = np.zeros(3)
+    c0b = np.zeros(3)
+    Ub = np.zeros((3, 3))
+    ab = np.zeros(3)
+    bb = np.zeros(3)
+    idxb = np.zeros(3, np.int64)
+    crd = np.array([0, 2, 2]) if d == 2 else np.array([0, 1, 2])
     for i in range(start, stop):
         r = rad[i]
         # entry above the local top of the pile
         p[0] = entries[i, 0]
         p[1] = entries[i, 1]
-        mx = _cells(_cell(p[0], csx, ncx, per), 1, ncx, per, bx)
-        my = _cells(_cell(p[1], csy, ncy, per), 1, ncy, per, by)
+        mx = _span(p[0], r + rmax, csx, ncx, per, bx)
+        my = _span(p[1], r + rmax, csy, ncy, per, by)
         top = 0.0
         for a in range(mx):
             for b in range(my):
@@ -423,14 +512,20 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
                 p[2] = zc
             nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
             # 1. rest on d contacts
-            if _rest_set(Cu, nC, d, g, tolcoef, S, coef):
+            if _rest_set(Cu, nC, d, g, tolcoef, S, coef, Ub, ab, idxb):
                 for k in range(d):
                     sup_t[i, k] = Ct[S[k]]
                     sup_i[i, k] = Ci[S[k]]
                     coefs[i, k] = coef[k]
+                _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, Ub, bb, ab, crd)
+                nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
                 ne = 0
                 for m in range(nC):
-                    if not _in(m, S, d) and ne < ext_t.shape[1]:
+                    is_sup = False
+                    for k in range(d):
+                        if sup_t[i, k] == Ct[m] and sup_i[i, k] == Ci[m]:
+                            is_sup = True
+                    if not is_sup and ne < ext_t.shape[1]:
                         ext_t[i, ne] = Ct[m]
                         ext_i[i, ne] = Ci[m]
                         ne += 1
@@ -456,7 +551,8 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
                             for c in range(3):
                                 t[c] = Cu[q1, c]
                         nt = np.sqrt(_dot(t, t))
-                        ah = t / nt
+                        for c in range(3):
+                            ah[c] = t[c] / nt
                         sj = _dot(Cd[q0], ah)
                         for c in range(3):
                             c0r[c] = Cd[q0, c] - sj * ah[c]
@@ -519,7 +615,7 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
                             rel[nrel, 2] = -tau_j * alpha / sig_j
                             nrel += 1
                         phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo,
-                                                  Ct, Ci, nC, S, 2, rel, nrel, bx, by, bz)
+                                                  Ct, Ci, nC, S, 2, rel, nrel, bx, by, bz, c0b)
                         if kind < 0:
                             return 3, i
                         cp, sp = np.cos(phi), np.sin(phi)
@@ -577,7 +673,7 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
                     rel[0, 1] = _dot(g, e2)
                     rel[0, 2] = 0.0
                     phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo,
-                                              Ct, Ci, nC, S, 1, rel, 1, bx, by, bz)
+                                              Ct, Ci, nC, S, 1, rel, 1, bx, by, bz, c0b)
                     if kind < 0:
                         return 3, i
                     cp, sp = np.cos(phi), np.sin(phi)
@@ -596,6 +692,29 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
             if _admissible_velocity(g, Cu, nC, S, 0, tolv):
                 falling = True
                 continue
+            # 5. degenerate site (e.g. four equal spheres in a rectangle below, gravity through its centre):
+            # every admissible motion is blocked and every d-subset has a zero share. Rest on the lowest
+            # subset whose shares are >= 0 to round-off; a zero share is recorded (n_ext < 0 flag).
+            if _rest_set(Cu, nC, d, g, -1e-9, S, coef, Ub, ab, idxb):
+                for k in range(d):
+                    sup_t[i, k] = Ct[S[k]]
+                    sup_i[i, k] = Ci[S[k]]
+                    coefs[i, k] = coef[k]
+                _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, Ub, bb, ab, crd)
+                nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
+                ne = 0
+                for m in range(nC):
+                    is_sup = False
+                    for k in range(d):
+                        if sup_t[i, k] == Ct[m] and sup_i[i, k] == Ci[m]:
+                            is_sup = True
+                    if not is_sup and ne < ext_t.shape[1]:
+                        ext_t[i, ne] = Ct[m]
+                        ext_i[i, ne] = Ci[m]
+                        ne += 1
+                n_ext[i] = ne
+                done = True
+                break
             return 3, i
         if not done:
             return 4, i
@@ -849,7 +968,7 @@ def _run(dim, floor_pos, floor_rad, rad, frac, tieb, Wx, Wy, periodic, walls):
     entries[n0:, 1] = ey
     tb = np.concatenate([np.zeros(n0), tieb])
     rmax = radall.max()
-    cs = 2 * rmax
+    cs = 2 * rmax * (1 + 1e-6)  # strictly above the contact range r + r_j + tol
     ncx = max(1, int(Wx // cs))
     ncy = max(1, int(Wy // cs)) if dim == 3 else 1
     area = Wx * (Wy if dim == 3 else 1.0)
@@ -865,6 +984,7 @@ def _run(dim, floor_pos, floor_rad, rad, frac, tieb, Wx, Wy, periodic, walls):
     n_ext = np.zeros(N, np.int64)
     coefs = np.zeros((N, 3))
     placed = n0
+    t0 = time.perf_counter()
     while True:
         igeo = np.array([dim, ncx, ncy, ncz, int(periodic), int(walls)], np.int64)
         head = -np.ones((ncx, ncy, ncz), np.int64)
@@ -881,6 +1001,7 @@ def _run(dim, floor_pos, floor_rad, rad, frac, tieb, Wx, Wy, periodic, walls):
             continue
         raise RuntimeError(f"sequential deposition failed at grain {row - n0}: {_STATUS[status]}; "
                            f"this is a bug, please report it with the seed")
+    _run.last_deposit_time = time.perf_counter() - t0
     return pos, radall, sup_t, sup_i, ext_t, ext_i, n_ext, coefs
 
 
@@ -1001,8 +1122,14 @@ def sequential(dim, grains, width, radii="uniform:0.2", seed=0, sides="walls", f
     md = {"protocol": "sequential", "dim": dim, "grains": grains,
           "width": [Wx] if dim == 2 else [Wx, Wy], "radii": str(radii), "seed": int(seed), "sides": sides,
           "floor": floor, "floor_grains": len(frad), "tol_contact": TOL_CONTACT,
-          "wall_time_s": elapsed, "grains_per_second": grains / elapsed if elapsed > 0 else float("inf")}
-    return _assemble(dim, pos, radall, len(frad), sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, periodic, md)
+          "wall_time_s": elapsed, "grains_per_second": grains / elapsed if elapsed > 0 else float("inf"),
+          "deposit_time_s": _run.last_deposit_time}
+    net, sup = _assemble(dim, pos, radall, len(frad), sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, periodic, md)
+    # degenerate sites (crystals) can leave a supporter with a zero share of the weight: report them
+    shares = self_weight_coefficients(net, sup)
+    net.metadata["zero_share_supports"] = int((shares[sup.order >= 0].min(axis=1) < 1e-9).sum())
+    net.metadata["min_self_weight_share"] = float(np.nanmin(shares))
+    return net, sup
 
 
 # ================================================================================================ analysis
