@@ -445,3 +445,21 @@ def test_solver_approaches_lammps_as_stiffness_grows():
     assert e3 > e4 > 0 and k3 > k4                  # hyperstatic, less so when stiffer
     assert d4 < d3                                   # the solve gets closer to LAMMPS
     assert o3 / o4 == pytest.approx(10, rel=0.3)     # mean overlap ~ 1 / kappa
+
+
+# ----------------------------------------------------------------------------------------- sequential packs
+@pytest.mark.parametrize("dim,grains,width", [(2, 400, 15), (3, 200, 5)])
+def test_random_sequential_deposition_unidirectional_equals_sparse_solve(dim, grains, width):
+    seq = pytest.importorskip("nullstress.packing.sequential")
+    net, sup = seq.sequential(dim, grains, width, seed=2)
+    c = I.count(net)
+    assert c["excess_total"] == 0 and c["unknowns"] == c["dM"]
+    s = I.solve_forces(net)
+    assert s.status == "isostatic"
+    p = I.propagate(net, sup)
+    # frozen sequential forces alternate in sign and grow with depth, yet both solves agree to round-off
+    assert rel(np.r_[p.normal_forces, p.wall_normal_forces], all_f(s)) < 1e-10
+    top = np.argmax(np.where(net.fixed, -np.inf, net.positions[:, -1]))
+    g = I.green_function(net, sup, top, -np.eye(dim)[-1])
+    _, fb = I.boundary_forces(net, g.normal_forces, g.wall_normal_forces)
+    assert np.allclose(fb.sum(axis=0), -np.eye(dim)[-1], rtol=0, atol=1e-9 * max(1.0, g.amplification))

@@ -314,7 +314,8 @@ def solve_forces(network: ContactNetwork, load=None, *, weights=None, friction: 
         Relative singular-value threshold of the rank count (see module notes).
     atol_mg : float
         Largest balance residual (over the mean weight) accepted before the load is declared to excite a
-        soft mode.
+        soft mode. For a square ``A`` solved by LU, round-off up to ``1e-10`` times the largest force is
+        accepted too (see ``info["max_force_over_total_load"]`` for how ill-conditioned the pack is).
 
     Returns
     -------
@@ -345,17 +346,39 @@ def solve_forces(network: ContactNetwork, load=None, *, weights=None, friction: 
     n_soft, _ = _count_below(G, tol**2 * lam)
     rank = dM - n_soft
     n_ss = N - rank
-    if n_soft == 0 and N == dM and weights is None:
-        x = spla.splu(A).solve(-b)
-        method = "sparse LU of A (square, nonsingular)"
-    else:
+    info = {"columns": int(N), "dM": int(dM)}
+    x = None
+    accept = atol_mg
+    if N == dM and weights is None:
+        # square: LU of A itself is the exact solve, and copes with the near-singular A of deep frozen
+        # sequential packs (forces growing exponentially with depth) far better than the normal equations
+        try:
+            x = spla.splu(A).solve(-b)
+            method = "sparse LU of A (square)"
+            # accept round-off relative to the largest force (forces of frozen sequential packs reach
+            # 1e10 weights and more, so an absolute residual in weights would reject an exact solve)
+            big = float(np.abs(x).max(initial=0)) / weight if np.all(np.isfinite(x)) else np.inf
+            if not np.isfinite(big) or _residual_mg(A, x, b, d, weight)[0] > max(atol_mg, 1e-10 * big):
+                x = None
+            else:
+                accept = max(atol_mg, 1e-10 * big)
+                if n_soft:
+                    # the count (singular values below tol) saw near-zero modes, yet the load balances to
+                    # round-off: A is nonsingular but ill-conditioned; say so rather than "underdetermined"
+                    info["near_singular_modes"] = int(n_soft)
+                    n_soft, rank, n_ss = 0, dM, 0
+        except RuntimeError:     # exactly singular
+            x = None
+    if x is None:
         w = np.ones(N) if weights is None else np.asarray(weights, float)
         if w.shape != (N,) or np.any(w <= 0):
             raise InputError(f"weights must be {N} positive numbers (one per column of A); got shape {w.shape}")
         W = sp.diags(w)
         AW = (A @ W).tocsc()
         S = (AW @ A.T).tocsc()
-        S = S + (1e-14 * lam) * sp.identity(dM, format="csc")
+        if n_soft:
+            # regularise only the soft modes: a load that does not excite them is still balanced exactly
+            S = S + (1e-14 * lam) * sp.identity(dM, format="csc")
         lu = spla.splu(S)
         y = lu.solve(-b)
         x = AW.T @ y
@@ -366,7 +389,7 @@ def solve_forces(network: ContactNetwork, load=None, *, weights=None, friction: 
         method = "weighted min-norm (normal equations, sparse LU)" if weights is not None else \
                  "min-norm (normal equations, sparse LU)"
     res, r = _residual_mg(A, x, b, d, weight)
-    if res > atol_mg:
+    if res > accept:
         raise UnderdeterminedError(
             f"the load excites {n_soft} soft mode(s) (of rank {rank} < dM = {dM}): no balanced forces exist, "
             f"residual {res:.3g} mg; largest unbalanced grains: {_name_modes(network, E, r)}. Remove rattlers "
@@ -390,8 +413,10 @@ def solve_forces(network: ContactNetwork, load=None, *, weights=None, friction: 
     tens = E.contacts[x[:nc] < thr]
     tensw = np.nonzero(fw < thr)[0]
     status = "isostatic" if n_ss == 0 else "hyperstatic"
+    info["max_force_over_total_load"] = float(np.abs(x[:E.n_normal]).max(initial=0)
+                                              / max(float(np.abs(b).sum()), 1e-300))
     return ForceSolution(fn, fw, status, int(n_ss), int(n_soft), int(rank), res, tens, tensw, method, ft, fwt,
-                         info={"columns": int(N), "dM": int(dM)})
+                         info=info)
 
 
 # ============================================================================================= support graph
