@@ -149,3 +149,54 @@ def table(docs) -> str:
 
 if __name__ == "__main__":
     print(table(collect()))
+
+
+# ------------------------------------------------------------------ LAMMPS packs through a campaign
+def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int = 2, timeout: int = 900):
+    """Pour LAMMPS packs with ``nullstress.campaign`` and return ``[(state_point, ContactNetwork)]``.
+
+    ``parameters`` is the campaign's ``[parameters]`` table (lists are swept as a product, seeds included).
+    The workspace is ``results/campaign_<name>/``: a rerun skips the packs already poured, a killed run
+    redoes only the unfinished jobs, and a failed pour is reported (with LAMMPS's message) and skipped.
+    """
+    from nullstress import campaign as camp
+    from nullstress.io import read_network
+    import signac
+
+    res = Path(study_dir) / "results"
+    res.mkdir(exist_ok=True)
+    directory = res / f"campaign_{name}"
+    spec = {"campaign": {"name": name, "operations": ["pack"], "timeout": timeout, "attempts": 2, "np": 1},
+            "parameters": parameters}
+    spec_path = res / f"campaign_{name}.toml"
+    _atomic_text(spec_path, _toml(spec))
+    camp.init_campaign(spec_path, directory)
+    camp.run_campaign(directory, parallel=parallel, progress=False)
+    project = signac.get_project(str(directory))
+    out = []
+    for job in sorted(project, key=lambda j: sorted(j.statepoint().items())):
+        path = Path(job.fn("pack.h5"))
+        if path.exists():
+            out.append((dict(job.statepoint()), read_network(path)))
+        else:
+            print(f"warning: campaign {name}: job {dict(job.statepoint())} has no pack "
+                  f"({dict(job.doc).get('failures', dict(job.doc))})", file=sys.stderr)
+    return out
+
+
+def _toml(spec: dict) -> str:
+    """A two-level dict as TOML (strings, numbers, booleans and flat lists are all campaign specs need)."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+    lines = []
+    for section, table in spec.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {val(v)}" for k, v in table.items()]
+        lines.append("")
+    return "\n".join(lines)
