@@ -97,3 +97,11 @@ def test_rain_is_reproducible():
 def test_rain_bad_input(bad):
     with pytest.raises(InputError):
         RainParams(**{**SMALL, **bad}).validated()
+
+
+def test_rain_params_from_pour_params():
+    from nullstress.packing.pour import PourParams
+    from nullstress.packing.rain import from_pour_params
+    p = from_pour_params(PourParams(dim=3, grains=50, width=5.0, seed=7, friction=0.3), batch=5)
+    assert (p.dim, p.grains, p.width, p.seed, p.friction, p.batch) == (3, 50, 5.0, 7, 0.3, 5)
+    assert p.validated().freeze == 10.0

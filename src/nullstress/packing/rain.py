@@ -33,7 +33,7 @@ from ..errors import InputError, SettleError
 from ..network import ContactNetwork
 from .pour import PourParams, lammps_variables, parse_radii
 
-__all__ = ["RainParams", "rain", "rain_variables", "pack_statistics", "contact_angles", "compare_packs",
+__all__ = ["RainParams", "from_pour_params", "rain", "rain_variables", "pack_statistics", "contact_angles", "compare_packs",
            "support_report", "freezing_check"]
 
 
@@ -118,6 +118,15 @@ class RainParams:
             raise InputError(f"--width {p.width}: no insertion slot of {(1 + p.slotgap) * dmax:g} diameters "
                              f"fits; widen the channel or lower slotgap")
         return p
+
+
+def from_pour_params(p: PourParams, **rain) -> RainParams:
+    """The rain parameters of a pour parameter set (``nullstress pack --protocol rain``), plus rain options.
+
+    Every field of :class:`PourParams` except ``protocol`` carries over; ``rain`` sets ``batch``, ``freeze``, ...
+    """
+    common = {f.name for f in fields(PourParams)} & {f.name for f in fields(RainParams)}
+    return RainParams(**{k: getattr(p, k) for k in common}, **rain)
 
 
 def rain_variables(p: RainParams) -> dict:
