@@ -63,6 +63,12 @@ def test_hand_run_of_pour_lmp_imports(tmp_path):
     assert across.any()  # some contacts wrap around the periodic boundary
     geo = io.read_lammps_dumps(f"{prefix}.atoms.dump")
     assert np.array_equal(geo.pairs, net.pairs)
+    # the same script driven from Python (nullstress pack) gives the same pack
+    from nullstress.packing.pour import pour
+    py = pour(dim=2, grains=50, width=8, sides="periodic", seed=1)
+    assert py.metadata["lammps_steps"] == net.metadata["lammps_step"]
+    assert np.array_equal(py.pairs, net.pairs)
+    assert np.allclose(py.positions, net.positions, rtol=0, atol=1e-12)
 
 
 def test_bad_dumps(tmp_path, capsys):
