@@ -1,0 +1,183 @@
+"""Isostaticity (paper §2): excess against kappa and mu, subregion counting, solver against LAMMPS.
+
+``python studies/isostaticity/run.py [--quick]``. See README.md.
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import claims as C  # noqa: E402
+
+import matplotlib  # noqa: E402
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from nullstress import isostatic as I  # noqa: E402
+from nullstress.errors import NullstressError  # noqa: E402
+
+
+def without_rattlers(net, d=2):
+    """Remove grains with fewer than 2 contacts, repeatedly (a grain on 2 contacts can rest under gravity).
+
+    Counting (§2) is about the force-bearing network; a rattler adds d unknown-free equations.
+    """
+    while True:
+        keep = net.fixed | (net.coordination() >= 2)
+        if keep.all():
+            return net
+        net = net.filter(keep)
+
+
+def fit_power(x, y):
+    """Least squares of log y = log A + b log x over y > 0: (b, stderr of b) or (nan, nan)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0)
+    if ok.sum() < 3:
+        return float("nan"), float("nan")
+    X = np.vstack([np.ones(ok.sum()), np.log(x[ok])]).T
+    coef, res, *_ = np.linalg.lstsq(X, np.log(y[ok]), rcond=None)
+    r = np.log(y[ok]) - X @ coef
+    cov = np.linalg.inv(X.T @ X) * (r @ r) / max(1, ok.sum() - 2)
+    return float(coef[1]), float(np.sqrt(cov[1, 1]))
+
+
+def main():
+    args = C.options(__doc__)
+    p = C.load_spec(HERE, args.quick)
+    t0 = time.time()
+    packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"])
+    recs = []
+    for sp, raw in packs:
+        net = without_rattlers(raw)
+        cnt = I.count(net)
+        gamma = float(np.mean(net.overlaps / (net.radii[net.pairs[:, 0]] + net.radii[net.pairs[:, 1]])))
+        rec = {"mu": sp["friction"], "kappa": sp["stiffness"], "seed": sp["seed"], "M": cnt["M"],
+               "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
+               "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma}
+        if sp["friction"] == 0.0:
+            try:
+                sol = I.solve_forces(net)
+                fw = np.concatenate([net.normal_forces, net.wall_normal_forces])
+                fs = np.concatenate([sol.normal_forces, sol.wall_normal_forces])
+                cmp = I.compare_forces(fw, fs)
+                rec.update(solver=sol.status, diff=cmp["mean_rel"], diff_median=cmp["median_rel"])
+            except NullstressError as e:                    # a soft mode the load excites: say so, go on
+                rec.update(solver=type(e).__name__, diff=float("nan"), diff_median=float("nan"))
+            if sp["stiffness"] == max(p["lammps"]["stiffness"]) and sp["seed"] == p["lammps"]["seed"][0]:
+                rec["subregions"] = I.subregion_counts(net, p["subregion_radii"], n_regions=p["subregion_regions"])
+        recs.append(rec)
+
+    def group(mu, key):
+        out = []
+        for k in sorted({r["kappa"] for r in recs}):
+            v = np.array([r[key] for r in recs if r["mu"] == mu and r["kappa"] == k], float)
+            v = v[np.isfinite(v)]
+            out.append((k, v.mean() if len(v) else np.nan, v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else np.nan))
+        return out
+
+    rows = []
+    for mu in sorted({r["mu"] for r in recs}):
+        for (k, ex, exe), (_, z, ze), (_, ov, _), (_, df, dfe) in zip(group(mu, "excess"), group(mu, "Z"),
+                                                                      group(mu, "overlap"), group(mu, "diff") if mu == 0 else
+                                                                      [(0, np.nan, np.nan)] * 99):
+            rows.append([mu, f"{k:g}", C.fmt(ex, exe), C.fmt(z, ze), f"{ov:.2e}", C.fmt(df, dfe) if mu == 0 else "—"])
+
+    claims = []
+    fr = [r for r in recs if r["mu"] == 0.0]
+    g0 = group(0.0, "excess")
+    b, be = fit_power([r["overlap"] for r in fr], [r["excess"] for r in fr])
+    ex_hi, ex_hi_e = g0[-1][1], g0[-1][2]
+    n_stiff = float(np.mean([r["excess"] * r["M"] for r in fr if r["kappa"] == g0[-1][0]]))
+    claims.append(C.claim("§2: a frictionless pack of rigid grains is isostatic, N_c + N_w = dM",
+                          f"(N_c+N_w-dM)/M at kappa = {g0[-1][0]:g}, mu = 0 (rattlers removed)", ex_hi, ex_hi_e,
+                          "→ 0 as kappa → ∞ (rigid limit)",
+                          "supported" if ex_hi < 0.02 and g0[0][1] > ex_hi else "partly",
+                          "excess by kappa: " + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g0)))
+    claims.append(C.claim("§2 (with soft contacts): the frictionless excess vanishes like sqrt(overlap)",
+                          "exponent b of excess ∝ overlap^b (mu = 0, all packs)", b, be, "0.5",
+                          "supported" if np.isfinite(b) and abs(b - 0.5) < 2 * be + 0.1 else
+                          ("inconclusive" if not np.isfinite(b) or n_stiff <= 2 else "not supported"),
+                          f"fit over {sum(r['excess'] > 0 for r in fr)} packs with positive excess; at the stiffest "
+                          f"kappa the excess is {n_stiff:.3g} contacts per pack, integer-limited, so the exponent of "
+                          "these small packs is not a measurement of the asymptotic law (the full size decides)"))
+    g5 = group(0.5, "excess")
+    if g5:
+        z5 = group(0.5, "Z")
+        claims.append(C.claim("§6.2: friction adds constraints: frictional packs are hypostatic in the frictionless "
+                              "count, with Z between d+1 and 2d",
+                              f"(N_c+N_w-dM)/M at kappa = {g5[-1][0]:g}, mu = 0.5", g5[-1][1], g5[-1][2],
+                              "< 0 (Z < 2d = 4, >= d+1 = 3)",
+                              "supported" if g5[-1][1] < 0 and z5[-1][1] >= 3 - 3 * (z5[-1][2] or 0) else "not supported",
+                              f"Z (walls included) = {z5[-1][1]:.3f}; excess by kappa: "
+                              + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g5)))
+    gd = group(0.0, "diff")
+    claims.append(C.claim("§2: the forces follow from the geometry alone (solver = LAMMPS in the rigid limit)",
+                          f"sum |f_solver - f_LAMMPS| / sum f_LAMMPS at kappa = {gd[-1][0]:g}, mu = 0", gd[-1][1], gd[-1][2],
+                          "→ 0 as kappa → ∞",
+                          "supported" if np.isfinite(gd[-1][1]) and gd[-1][1] < 0.05 and gd[-1][1] <= gd[0][1] else
+                          ("inconclusive" if not np.isfinite(gd[-1][1]) else "partly"),
+                          "by kappa: " + ", ".join(f"{k:g}: {d:.3g}" for k, d, _ in gd) + " (median relative "
+                          "difference: " + ", ".join(f"{k:g}: {d:.3g}" for k, d, _ in group(0.0, "diff_median"))
+                          + "). The difference falls with kappa but slowly: a pack hyperstatic by even one contact "
+                          "has a one-parameter family of balanced forces, and the solver's min-norm member is not "
+                          "LAMMPS's elastic one; solver status: "
+                          + ", ".join(sorted({str(r.get('solver')) for r in fr}))))
+    sub = next((r["subregions"] for r in recs if "subregions" in r), None)
+    figs = []
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    for mu in sorted({r["mu"] for r in recs}):
+        rr = [r for r in recs if r["mu"] == mu]
+        ax[0].loglog([r["overlap"] for r in rr], [max(r["excess"], 1e-4) for r in rr], "o", label=f"mu = {mu:g}")
+        ax[0].loglog([r["overlap"] for r in rr], [max(-r["excess"], 1e-4) for r in rr], "x", label=f"-excess, mu = {mu:g}")
+    ov = np.logspace(-5.5, -2.5, 20)
+    if np.isfinite(b):
+        a0 = np.exp(np.mean([np.log(r["excess"]) - 0.5 * np.log(r["overlap"]) for r in fr if r["excess"] > 0]))
+        ax[0].loglog(ov, a0 * np.sqrt(ov), "k--", label="∝ sqrt(overlap)")
+    ax[0].set_xlabel("mean overlap / contact distance"); ax[0].set_ylabel("(N_c+N_w-dM)/M"); ax[0].legend(fontsize=7)
+    ax[1].loglog([r["kappa"] for r in fr], [r["diff"] for r in fr], "o")
+    ax[1].set_xlabel("kappa"); ax[1].set_ylabel("solver vs LAMMPS, sum|Δf|/sum f"); ax[1].set_title("mu = 0")
+    sub_rows = []
+    if sub:
+        rs = [s["r"] for s in sub]
+        dev = [s.get("mean_N0_minus_half_Next", s.get("N0_minus_half_Next_mean")) for s in sub]
+        keys = list(sub[0].keys())
+        mean_key = [k for k in keys if "minus" in k.lower() and "mean" in k.lower()]
+        std_key = [k for k in keys if "minus" in k.lower() and ("std" in k.lower() or "sd" in k.lower())]
+        next_key = [k for k in keys if "ext" in k.lower() and "minus" not in k.lower()]
+        dev = np.array([s[mean_key[0]] for s in sub]) if mean_key else np.full(len(sub), np.nan)
+        sd = np.array([s[std_key[0]] for s in sub]) if std_key else np.full(len(sub), np.nan)
+        nex = np.array([s[next_key[0]] for s in sub]) if next_key else np.full(len(sub), np.nan)
+        nreg = np.array([s.get("regions", 1) for s in sub], float)
+        ax[2].errorbar(rs, dev, yerr=sd, fmt="o-", label="N_0 - N_ext/2 (± sd)")
+        ax[2].plot(rs, nex / 2, "s--", label="N_ext/2")
+        ax[2].axhline(0, color="k", lw=0.8); ax[2].legend(fontsize=7)
+        ax[2].set_xlabel("region radius (d)"); ax[2].set_title(f"subregions, mu = 0, kappa = {max(p['lammps']['stiffness']):g}")
+        sub_rows = [[s["r"], s.get("regions"), *(f"{s[k]:.3g}" for k in keys if k not in ("r", "regions"))] for s in sub]
+        rel = float(np.max(np.abs(dev) / np.maximum(nex / 2, 1e-12)))
+        err_rel = float(np.max(sd / np.sqrt(nreg) / np.maximum(nex / 2, 1e-12)))
+        claims.append(C.claim("§2: a subregion needs N_0 = N_ext/2 external forces on average (half the boundary "
+                              "forces fix the other half)",
+                              "max over radii of |<N_0 - N_ext/2>| / <N_ext/2>", rel, err_rel, "0",
+                              "supported" if rel < 0.1 else "not supported",
+                              f"radii {rs} d; N_ext/2 = " + ", ".join(f"{x:.3g}" for x in nex / 2)
+                              + "; the fluctuation of N_0 - N_ext/2 grows with the region (sd "
+                              + ", ".join(f"{x:.2g}" for x in sd) + "); the regions overlap in a small pack, so the "
+                              "error (sd/sqrt(regions)) understates the true uncertainty"))
+    figs.append(C.savefig(fig, HERE, "isostaticity.png"))
+
+    sec = "### Excess and solver difference (means ± s.e. over seeds; rattlers removed)\n\n" + C.md_table(
+        ["mu", "kappa", "(N_c+N_w-dM)/M", "Z (walls incl.)", "mean overlap", "solver vs LAMMPS"], rows)
+    if sub:
+        sec += "\n\n### Subregion counting (mu = 0)\n\n" + C.md_table(
+            ["r", "regions", *(k for k in sub[0] if k not in ("r", "regions"))], sub_rows)
+    C.write_results(HERE, "isostaticity", claims, sec, figs, p, time.time() - t0)
+    print(C.table([{"study": "isostaticity", "claims": claims}]))
+
+
+if __name__ == "__main__":
+    main()
