@@ -35,7 +35,8 @@ Methods
         (positions, radii, masses, fixed grains frozen with fix setforce, flat walls where it had walls);
         for relaxing a geometric pack.
     ``write_dumps(prefix)``  the dumps ``nullstress import-lammps`` reads (see docs/lammps.md).
-    ``variable(name)``  value of an equal-style (or string) variable.
+    ``variable(name)`` / ``number(name)``  value of a LAMMPS variable (str or float); e.g. ``kn``, ``kt``, ``dt``,
+        ``kerel`` (KE per grain / m g d), ``frel`` (max |f| / m g), ``phase``, ``settled``.
 
 Multi-rank runs do not go through this class: :func:`run_lmp_mpi` launches the wheel's ``lmp`` under the
 mpich wheel's ``mpirun`` on the same scripts (``pour.lmp`` contains the settle loop and writes dumps) and
@@ -265,9 +266,11 @@ class Simulation:
             raise LammpsError(f"variable {name} is not defined", script=self.script, stage="variable")
         return v
 
-    def _num(self, name):
-        v = self.variable(name)
-        return float(v)
+    def number(self, name: str) -> float:
+        """Value of a variable as a float (equal-style, or an index variable holding a number)."""
+        return float(self.variable(name))
+
+    _num = number  # kept: other modules call it
 
     @property
     def step(self) -> int:

@@ -177,7 +177,6 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     InputError
         Bad parameters. :class:`SettleError` if not static within ``max_steps``.
     """
-    from .. import engine
     p = (params or PourParams(**kw)).validated()
     lvars = lammps_variables(p)
     if int(nprocs) < 1:
