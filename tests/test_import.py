@@ -81,3 +81,17 @@ def test_bad_dumps(tmp_path, capsys):
         io.read_lammps_dumps(tmp_path / "nope.dump")
     assert main(["import-lammps", "--dump", str(bad), "--out", str(tmp_path / "x.h5")]) == 2
     assert "radius" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
+
+
+def test_write_lammps_dumps_round_trip(dumped, tmp_path):
+    """A network written as LAMMPS dumps by nullstress reads back to the same numbers (17 digits)."""
+    _, f = dumped
+    a = io.read_network(f)
+    paths = io.write_lammps_dumps(tmp_path / "w", a, timestep=7)
+    b = io.read_lammps_dumps(*paths)
+    assert np.array_equal(a.pairs, b.pairs) and np.array_equal(a.wall_grains, b.wall_grains)
+    for name in ("positions", "radii", "masses", "normals", "normal_forces", "tangential_forces",
+                 "wall_normals", "wall_normal_forces", "wall_tangential_forces"):
+        assert np.allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-14), name
+    with pytest.raises(InputError, match="--overwrite"):
+        io.write_lammps_dumps(tmp_path / "w", a)

@@ -485,3 +485,74 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
     md.update(metadata or {})
     return ContactNetwork.from_arrays(x, radius, masses=mass, ids=ids, body_forces=body, box_lo=box_lo,
                                       box_hi=box_hi, periodic=per, metadata=md, **kw)
+
+
+def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite=False):
+    """Write ``network`` as the three LAMMPS dumps :func:`read_lammps_dumps` reads (and OVITO opens).
+
+    ``PREFIX.atoms.dump`` (custom: id type x y z radius mass fx fy fz, fx.. = body force),
+    ``PREFIX.contacts.dump`` (local: patom1 patom2, normal force on patom1 ``-f n``, tangential force on
+    patom1 ``t``, ``x_i - x_j``) and ``PREFIX.walls.dump`` (per atom, 7 columns per wall: touching, force on
+    the grain, contact point ``x + r n_w``). Columns as LAMMPS writes them for ``nullstress pack --dump``;
+    numbers with 17 significant digits, so a round trip is exact to the last bit of the doubles.
+    Each file is written atomically. Returns the three paths.
+    """
+    net = network
+    d = net.dim
+    lo = np.zeros(3)
+    hi = np.zeros(3)
+    lo[:d], hi[:d] = net.box_lo, net.box_hi
+    if d == 2:
+        lo[2], hi[2] = -0.5, 0.5
+    per = list(net.periodic) + ([True] if d == 2 else [])
+    flags = " ".join("pp" if p else "ff" for p in per)
+    bounds = "".join(f"{lo[k]:.17g} {hi[k]:.17g}\n" for k in range(3))
+
+    def head(kind, n):
+        what = "ATOMS" if kind == "atoms" else "ENTRIES"
+        count = "NUMBER OF ATOMS" if kind == "atoms" else "NUMBER OF ENTRIES"
+        return f"ITEM: TIMESTEP\n{int(timestep)}\nITEM: {count}\n{n}\nITEM: BOX BOUNDS {flags}\n{bounds}ITEM: {what} "
+
+    def pad(a):
+        out = np.zeros((len(a), 3))
+        out[:, :d] = a
+        return out
+
+    def write(path, text):
+        with atomic_output(path, overwrite, suffix=".dump.part") as tmp:
+            Path(tmp).write_text(text)
+        return Path(path)
+
+    M = net.n_grains
+    x3 = pad(net.positions)
+    atoms = np.column_stack([net.ids, np.ones(M), x3, net.radii, net.masses, pad(net.body_forces)])
+    fmt_a = ["%d", "%d"] + ["%.17g"] * 8
+    Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (PHYSICS.md)
+    cont = np.column_stack([net.ids[net.pairs[:, 0]], net.ids[net.pairs[:, 1]], Fn, pad(net.tangential_forces),
+                            pad(-net.branch_vectors)]) if net.n_contacts else np.zeros((0, 11))
+    fmt_c = ["%d", "%d"] + ["%.17g"] * 9
+    names = list(net.wall_names) or []
+    wall = np.zeros((M, 1 + 7 * len(names)))
+    wall[:, 0] = net.ids
+    for label, name in enumerate(names):
+        sel = net.wall_labels == label
+        rows = net.wall_grains[sel]
+        if len(np.unique(rows)) != len(rows):
+            raise InputError(f"wall {name!r}: a grain has two contacts with it; a fix wall/gran array holds one")
+        F = -net.wall_normal_forces[sel, None] * net.wall_normals[sel] + net.wall_tangential_forces[sel]
+        c = 1 + 7 * label
+        wall[rows, c] = 1.0
+        wall[rows, c + 1:c + 4] = pad(F)
+        wall[rows, c + 4:c + 7] = x3[rows] + pad(net.radii[rows, None] * net.wall_normals[sel])
+    wcols = " ".join(["id"] + [f"f_{n}[{q}]" for n in names for q in range(1, 8)])
+    fmt_w = ["%d"] + ["%.17g"] * (7 * len(names))
+
+    def rows_text(a, fmt):
+        return "".join(" ".join(f % v for f, v in zip(fmt, r)) + "\n" for r in a)
+
+    pa = write(f"{prefix}.atoms.dump",
+               head("atoms", M) + "id type x y z radius mass fx fy fz\n" + rows_text(atoms, fmt_a))
+    pc = write(f"{prefix}.contacts.dump", head("local", len(cont)) +
+               "c_cprop[1] c_cprop[2] " + " ".join(f"c_cpl[{q}]" for q in range(1, 10)) + "\n" + rows_text(cont, fmt_c))
+    pw = write(f"{prefix}.walls.dump", head("atoms", M) + wcols + "\n" + rows_text(wall, fmt_w))
+    return pa, pc, pw
