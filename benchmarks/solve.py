@@ -76,7 +76,7 @@ def stacked_sequential_pack(n_grains, width=None, seed=0):
     return net, Support(order, kind, index, "sequential")
 
 
-LSQR_ITERS = 3000   # lsqr needs ~3 sqrt(N) x N work on these packs; capped, its accuracy is reported
+LSQR_ITERS = 1000   # lsqr does not converge on these ill-conditioned packs; capped, its error is reported
 
 
 def _t(fn, repeat=1):
@@ -95,8 +95,9 @@ def bench_propagate(sizes):
         net, sup = stacked_sequential_pack(n)
         tp, plan = _t(lambda: I._Plan(net, sup))
         I.propagate(net, sup, _plan=plan)  # compile / warm up
-        tn, r = _t(lambda: I.propagate(net, sup, _plan=plan, method="numba"), 3)
-        tv, r2 = _t(lambda: I.propagate(net, sup, _plan=plan, method="numpy"), 1)
+        tn, _ = _t(lambda: I.propagate(net, sup, _plan=plan, method="numba", residual=False), 5)
+        tv, r2 = _t(lambda: I.propagate(net, sup, _plan=plan, method="numpy", residual=False), 1)
+        r = I.propagate(net, sup, _plan=plan)          # once more with the balance residual
         M = net.n_free
         rows.append({"what": "propagate", "grains": M, "levels": r.levels, "plan_s": tp, "numba_s": tn,
                      "numba_grains_per_s": M / tn, "numpy_s": tv, "numpy_grains_per_s": M / tv,

@@ -229,6 +229,7 @@ def test_propagate_equals_solve_forces_on_sequential_pack():
     net, sup = stacked_pack(14, 10, seed=3)
     c = I.count(net)
     assert c["excess_total"] == 0 and c["rank"] == c["dM"] and c["self_stress"] == 0
+    assert c["square_lu_nonsingular"] is True
     s = I.solve_forces(net)
     assert s.status == "isostatic" and s.residual_mg < 1e-10
     p = I.propagate(net, sup)
@@ -342,6 +343,7 @@ def test_flat_floor_periodic_sliding_mode_allowed():
                                      wall_normals=np.tile([0.0, -1.0], (nx, 1)), wall_names=["floor"], gravity=1.0)
     c = I.count(net)
     assert c["soft_modes"] == 1 and c["self_stress"] == 1
+    assert c["square_lu_nonsingular"] is False
     s = I.solve_forces(net)
     assert s.soft_modes == 1 and s.status == "hyperstatic"
     assert np.allclose(s.wall_normal_forces, np.pi / 4) and np.allclose(s.normal_forces, 0, atol=1e-14)

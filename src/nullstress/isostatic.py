@@ -160,6 +160,19 @@ def _count_below(S, tau):
                           f"too large ({n}) for a dense check; pass a different tol")
 
 
+def _square_lu_ok(A):
+    """Whether sparse LU of a square ``A`` succeeds with finite pivots no smaller than 1e-14 of the largest.
+
+    On deep frozen sequential packs ``A`` is exactly isostatic yet so ill-conditioned that the ``tol`` count
+    sees near-zero singular values; a clean LU says the matrix is still numerically invertible.
+    """
+    try:
+        u = np.abs(spla.splu(A.tocsc()).U.diagonal())
+    except RuntimeError:
+        return False
+    return bool(len(u) == 0 or (np.all(np.isfinite(u)) and u.min() > 1e-14 * u.max()))
+
+
 def _gersh(S):
     return float(np.abs(S).sum(axis=1).max()) if S.shape[0] else 1.0
 
@@ -182,8 +195,10 @@ def count(network: ContactNetwork, friction: bool = False, tol: float = 1e-6) ->
         ``M``, ``fixed``, ``N_c`` (free-free contacts), ``N_w`` (wall plus free-fixed contacts), ``dM``,
         ``unknowns`` (columns of ``A``), ``rank``, ``soft_modes = dM - rank``, ``self_stress = unknowns - rank``,
         ``Z = 2 N_c / M``, ``Z_with_walls``, ``excess_total = N_c + N_w - d M``, ``excess_per_grain``,
-        ``rattlers`` (free grains with fewer than 2 contacts), ``rank_from_soft``,
-        ``rank_from_self_stress`` (the two inertia counts; equal when the rank is well separated), ``method``.
+        ``rattlers`` (free grains with fewer than ``d`` contacts), ``rank_from_soft``,
+        ``rank_from_self_stress`` (the two inertia counts; equal when the rank is well separated),
+        ``square_lu_nonsingular`` (square ``A`` only: LU finds it numerically invertible, so any rank deficit
+        at ``tol`` is ill-conditioning, not a soft mode), ``method``.
     """
     E = equilibrium_matrix(network, friction)
     A = E.A.tocsc()
@@ -201,8 +216,9 @@ def count(network: ContactNetwork, friction: bool = False, tol: float = 1e-6) ->
            "soft_modes": int(dM - min(rank_g, rank_k)), "self_stress": int(N - min(rank_g, rank_k)),
            "Z": out["Z"], "Z_with_walls": out["Z_with_walls"], "excess_total": out["excess_total"],
            "excess_per_grain": out["excess_per_grain"],
-           "rattlers": int(((network.coordination() < 2) & ~network.fixed).sum()),
+           "rattlers": int(((network.coordination() < network.dim) & ~network.fixed).sum()),
            "rank_from_soft": int(rank_g), "rank_from_self_stress": int(rank_k), "tol": tol,
+           "square_lu_nonsingular": _square_lu_ok(A) if dM == N else None,
            "method": f"inertia of A A^T and A^T A below tol^2 lambda_max ({m1}, {m2})"}
     return out
 
