@@ -465,3 +465,24 @@ def test_random_sequential_deposition_unidirectional_equals_sparse_solve(dim, gr
     g = I.green_function(net, sup, top, -np.eye(dim)[-1])
     _, fb = I.boundary_forces(net, g.normal_forces, g.wall_normal_forces)
     assert np.allclose(fb.sum(axis=0), -np.eye(dim)[-1], rtol=0, atol=1e-9 * max(1.0, g.amplification))
+
+
+def test_triangular_lattice_point_force_travels_on_two_rays():
+    # §4.2: a point force in a lattice with one grain per cell travels along the characteristics, here the
+    # two bond directions at ±30 deg: the floor receives it at exactly two points, offsets ±h tan(30 deg)
+    nx, ny = 16, 6
+    net, sup = L.triangular_lattice(nx, ny)
+    src = nx * ny + nx // 2                             # a grain of the top layer
+    g = I.green_function(net, sup, src, [0.0, -1.0])
+    on = np.abs(g.normal_forces) > 1e-12               # off the rays only round-off (bond directions are
+    assert on.sum() == 2 * ny                           # parallel to within 1e-16, not exactly)
+    assert np.allclose(g.normal_forces[on], 1 / (2 * np.cos(np.pi / 6)), rtol=1e-13)
+    pts, fb = I.boundary_forces(net, g.normal_forces, g.wall_normal_forces)
+    hit = np.abs(fb[:, 1]) > 1e-12
+    dx = pts[hit, 0] - net.positions[src, 0]
+    Lx = net.box_hi[0] - net.box_lo[0]
+    dx = np.sort(dx - Lx * np.round(dx / Lx))
+    h = net.positions[src, 1] - pts[hit, 1].mean()
+    assert np.allclose(np.abs(dx), h * np.tan(np.pi / 6), rtol=1e-12) and dx[0] < 0 < dx[1]
+    prof = I.floor_profile(net, sup, [src])
+    assert (np.abs(prof["profile"]) > 1e-12).sum() == 2 and prof["sum_rule"] < 1e-14
