@@ -68,6 +68,8 @@ __all__ = ["INPUTS", "Simulation", "SettleReport", "preload_mpi", "lammps_module
 
 #: folder of the LAMMPS scripts shipped with nullstress
 INPUTS = Path(__file__).resolve().parents[2] / "lammps_inputs"
+if not (INPUTS / "pour.lmp").exists():  # a non-editable install ships them as nullstress/lammps_inputs
+    INPUTS = Path(__file__).resolve().parent / "lammps_inputs"
 
 #: wall fix ids the pack scripts define, in label order (``wall_names`` of the network)
 WALL_FIXES = ("floor", "xlo", "xhi", "ylo", "yhi")

@@ -28,7 +28,12 @@ def register(sub):
                         "or mono")
     p.add_argument("--sides", choices=["walls", "periodic"], default="walls",
                    help="flat side walls (default) or periodic sides")
-    p.add_argument("--protocol", choices=["bulk"], default="bulk", help="deposition protocol; default bulk")
+    p.add_argument("--protocol", choices=["bulk", "rain"], default="bulk",
+                   help="bulk (default): pour the whole cloud at once; rain: physical sequential deposition, "
+                        "a batch of grains at a time onto a nearly static pile (lammps_inputs/rain.lmp)")
+    p.add_argument("--batch", type=int, default=20, metavar="B", help="rain: grains per batch; default 20")
+    p.add_argument("--freeze", type=float, default=10.0, metavar="D",
+                   help="rain: freeze grains deeper than D diameters below the top while raining; default 10")
     p.add_argument("--max-steps", type=int, default=1_000_000, metavar="STEPS",
                    help="settle step budget; default 1000000")
     p.add_argument("--np", type=int, default=1, metavar="P", dest="nprocs",
@@ -81,8 +86,14 @@ def run_pack(args):
     stem = out.with_suffix("")
     bar, update = _progress_bar(params.max_steps)
     try:
-        net = pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
-                   dumps=str(stem) if args.dump else None)
+        if params.protocol == "rain":
+            from ..packing.rain import from_pour_params, rain
+            net = rain(from_pour_params(params, batch=args.batch, freeze=args.freeze),
+                       log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
+                       dumps=str(stem) if args.dump else None)
+        else:
+            net = pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
+                       dumps=str(stem) if args.dump else None)
     finally:
         bar.close()
     io.write_network(out, net, overwrite=args.overwrite)

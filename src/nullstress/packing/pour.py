@@ -22,7 +22,7 @@ from ..network import ContactNetwork
 
 __all__ = ["PourParams", "parse_radii", "pour", "lammps_variables"]
 
-PROTOCOLS = ("bulk",)
+PROTOCOLS = ("bulk", "rain")  # rain: packing.rain (grains a batch at a time, §3 physical deposition)
 
 
 def parse_radii(spec: str):
