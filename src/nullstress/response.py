@@ -628,6 +628,7 @@ def plot_delta_sigma(path, network: ContactNetwork, responses, width=1.0, overwr
     lim = np.nanpercentile(np.abs(acc), 99.5) or 1.0
     im = ax.imshow(acc.T, origin="lower", extent=ext, cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
     fig.colorbar(im, ax=ax, label="Δσ^zz h / F" if network.dim == 2 else "Δσ^zz h² / F")
+    ax.set_ylim(max(ext[2], -0.2), min(ext[3], 1.6))   # floor to just above the source (at 1)
     ax.set_xlabel("x / h (source at 0)")
     ax.set_ylabel("height above floor / h")
     if title:
