@@ -92,7 +92,7 @@ class PourParams:
 
     def validated(self) -> "PourParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
-        p = PourParams(**asdict(self))
+        p = type(self)(**asdict(self))
         if p.dim not in (2, 3):
             raise InputError(f"--dim {p.dim}: expected 2 (disks) or 3 (spheres)")
         if int(p.grains) != p.grains or p.grains < 1:

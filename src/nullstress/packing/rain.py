@@ -38,7 +38,7 @@ __all__ = ["RainParams", "from_pour_params", "rain", "rain_variables", "pack_sta
 
 
 @dataclass
-class RainParams:
+class RainParams(PourParams):
     """Parameters of a rain pack (all recorded in the network metadata).
 
     Attributes
@@ -63,20 +63,6 @@ class RainParams:
         Step budget of one batch (default 400000).
     """
 
-    dim: int = 2
-    grains: int = 300
-    friction: float = 0.0
-    seed: int = 1
-    width: float | None = None
-    stiffness: float = 1e4
-    radii: str = "uniform:0.2"
-    sides: str = "walls"
-    gravity: float = 1.0
-    density: float = 1.0
-    restitution: float = 0.1
-    ftol: float = 1e-6
-    ketol: float = 1e-10
-    max_steps: int = 1_000_000
     batch: int = 20
     drop: float = 2.5
     slotgap: float = 0.5
@@ -84,16 +70,11 @@ class RainParams:
     freeze: float = 10.0
     fallfac: float = 1.0
     batch_steps: int = 400_000
-
-    protocol = "rain"
+    protocol: str = "rain"
 
     def validated(self) -> "RainParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
-        common = {f.name for f in fields(PourParams)} & {f.name for f in fields(RainParams)}
-        base = PourParams(**{k: getattr(self, k) for k in common}, protocol="bulk").validated()
-        p = RainParams(**asdict(self))
-        for k in common:
-            setattr(p, k, getattr(base, k))
+        p = super().validated()  # every pour check (dim, N, mu, radii, width, ...)
         if int(p.batch) != p.batch or p.batch < 1:
             raise InputError(f"--batch {p.batch}: expected a whole number of grains per batch >= 1, e.g. 20")
         p.batch = int(p.batch)
@@ -125,8 +106,8 @@ def from_pour_params(p: PourParams, **rain) -> RainParams:
 
     Every field of :class:`PourParams` except ``protocol`` carries over; ``rain`` sets ``batch``, ``freeze``, ...
     """
-    common = {f.name for f in fields(PourParams)} & {f.name for f in fields(RainParams)}
-    return RainParams(**{k: getattr(p, k) for k in common}, **rain)
+    common = {k: v for k, v in asdict(p).items() if k != "protocol"}
+    return RainParams(**common, **rain)
 
 
 def rain_variables(p: RainParams) -> dict:
