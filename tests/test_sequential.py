@@ -276,3 +276,21 @@ def test_cli_bad_input_writes_nothing(tmp_path, capsys, extra):
     assert main(argv) == 2
     assert "error" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("sides", ["walls", "periodic"])
+@pytest.mark.parametrize("floor", ["rough", "lattice"])
+def test_3d_floor_has_no_hole_a_grain_can_pass(sides, floor):
+    net, _ = seq.sequential(3, 50, 7, radii="uniform:0.2", seed=3, sides=sides, floor=floor)
+    hole = seq.floor_hole_radius(net, spacing=0.01)
+    assert hole < net.radii[~net.fixed].min() - 0.02
+    # floor grains do not overlap one another
+    f = net.fixed
+    sub = net.filter(f)
+    pr, gap = _touching_pairs(sub.replace(fixed=np.zeros(sub.n_grains, bool)), tol=-1e-12)
+    assert gap > -1e-12
+
+
+def test_too_wide_size_distribution_for_3d_floor():
+    with pytest.raises(InputError, match="fall through"):
+        seq.sequential(3, 10, 8, radii="uniform:0.8")

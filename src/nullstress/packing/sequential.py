@@ -44,6 +44,17 @@ MAXCOEF = 1e9    # a rest whose self-weight share exceeds this is a knife-edge w
 # igeo (int):  d, ncx, ncy, ncz, periodic, walls
 
 
+BASE = 4  # wall id of the plane z = 0 the floor rests on (side walls: 0 xlo, 1 xhi, 2 ylo, 3 yhi)
+
+
+@njit(cache=True)
+def _has_wall(w, d, walls):
+    """Side walls exist with ``sides="walls"`` (y walls only in 3D); the base plane always."""
+    if w == BASE:
+        return True
+    return walls and (d == 3 or w < 2)
+
+
 @njit(cache=True)
 def _mi(dx, L, per):
     if per:
@@ -190,9 +201,8 @@ def _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz):
                         Cu[nC, 2] = dz / dist
                         nC += 1
                     j = nxt[j]
-    if walls:
-        nw = 2 if d == 2 else 4
-        for w in range(nw):
+    for w in range(5):
+        if _has_wall(w, d, walls):
             ax = w // 2
             L = Wx if ax == 0 else Wy
             gap = p[ax] - r if w % 2 == 0 else L - r - p[ax]
@@ -244,6 +254,10 @@ def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
                                 jb = j
                     j = nxt[j]
         rz -= 1
+    # the base plane z = 0 under the floor layer (reached only through a hole in a bumpy 3D floor)
+    if r <= p[2] + tolc and r > best:
+        best = r
+        jb = -2
     return best, jb
 
 
@@ -299,9 +313,8 @@ def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo, Ct, Ci
                                 best = t
                                 kind = 0
                     j = nxt[j]
-    if walls:
-        nw = 2 if d == 2 else 4
-        for w in range(nw):
+    for w in range(5):
+        if _has_wall(w, d, walls):
             state = 0
             for k in range(nC):
                 if Ct[k] == 1 and Ci[k] == w:
@@ -507,7 +520,7 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
         for step in range(MAXSTEP):
             if falling:
                 zc, jb = _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by)
-                if jb < 0:
+                if jb == -1:
                     return 2, i
                 p[2] = zc
             nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
@@ -782,7 +795,7 @@ from scipy.spatial import cKDTree  # noqa: E402
 from ..errors import InputError  # noqa: E402
 from ..network import ContactNetwork, Support  # noqa: E402
 
-__all__ = ["sequential", "parse_radii", "self_weight_coefficients", "full_load_forces", "full_load_profile",
+__all__ = ["sequential", "parse_radii", "floor_hole_radius", "self_weight_coefficients", "full_load_forces", "full_load_profile",
            "lid_height", "channel_soft_mode", "max_topology_delta", "same_topology"]
 
 TOL_CONTACT = 1e-11   # gap (mean diameters) below which two surfaces touch (spec: supports within 1e-10)
@@ -855,13 +868,20 @@ def _floor_2d(floor, spec, W, periodic, rng):
 
 
 def _floor_3d(floor, spec, Wx, Wy, periodic, rng):
-    """Fixed triangular layer, pitch ``a = Wx / round(Wx)``; the y width is adjusted to whole rows.
+    """Fixed triangular layer resting on the plane ``z = 0``; the y width is adjusted to whole rows.
 
-    ``lattice``: equal touching spheres of diameter ``a``. ``rough``: spheres of the grain distribution
-    (scaled by ``a``) on the same sites, resting on the plane ``z = 0`` or lifted just enough to rest on
-    their neighbours (three sub-lattices placed in turn), so the layer is bumpy and its grains touch.
+    ``lattice``: equal touching spheres, pitch ``a = Wx / round(Wx)`` (about one mean diameter).
+    ``rough``: spheres of the grain distribution (scaled by ``a / d_max <= 1 + 1/nx``), each resting on
+    the plane (centre at ``z = r``), on a triangular lattice whose pitch ``a`` is the largest scaled
+    diameter, so that no two overlap; neighbours touch where both are of the largest size. (A touching layer of random sizes cannot be flat
+    and hole-free at once: lifting grains onto their neighbours opens holes a grain falls through.) The
+    holes of this layer are too small for any grain: a vertical line is never farther than ``a / sqrt(3)``
+    from a site, less than the sum of the two smallest radii.
     """
-    nx = max(1, int(round(Wx)))
+    if floor == "lattice":
+        nx = max(1, int(round(Wx)))
+    else:
+        nx = max(1, int(np.floor(Wx / (2 * parse_radii(spec)[2]))))
     a = Wx / nx
     hrow = a * np.sqrt(3) / 2
     if periodic:
@@ -876,39 +896,54 @@ def _floor_3d(floor, spec, Wx, Wy, periodic, rng):
         xs = [(np.arange(nx) + 0.5) * a if m % 2 == 0 else (np.arange(nx - 1) + 1.0) * a for m in range(ny)]
     xy = np.concatenate([np.column_stack([x, np.full(len(x), y)]) for x, y in zip(xs, ys)])
     n = len(xy)
-    if floor == "lattice":
-        r = np.full(n, a / 2)
-        z = r.copy()
-    else:
-        r = a * _draw_radii(spec, n, rng)
-        z = r.copy()
-        # three-colour the triangular lattice: colour A rests on the plane, B is lifted onto its A
-        # neighbours, C onto its A and B neighbours; lifts are bounded (no cascade) and grains touch
+    # rough: sizes of the distribution scaled by a / (largest diameter) <= 1 + 1/nx, so that the largest
+    # would touch their neighbours and the holes stay small
+    r = np.full(n, a / 2) if floor == "lattice" else _draw_radii(spec, n, rng) * (a / (2 * parse_radii(spec)[2]))
+    if floor == "rough" and not periodic and ny > 1:
+        # the staggered rows leave a pocket at each side wall that a small grain could fall through:
+        # close it with an end grain touching the wall and its row neighbour (a floor grain need not be of
+        # the distribution's sizes)
         m_of = np.concatenate([np.full(len(x), m) for m, x in enumerate(xs)])
-        k_of = np.concatenate([np.arange(len(x)) for x in xs])
-        colour = (k_of - m_of // 2 - m_of) % 3
-        tree = cKDTree(xy, boxsize=[Wx, Wy_eff] if periodic else None)
-        pairs = tree.query_pairs(2 * r.max(), output_type="ndarray")
-        nb = [[] for _ in range(n)]
-        for i, j in pairs:
-            nb[i].append(j)
-            nb[j].append(i)
-        L = np.array([Wx, Wy_eff])
-        done = np.zeros(n, bool)
-        for i in np.argsort(colour, kind="stable"):
-            for j in nb[i]:
-                if not done[j]:
-                    continue
-                dxy = xy[i] - xy[j]
-                if periodic:
-                    dxy -= L * np.round(dxy / L)
-                h2 = dxy @ dxy
-                R = r[i] + r[j]
-                if h2 < R * R:
-                    z[i] = max(z[i], z[j] + np.sqrt(R * R - h2))
-            done[i] = True
-    pos = np.column_stack([xy, z])
+        ex, ey, er = [], [], []
+        for m in range(1, ny, 2):
+            row = np.nonzero(m_of == m)[0]
+            for end, sgn in ((row[0], 1), (row[-1], -1)):
+                re = 0.5 * (a - r[end])
+                ex.append(re if sgn > 0 else Wx - re)
+                ey.append(ys[m])
+                er.append(re)
+        xy = np.concatenate([xy, np.column_stack([ex, ey])])
+        r = np.concatenate([r, er])
+    pos = np.column_stack([xy, r])
     return pos, r, Wy_eff
+
+
+def floor_hole_radius(network: ContactNetwork, spacing=0.01) -> float:
+    """Largest sphere (disk) radius that falls vertically through the floor layer without touching it.
+
+    Samples the horizontal plane on a grid of ``spacing`` mean diameters, inside the side walls; a grain
+    of radius ``r`` can pass where every floor grain ``j`` is farther than ``r + r_j`` horizontally.
+    """
+    f = network.fixed
+    d = network.dim
+    X = network.positions[f, : d - 1]
+    R = network.radii[f]
+    lo, hi = network.box_lo[: d - 1], network.box_hi[: d - 1]
+    axes = [np.arange(lo[k], hi[k], spacing) for k in range(d - 1)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d - 1)
+    L = hi - lo
+    per = network.periodic[: d - 1]
+    best = np.full(len(pts), np.inf)
+    for j in range(len(X)):
+        dv = pts - X[j]
+        dv -= per * L * np.round(dv / L)
+        best = np.minimum(best, np.linalg.norm(dv, axis=1) - R[j])
+    # a grain of radius r must also clear the side walls
+    wall = np.full(len(pts), np.inf)
+    for k in range(d - 1):
+        if not per[k]:
+            wall = np.minimum(wall, np.minimum(pts[:, k] - lo[k], hi[k] - pts[:, k]))
+    return float(np.minimum(best, wall).max())
 
 
 def _check_args(dim, grains, width, radii, sides, floor):
@@ -1029,8 +1064,10 @@ def _assemble(dim, pos, radall, n0, sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, p
         bv[:, :2] -= L[:2] * np.round(bv[:, :2] / L[:2])
     bv = bv[:, cols]
     normals = bv / np.linalg.norm(bv, axis=1)[:, None]
-    wall_normals_all = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0]], float)[:, cols]
-    wall_names = ["xlo", "xhi"] if d == 2 else ["xlo", "xhi", "ylo", "yhi"]
+    wall_normals_all = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1]], float)[:, cols]
+    # wall ids of the compiled loop -> labels into wall_names (2D has no y walls)
+    wall_names = ["xlo", "xhi", "base"] if d == 2 else ["xlo", "xhi", "ylo", "yhi", "base"]
+    label_of = np.array([0, 1, -1, -1, 2]) if d == 2 else np.arange(5)
     index = np.where(g, cidx, widx).reshape(-1)[: st.size].reshape(-1, d)
     kind = np.full((N, d), -1, np.int8)
     idx = -np.ones((N, d), np.int64)
@@ -1053,7 +1090,7 @@ def _assemble(dim, pos, radall, n0, sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, p
     net = ContactNetwork.from_arrays(
         P, radall, fixed=fixed, box_lo=box_lo, box_hi=box_hi,
         periodic=np.array([periodic] * (d - 1) + [False]), pairs=pairs, branch_vectors=bv, normals=normals,
-        wall_grains=I[w], wall_labels=J[w], wall_normals=wall_normals_all[J[w]], wall_names=wall_names,
+        wall_grains=I[w], wall_labels=label_of[J[w]], wall_normals=wall_normals_all[J[w]], wall_names=wall_names,
         metadata=md, gravity=1.0)
     return net, Support(order, kind, idx, "sequential")
 
@@ -1084,9 +1121,12 @@ def sequential(dim, grains, width, radii="uniform:0.2", seed=0, sides="walls", f
         stream: the same seed at another width deposits the same sequence (channel soft mode).
     sides : {"walls", "periodic"}
     floor : {"rough", "lattice"}
-        ``rough``: fixed touching grains of the same size distribution; ``lattice``: a row (2D) or a
+        ``rough``: fixed grains of the same size distribution, resting on the plane ``z = 0``: in 2D a
+        chain of touching disks (radii rescaled by a few percent so the chain closes), in 3D a triangular
+        layer at the largest diameter's pitch (see :func:`_floor_3d`). ``lattice``: a row (2D) or a
         triangular layer (3D) of equal touching grains. Floor grains are ``fixed`` rows; their contacts
-        with free grains are boundary contacts.
+        with free grains are boundary contacts. The plane ``z = 0`` (wall ``"base"``) is a backstop no
+        grain reaches with these floors.
 
     Returns
     -------
@@ -1116,6 +1156,14 @@ def sequential(dim, grains, width, radii="uniform:0.2", seed=0, sides="walls", f
         fpos, frad, Wy = _floor_override
     rad, frac, tieb = _draw_sequence(dim, grains, radii, seed)
     Wx = float(w[0])
+    if dim == 3 and len(frad) <= 5000:
+        probe = ContactNetwork.from_arrays(fpos, frad, fixed=np.ones(len(frad), bool), box_lo=np.zeros(3),
+                                           box_hi=np.array([Wx, Wy, 1.0]),
+                                           periodic=np.array([periodic, periodic, False]))
+        hole = floor_hole_radius(probe, spacing=0.05)
+        if hole >= rad.min():
+            raise InputError(f"radii={radii!r}: grains as small as {rad.min():.3g} fall through the {floor} floor "
+                             f"(holes up to radius {hole:.3g}); use a narrower size distribution")
     pos, radall, sup_t, sup_i, ext_t, ext_i, n_ext, _ = _run(dim, fpos, frad, rad, frac, tieb, Wx, Wy,
                                                              periodic, not periodic)
     elapsed = time.perf_counter() - t0
