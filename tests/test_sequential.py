@@ -284,11 +284,14 @@ def test_3d_floor_has_no_hole_a_grain_can_pass(sides, floor):
     net, _ = seq.sequential(3, 50, 7, radii="uniform:0.2", seed=3, sides=sides, floor=floor)
     hole = seq.floor_hole_radius(net, spacing=0.01)
     assert hole < net.radii[~net.fixed].min() - 0.02
-    # floor grains do not overlap one another
-    f = net.fixed
-    sub = net.filter(f)
-    pr, gap = _touching_pairs(sub.replace(fixed=np.zeros(sub.n_grains, bool)), tol=-1e-12)
-    assert gap > -1e-12
+    # floor grains do not overlap one another (minimum image in periodic directions)
+    x, r = net.positions[net.fixed], net.radii[net.fixed]
+    L = (net.box_hi - net.box_lo)[:2]
+    dv = x[:, None, :2] - x[None, :, :2]
+    dv -= net.periodic[:2] * L * np.round(dv / L)
+    gap = np.linalg.norm(dv, axis=2) - (r[:, None] + r[None, :])
+    np.fill_diagonal(gap, np.inf)
+    assert gap.min() > -1e-12
 
 
 def test_too_wide_size_distribution_for_3d_floor():
