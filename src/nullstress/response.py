@@ -405,26 +405,8 @@ def from_networks(before: ContactNetwork, after: ContactNetwork, source: int, pu
 
 # ------------------------------------------------------------------------------------------- LAMMPS
 def _add_force(sim, row, vec):
-    """``fix addforce`` on one grain through :meth:`Simulation.add_force`, with plain floats.
-
-    (Works around ``add_force`` formatting numpy scalars with ``repr``, which LAMMPS rejects.)
-    """
-    vec = [float(x) for x in np.asarray(vec, float).ravel()]
-    try:
-        sim.add_force([int(row)], vec)
-        return
-    except Exception as exc:  # noqa: BLE001 -- fall back only on the known formatting failure
-        if "np.float64" not in str(exc):
-            raise
-    d = sim.dim
-    sel = sim._rows_to_ids([int(row)])
-    sim.clear_force("push")
-    v3 = vec + [0.0] * (3 - d)
-    sim.command("group g_push id " + " ".join(str(int(i)) for i in sel), "add_force")
-    sim.command(f"fix f_push g_push addforce {v3[0]!r} {v3[1]!r} {v3[2]!r}", "add_force")
-    if d == 2:
-        sim.commands(["unfix e2d", "fix e2d all enforce2d"], "add_force")
-    sim._forces["push"] = (np.sort(sel), np.asarray(vec, float))
+    """``fix addforce`` on one grain through :meth:`Simulation.add_force`."""
+    sim.add_force([int(row)], [float(x) for x in np.asarray(vec, float).ravel()])
 
 
 def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="vertical", *, progress=None,
