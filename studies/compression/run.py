@@ -1,0 +1,124 @@
+"""Compression-induced contacts (paper §6.3): δZ(γ), its exponent, the 4γ line, the rigidity length.
+
+``python studies/compression/run.py [--quick]``. See README.md.
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import claims as C  # noqa: E402
+
+import matplotlib  # noqa: E402
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from nullstress import compression as CP  # noqa: E402
+from nullstress.packing.pour import PourParams  # noqa: E402
+
+
+def loglog_slope(x, y):
+    """Slope of log y against log x and its standard error (nan if fewer than 3 usable points)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    if ok.sum() < 3:
+        return float("nan"), float("nan"), int(ok.sum())
+    X = np.vstack([np.ones(ok.sum()), np.log(x[ok])]).T
+    coef, *_ = np.linalg.lstsq(X, np.log(y[ok]), rcond=None)
+    r = np.log(y[ok]) - X @ coef
+    cov = np.linalg.inv(X.T @ X) * (r @ r) / max(1, ok.sum() - 2)
+    return float(coef[1]), float(np.sqrt(cov[1, 1])), int(ok.sum())
+
+
+def main():
+    args = C.options(__doc__)
+    p = C.load_spec(HERE, args.quick)
+    t0 = time.time()
+    series = {}
+    rows = []
+    for key in ("d2", "d3"):
+        q = p[key]
+        pts = []
+        for seed in q["seeds"]:
+            params = PourParams(dim=q["dim"], grains=q["grains"], width=q["width"], stiffness=q["stiffness"], seed=seed)
+            _, res = CP.pour_and_compress(params, gravity_factors=p["gravity_factors"], margin=q["margin"])
+            for s in res.states:
+                # whole-pack pair (compression.py): no bulk sampling noise, exact zero at isostaticity
+                pts.append((seed, s["gravity_factor"], s["gamma_overlap_all"], s["dZ_global"], s["dZ"],
+                            s.get("rigidity_length", np.nan), s.get("rigidity_length_measured", np.nan),
+                            s["packing_fraction"]))
+                rows.append([f"{q['dim']}D", seed, f"{s['gravity_factor']:g}", f"{s['gamma_overlap_all']:.3g}",
+                             f"{s['dZ_global']:.3f}", f"{s['dZ']:.3f}", f"{s['packing_fraction']:.3f}",
+                             f"{s.get('rigidity_length', np.nan):.3g}", f"{s.get('rigidity_length_measured', np.nan):.3g}"])
+        a = np.array([t[1:] for t in pts], float)
+        fit = CP.fit_delta_z(a[:, 1], a[:, 2])
+        bulk = CP.fit_delta_z(a[:, 1], a[:, 3])
+        series[key] = {"dim": q["dim"], "pts": a, "fit": fit, "bulk": bulk}
+
+    claims = []
+    for key, lab in (("d3", "3D"), ("d2", "2D")):
+        s = series[key]
+        f = s["fit"]
+        beta, be = f["beta"], f["beta_err"]
+        verdict = ("inconclusive" if not np.isfinite(beta) else
+                   "supported" if abs(beta - 1) < 3 * be + 0.1 else "not supported")
+        claims.append(C.claim(f"§6.3: compression by a strain γ adds contacts linearly, δZ ∝ γ ({lab})",
+                              f"β of δZ = A γ^β ({lab}, whole-pack δZ against mean overlap strain)", beta, be,
+                              "1 (paper); 0.5 in the jamming literature", verdict,
+                              f"A = {f['A']:.3g}, {f['n_points']} points over γ = {s['pts'][:, 1].min():.2g}.."
+                              f"{s['pts'][:, 1].max():.2g}; bulk δZ (grains ≥ margin from the walls, noisier) gives β = "
+                              f"{s['bulk']['beta']:.3g} ± {s['bulk']['beta_err']:.2g}"))
+    s3 = series["d3"]["pts"]
+    i = np.argmin(s3[:, 1])
+    ratio = s3[i, 2] / (4 * s3[i, 1])
+    ratios = s3[:, 2] / (4 * s3[:, 1])
+    claims.append(C.claim("§6.3: δZ ≈ 6 φ g(2R) γ ≈ 4γ (3D)",
+                          "δZ / (4γ) at the smallest strain (3D)", ratio, None, "1",
+                          "supported" if 0.5 < ratio < 2 else "not supported",
+                          "δZ/(4γ) over the steps: " + ", ".join(f"{r:.3g}" for r in ratios)
+                          + ". δZ here is the coordination excess Z - 2d; read as extra contacts per grain (δZ/2) "
+                          "the ratio halves. At small γ the measured excess is far above the linear estimate: it "
+                          "vanishes like sqrt(γ), not like γ"))
+    # rigidity length: the measured size where <N_0> reaches 0 against 1/δZ (the scaling estimate
+    # `rigidity_length` is (a/b)/δZ by construction, so only `length_measured` tests the claim)
+    allp = np.vstack([series[k]["pts"] for k in ("d2",)])
+    sl, sle, npts = loglog_slope(1.0 / allp[:, 3], allp[:, 5])
+    claims.append(C.claim("§6.3: a region is rigid beyond a size ∝ 1/δZ (rigidity length)",
+                          "slope of log ℓ_measured against log(1/δZ_bulk) (2D)", sl, sle, "1",
+                          "inconclusive" if not np.isfinite(sl) or npts < 4 else
+                          ("supported" if abs(sl - 1) < 3 * sle + 0.15 else
+                           "partly" if 0.6 < sl < 1.4 else "not supported"),
+                          f"{npts} steps where <N_0> reaches 0 inside the counting box (the others need larger "
+                          "windows than the pack allows), spanning only a factor ~3 in δZ; ℓ_measured·δZ = "
+                          + ", ".join(f"{l * z:.3g}" for l, z in zip(allp[:, 5], allp[:, 3]) if np.isfinite(l))))
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    g = np.logspace(-4, -0.5, 50)
+    for key, mk in (("d2", "o"), ("d3", "s")):
+        s = series[key]
+        ax[0].loglog(s["pts"][:, 1], s["pts"][:, 2], mk, label=f"{s['dim']}D measured")
+        f = s["fit"]
+        if np.isfinite(f["beta"]):
+            ax[0].loglog(g, f["A"] * g ** f["beta"], "--", label=f"{s['dim']}D fit β = {f['beta']:.2f} ± {f['beta_err']:.2f}")
+    ax[0].loglog(g, 4 * g, "k-", label="4γ (paper, 3D)")
+    ax[0].set_xlabel("γ (mean overlap / contact distance)"); ax[0].set_ylabel("δZ = Z - 2d (whole pack)")
+    ax[0].legend(fontsize=7)
+    p2 = series["d2"]["pts"]
+    ax[1].loglog(1 / p2[:, 3], p2[:, 4], "o", label="scaling estimate (a/b)/δZ")
+    ax[1].loglog(1 / p2[:, 3], p2[:, 5], "s", label="measured: <N_0> = 0")
+    ax[1].set_xlabel("1/δZ (bulk)"); ax[1].set_ylabel("rigidity length (d)"); ax[1].legend(fontsize=7)
+    ax[1].set_title("2D")
+    figs = [C.savefig(fig, HERE, "compression.png")]
+    sec = "### Compression steps\n\n" + C.md_table(
+        ["dim", "seed", "gravity factor", "γ", "δZ (whole pack)", "δZ (bulk)", "φ (bulk)", "ℓ* = (a/b)/δZ",
+         "ℓ measured"], rows)
+    C.write_results(HERE, "compression", claims, sec, figs, p, time.time() - t0)
+    print(C.table([{"study": "compression", "claims": claims}]))
+
+
+if __name__ == "__main__":
+    main()
