@@ -25,6 +25,9 @@ def register(sub):
                    help="flat side walls (default) or periodic sides")
     p.add_argument("--floor", default="rough", metavar="{rough,lattice}",
                    help="rough: fixed touching grains of the same sizes (default); lattice: equal touching grains")
+    p.add_argument("--full-load", action="store_true",
+                   help="also solve the full weight with the supports frozen (paper §4, top-down) and print the "
+                        "tensile fraction, its profile against depth and the growth length of |f| with depth")
     add_out(p)
     add_json(p)
     p.set_defaults(handler=run)
@@ -32,7 +35,7 @@ def register(sub):
 
 def run(args):
     from .. import io
-    from ..packing.sequential import sequential
+    from ..packing.sequential import full_load_profile, sequential
     from .info import network_summary
     out = io.check_output_path(args.out, args.overwrite)
     net, sup = sequential(args.dim, args.grains, args.width, radii=args.radii, seed=args.seed,
@@ -44,5 +47,13 @@ def run(args):
     s["degenerate_contacts"] = md["degenerate_contacts"] + md["degenerate_wall_contacts"]
     s["wall_time_s"] = md["wall_time_s"]
     s["grains_per_second"] = md["grains_per_second"]
+    s["forces"] = "zero in the file (frozen-support forces: nullstress solve, or --full-load)"
+    if args.full_load:
+        prof = full_load_profile(net, sup)
+        s["full_load_tensile_fraction"] = prof["tensile_fraction_total"]
+        s["full_load_growth_length_d"] = prof["growth_length"]
+        s["full_load_max_abs_force_mg"] = prof["max_abs_force_mg"]
+        s["full_load_depth_d"] = prof["depth"].tolist()
+        s["full_load_tensile_by_depth"] = [round(float(x), 4) for x in prof["tensile_fraction"]]
     emit(s, args.json, title=f"nullstress sequential -> {out}")
     return 0

@@ -29,7 +29,14 @@ Status codes returned by :func:`_deposit`: 0 done, 1 grid too short (grow and re
 floor, 3 stuck (no admissible motion), 4 too many events for one grain.
 
 Public API: :func:`sequential`, :func:`self_weight_coefficients`, :func:`full_load_forces`,
-:func:`full_load_profile`, :func:`channel_soft_mode`, :func:`max_topology_delta`, :func:`lid_height`.
+:func:`full_load_profile`, :func:`channel_soft_mode`, :func:`max_topology_delta`, :func:`lid_height`,
+:func:`same_topology`, :func:`floor_hole_radius`, :func:`parse_radii`.
+
+Metadata written with every pack: protocol parameters (``dim, grains, width, radii, seed, sides, floor``),
+``floor_grains``, ``tol_contact``, ``degenerate_contacts`` / ``degenerate_wall_contacts`` (touching pairs
+that are not supports, e.g. a crystal's side neighbours; their contact rows in
+``degenerate_contact_index``), ``zero_share_supports`` (grains on a degenerate site whose weight puts a zero
+share on one supporter), ``min_self_weight_share``, ``forces`` (normal forces are left zero), timings.
 """
 from __future__ import annotations
 
