@@ -156,7 +156,7 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
     """Pour LAMMPS packs with ``nullstress.campaign`` and return ``[(state_point, ContactNetwork)]``.
 
     ``parameters`` is the campaign's ``[parameters]`` table (lists are swept as a product, seeds included).
-    The workspace is ``results/campaign_<name>/``: a rerun skips the packs already poured, a killed run
+    The workspace is ``results/campaign_<name>_<hash of the spec>/`` (not committed): a rerun skips the packs already poured, a killed run
     redoes only the unfinished jobs, and a failed pour is reported (with LAMMPS's message) and skipped.
     """
     from nullstress import campaign as camp
@@ -165,11 +165,15 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
 
     res = Path(study_dir) / "results"
     res.mkdir(exist_ok=True)
-    directory = res / f"campaign_{name}"
     spec = {"campaign": {"name": name, "operations": ["pack"], "timeout": timeout, "attempts": 2, "np": 1},
             "parameters": parameters}
+    text = _toml(spec)
+    # one workspace per spec: campaign.init refuses a changed spec in an existing workspace, and a
+    # changed spec must not reuse packs poured with other parameters
+    import hashlib
+    directory = res / f"campaign_{name}_{hashlib.sha1(text.encode()).hexdigest()[:8]}"
     spec_path = res / f"campaign_{name}.toml"
-    _atomic_text(spec_path, _toml(spec))
+    _atomic_text(spec_path, text)
     camp.init_campaign(spec_path, directory)
     camp.run_campaign(directory, parallel=parallel, progress=False)
     project = signac.get_project(str(directory))
