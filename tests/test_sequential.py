@@ -138,7 +138,7 @@ def test_full_load_forces_balance_and_match_solver(pack):
 def test_tensile_forces_under_full_load_2d():
     """The issue's finding: frozen supports give tensile contacts growing with depth in a disordered pack."""
     net, sup = seq.sequential(2, 6000, 60, seed=3, sides="periodic")
-    prof = seq.full_load_profile(net, sup, bin_width=4.0)
+    prof = seq.full_load_profile(net, sup, bin_width=4.0, method="local")
     deep = (prof["depth"] > 30) & (prof["count"] > 50)
     assert deep.any() and np.all(prof["tensile_fraction"][deep] > 0.25)
     assert 2.0 < prof["growth_length"] < 15.0
@@ -251,10 +251,11 @@ def test_cli_writes_file_with_support(tmp_path, capsys):
     from nullstress.cli import main
     out = tmp_path / "seq.h5"
     rc = main(["sequential", "--dim", "2", "--grains", "500", "--width", "12", "--seed", "3", "--json",
-               "--out", str(out)])
+               "--full-load", "--out", str(out)])
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
     assert s["grains"] == 500 and s["excess_total"] == 0 and s["grains_per_second"] > 0
+    assert 0 < s["full_load_tensile_fraction"] < 1 and len(s["full_load_tensile_by_depth"]) > 1
     net = io.read_network(out)
     sup = io.read_support(out)
     ref, rsup = seq.sequential(2, 500, 12, seed=3)

@@ -70,27 +70,6 @@ def _mi(dx, L, per):
 
 
 @njit(cache=True)
-def _cells(c, k, n, per, out):
-    """Distinct cell indices within ``k`` of ``c`` along one axis (periodic or clamped)."""
-    m = 0
-    if per:
-        if 2 * k + 1 >= n:
-            for t in range(n):
-                out[t] = t
-            return n
-        for o in range(-k, k + 1):
-            out[m] = (c + o) % n
-            m += 1
-        return m
-    lo = max(c - k, 0)
-    hi = min(c + k, n - 1)
-    for t in range(lo, hi + 1):
-        out[m] = t
-        m += 1
-    return m
-
-
-@njit(cache=True)
 def _span(x, reach, cs, n, per, out):
     """Distinct cell indices along one axis that meet ``[x - reach, x + reach]``."""
     lo = int(np.floor((x - reach) / cs))
@@ -766,12 +745,13 @@ def _build_grid(pos, rad, n, geo, igeo, head, nxt, colmax):
 
 
 @njit(cache=True)
-def _top_down(order_rows, sup_rows, normals, body, d, out_F, out_f):
+def _top_down(order_rows, sup_rows, normals, d, out_F, out_f):
     """Unidirectional full-load solve (paper §4): grains from last to first, ``f = <F|n>`` on supporters.
 
     ``order_rows`` lists free rows in deposition order; ``sup_rows[i, k]`` is the supporting row (or -1 for
-    a wall/floor), ``normals[i, k]`` the unit vector from ``i`` to supporter ``k``; ``body`` the body force.
-    ``out_F`` must hold the body forces on entry. ``out_F[i]`` is then the total force grain ``i`` passes down, ``out_f[i, k]`` its force on supporter ``k``
+    a wall/floor), ``normals[i, k]`` the unit vector from ``i`` to supporter ``k``.
+    ``out_F`` must hold the body forces on entry. ``out_F[i]`` is then the total force grain ``i`` passes
+    down, ``out_f[i, k]`` its force on supporter ``k``
     (compressive positive).
     """
     U = np.empty((3, 3))
@@ -797,12 +777,11 @@ def _top_down(order_rows, sup_rows, normals, body, d, out_F, out_f):
 # ================================================================================================ Python API
 import time  # noqa: E402
 
-from scipy.spatial import cKDTree  # noqa: E402
-
 from ..errors import InputError  # noqa: E402
 from ..network import ContactNetwork, Support  # noqa: E402
 
-__all__ = ["sequential", "parse_radii", "floor_hole_radius", "self_weight_coefficients", "full_load_forces", "full_load_profile",
+__all__ = ["sequential", "parse_radii", "floor_hole_radius", "self_weight_coefficients", "full_load_forces",
+           "full_load_profile",
            "lid_height", "channel_soft_mode", "max_topology_delta", "same_topology"]
 
 TOL_CONTACT = 1e-11   # gap (mean diameters) below which two surfaces touch (spec: supports within 1e-10)
@@ -880,10 +859,11 @@ def _floor_3d(floor, spec, Wx, Wy, periodic, rng):
     ``lattice``: equal touching spheres, pitch ``a = Wx / round(Wx)`` (about one mean diameter).
     ``rough``: spheres of the grain distribution (scaled by ``a / d_max <= 1 + 1/nx``), each resting on
     the plane (centre at ``z = r``), on a triangular lattice whose pitch ``a`` is the largest scaled
-    diameter, so that no two overlap; neighbours touch where both are of the largest size. (A touching layer of random sizes cannot be flat
-    and hole-free at once: lifting grains onto their neighbours opens holes a grain falls through.) The
-    holes of this layer are too small for any grain: a vertical line is never farther than ``a / sqrt(3)``
-    from a site, less than the sum of the two smallest radii.
+    diameter, so that no two overlap; neighbours touch where both are of the largest size. (A touching
+    layer of random sizes cannot be flat and hole-free at once: lifting grains onto their neighbours opens
+    holes a grain falls through.) The holes of this layer are smaller than the grains: a vertical line is
+    never farther than ``a / sqrt(3)`` from a site (``sequential`` checks this with
+    :func:`floor_hole_radius` and refuses too wide a size distribution).
     """
     if floor == "lattice":
         nx = max(1, int(round(Wx)))
@@ -1253,7 +1233,7 @@ def full_load_forces(network: ContactNetwork, support: Support, method="auto"):
     fsup = np.zeros((network.n_grains, d))
     order_rows = np.argsort(np.where(support.order >= 0, support.order, -1), kind="stable")
     order_rows = order_rows[support.order[order_rows] >= 0]
-    _top_down(order_rows, rows_sup, nout, np.zeros((network.n_grains, 3)), d, F, fsup)
+    _top_down(order_rows, rows_sup, nout, d, F, fsup)
     fn = np.zeros(network.n_contacts)
     fw = np.zeros(network.n_walls)
     free = support.order >= 0
