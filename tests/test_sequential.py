@@ -152,6 +152,9 @@ def test_mono_lattice_floor_gives_triangular_crystal():
     _, nout = seq._supporting_normals(net, sup)
     ang = np.degrees(np.arctan2(nout[free, :, 0], -nout[free, :, 2]))
     assert np.allclose(np.sort(ang, axis=1), [-30.0, 30.0], atol=1e-9)
+    # pocket disk: each supporter carries W / (2 cos 30 deg) of the grain's own weight
+    shares = seq.self_weight_coefficients(net, sup)[free]
+    assert np.allclose(shares, 1 / (2 * np.cos(np.pi / 6)), atol=1e-9)
     # rows of the triangular lattice: heights 1/2 + k sqrt(3)/2, x on the (half-)integer sites
     k = (net.positions[free, 1] - 0.5) / (np.sqrt(3) / 2)
     assert np.allclose(k, np.round(k), atol=1e-9)
@@ -298,3 +301,21 @@ def test_3d_floor_has_no_hole_a_grain_can_pass(sides, floor):
 def test_too_wide_size_distribution_for_3d_floor():
     with pytest.raises(InputError, match="fall through"):
         seq.sequential(3, 10, 8, radii="uniform:0.8")
+
+
+def test_3d_first_layer_on_lattice_sits_in_hollows():
+    """Equal spheres on a triangular layer of equal touching spheres: the first layer sits in the hollows,
+    a regular tetrahedron with its three supporters, at height a/2 + a sqrt(2/3), supporters at
+    arccos(sqrt(2/3)) = 35.26 deg from the vertical."""
+    net, sup = seq.sequential(3, 60, 9, radii="mono", seed=1, sides="periodic", floor="lattice")
+    a = 2 * net.radii[net.fixed][0]
+    assert a == pytest.approx(1.0)
+    s = sup.supporters(net)
+    first = ~net.fixed & np.all(net.fixed[np.maximum(s, 0)] & (s >= 0), axis=1)
+    assert first.sum() > 10
+    assert np.allclose(net.positions[first, 2], a / 2 + a * np.sqrt(2 / 3), atol=1e-12)
+    _, nout = seq._supporting_normals(net, sup)
+    cos = -nout[first][:, :, 2]
+    assert np.allclose(cos, np.sqrt(2 / 3), atol=1e-12)
+    shares = seq.self_weight_coefficients(net, sup)[first]
+    assert np.allclose(shares, 1 / (3 * np.sqrt(2 / 3)), atol=1e-12)  # W / (3 cos theta) each
