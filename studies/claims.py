@@ -152,39 +152,49 @@ if __name__ == "__main__":
 
 
 # ------------------------------------------------------------------ LAMMPS packs through a campaign
-def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int = 2, timeout: int = 900):
-    """Pour LAMMPS packs with ``nullstress.campaign`` and return ``[(state_point, ContactNetwork)]``.
+def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pack",), parallel: int = 2,
+                  timeout: int = 900):
+    """Run a ``nullstress.campaign`` and return ``[(state_point, job_directory)]`` for every job.
 
     ``parameters`` is the campaign's ``[parameters]`` table (lists are swept as a product, seeds included).
-    The workspace is ``results/campaign_<name>_<hash of the spec>/`` (not committed): a rerun skips the packs already poured, a killed run
-    redoes only the unfinished jobs, and a failed pour is reported (with LAMMPS's message) and skipped.
+    The workspace is ``results/campaign_<name>_<hash of the spec>/`` (not committed): a rerun skips the
+    operations already done, a killed run redoes only the unfinished jobs, and a failed job keeps its
+    reason in its ``job.doc`` (reported here on stderr by the callers that miss its output).
     """
     from nullstress import campaign as camp
-    from nullstress.io import read_network
+    import hashlib
     import signac
 
     res = Path(study_dir) / "results"
     res.mkdir(exist_ok=True)
-    spec = {"campaign": {"name": name, "operations": ["pack"], "timeout": timeout, "attempts": 2, "np": 1},
+    spec = {"campaign": {"name": name, "operations": list(operations), "timeout": timeout, "attempts": 2, "np": 1},
             "parameters": parameters}
     text = _toml(spec)
-    # one workspace per spec: campaign.init refuses a changed spec in an existing workspace, and a
-    # changed spec must not reuse packs poured with other parameters
-    import hashlib
+    # one workspace per spec: campaign init refuses a changed spec in an existing workspace, and a
+    # changed spec must not reuse results made with other parameters
     directory = res / f"campaign_{name}_{hashlib.sha1(text.encode()).hexdigest()[:8]}"
     spec_path = res / f"campaign_{name}.toml"
     _atomic_text(spec_path, text)
     camp.init_campaign(spec_path, directory)
     camp.run_campaign(directory, parallel=parallel, progress=False)
     project = signac.get_project(str(directory))
+    jobs = sorted(project, key=lambda j: sorted(j.statepoint().items()))
+    return [(dict(j.statepoint()), Path(j.path), dict(j.doc)) for j in jobs]
+
+
+def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int = 2, timeout: int = 900):
+    """Pour LAMMPS packs through :func:`campaign_jobs` (operation ``pack``): ``[(state_point, ContactNetwork)]``.
+
+    A pour that failed is left out, with its recorded reason on stderr.
+    """
+    from nullstress.io import read_network
+
     out = []
-    for job in sorted(project, key=lambda j: sorted(j.statepoint().items())):
-        path = Path(job.fn("pack.h5"))
-        if path.exists():
-            out.append((dict(job.statepoint()), read_network(path)))
+    for sp, path, doc in campaign_jobs(study_dir, name, parameters, ("pack",), parallel, timeout):
+        if (path / "pack.h5").exists():
+            out.append((sp, read_network(path / "pack.h5")))
         else:
-            print(f"warning: campaign {name}: job {dict(job.statepoint())} has no pack "
-                  f"({dict(job.doc).get('failures', dict(job.doc))})", file=sys.stderr)
+            print(f"warning: campaign {name}: job {sp} has no pack ({doc})", file=sys.stderr)
     return out
 
 

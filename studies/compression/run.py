@@ -34,6 +34,37 @@ def loglog_slope(x, y):
     return float(coef[1]), float(np.sqrt(cov[1, 1])), int(ok.sum())
 
 
+def compressions(q, p):
+    """``[(seed, states)]``: one compression series per seed, each a list of per-step dicts.
+
+    With ``campaign = true`` (the full size) the pours and compressions are a ``nullstress.campaign`` with the
+    operations ``pack`` and ``compress`` (resumable, failures recorded per job; the bulk margin is then the
+    CLI's default 3). Otherwise ``compression.pour_and_compress`` runs in this process, with the spec's margin.
+    """
+    if p.get("campaign"):
+        from nullstress.io import read_h5
+        params = {"dim": q["dim"], "grains": q["grains"], "width": q["width"], "friction": 0.0,
+                  "stiffness": q["stiffness"], "seed": list(q["seeds"]),
+                  "gravity_factors": ",".join(f"{g:g}" for g in p["gravity_factors"])}
+        out = []
+        for sp, path, doc in C.campaign_jobs(HERE, f"compress_{q['dim']}d_{p['size']}", params, ("pack", "compress")):
+            f = path / "compressed.h5"
+            if not f.exists():
+                print(f"warning: job {sp}: no compression ({doc})", file=sys.stderr)
+                continue
+            steps = read_h5(f, kind="compression")["steps"]
+            keys = [k for k in steps if k != "attrs"]
+            n = len(steps["gravity_factor"])
+            out.append((sp["seed"], [{k: float(steps[k][i]) for k in keys} for i in range(n)]))
+        return out
+    out = []
+    for seed in q["seeds"]:
+        params = PourParams(dim=q["dim"], grains=q["grains"], width=q["width"], stiffness=q["stiffness"], seed=seed)
+        _, res = CP.pour_and_compress(params, gravity_factors=p["gravity_factors"], margin=q["margin"])
+        out.append((seed, res.states))
+    return out
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -43,10 +74,8 @@ def main():
     for key in ("d2", "d3"):
         q = p[key]
         pts = []
-        for seed in q["seeds"]:
-            params = PourParams(dim=q["dim"], grains=q["grains"], width=q["width"], stiffness=q["stiffness"], seed=seed)
-            _, res = CP.pour_and_compress(params, gravity_factors=p["gravity_factors"], margin=q["margin"])
-            for s in res.states:
+        for seed, states in compressions(q, p):
+            for s in states:
                 # whole-pack pair (compression.py): no bulk sampling noise, exact zero at isostaticity
                 pts.append((seed, s["gravity_factor"], s["gamma_overlap_all"], s["dZ_global"], s["dZ"],
                             s.get("rigidity_length", np.nan), s.get("rigidity_length_measured", np.nan),

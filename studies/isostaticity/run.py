@@ -130,10 +130,13 @@ def main():
     sub = next((r["subregions"] for r in recs if "subregions" in r), None)
     figs = []
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
-    for mu in sorted({r["mu"] for r in recs}):
-        rr = [r for r in recs if r["mu"] == mu]
-        ax[0].loglog([r["overlap"] for r in rr], [max(r["excess"], 1e-4) for r in rr], "o", label=f"mu = {mu:g}")
-        ax[0].loglog([r["overlap"] for r in rr], [max(-r["excess"], 1e-4) for r in rr], "x", label=f"-excess, mu = {mu:g}")
+    # positive excess (mu = 0: hyperstatic by the soft overlaps) and minus the negative one (mu = 0.5:
+    # hypostatic in the frictionless count); packs with an excess of exactly 0 cannot be shown on log axes
+    for mu, sign, mk in ((0.0, 1, "o"), (0.5, -1, "x")):
+        rr = [r for r in recs if r["mu"] == mu and sign * r["excess"] > 0]
+        if rr:
+            ax[0].loglog([r["overlap"] for r in rr], [sign * r["excess"] for r in rr], mk,
+                         label=f"{'' if sign > 0 else '-'}excess, mu = {mu:g}")
     ov = np.logspace(-5.5, -2.5, 20)
     if np.isfinite(b):
         a0 = np.exp(np.mean([np.log(r["excess"]) - 0.5 * np.log(r["overlap"]) for r in fr if r["excess"] > 0]))
