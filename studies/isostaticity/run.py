@@ -58,7 +58,9 @@ def main():
         gamma = float(np.mean(net.overlaps / (net.radii[net.pairs[:, 0]] + net.radii[net.pairs[:, 1]])))
         rec = {"mu": sp["friction"], "kappa": sp["stiffness"], "seed": sp["seed"], "M": cnt["M"],
                "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
-               "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma}
+               "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma,
+               # bulk coordination excess (grains >= 2 d from walls and top): no surface grains, not integer-limited
+               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim}
         if sp["friction"] == 0.0:
             try:
                 sol = I.solve_forces(net)
@@ -85,12 +87,15 @@ def main():
         for (k, ex, exe), (_, z, ze), (_, ov, _), (_, df, dfe) in zip(group(mu, "excess"), group(mu, "Z"),
                                                                       group(mu, "overlap"), group(mu, "diff") if mu == 0 else
                                                                       [(0, np.nan, np.nan)] * 99):
-            rows.append([mu, f"{k:g}", C.fmt(ex, exe), C.fmt(z, ze), f"{ov:.2e}", C.fmt(df, dfe) if mu == 0 else "—"])
+            bz = [r["dZ_bulk"] for r in recs if r["mu"] == mu and r["kappa"] == k]
+            rows.append([mu, f"{k:g}", C.fmt(ex, exe), C.fmt(z, ze), C.fmt(np.mean(bz), np.std(bz, ddof=1) / np.sqrt(len(bz)) if len(bz) > 1 else None),
+                         f"{ov:.2e}", C.fmt(df, dfe) if mu == 0 else "—"])
 
     claims = []
     fr = [r for r in recs if r["mu"] == 0.0]
     g0 = group(0.0, "excess")
     b, be = fit_power([r["overlap"] for r in fr], [r["excess"] for r in fr])
+    bb, bbe = fit_power([r["overlap"] for r in fr], [r["dZ_bulk"] for r in fr])
     ex_hi, ex_hi_e = g0[-1][1], g0[-1][2]
     n_stiff = float(np.mean([r["excess"] * r["M"] for r in fr if r["kappa"] == g0[-1][0]]))
     claims.append(C.claim("§2: a frictionless pack of rigid grains is isostatic, N_c + N_w = dM",
@@ -104,7 +109,10 @@ def main():
                           ("inconclusive" if not np.isfinite(b) or n_stiff <= 2 else "not supported"),
                           f"fit over {sum(r['excess'] > 0 for r in fr)} packs with positive excess; at the stiffest "
                           f"kappa the excess is {n_stiff:.3g} contacts per pack, integer-limited, so the exponent of "
-                          "these small packs is not a measurement of the asymptotic law (the full size decides)"))
+                          "these small packs is not a measurement of the asymptotic law (the full size decides). The bulk "
+                          f"coordination excess Z - 2d (grains >= 2 d from the boundaries) gives b = {bb:.3g} ± {bbe:.2g}, "
+                          f"but only over the {sum(r['dZ_bulk'] > 0 for r in fr)} packs where it is positive (at the "
+                          "stiffest kappa it is 0 within its noise), so that agreement is suggestive, not a test"))
     g5 = group(0.5, "excess")
     if g5:
         z5 = group(0.5, "Z")
@@ -174,7 +182,7 @@ def main():
     figs.append(C.savefig(fig, HERE, "isostaticity.png"))
 
     sec = "### Excess and solver difference (means ± s.e. over seeds; rattlers removed)\n\n" + C.md_table(
-        ["mu", "kappa", "(N_c+N_w-dM)/M", "Z (walls incl.)", "mean overlap", "solver vs LAMMPS"], rows)
+        ["mu", "kappa", "(N_c+N_w-dM)/M", "Z (walls incl.)", "bulk Z - 2d", "mean overlap", "solver vs LAMMPS"], rows)
     if sub:
         sec += "\n\n### Subregion counting (mu = 0)\n\n" + C.md_table(
             ["r", "regions", *(k for k in sub[0] if k not in ("r", "regions"))], sub_rows)
