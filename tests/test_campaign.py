@@ -392,3 +392,32 @@ def test_lammps_pack_campaign_with_a_failing_pour(tmp_path):
     assert jobs[1000000].doc["results"]["probe"]["summary"]["contacts"] == s["contacts"]
     rep = json.loads(cli("report", tmp_path / "c", "--json").stdout)
     assert rep["failed_jobs"][0]["reason"].startswith("pack (attempt 1; 1 attempt(s) left): nullstress pack")
+
+
+@pytest.mark.lammps
+def test_sequential_relax_solve_chain(tmp_path):
+    """Built-in operations chained on real commands: geometric deposition, LAMMPS relaxation, solve."""
+    spec = tmp_path / "chain.toml"
+    spec.write_text(textwrap.dedent("""\
+        [campaign]
+        name = "chain"
+        operations = ["sequential", "relax", "solve"]
+        [parameters]
+        dim = 2
+        grains = 50
+        width = 8
+        seed = [1, 2]
+        friction = 0.0
+        stiffness = 1e4
+        sides = "periodic"
+        """))
+    ws = tmp_path / "ws"
+    cp.init_campaign(spec, ws)
+    cp.run_campaign(ws, parallel=1, progress=False)
+    st = cp.campaign_status(ws)
+    assert st["done"] == 2 and st["failed"] == 0, st
+    for f in ws.glob("workspace/*/relaxed.h5"):
+        net = ns.read_network(f)
+        assert net.max_residual() < 1e-5          # relaxed by LAMMPS to the static criterion
+        assert net.metadata["friction"] == 0.0 and net.metadata["stiffness"] == 1e4
+    assert len(list(ws.glob("workspace/*/solved.h5"))) == 2
