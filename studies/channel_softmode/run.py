@@ -77,7 +77,9 @@ def main():
                 f"{len(per_seed)} seeds; ε/δ ranges {geo.min():.3g}..{geo.max():.3g} (a property of each pack); the "
                 "geometric ratio moves away from the solver's as δ grows (finite widening: the mode is "
                 "nonlinear), see the figure; topology kept at every δ listed: "
-                f"{all(s[5] for s in per_seed)}"),
+                f"{all(s[5] for s in per_seed)}. Seeds with ε/δ < 0 ({int(np.sum(geo < 0))} of {len(geo)}): the "
+                "top rises as the channel widens, so holding the lid down needs a wall that pulls (f^x < 0): "
+                "the solver finds the same sign, a tensile equilibrium a real pack could not hold"),
         C.claim("§2: the channel pack's forces are fixed by geometry alone (isostatic)",
                 "solver status on every seed", float(np.mean([s[6] == "isostatic" for s in per_seed])), None,
                 "1 (all isostatic)", "supported" if all(s[6] == "isostatic" for s in per_seed) else "not supported",
