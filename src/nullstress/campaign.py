@@ -91,6 +91,7 @@ PARAMETERS = {p.name: p for p in (
     Parameter("method", "str", "`respond` method: stiffness or lammps"),
     Parameter("strain_steps", "str", "`compress` target strains, 'S1,S2,...'"),
     Parameter("gravity_factors", "str", "`compress` gravity factors, 'G1,G2,...'"),
+    Parameter("margin", "float", "`compress` bulk margin, in mean diameters (small 3D packs need < 3)"),
     Parameter("support", "str", "support rule of `meanfield`: sequential or lowest"),
 )}
 
@@ -184,7 +185,7 @@ BUILTIN = {
     "respond": Operation("respond", (("respond", "{pack}", "--out", "{out}", "--json"),), "response.h5",
                          _flags("sources", "force", "direction", "height", "method", "seed")),
     "compress": Operation("compress", (("compress", "{pack}", "--out", "{out}", "--json"),), "compressed.h5",
-                          _flags("strain_steps", "gravity_factors")),
+                          _flags("strain_steps", "gravity_factors", "margin")),
     # analyse: summaries only; the wrapper writes them to analysis.json. Uses the solved file if there is one.
     "analyse": Operation("analyse", (("info", "{network}", "--json"), ("contacts", "{pack}", "--json"),
                                      ("meanfield", "{network}", "--json")), "analysis.json",
