@@ -11,7 +11,7 @@ import pytest
 import nullstress as ns
 from nullstress import io
 
-NETCHECK = Path(__file__).resolve().parents[2] / "shared" / "tools" / "netcheck.py"
+from conftest import netcheck_path
 
 
 def pocket(theta_deg=30.0):
@@ -124,11 +124,10 @@ def test_read_rejects_foreign_and_broken(tmp_path, rng):
         io.read_network(p)
 
 
-@pytest.mark.skipif(not NETCHECK.exists(), reason="shared/tools/netcheck.py not beside the checkout")
 def test_netcheck_agrees(tmp_path):
     net, th = pocket(25.0)
     p = io.write_network(tmp_path / "pocket.h5", net)
-    out = json.loads(subprocess.run([sys.executable, str(NETCHECK), str(p), "--solve"], check=True,
+    out = json.loads(subprocess.run([sys.executable, str(netcheck_path()), str(p), "--solve"], check=True,
                                     capture_output=True, text=True).stdout)
     assert out["max_residual_mg"] < 1e-12
     assert out["excess_total"] == 0

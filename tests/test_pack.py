@@ -16,14 +16,12 @@ from nullstress import InputError, SettleError, io
 from nullstress.cli import main
 from nullstress.packing.pour import PourParams, parse_radii, pour
 
-NETCHECK = Path("/work/shared/tools/netcheck.py")
+from conftest import netcheck_path
 FTOL = 1e-6
 
 
 def netcheck(path):
-    if not NETCHECK.exists():
-        pytest.skip("netcheck.py not available")
-    out = subprocess.run([sys.executable, str(NETCHECK), str(path), "--solve"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, str(netcheck_path()), str(path), "--solve"], capture_output=True, text=True,
                          check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 

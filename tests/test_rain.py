@@ -10,7 +10,7 @@ import pytest
 from nullstress import InputError, io
 from nullstress.packing.rain import RainParams, compare_packs, pack_statistics, rain, support_report
 
-NETCHECK = Path("/work/shared/tools/netcheck.py")
+from conftest import netcheck_path
 SMALL = dict(dim=2, grains=120, width=10.0, batch=10, seed=4, freeze=4.0)
 
 
@@ -43,7 +43,7 @@ def test_rain_frictionless_forces_are_all_compressive(small):
 
 def test_rain_netcheck_passes(small):
     _, path, _ = small
-    out = subprocess.run([sys.executable, str(NETCHECK), str(path), "--solve"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, str(netcheck_path()), str(path), "--solve"], capture_output=True, text=True,
                          check=True)
     r = json.loads(out.stdout)
     assert r["grains"] == SMALL["grains"]

@@ -11,7 +11,7 @@ from nullstress import InputError, io
 from nullstress.cli import main
 from nullstress.packing.relax import contact_changes, relax
 
-NETCHECK = Path("/work/shared/tools/netcheck.py")
+from conftest import netcheck_path
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_relax_cli_writes_a_checked_file(seq, tmp_path):
     g = io.read_group(out, "relax")
     assert g["attrs"]["made"] - g["attrs"]["broken"] == g["attrs"]["contacts_after"] - g["attrs"]["contacts_before"]
     assert io.read_support(out).rule == "lowest"
-    chk = json.loads(subprocess.run([sys.executable, str(NETCHECK), str(out), "--solve"], capture_output=True,
+    chk = json.loads(subprocess.run([sys.executable, str(netcheck_path()), str(out), "--solve"], capture_output=True,
                                     text=True, check=True).stdout)
     assert chk["max_residual_mg"] < 1e-6 and chk["min_normal_force"] > 0
 

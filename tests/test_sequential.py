@@ -12,7 +12,7 @@ from nullstress import InputError, io
 from nullstress.network import Support
 from nullstress.packing import sequential as seq
 
-NETCHECK = Path("/work/shared/tools/netcheck.py")
+from conftest import netcheck_path
 
 
 def _touching_pairs(net, tol=1e-10):
@@ -263,7 +263,7 @@ def test_cli_writes_file_with_support(tmp_path, capsys):
     sup = io.read_support(out)
     ref, rsup = seq.sequential(2, 500, 12, seed=3)
     assert np.array_equal(net.positions, ref.positions) and np.array_equal(sup.index, rsup.index)
-    chk = json.loads(subprocess.run([sys.executable, str(NETCHECK), str(out), "--solve"], check=True,
+    chk = json.loads(subprocess.run([sys.executable, str(netcheck_path()), str(out), "--solve"], check=True,
                                     capture_output=True, text=True).stdout)
     assert chk["excess_total"] == 0 and chk["normal_unit_err"] < 1e-12
     assert chk["indep_solve_residual_mg"] < 1e-6 and chk["support_keys"] == ["index", "kind", "order"]
