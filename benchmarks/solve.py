@@ -3,6 +3,7 @@
     python benchmarks/solve.py                 # the sizes: propagate 1e5, 1e6; solve_forces 1e4, 1e5
     python benchmarks/solve.py --small         # a quick check that it works (seconds)
     python benchmarks/solve.py --lammps 2000   # also time LAMMPS relaxing a pack of that size to 1e-6 m g
+    python benchmarks/solve.py --propagate 100000 1000000   # propagate only (kernel and full call)
 
 Packs: exact 2D sequential packs built geometrically (each grain placed on two neighbours of the layer
 below, periodic sides; ``stacked_sequential_pack``), so every size has an exact support tree and is exactly
@@ -97,10 +98,12 @@ def bench_propagate(sizes):
         I.propagate(net, sup, _plan=plan)  # compile / warm up
         tn, _ = _t(lambda: I.propagate(net, sup, _plan=plan, method="numba", residual=False), 5)
         tv, r2 = _t(lambda: I.propagate(net, sup, _plan=plan, method="numpy", residual=False), 1)
-        r = I.propagate(net, sup, _plan=plan)          # once more with the balance residual
+        # the full call as users make it: kernel, scatter onto contacts, and the balance residual
+        tf, r = _t(lambda: I.propagate(net, sup, _plan=plan), 5)
         M = net.n_free
         rows.append({"what": "propagate", "grains": M, "levels": r.levels, "plan_s": tp, "numba_s": tn,
-                     "numba_grains_per_s": M / tn, "numpy_s": tv, "numpy_grains_per_s": M / tv,
+                     "numba_grains_per_s": M / tn, "full_call_s": tf, "full_call_grains_per_s": M / tf,
+                     "numpy_s": tv, "numpy_grains_per_s": M / tv,
                      "amplification": r.amplification, "residual_mg": r.residual_mg,
                      "numba_vs_numpy_rel": float(np.abs(r.normal_forces - r2.normal_forces).max()
                                                  / np.abs(r2.normal_forces).max())})
@@ -157,14 +160,19 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--small", action="store_true", help="smallest sizes only (a check that it works)")
     ap.add_argument("--lammps", type=int, default=0, metavar="N", help="also time LAMMPS on an N-grain pack")
+    ap.add_argument("--propagate", type=int, nargs="+", metavar="N", help="only time propagate at these sizes")
     a = ap.parse_args(argv)
+    if a.propagate:
+        pr = bench_propagate(a.propagate)
+        print(json.dumps({"propagate_growth_exponent": growth(pr, "full_call_s")}))
+        return
     if a.small:
         pr = bench_propagate([10_000, 40_000])
         sr = bench_solve([2_000, 8_000])
     else:
         pr = bench_propagate([100_000, 1_000_000])
         sr = bench_solve([10_000, 100_000], with_lsqr=True)
-    print(json.dumps({"propagate_growth_exponent": growth(pr, "numba_s"),
+    print(json.dumps({"propagate_growth_exponent": growth(pr, "full_call_s"),
                       "solve_forces_growth_exponent": growth(sr, "solve_forces_s"),
                       "count_growth_exponent": growth(sr, "count_s")}))
     if a.lammps:

@@ -486,3 +486,99 @@ def test_triangular_lattice_point_force_travels_on_two_rays():
     assert np.allclose(np.abs(dx), h * np.tan(np.pi / 6), rtol=1e-12) and dx[0] < 0 < dx[1]
     prof = I.floor_profile(net, sup, [src])
     assert (np.abs(prof["profile"]) > 1e-12).sum() == 2 and prof["sum_rule"] < 1e-14
+
+
+# ----------------------------------------------------------------------------------------- lowest-acyclic
+def side_by_side():
+    """A 2-loop of the lowest rule: B (lower) and A (higher) touch at a point just above B's centre.
+
+    A rests on fixed F1 below it and on B; B's two lowest contacts are fixed F2 below it and A, its third a
+    fixed F3 up on its left. Physically A is the supported one: B must take F3 instead of A.
+    """
+    a = 0.1
+    B = np.array([0.0, 0.0])
+    A = B + [np.cos(a), np.sin(a)]
+    F1, F2 = A + [0.0, -1.0], B + [0.0, -1.0]
+    F3 = B + [-np.cos(0.3), np.sin(0.3)]
+    pos = np.array([B, A, F1, F2, F3])
+    return ContactNetwork.from_arrays(pos, np.full(5, 0.5), fixed=[False, False, True, True, True],
+                                      pairs=[[0, 1], [1, 2], [0, 3], [0, 4]], gravity=1.0)
+
+
+def test_lowest_acyclic_breaks_side_by_side_loop_physically():
+    net = side_by_side()
+    low = I.support_graph(net, "lowest")
+    assert I.loop_statistics(net, low)["loop_sizes"] == {2: 1}
+    sup, rep = I.lowest_acyclic(net)
+    assert rep["loops_in_lowest"] == 1 and rep["deviated"] == 1 and rep["anchors"] == []
+    assert set(sup.index[1]) == {0, 1}             # A keeps its lowest: the shared contact and F1
+    assert set(sup.index[0]) == {2, 3}             # B gave the shared contact up for F3
+    assert sup.order[0] < sup.order[1] and I.loop_statistics(net, sup)["on_loops"] == 0
+    assert I.support_graph(net, "lowest-acyclic").index.tolist() == sup.index.tolist()
+    p = I.propagate(net, sup)
+    s = I.solve_forces(net)            # 4 contacts, 4 equations: the forces are unique
+    assert s.status == "isostatic" and rel(p.normal_forces, s.normal_forces) < 1e-12 and p.residual_mg < 1e-13
+
+
+def test_lowest_acyclic_equals_sparse_solve_on_sequential_pack():
+    seq = pytest.importorskip("nullstress.packing.sequential")
+    net, _ = seq.sequential(2, 400, 15, seed=2)
+    sup, rep = I.lowest_acyclic(net)
+    assert rep["fraction_placed"] == 1.0 and rep["deviated"] <= rep["on_loops_in_lowest"]
+    # a topological order: every free supporter comes earlier
+    tgt = sup.supporters(net)
+    ok = (tgt >= 0) & ~net.fixed[np.maximum(tgt, 0)]
+    rows = np.nonzero(ok)[0]
+    assert np.all(sup.order[tgt[ok]] < sup.order[rows])
+    p = I.propagate(net, sup)
+    s = I.solve_forces(net)
+    assert rel(np.r_[p.normal_forces, p.wall_normal_forces], all_f(s)) < 1e-10
+
+
+def test_lowest_acyclic_refuses_the_arch():
+    net = arch()                                    # a genuine soft mode: no acyclic graph exists
+    with pytest.raises(LoopError, match="no acyclic"):
+        I.lowest_acyclic(net)
+    sup, rep = I.lowest_acyclic(net, strict=False)
+    assert rep["unsupported"] == 2 and rep["fraction_placed"] == 0.0 and np.all(sup.order[:2] == -2)
+
+
+def test_periodic_flat_floor_row_is_anchored_and_sum_rule_holds():
+    # a periodic row on a frictionless flat floor slides: the floor grips one grain (a virtual support)
+    nx = 6
+    pos = np.stack([np.arange(nx) + 0.5, np.full(nx, 0.5)], 1)
+    net = ContactNetwork.from_arrays(pos, np.full(nx, 0.5), pairs=np.stack([np.arange(nx), (np.arange(nx) + 1) % nx], 1),
+                                     box_lo=[0, 0], box_hi=[nx, 2], periodic=[True, False],
+                                     wall_grains=np.arange(nx), wall_normals=np.tile([0.0, -1.0], (nx, 1)),
+                                     wall_names=["floor"], gravity=1.0)
+    assert I.translation_modes(net) == [0]
+    sup, rep = I.lowest_acyclic(net)
+    assert len(rep["anchors"]) == 1 and rep["fraction_placed"] == 1.0
+    g = I.propagate(net, sup)
+    assert np.allclose(g.wall_normal_forces, np.pi / 4, rtol=1e-14) and np.abs(g.anchor_force).max() < 1e-15
+    # a sideways push travels along the row to the gripped grain; the floor takes the vertical part
+    r = I.green_function(net, sup, 3, [0.3, -1.0])
+    assert r.anchor_force == pytest.approx([0.3, 0.0], abs=1e-15)
+    assert r.wall_normal_forces.sum() == pytest.approx(1.0, rel=1e-14) and r.residual_mg < 1e-14
+
+
+@pytest.mark.lammps
+def test_lammps_pack_admits_no_acyclic_support_graph():
+    """On a real frictionless LAMMPS pack the repair stalls: no grain left has d contacts with placed grains
+    or walls, which (the search being complete) proves no acyclic support graph exists."""
+    pytest.importorskip("lammps")
+    from nullstress.packing.pour import PourParams, pour
+    net = pour(PourParams(dim=2, grains=150, stiffness=1e4, seed=1, sides="periodic", width=10))
+    with pytest.raises(LoopError, match="no acyclic"):
+        I.support_graph(net, "lowest-acyclic")
+    sup, rep = I.lowest_acyclic(net, strict=False)
+    assert 0 < rep["fraction_placed"] < 1 and rep["on_loops_in_lowest"] > 0.1 * net.n_free
+    placed = (sup.order >= 0) | net.fixed
+    left = np.nonzero(~placed)[0]
+    # contacts of each grain left with placed grains, plus its wall contacts
+    pi, pj = net.pairs[:, 0], net.pairs[:, 1]
+    n_ok = (np.bincount(pi[placed[pj]], minlength=net.n_grains) + np.bincount(pj[placed[pi]], minlength=net.n_grains)
+            + np.bincount(net.wall_grains, minlength=net.n_grains))
+    assert np.all(n_ok[left] < net.dim)
+    # the placed part is a valid acyclic graph whose forces balance the placed grains
+    assert I.loop_statistics(net, sup)["on_loops"] > 0          # the grains left keep their loops

@@ -34,7 +34,8 @@ from .network import ContactNetwork, Support
 
 __all__ = ["equilibrium_matrix", "count", "solve_forces", "ForceSolution", "support_graph", "support_levels",
            "loop_statistics", "propagate", "PropagateResult", "green_function", "floor_profile",
-           "subregion_counts", "EquilibriumMatrix", "boundary_forces", "compare_forces"]
+           "subregion_counts", "EquilibriumMatrix", "boundary_forces", "compare_forces", "lowest_acyclic",
+           "translation_modes", "ANCHOR"]
 
 
 # ============================================================================================= matrix
@@ -452,6 +453,104 @@ def _grain_contacts(network):
     return g, kind, idx, nout, other, point
 
 
+class _Contacts:
+    """Every contact of every free grain, sorted by grain and then by contact-point height (paper §6.1).
+
+    Entries ``start[r] .. start[r] + cnt[r] - 1`` are grain ``r``'s contacts, lowest first.
+    """
+
+    def __init__(self, network):
+        g, kind, idx, nout, other, point = _grain_contacts(network)
+        v = network.vertical
+        o = np.lexsort((point[:, v], g))
+        self.g, self.kind, self.idx, self.nout, self.point = g[o], kind[o], idx[o], nout[o], point[o]
+        other = other[o]
+        # the free grain each entry leans on (-1: wall or fixed grain, which end a support path)
+        self.other = np.where((other >= 0) & ~network.fixed[np.maximum(other, 0)], other, -1)
+        N = network.n_grains
+        self.start = np.searchsorted(self.g, np.arange(N))
+        self.cnt = np.bincount(self.g, minlength=N)
+
+
+def _lowest_choice(network, C, rows, banned, independence):
+    """Entry indices ``(len(rows), d)`` of each row's ``d`` lowest non-banned contacts with independent
+    directions (``-1`` in slots that cannot be filled). Vectorised; a greedy height-order scan only for the
+    rare rows whose ``d`` lowest available contacts are dependent (``|det| <= independence``)."""
+    d = network.dim
+    rows = np.asarray(rows, np.int64)
+    out = np.full((len(rows), d), -1, np.int64)
+    if len(rows) == 0:
+        return out
+    lens = C.cnt[rows]
+    ent = np.repeat(C.start[rows], lens) + _ragged_arange(lens)      # all entries of these rows
+    owner = np.repeat(np.arange(len(rows)), lens)
+    avail = ~banned[ent]
+    before = np.cumsum(avail) - avail                                  # available entries before each one
+    first = np.minimum(np.r_[0, np.cumsum(lens)[:-1]], max(len(ent) - 1, 0))
+    base = before[first] if len(ent) else np.zeros(len(rows), np.int64)
+    rank = before - base[owner]                                        # rank among available, lowest first
+    n_av = np.bincount(owner, weights=avail, minlength=len(rows)).astype(np.int64)
+    take = avail & (rank < d)
+    sel = np.full((len(rows), d), -1, np.int64)
+    sel[owner[take], rank[take]] = ent[take]
+    full = np.nonzero(n_av >= d)[0]
+    good = np.zeros(len(rows), bool)
+    if len(full):
+        good[full] = np.abs(np.linalg.det(C.nout[sel[full]])) > independence   # rows of B are directions
+    out[good] = sel[good]
+    # slow path (rare: e.g. the two lowest contacts nearly opposite): greedy scan in height order
+    for q in np.setdiff1d(full, np.nonzero(good)[0]):
+        r = rows[q]
+        chosen = []
+        for e in range(C.start[r], C.start[r] + C.cnt[r]):
+            if banned[e]:
+                continue
+            trial = chosen + [e]
+            if len(trial) == 1 or _independent(C.nout[trial], independence):
+                chosen = trial
+            if len(chosen) == d:
+                break
+        out[q, :len(chosen)] = chosen
+    return out          # rows with fewer than d available contacts stay unsupported (-1)
+
+
+def _support_from_entries(network, C, E, rule, anchors=()):
+    """A :class:`Support` from chosen entries ``E`` (N, d), with ``order`` a topological order (supporters
+    first) where the graph has no loops; grains on loops and above them get ``order = -2``. ``anchors``:
+    ``(row, slot, axis)`` of virtual horizontal supports (``kind = ANCHOR``, ``index = axis``)."""
+    N, d = network.n_grains, network.dim
+    K = np.full((N, d), -1, np.int8)
+    I = np.full((N, d), -1, np.int64)
+    has = E >= 0
+    K[has] = C.kind[E[has]]
+    I[has] = C.idx[E[has]]
+    for r, k, ax in anchors:
+        K[r, k], I[r, k] = ANCHOR, ax
+    sup = Support(np.full(N, -1, np.int64), K, I, rule)
+    lev = support_levels(network, sup)
+    order = np.full(N, -1, np.int64)
+    ok = lev["level"] > 0
+    o2 = np.lexsort((np.arange(N)[ok], lev["level"][ok]))
+    order[np.nonzero(ok)[0][o2]] = np.arange(int(ok.sum()))
+    order[(lev["level"] < 0) & ~network.fixed] = -2
+    return Support(order, K, I, rule)
+
+
+ANCHOR = 2
+"""``Support.kind`` of a virtual horizontal support (``index`` = the axis); see :func:`lowest_acyclic`."""
+
+
+def translation_modes(network: ContactNetwork) -> list:
+    """Horizontal axes along which the whole pack can slide: periodic, no fixed grain, no wall with a normal
+    component along them (a flat frictionless floor under periodic sides). Such a pack has no acyclic
+    support graph: the floor cannot take a horizontal force, so some grain must rest on one sideways."""
+    if network.fixed.any():
+        return []
+    wn = np.asarray(network.wall_normals)
+    return [k for k in range(network.dim) if k != network.vertical and network.periodic[k]
+            and not (len(wn) and np.abs(wn[:, k]).max() > 1e-9)]
+
+
 def support_graph(network: ContactNetwork, rule: str = "lowest", recorded: Support | None = None,
                   independence: float = 1e-6) -> Support:
     """The support graph: ``d`` supporting contacts per free grain (paper §3, §6.1).
@@ -459,11 +558,14 @@ def support_graph(network: ContactNetwork, rule: str = "lowest", recorded: Suppo
     Parameters
     ----------
     network : ContactNetwork
-    rule : {"lowest", "sequential"}
+    rule : {"lowest", "lowest-acyclic", "sequential"}
         ``"lowest"`` (§6.1): each grain's ``d`` lowest contact points (walls and fixed grains included),
         taken in order of height and skipping any contact whose direction is dependent on those already
-        taken (``|det| < independence``). ``"sequential"``: the supporters recorded by deposition
-        (``recorded``, e.g. ``io.read_support(path)``), checked against the network.
+        taken (``|det| < independence``). Its closed loops are a finding (:func:`loop_statistics`).
+        ``"lowest-acyclic"``: ``"lowest"`` with every closed loop broken physically, see
+        :func:`lowest_acyclic` (which also returns how many grains deviate from the pure rule).
+        ``"sequential"``: the supporters recorded by deposition (``recorded``, e.g. ``io.read_support(path)``),
+        checked against the network.
     recorded : Support, optional
 
     Returns
@@ -472,52 +574,214 @@ def support_graph(network: ContactNetwork, rule: str = "lowest", recorded: Suppo
         ``order`` is a topological order of the graph (supporters first) where it has no loops; grains on
         loops and above them get ``order = -2``. Grains with fewer than ``d`` independent contacts keep
         ``kind = -1`` in the missing slots.
+
+    Raises
+    ------
+    LoopError
+        ``"lowest-acyclic"`` only: a loop could not be broken (its grains have no spare contact).
     """
-    d = network.dim
-    N = network.n_grains
     if rule == "sequential":
         if recorded is None:
             raise InputError("rule='sequential' needs the supporters recorded at deposition: pass "
                              "recorded=io.read_support(path) (the file's /support group), or use rule='lowest'")
         _validate_support(network, recorded)
         return recorded
+    if rule == "lowest-acyclic":
+        return lowest_acyclic(network, independence)[0]
     if rule != "lowest":
-        raise InputError(f"rule={rule!r}; expected 'lowest' or 'sequential'")
-    g, kind, idx, nout, other, point = _grain_contacts(network)
+        raise InputError(f"rule={rule!r}; expected 'lowest', 'lowest-acyclic' or 'sequential'")
+    C = _Contacts(network)
+    free = np.nonzero(~network.fixed)[0]
+    E = np.full((network.n_grains, network.dim), -1, np.int64)
+    E[free] = _lowest_choice(network, C, free, np.zeros(len(C.g), bool), independence)
+    return _support_from_entries(network, C, E, "lowest")
+
+
+def lowest_acyclic(network: ContactNetwork, independence: float = 1e-6, strict: bool = True):
+    """The §6.1 ``lowest`` support graph with its closed loops broken by the physical direction of support.
+
+    On frictionless LAMMPS packs the pure rule puts 15-25 % of the grains on closed loops, almost all 2-loops
+    of two side-by-side grains that both count their shared, nearly horizontal contact among their ``d``
+    lowest. Physically that contact holds up the grain whose centre is higher. The repair is a deposition
+    in the order the pure rule allows:
+
+    1. place (Kahn's algorithm, frontier by frontier) every grain whose ``lowest`` supporters are all placed
+       (walls and fixed grains are placed from the start); it keeps its ``lowest`` supporters;
+    2. when only loops and grains resting on them are left, take every loop (strongly connected component
+       of the unplaced grains) whose outside supporters are all placed; in each, the grain with the *lowest
+       centre* that has ``d`` independent contacts with placed grains or walls is placed on its ``d``
+       lowest such contacts. So in a 2-loop the lower grain gives up the shared contact and takes its
+       next-lowest one, and the higher grain then rests on it as the pure rule says; if the lower grain has
+       no such contacts (it is braced sideways), the higher one is placed first instead;
+    3. if no loop can be broken so, place the lowest grain left (near a stuck loop if possible) that has
+       ``d`` independent contacts with placed grains;
+    4. if no grain left has, but one touches a floor-like wall: a frictionless flat floor cannot hold the
+       bottom row sideways (under periodic sides the whole pack slides, :func:`translation_modes`), so let
+       the floor grip the lowest such grain: it rests on the floor and on ``d - 1`` virtual horizontal
+       supports (``Support.kind == ANCHOR``, ``index`` = axis; :func:`propagate` reports their reaction,
+       which sums to the horizontal applied load: zero under gravity and vertical point forces);
+    5. repeat from 1.
+
+    Every placed grain rests only on grains placed before it, so the graph is acyclic by construction, and a
+    grain deviates from ``lowest`` only if it was placed in steps 2-4. The search is complete: a grain that
+    can be placed stays placeable as more grains are placed, so if at some point no grain left can be
+    placed, no acyclic support graph with these boundaries exists at all (``LoopError``). This is what
+    happens on LAMMPS packs (frictionless, kappa 1e4): the deposition stalls after the bottom row and a few
+    grains, because a grain of a marginally rigid pack (``Z ~ 2d``) often has fewer than ``d`` contacts with
+    the grains below it (it leans on a neighbour that leans back). Such packs are not sequential: their
+    forces couple grains both ways and need a sparse solve (:func:`solve_forces`). Each round costs
+    ``O(N)``; the number of rounds is the number of repairs that cannot run in parallel.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    independence : float
+        Directions with ``|det| <= independence`` count as dependent (as for ``"lowest"``).
+    strict : bool
+        If false, a stall returns the partial graph (grains left keep their ``lowest`` supporters and get
+        ``order = -2``) instead of raising; ``report["unsupported"]`` counts them.
+
+    Returns
+    -------
+    support : Support
+        Rule ``"lowest-acyclic"``, ``order`` a topological order (supporters first).
+    report : dict
+        ``loops_in_lowest`` and ``on_loops_in_lowest`` (loops of the pure rule and grains on them),
+        ``deviated`` (grains whose supporters differ from the pure rule), ``fraction_deviated`` (of the free
+        grains), ``upward`` (deviated grains now resting on a contact above their centre), ``anchors``
+        (``[row, axis]`` of the virtual floor supports), ``rounds``, ``unsupported`` (free grains not placed:
+        rattlers and what rests on them, as for ``"lowest"``, or with ``strict=False`` the grains left at a
+        stall; :func:`propagate` refuses them) and ``fraction_placed``.
+
+    Raises
+    ------
+    LoopError
+        (``strict`` only) No acyclic support graph exists for the grains left (e.g. the arch of two grains
+        each resting on one fixed grain and on the other: a soft mode). One loop is named in the message.
+    """
+    N, d = network.n_grains, network.dim
+    y = network.positions[:, network.vertical]
+    C = _Contacts(network)
+    free = ~network.fixed
+    frows = np.nonzero(free)[0]
+    E0 = np.full((N, d), -1, np.int64)
+    E0[frows] = _lowest_choice(network, C, frows, np.zeros(len(C.g), bool), independence)
+    E = E0.copy()
+    complete = np.all(E0 >= 0, axis=1)
+    # pure-rule edges: grain -> free supporter
+    tgt0 = np.where(E0 >= 0, C.other[np.maximum(E0, 0)], -1)
+    src, slot = np.nonzero(tgt0 >= 0)
+    dst = tgt0[src, slot]
+    Gr = sp.csr_matrix((np.ones(len(src)), (src, dst)), shape=(N, N))
+    ncomp, lab = connected_components(Gr, directed=True, connection="strong")
+    size = np.bincount(lab, minlength=ncomp)
+    report = {"loops_in_lowest": int((size > 1).sum()), "on_loops_in_lowest": int((size[lab[frows]] > 1).sum())}
+    o = np.argsort(dst, kind="stable")
+    rev_ptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=N))])
+    rev = src[o]
+    placed = ~free
+    pending = (tgt0 >= 0).sum(axis=1)
+    front = np.nonzero(free & complete & (pending == 0))[0]
+    rounds = 0
+    anchors = []
     v = network.vertical
-    o = np.lexsort((point[:, v], g))
-    g, kind, idx, nout, point = g[o], kind[o], idx[o], nout[o], point[o]
-    start = np.searchsorted(g, np.arange(N))
-    cnt = np.bincount(g, minlength=N)
-    K = np.full((N, d), -1, np.int8)
-    I = np.full((N, d), -1, np.int64)
-    # fast path: the d lowest contacts when they are independent
-    free = np.nonzero(~network.fixed & (cnt >= d))[0]
-    sel = start[free][:, None] + np.arange(d)
-    B = nout[sel]                                          # (m, d, d): rows are directions
-    det = np.abs(np.linalg.det(B)) if len(free) else np.zeros(0)
-    good = det > independence
-    K[free[good]] = kind[sel[good]]
-    I[free[good]] = idx[sel[good]]
-    # slow path (rare: e.g. two lowest contacts nearly opposite): greedy scan in height order
-    for r in free[~good]:
-        chosen = []
-        for q in range(start[r], start[r] + cnt[r]):
-            trial = chosen + [q]
-            if len(trial) == 1 or _independent(nout[trial], independence):
-                chosen = trial
-            if len(chosen) == d:
-                break
-        K[r, :len(chosen)] = kind[chosen]
-        I[r, :len(chosen)] = idx[chosen]
-    sup = Support(np.full(N, -1, np.int64), K, I, "lowest")
-    lev = support_levels(network, sup)
-    order = np.full(N, -1, np.int64)
-    ok = lev["level"] > 0
-    o2 = np.lexsort((np.arange(N)[ok], lev["level"][ok]))
-    order[np.nonzero(ok)[0][o2]] = np.arange(int(ok.sum()))
-    order[(lev["level"] < 0) & ~network.fixed] = -2
-    return Support(order, K, I, "lowest")
+    floor_e = (C.kind == 1) & (np.abs(C.nout[:, v]) > 0.5)     # contacts with a floor-like wall
+    on_floor = np.zeros(N, bool)
+    on_floor[C.g[floor_e]] = True
+    horiz = [k for k in range(d) if k != v]
+    while True:
+        # 1. Kahn on the pure rule from the current frontier
+        while len(front):
+            placed[front] = True
+            lens = rev_ptr[front + 1] - rev_ptr[front]
+            ch = rev[np.repeat(rev_ptr[front], lens) + _ragged_arange(lens)]
+            np.subtract.at(pending, ch, 1)
+            cand = np.unique(ch)
+            front = cand[(pending[cand] == 0) & ~placed[cand] & complete[cand]]
+        left = free & ~placed
+        if not left.any():
+            break
+        # 2. loops of the unplaced grains whose outside supporters are all placed
+        e = left[src] & left[dst]
+        nc, lb = connected_components(sp.csr_matrix((np.ones(int(e.sum())), (src[e], dst[e])), shape=(N, N)),
+                                      directed=True, connection="strong")
+        sz = np.bincount(lb[left], minlength=nc)
+        out = np.zeros(nc, bool)          # has an edge to another unplaced component, or an incomplete grain
+        cross = e & (lb[src] != lb[dst])
+        out[lb[src[cross]]] = True
+        out[lb[np.nonzero(left & ~complete)[0]]] = True
+        ready = left & (sz[lb] > 1) & ~out[lb]
+        banned = (C.other >= 0) & ~placed[np.maximum(C.other, 0)]        # only placed grains may support
+        rows = np.nonzero(ready)[0]
+        ch = _lowest_choice(network, C, rows, banned, independence)
+        ok = np.all(ch >= 0, axis=1)
+        if ok.any():
+            r, c = rows[ok], ch[ok]
+            pick = np.lexsort((r, y[r], lb[r]))        # per loop: the lowest centre first
+            first = pick[np.r_[True, lb[r][pick][1:] != lb[r][pick][:-1]]]
+        else:
+            # 3. no loop can be broken from below (e.g. two grains side by side on a flat floor, each on the
+            # floor and the other): place a grain above it first, on d contacts with placed grains, so that
+            # the loop can lean on it. Any grain that can be placed is placed eventually, so if none can the
+            # remaining grains admit no acyclic support at all.
+            rows = np.nonzero(left & complete)[0]
+            ch = _lowest_choice(network, C, rows, banned, independence)
+            ok = np.all(ch >= 0, axis=1)
+            cand = np.nonzero(left & on_floor)[0]
+            if not ok.any() and len(cand):
+                # 4. nothing can be placed: a frictionless flat floor cannot hold the bottom row sideways (with
+                # periodic sides the whole pack slides). Let the floor grip one grain: the lowest floor grain
+                # of a stuck loop (else the lowest unplaced floor grain) rests on the floor and on d - 1
+                # virtual horizontal supports ("anchors"), as if the floor were rough under that grain.
+                pick = cand[ready[cand]] if ready[cand].any() else cand
+                a = int(pick[np.argmin(y[pick])])
+                E[a] = -1
+                E[a, 0] = C.start[a] + np.nonzero(floor_e[C.start[a]:C.start[a] + C.cnt[a]])[0][0]
+                anchors += [(a, 1 + q, int(ax)) for q, ax in enumerate(horiz)]
+                complete[a] = True
+                front = np.array([a])
+                rounds += 1
+                continue
+            if not ok.any():
+                loopy = left & (sz[lb] > 1)
+                if not loopy.any() or not strict:
+                    break                  # rattlers and what rests on them, or a partial graph was asked for
+                loop = np.nonzero(lb == lb[np.nonzero(loopy)[0][0]])[0]
+                raise LoopError(f"lowest-acyclic: no acyclic choice of d={d} independent supporters exists for the "
+                                f"{int(left.sum())} grains left of {len(frows)} ({len(np.unique(lb[loopy]))} loops, "
+                                f"{len(anchors) // max(d - 1, 1)} floor grains gripped; none of the grains left has "
+                                f"d contacts with placed ones), e.g. the loop of rows {loop.tolist()} (ids "
+                                f"{network.ids[loop].tolist()}). The pack is not sequential: use solve_forces, or "
+                                "lowest_acyclic(strict=False) for the partial graph")
+            r, c = rows[ok], ch[ok]
+            can = np.zeros(N, bool)
+            can[r] = True
+            pos = -np.ones(N, np.int64)
+            pos[r] = np.arange(len(r))
+            # prefer, for each stuck loop, its lowest placeable neighbour; else the lowest placeable grain
+            lr = np.nonzero(ready)[0]
+            lens = C.cnt[lr]
+            ent = np.repeat(C.start[lr], lens) + _ragged_arange(lens)
+            nb = C.other[ent]
+            lab_e = np.repeat(lb[lr], lens)
+            m = (nb >= 0) & can[np.maximum(nb, 0)]
+            if m.any():
+                nb, lab_e = nb[m], lab_e[m]
+                pk = np.lexsort((nb, y[nb], lab_e))
+                nb = np.unique(nb[pk[np.r_[True, lab_e[pk][1:] != lab_e[pk][:-1]]]])
+                first = pos[nb]
+            else:
+                first = np.array([np.lexsort((r, y[r]))[0]])
+        E[r[first]] = c[first]
+        front = r[first]
+        rounds += 1
+    dev = (np.sort(E, axis=1) != np.sort(E0, axis=1)).any(axis=1) & free
+    up = dev & np.any((E >= 0) & (C.nout[np.maximum(E, 0), network.vertical] > 0), axis=1)
+    sup = _support_from_entries(network, C, E, "lowest-acyclic", anchors)
+    report.update({"anchors": [[r, ax] for r, _, ax in anchors], "deviated": int(dev.sum()), "fraction_deviated": float(dev.sum() / len(frows)) if len(frows) else 0.0,
+                   "upward": int(up.sum()), "rounds": rounds, "unsupported": int((free & ~placed).sum()),
+                   "fraction_placed": float(placed[frows].mean()) if len(frows) else 1.0})
+    return sup, report
 
 
 def _independent(B, eps):
@@ -542,6 +806,9 @@ def _validate_support(network, sup):
     rows = np.nonzero(k1)[0]
     if not np.all(network.wall_grains[sup.index[k1]] == rows):
         raise InputError("support names a wall contact of another grain")
+    ka = sup.kind == ANCHOR
+    if np.any((sup.index[ka] < 0) | (sup.index[ka] >= d) | (sup.index[ka] == network.vertical)):
+        raise InputError("a virtual (anchor) support must name a horizontal axis")
 
 
 def _support_edges(network, sup):
@@ -557,6 +824,8 @@ def _support_edges(network, sup):
     nout[rows0, slot0] = network.normals[c] * s[:, None]
     rows1, slot1 = np.nonzero(k1)
     nout[rows1, slot1] = network.wall_normals[sup.index[rows1, slot1]]
+    rows2, slot2 = np.nonzero(sup.kind == ANCHOR)      # virtual support along a horizontal axis
+    nout[rows2, slot2, sup.index[rows2, slot2]] = 1.0
     tgt = sup.supporters(network)
     tgt = np.where((tgt >= 0) & ~network.fixed[np.maximum(tgt, 0)], tgt, -1)
     return tgt, nout
@@ -722,6 +991,9 @@ class PropagateResult:
         depth); rounding errors grow by the same factor.
     residual_mg : float
         Largest per-grain balance residual over the mean weight.
+    anchor_force : (d,) float
+        Total force the pack puts on the virtual floor supports of :func:`lowest_acyclic` (zero without
+        them; the horizontal applied load with them, so zero under gravity and vertical point forces).
     """
 
     normal_forces: np.ndarray
@@ -732,6 +1004,7 @@ class PropagateResult:
     amplification: float
     residual_mg: float
     method: str
+    anchor_force: np.ndarray | None = None
 
     @property
     def tensile(self):
@@ -785,6 +1058,55 @@ try:  # a compiled serial loop is ~10x faster than numpy level by level (issue 4
                 if g >= 0:
                     for c in range(d):
                         F[g, c] += fsup[a, k] * nout[a, k, c]
+    @numba.njit(cache=True)
+    def _post_kernel(rows, kind, index, fsup, load, fn, fw, anchor):  # pragma: no cover - compiled
+        """Scatter the supporting forces onto contacts / walls / anchors; return sum |load| over rows."""
+        d = fsup.shape[1]
+        tot = 0.0
+        for q in range(len(rows)):
+            a = rows[q]
+            for k in range(d):
+                tot += abs(load[a, k])
+                kk = kind[a, k]
+                if kk == 0:
+                    fn[index[a, k]] = fsup[a, k]
+                elif kk == 1:
+                    fw[index[a, k]] = fsup[a, k]
+                elif kk == 2:
+                    anchor[index[a, k]] += fsup[a, k]
+        return tot
+
+    @numba.njit(cache=True)
+    def _residual_kernel(pairs, normals, fn, wall_grains, wall_normals, fw, load, fixed, kind, index, fsup,
+                         weight):  # pragma: no cover - compiled
+        """Largest per-grain |load + normal contact forces + anchor reactions| over the mean weight."""
+        N, d = load.shape
+        F = load.copy()
+        for c in range(len(fn)):
+            i = pairs[c, 0]
+            j = pairs[c, 1]
+            for k in range(d):
+                t = fn[c] * normals[c, k]
+                F[j, k] += t
+                F[i, k] -= t
+        for w in range(len(fw)):
+            g = wall_grains[w]
+            for k in range(d):
+                F[g, k] -= fw[w] * wall_normals[w, k]
+        big = 0.0
+        for a in range(N):
+            if fixed[a]:
+                continue
+            for k in range(d):
+                if kind[a, k] == 2:
+                    F[a, index[a, k]] -= fsup[a, k]
+            r = 0.0
+            for k in range(d):
+                r += F[a, k] * F[a, k]
+            if r > big:
+                big = r
+        return np.sqrt(big) / weight if N else 0.0
+
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
@@ -825,6 +1147,7 @@ class _Plan:
         self.cidx = ii[self.cslot]
         self.wslot = np.nonzero(kk == 1)[0]
         self.widx = ii[self.wslot]
+        self.aslot = np.nonzero(kk == ANCHOR)[0]
         self.seq64 = self.seq.astype(np.int64)
         self.tgt64 = self.tgt.astype(np.int64)
         self.nout = np.ascontiguousarray(self.nout)
@@ -865,7 +1188,7 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
     plan = _plan if _plan is not None else _Plan(network, support)
     d = network.dim
     N = network.n_grains
-    L = _load(network, load)
+    L = np.ascontiguousarray(_load(network, load), dtype=float)
     F = np.zeros((N, d))
     fsup = np.zeros((N, d))
     if method == "auto":
@@ -892,21 +1215,36 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
         raise InputError(f"method={method!r}; expected 'auto', 'numba' or 'numpy'")
     fn = np.zeros(network.n_contacts)
     fw = np.zeros(network.n_walls)
+    anchor = np.zeros(d)
     rows = plan.rows
-    fs = fsup[rows].ravel()
-    fn[plan.cidx] = fs[plan.cslot]
-    fw[plan.widx] = fs[plan.wslot]
-    tot = float(np.abs(L[rows]).sum()) or 1.0
+    if HAVE_NUMBA:
+        # compiled scatter and residual: the numpy versions cost 3x the kernel at 1e6 grains (issue 4)
+        tot = _post_kernel(plan.seq64, plan.kind, plan.index, fsup, L, fn, fw, anchor) or 1.0
+    else:  # pragma: no cover
+        fs = fsup[rows].ravel()
+        fn[plan.cidx] = fs[plan.cslot]
+        fw[plan.widx] = fs[plan.wslot]
+        np.add.at(anchor, plan.index[rows].ravel()[plan.aslot], fs[plan.aslot])
+        tot = float(np.abs(L[rows]).sum()) or 1.0
     amp = float(max(np.abs(fn).max(initial=0), np.abs(fw).max(initial=0)) / tot)
-    res = _residual_normal(network, fn, fw, L) if residual else float("nan")
-    return PropagateResult(fn, fw, F, plan.levels, plan.max_cond, amp, res, method)
+    if not residual:
+        res = float("nan")
+    elif HAVE_NUMBA:
+        res = float(_residual_kernel(network.pairs, network.normals, fn, network.wall_grains, network.wall_normals,
+                                     fw, L, network.fixed, plan.kind, plan.index, fsup, network.mean_weight))
+    else:  # pragma: no cover
+        res = _residual_normal(network, fn, fw, L, plan, fsup)
+    return PropagateResult(fn, fw, F, plan.levels, plan.max_cond, amp, res, method, anchor)
 
 
-def _residual_normal(network, fn, fw, L):
+def _residual_normal(network, fn, fw, L, plan=None, fsup=None):
     """Largest per-grain ``|load + normal contact forces|`` over the mean weight (PHYSICS.md signs)."""
     N, d = network.n_grains, network.dim
     fc = fn[:, None] * network.normals
     F = np.array(L, float)
+    if plan is not None and len(plan.aslot):
+        ra, sa = np.nonzero(plan.kind == ANCHOR)
+        np.add.at(F, (ra, plan.index[ra, sa]), -fsup[ra, sa])
     for k in range(d):
         F[:, k] += (np.bincount(network.pairs[:, 1], fc[:, k], N) - np.bincount(network.pairs[:, 0], fc[:, k], N)
                     - np.bincount(network.wall_grains, fw * network.wall_normals[:, k], N))

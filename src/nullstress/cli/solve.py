@@ -15,12 +15,14 @@ def register(sub):
                     "Without --support: the sparse solve (unique if isostatic; min-norm if hyperstatic, which is "
                     "not the physical answer). With --support: the unidirectional top-down solve of §4 on the "
                     "support graph (sequential: the /support group recorded by deposition; lowest: each grain's "
-                    "d lowest contacts, §6.1). Writes a copy of IN.h5 with a /solution group; every other group "
+                    "d lowest contacts, §6.1; lowest-acyclic: the same with its closed loops broken, or an error "
+                    "if the pack admits no acyclic support graph). Writes a copy of IN.h5 with a /solution group; every other group "
                     "is left as it was. If the file already has forces (e.g. from LAMMPS), prints the "
                     "force-weighted median and 95th-percentile relative difference.")
     p.add_argument("file", metavar="IN.h5")
-    p.add_argument("--support", choices=["lowest", "sequential"], default=None,
-                   help="use the unidirectional solve on this support graph instead of the sparse solve")
+    p.add_argument("--support", choices=["lowest", "lowest-acyclic", "sequential"], default=None,
+                   help="use the unidirectional solve on this support graph instead of the sparse solve "
+                        "(lowest-acyclic: the lowest rule with its loops broken, isostatic.lowest_acyclic)")
     p.add_argument("--tol", type=float, default=1e-6,
                    help="relative singular-value threshold of the rank count; default 1e-6")
     add_out(p)
@@ -35,8 +37,9 @@ def register(sub):
                     "support graph (§6.1).")
     q.add_argument("file", metavar="IN.h5")
     q.add_argument("--friction", action="store_true", help="count tangential forces as unknowns too")
-    q.add_argument("--support", choices=["lowest", "sequential"], default=None,
-                   help="also report loops and rise statistics of this support graph")
+    q.add_argument("--support", choices=["lowest", "lowest-acyclic", "sequential"], default=None,
+                   help="also report loops and rise statistics of this support graph (lowest-acyclic: also how "
+                        "many grains deviate from the lowest rule, and how many it could place)")
     q.add_argument("--tol", type=float, default=1e-6,
                    help="relative singular-value threshold of the rank count; default 1e-6")
     add_json(q)
@@ -87,8 +90,13 @@ def run_count(args):
     net = io.read_network(args.file)
     rep = {"file": str(args.file)}
     rep.update(isostatic.count(net, friction=args.friction, tol=args.tol))
-    if args.support:
+    if args.support == "lowest-acyclic":
+        sup, ac = isostatic.lowest_acyclic(net, strict=False)     # a stall is a finding here, not an error
+        rep.update({f"acyclic_{k}": v for k, v in ac.items() if k != "anchors"})
+        rep["acyclic_anchors"] = len(ac["anchors"])
+    elif args.support:
         sup = _support(args.file, net, args.support)
+    if args.support:
         st = isostatic.loop_statistics(net, sup)
         rep.update({f"support_{k}": v for k, v in st.items()})
     emit(rep, args.json, title=f"nullstress count {args.file}")
