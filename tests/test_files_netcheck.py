@@ -34,8 +34,11 @@ def test_lattice_files_and_their_solution(tmp_path, build):
     # an isostatic lattice has one force state: the independent solve must be the package's to round-off
     if r["contacts"]:
         assert r["indep_vs_solution_rel"] < 1e-9
-    else:  # only boundary contacts (pocket disk): the file's own forces are the exact ones
-        assert r["indep_vs_file_forces_rel"] < 1e-9
+    else:  # only boundary contacts (pocket disk): each carries W / (2 cos theta)
+        sol = io.read_solution(tmp_path / "solved.h5")
+        f = np.concatenate([sol["normal_force"], sol["wall_normal_force"]])
+        W = net.mean_weight
+        np.testing.assert_allclose(f, W / (2 * np.cos(0.4)), rtol=1e-12)
 
 
 @pytest.mark.lammps
