@@ -147,10 +147,6 @@ def table(docs) -> str:
     return md_table(["claim", "study", "measured value ± error", "expected", "verdict"], rows)
 
 
-if __name__ == "__main__":
-    print(table(collect()))
-
-
 # ------------------------------------------------------------------ LAMMPS packs through a campaign
 def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pack",), parallel: int = 2,
                   timeout: int = 900):
@@ -214,3 +210,24 @@ def _toml(spec: dict) -> str:
         lines += [f"{k} = {val(v)}" for k, v in table.items()]
         lines.append("")
     return "\n".join(lines)
+
+
+def update_readme(path: Path, text: str, start="<!-- claims -->", end="<!-- /claims -->") -> None:
+    """Put ``text`` between the ``start`` and ``end`` markers of ``path`` (the top README's claims table)."""
+    doc = Path(path).read_text()
+    if start not in doc or end not in doc:
+        raise SystemExit(f"{path}: markers {start} ... {end} not found; add them where the table goes")
+    head, rest = doc.split(start, 1)
+    _, tail = rest.split(end, 1)
+    _atomic_text(Path(path), f"{head}{start}\n{text}\n{end}{tail}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description="Collect every study's results/results.json into one claims table.")
+    ap.add_argument("--readme", metavar="README.md", help="also write the table into this file between "
+                    "<!-- claims --> and <!-- /claims --> (the top README)")
+    a = ap.parse_args()
+    t = table(collect())
+    print(t)
+    if a.readme:
+        update_readme(Path(a.readme), t.replace("](studies/", "](studies/"))
