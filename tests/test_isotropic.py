@@ -93,3 +93,9 @@ def test_netcheck(pack, tmp_path):
 def test_bad_input(bad):
     with pytest.raises(InputError):
         IsotropicParams(**bad).validated()
+
+
+def test_unjammed_phi_is_refused(tmp_path):
+    """Below jamming (phi = 0.6 in 2D) the relaxed periodic pack carries no pressure: no pack is made."""
+    with pytest.raises(InputError, match="not jammed"):
+        isotropic(grains=60, phi=0.6, log=tmp_path / "iso.log")

@@ -20,7 +20,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from ..errors import InputError
+from ..errors import InputError, SettleError
 from ..network import ContactNetwork
 from .pour import PourParams, _metadata, lammps_variables
 
@@ -128,8 +128,9 @@ def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None,
     Raises
     ------
     InputError
-        Bad parameters. :class:`nullstress.LammpsError` if the compression fails (unjammed at ``phi``, out
-        of budget); :class:`nullstress.SettleError` if the loaded pack is not static within ``max_steps``.
+        Bad parameters, or the pack is not jammed at ``phi`` (relaxed pressure below ``pjam``).
+    SettleError
+        The compression ran out of ``iso_steps``, or the loaded pack is not static within ``max_steps``.
     """
     p = (params or IsotropicParams(dim=dim, grains=grains, seed=seed, stiffness=stiffness, pressure=pressure,
                                    phi=phi, **kw)).validated()
@@ -140,6 +141,11 @@ def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None,
         t0 = time.perf_counter()
         with engine.Simulation(log=logp) as sim:
             sim.run_file(engine.INPUTS / "isotropic.lmp", {**lv, "python_driver": 1}, stage="isotropic")
+            err = str(sim.variable("iso_error"))
+            if err != "none":  # the script stops there instead of quitting (quit would end this process)
+                if "not jammed" in err:
+                    raise InputError(f"isotropic compression: {err}")
+                raise SettleError(f"isotropic compression: {err}")
             iso = {k: sim.number(k) for k in ("iso_phi_c", "iso_P_c", "iso_steps_c", "iso_lx", "iso_ly",
                                               "iso_lz", "iso_relaxes")}
             width = sim.number("width")
