@@ -39,9 +39,9 @@ class CompareConfig:
     grains: int = 1000
     width: float = 40.0
     frictions: tuple = (0.0, 0.5)
-    seeds: tuple = (1, 2)
+    seeds: tuple = (1, 2, 3)
     stiffness: float = 1e4
-    sources: int = 12
+    sources: int = 24
     height: float = 10.0
     eps: float = 1e-2
     lammps_check: int = 1
@@ -209,8 +209,25 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
         agg = {"friction": mu, "packs": len(rs)}
         for k in keys:
             agg[k], agg[k + "_sem"] = _mean_sem([r[k] for r in rs])
-        verdicts = sorted({r["verdict"] for r in rs})
-        agg["verdict"] = verdicts[0] if len(verdicts) == 1 else " / ".join(verdicts)
+        # the verdict of the pooled ensemble (every source of every seed), with bootstrap errors over sources
+        floors = np.concatenate([e.floor for e in ensembles[mu]])
+        centres = ensembles[mu][0].centres
+        pooled = response.profile_metrics(centres, floors.mean(axis=0))
+        rng = np.random.default_rng(0)
+        boot = [response.profile_metrics(centres, floors[rng.integers(0, len(floors), len(floors))].mean(axis=0))
+                for _ in range(200)] if len(floors) > 1 else []
+        pm = {k: {"value": v, "sem": float(np.nanstd([b[k] for b in boot], ddof=1)) if boot else float("nan")}
+              for k, v in pooled.items()}
+        abs_sums = np.concatenate([e.per_source["floor_abs_sum"] for e in ensembles[mu]])
+        sums = np.concatenate([e.per_source["floor_sum"] for e in ensembles[mu]])
+        pm["floor_abs_sum"] = {"value": float(abs_sums.mean()), "sem": float(abs_sums.std(ddof=1) / np.sqrt(len(abs_sums)))
+                               if len(abs_sums) > 1 else float("nan")}
+        pm["floor_sum"] = {"value": float(sums.mean()), "sem": float("nan")}
+        for k in ("fwhm_over_h", "two_peak_index", "lambda_from_peaks", "peaks_over_h"):
+            agg[f"pooled_{k}"], agg[f"pooled_{k}_sem"] = pm[k]["value"], pm[k]["sem"]
+        agg["pooled_floor_abs_sum"], agg["pooled_floor_abs_sum_sem"] = pm["floor_abs_sum"]["value"], pm["floor_abs_sum"]["sem"]
+        agg["sources"] = int(len(floors))
+        agg["verdict"] = _verdict(pm)
         table.append(agg)
 
     # 4. figures ---------------------------------------------------------------------------------------
@@ -256,16 +273,19 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
              f"{cfg.dim}D LAMMPS packs of {cfg.grains} grains (periodic width {cfg.width:g}, kappa = "
              f"{cfg.stiffness:g}), seeds {list(cfg.seeds)}; vertical pushes of {cfg.eps:g} m g on "
              f"{cfg.sources} sources at h = {cfg.height:g} per pack (stiffness-matrix linear response).", "",
+             "Profile metrics are of the mean floor profile over every source of every seed (errors: bootstrap over "
+             "sources); the other columns are means over seeds with standard errors.", "",
              "| mu | Z | excess/grain | phi_bulk | λ geometry | λ from peaks | FWHM/h | two-peak index | "
-             "Green two-peak index | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "Σ\\|p\\|/F | Green two-peak index | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for a in table:
         lines.append(f"| {a['friction']:g} | {_fmt(a['Z'], a['Z_sem'])} | "
                      f"{_fmt(a['excess_per_grain'], a['excess_per_grain_sem'])} | "
                      f"{_fmt(a['packing_fraction'], a['packing_fraction_sem'])} | "
                      f"{_fmt(a['lambda_geometry'], a['lambda_geometry_sem'])} | "
-                     f"{_fmt(a['lambda_from_peaks'], a['lambda_from_peaks_sem'])} | "
-                     f"{_fmt(a['fwhm_over_h'], a['fwhm_over_h_sem'])} | "
-                     f"{_fmt(a['two_peak_index'], a['two_peak_index_sem'])} | "
+                     f"{_fmt(a['pooled_lambda_from_peaks'], a['pooled_lambda_from_peaks_sem'])} | "
+                     f"{_fmt(a['pooled_fwhm_over_h'], a['pooled_fwhm_over_h_sem'])} | "
+                     f"{_fmt(a['pooled_two_peak_index'], a['pooled_two_peak_index_sem'])} | "
+                     f"{_fmt(a['pooled_floor_abs_sum'], a['pooled_floor_abs_sum_sem'])} | "
                      f"{_fmt(a['green_two_peak_index'], a['green_two_peak_index_sem'])} | {a['verdict']} |")
     lines += ["", "Flamant (elastic half-plane): FWHM/h = 1.287, two-peak index = 1.", ""]
     if lammps_checks:

@@ -11,8 +11,8 @@ def register(sub):
         "compare", help="the main job: frictionless vs frictional LAMMPS packs, push response vs predictions",
         description="Pour 2D LAMMPS packs without and with friction, push grains at height h, and set the floor "
                     "response beside the isostatic Green function, the mean-field light cone (±√λ h) and the "
-                    "elastic (Flamant) profile. With no arguments: 1000 disks, mu = 0 and 0.5, 2 seeds each, "
-                    "12 sources per pack (about 5-10 minutes on 2 cores). Writes a report folder with "
+                    "elastic (Flamant) profile. With no arguments: 1000 disks, mu = 0 and 0.5, 3 seeds each, "
+                    "24 sources per pack (a few minutes on 2 cores). Writes a report folder with "
                     "summary.md, summary.json, figures, the pack and response files.")
     p.add_argument("--out", default="compare-report", metavar="DIR", help="report folder; default compare-report")
     p.add_argument("--overwrite", action="store_true", help="replace an existing report")
@@ -20,9 +20,9 @@ def register(sub):
     p.add_argument("--grains", type=int, default=1000, metavar="N", help="grains per pack; default 1000")
     p.add_argument("--width", type=float, default=40.0, metavar="W", help="periodic width; default 40")
     p.add_argument("--frictions", default="0,0.5", metavar="MU,MU", help="Coulomb coefficients; default 0,0.5")
-    p.add_argument("--seeds", default="1,2", metavar="S,S", help="seeds; default 1,2")
+    p.add_argument("--seeds", default="1,2,3", metavar="S,S", help="seeds; default 1,2,3")
     p.add_argument("--stiffness", type=float, default=1e4, metavar="KAPPA", help="kappa = k_n d/(m g); default 1e4")
-    p.add_argument("--sources", type=int, default=12, metavar="K", help="pushed grains per pack; default 12")
+    p.add_argument("--sources", type=int, default=24, metavar="K", help="pushed grains per pack; default 24")
     p.add_argument("--height", type=float, default=10.0, metavar="H", help="source height above the floor; default 10")
     p.add_argument("--force", type=float, default=1e-2, metavar="EPS", dest="eps",
                    help="push in units of the source's weight; default 0.01")
@@ -55,16 +55,19 @@ def run(args):
     if args.json:
         emit({"table": s["table"], "lammps_checks": s["lammps_checks"], "wall_time_s": s["wall_time_s"]}, True)
         return 0
-    cols = ["friction", "Z", "excess_per_grain", "lambda_geometry", "lambda_from_peaks", "fwhm_over_h",
-            "two_peak_index", "verdict"]
+    cols = ["friction", "Z", "excess_per_grain", "lambda_geometry", "pooled_lambda_from_peaks",
+            "pooled_fwhm_over_h", "pooled_two_peak_index", "pooled_floor_abs_sum", "verdict"]
     print(f"nullstress compare -> {args.out}/summary.md")
-    print("  " + "  ".join(f"{c:>17}" for c in cols))
+    names = {"excess_per_grain": "excess/grain", "lambda_geometry": "λ geometry",
+             "pooled_lambda_from_peaks": "λ from peaks", "pooled_fwhm_over_h": "FWHM/h",
+             "pooled_two_peak_index": "two-peak index", "pooled_floor_abs_sum": "Σ|p|/F"}
+    print("  " + "  ".join(f"{names.get(c, c):>14}" for c in cols[:-1]) + "  verdict")
     for row in s["table"]:
         vals = []
         for c in cols:
             v = row[c]
-            vals.append(f"{v:>17.4g}" if isinstance(v, float) else f"{str(v):>17}")
-        print("  " + "  ".join(vals))
+            vals.append(f"{v:>14.4g}" if isinstance(v, float) else f"{str(v):>14}")
+        print("  " + "  ".join(vals[:-1]) + "  " + str(row["verdict"]))
     for c in s["lammps_checks"]:
         print(f"  LAMMPS check mu={c['friction']:g} source {c['source']}: stiffness vs LAMMPS floor loads "
               f"differ by {c['stiffness_vs_lammps_rel']:.3g} (relative)")
