@@ -1,0 +1,245 @@
+"""Friction and contact statistics (paper §6.2): Z, excess, sliding, φ and P(f) against μ, 2D and 3D.
+
+``python studies/contact_statistics/run.py [--quick]``. See README.md.
+"""
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import claims as C  # noqa: E402
+
+import matplotlib  # noqa: E402
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from nullstress import contacts as CT  # noqa: E402
+
+X_EDGES = np.linspace(0.0, 5.0, 26)  # common P(f/<f>) bins, so seeds pool and frictions compare
+
+
+def mean_sem(v):
+    """Mean and standard error over seeds (error None for one seed)."""
+    v = np.asarray([x for x in v if np.isfinite(x)], float)
+    if len(v) == 0:
+        return float("nan"), None
+    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
+
+
+def packs(q, p):
+    """``[(state point, network)]``: the pours of one dimension, through a nullstress campaign (``pack``)."""
+    params = {"dim": q["dim"], "grains": q["grains"], "width": q["width"], "stiffness": q["stiffness"],
+              "friction": list(p["frictions"]), "seed": list(q["seeds"])}
+    return C.campaign_packs(HERE, f"contacts_{q['dim']}d_{p['size']}", params)
+
+
+def measure(q, p):
+    """Per-pack statistics and, per μ, the seed averages and the pooled depth-normalised P(f/<f>)."""
+    per = {}
+    for sp, net in packs(q, p):
+        st = CT.contact_statistics(net, margin=q["margin"])
+        loc = CT.depth_normalised_forces(net, margin=q["margin"])
+        per.setdefault(float(sp["friction"]), []).append((sp["seed"], st, loc))
+    rows, agg = [], {}
+    d = q["dim"]
+    for mu in sorted(per):
+        items = per[mu]
+        a = {k: mean_sem([st[k] for _, st, _ in items]) for k in
+             ("Z_bulk", "excess_per_grain", "sliding_fraction", "near_coulomb_fraction", "packing_fraction",
+              "bulk_grains")}
+        forces = np.concatenate([loc for _, _, loc in items])
+        # §6.2 pooled over seeds: one histogram on common bins, tail rate by maximum likelihood
+        fd = CT.force_distribution(forces, tail_from=p["tail_from"]) if len(forces) else None
+        hist = np.histogram(forces, X_EDGES)[0] / max(len(forces), 1) / np.diff(X_EDGES)
+        a.update({"tail_rate": fd["tail_rate"] if fd else np.nan, "tail_rate_err": fd["tail_rate_err"] if fd else np.nan,
+                  "n_forces": len(forces), "P": hist, "seeds": len(items),
+                  # frictional counting (§6.2): d force components per contact, d(d+1)/2 equations per grain
+                  "Z_frictional_excess": (a["Z_bulk"][0] - (d + 1), a["Z_bulk"][1])})
+        agg[mu] = a
+        rows.append([f"{d}D", f"{mu:g}", len(items), C.fmt(*a["Z_bulk"]), C.fmt(*a["Z_frictional_excess"]),
+                     C.fmt(*a["excess_per_grain"]), C.fmt(*a["sliding_fraction"]),
+                     C.fmt(*a["near_coulomb_fraction"]), C.fmt(*a["packing_fraction"]),
+                     C.fmt(a["tail_rate"], a["tail_rate_err"]), f"{a['bulk_grains'][0]:.0f}"])
+    return agg, rows
+
+
+# ------------------------------------------------------------------ why so few contacts slide (item 3)
+def settle_history(h, mu, xgammat=None):
+    """Re-pour one pack in process and follow the sliding contacts through the settle phases.
+
+    The engine's settle loop calls back after every chunk; the callback extracts the contact network
+    (read only) and records the fraction of loaded grain-grain contacts with ``|t| >= 0.99 μ f``. The
+    contacts still sliding at the last chunk where that fraction was >= 1 % are then followed to the
+    final static state: do they stop sliding because their normal force grew (reloading under the weight
+    that keeps arriving) or because their tangential force fell (elastic unloading of the spring)?
+    ``xgammat`` overrides the pour's tangential damping ratio (params.lmp ``xgammat``; 0: no tangential
+    damping) to test whether damping, not the Coulomb law, leaves the contacts below the cone.
+    """
+    from nullstress import engine
+    from nullstress.packing import pour as P
+
+    pp = P.PourParams(dim=h["dim"], grains=h["grains"], width=h["width"], stiffness=h["stiffness"],
+                      friction=mu, seed=h["seed"]).validated()
+    lv = {**P.lammps_variables(pp), "python_driver": 1}
+    if xgammat is not None:
+        lv["xgammat"] = float(xgammat)
+    rec, snaps = [], {}
+
+    def state(net):
+        n = net.n_grains
+        key = net.pairs[:, 0].astype(np.int64) * n + net.pairs[:, 1]
+        f = net.normal_forces
+        t = np.linalg.norm(net.tangential_forces, axis=1)
+        return key, f, t
+
+    with tempfile.TemporaryDirectory() as tmp, engine.Simulation(log=Path(tmp) / "log.lammps") as sim:
+        sim.run_file(engine.INPUTS / "pack_setup.lmp", lv, stage="setup")
+
+        def progress(step, phase, ke, fm):
+            key, f, t = state(sim.extract())
+            load = f > 0
+            slide = load & (t >= 0.99 * mu * f)
+            rec.append((step, phase, ke, slide.sum() / max(load.sum(), 1)))
+            snaps[step] = (key[slide], f[slide], t[slide])
+
+        sim.settle(progress=progress)
+        key, f, t = state(sim.extract())
+    rec = np.array(rec)
+    out = {"mu": mu, "xgammat": 1.0 if xgammat is None else float(xgammat), "steps": int(rec[-1, 0])}
+    for ph, name in ((1, "fall"), (2, "viscous"), (3, "static")):
+        r = rec[rec[:, 1] == ph]
+        out[f"end_{name}"] = float(r[-1, 3]) if len(r) else float("nan")
+        out[f"steps_{name}"] = int(r[-1, 0]) if len(r) else -1
+    out["max_fall"] = float(rec[rec[:, 1] == 1, 3].max())
+    hi = np.nonzero(rec[:, 3] >= 0.01)[0]
+    out["last_sliding_step"] = int(rec[hi[-1], 0]) if len(hi) else -1
+    out["last_sliding_phase"] = int(rec[hi[-1], 1]) if len(hi) else -1
+    if len(hi):
+        k0, f0, t0 = snaps[int(rec[hi[-1], 0])]
+        idx = {k: i for i, k in enumerate(key)}
+        m = np.array([idx.get(k, -1) for k in k0])
+        kept = m >= 0
+        out["followed"] = int(len(k0))
+        out["still_touching"] = float(kept.mean())
+        fe, te = f[m[kept]], t[m[kept]]
+        out["median_f_ratio"] = float(np.median(fe / f0[kept]))
+        out["median_t_ratio"] = float(np.median(te / t0[kept]))
+        out["median_mobilisation"] = float(np.median(te / (mu * fe)))
+    return out
+
+
+def figure(series):
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+    for key, mk in (("d2", "o"), ("d3", "s")):
+        agg, d = series[key]
+        mus = np.array(sorted(agg))
+        for axis, name, lab in ((ax[0, 0], "Z_bulk", "Z (bulk)"), (ax[0, 1], "excess_per_grain",
+                                                                    "(N_c + N_w - dM)/M"),
+                                (ax[1, 0], "sliding_fraction", "sliding fraction |t| ≥ 0.99 μ f")):
+            v = np.array([agg[m][name][0] for m in mus])
+            e = np.array([agg[m][name][1] or 0.0 for m in mus])
+            axis.errorbar(mus, v, e, fmt=mk + "-", label=f"{d}D", capsize=3)
+            axis.set_ylabel(lab)
+        ax[0, 0].axhline(2 * d, ls="--", c="C0" if d == 2 else "C1", lw=0.8)
+        ax[0, 0].axhline(d + 1, ls=":", c="C0" if d == 2 else "C1", lw=0.8)
+        sty = "-" if d == 2 else "--"
+        for i, mu in enumerate(mus):
+            P = agg[mu]["P"]
+            c = X_EDGES[:-1] + 0.5 * np.diff(X_EDGES)
+            ok = P > 0
+            ax[1, 1].semilogy(c[ok], P[ok], sty, color=plt.cm.viridis(i / max(len(mus) - 1, 1)),
+                              label=f"{d}D μ={mu:g} (β={agg[mu]['tail_rate']:.2f})")
+    for a in (ax[0, 0], ax[0, 1], ax[1, 0]):
+        a.set_xscale("symlog", linthresh=1e-3)
+        a.set_xlim(-3e-4, 1.5)
+        a.set_xlabel("μ")
+        a.legend(fontsize=7)
+    ax[0, 0].set_title("dashed: 2d (frictionless isostatic), dotted: d+1 (frictional)", fontsize=8)
+    ax[0, 1].axhline(0, c="k", lw=0.8)
+    ax[1, 1].set_xlabel("f / <f>(depth)")
+    ax[1, 1].set_ylabel("P(f/<f>)")
+    ax[1, 1].legend(fontsize=5, ncol=2)
+    return fig
+
+
+def main():
+    args = C.options(__doc__)
+    p = C.load_spec(HERE, args.quick)
+    t0 = time.time()
+    series, rows = {}, []
+    for key in ("d2", "d3"):
+        agg, r = measure(p[key], p)
+        series[key] = (agg, p[key]["dim"])
+        rows += r
+    hist = []
+    for mu in p["history"]["frictions"]:
+        hist.append(settle_history(p["history"], mu))
+    hist.append(settle_history(p["history"], max(p["history"]["frictions"]), xgammat=0.0))
+
+    claims = []
+    for key, lab in (("d2", "2D"), ("d3", "3D")):
+        agg, d = series[key]
+        z0, e0 = agg[0.0]["Z_bulk"]
+        z1, e1 = agg[0.001]["Z_bulk"]
+        err = np.hypot(e0 or 0.0, e1 or 0.0) or None
+        diff = z1 - z0
+        ok = abs(diff) < max(3 * (err or 0.0), 0.05)
+        claims.append(C.claim(f"§6.2: as μ → 0 the pack becomes indistinguishable from a frictionless one ({lab})",
+                              f"Z_bulk(μ=0.001) - Z_bulk(μ=0) ({lab})", diff, err, "0",
+                              "supported" if ok else "not supported",
+                              "Z_bulk over μ = " + ", ".join(f"{m:g}: {agg[m]['Z_bulk'][0]:.3f}" for m in sorted(agg))
+                              + "; excess (N_c+N_w-dM)/M: "
+                              + ", ".join(f"{agg[m]['excess_per_grain'][0]:+.3f}" for m in sorted(agg))))
+    for key, lab in (("d2", "2D"), ("d3", "3D")):
+        agg, d = series[key]
+        v, e = agg[0.5]["Z_frictional_excess"]
+        sig = v > 3 * e if e else v > 0.1
+        claims.append(C.claim(f"§6.2: a frictional pack keeps redundant constraints, i.e. is hyperstatic (elastic) ({lab})",
+                              f"Z_bulk - (d+1) at μ = 0.5 ({lab}; d+1 is the frictional isostatic Z)", v, e, "> 0",
+                              "supported" if sig else "not supported",
+                              f"normal-force count excess at μ = 0.5: {agg[0.5]['excess_per_grain'][0]:+.3f} (< 0: "
+                              "the normal forces alone are underdetermined, the tangential forces hold the pack); "
+                              f"Z - (d+1) at μ = 1: {agg[1.0]['Z_frictional_excess'][0]:.3f}"))
+    agg2, _ = series["d2"]
+    v, e = agg2[0.5]["sliding_fraction"]
+    claims.append(C.claim("§6.2: μ of order unity prevents slipping of a substantial fraction of the contacts (2D)",
+                          "sliding fraction |t| ≥ 0.99 μ f at μ = 0.5 (2D)", v, e, "small (≪ 1)",
+                          "supported" if v < 0.1 else "not supported",
+                          "μ = 1: " + C.fmt(*agg2[1.0]["sliding_fraction"])))
+    v, e = agg2[0.001]["sliding_fraction"]
+    claims.append(C.claim("§6.2: if μ were very small, virtually all contacts would slip (2D)",
+                          "sliding fraction at μ = 0.001 (2D)", v, e, "close to 1",
+                          "supported" if v > 0.5 else "partly" if v > 0.1 else "not supported",
+                          "over μ = " + ", ".join(f"{m:g}: {agg2[m]['sliding_fraction'][0]:.3f}" for m in sorted(agg2))
+                          + ". The static packs keep almost no contact on the Coulomb cone at any μ: sliding stops "
+                          "while the pack comes to rest in the fall phase, before the viscous phase (see the "
+                          "settle-history table)"))
+
+    fig = figure(series)
+    figs = [C.savefig(fig, HERE, "contact_statistics.png")]
+    sec = "### Contact statistics against friction (mean ± s.e.m. over seeds; P(f) pooled)\n\n" + C.md_table(
+        ["dim", "μ", "seeds", "Z_bulk", "Z_bulk - (d+1)", "(N_c+N_w-dM)/M", "sliding", "|t| ≥ 0.9 μ f",
+         "φ (bulk)", "tail rate β of P(f/<f>) ∝ e^{-β x}", "bulk grains"], rows)
+    hrows = [[f"{r['mu']:g}", f"{r['xgammat']:g}", f"{r['max_fall']:.3f}", f"{r['end_fall']:.4f}",
+              f"{r['end_viscous']:.4f}", f"{r['end_static']:.4f}",
+              f"{r['last_sliding_step']} (phase {r['last_sliding_phase']})", f"{r['steps_fall']}",
+              f"{r.get('followed', 0)}", f"{r.get('still_touching', np.nan):.2f}",
+              f"{r.get('median_f_ratio', np.nan):.3g}", f"{r.get('median_t_ratio', np.nan):.3g}",
+              f"{r.get('median_mobilisation', np.nan):.3g}"] for r in hist]
+    h = p["history"]
+    sec += (f"\n\n### Sliding fraction through the settle ({h['dim']}D, {h['grains']} grains, seed {h['seed']})\n\n"
+            + C.md_table(["μ", "xgammat", "max in fall", "end of fall", "end of viscous", "end (static)",
+                          "last chunk ≥ 1 %", "fall ends at", "followed", "still touching", "median f_end/f",
+                          "median |t|_end/|t|", "median |t|/(μ f) at end"], hrows))
+    C.write_results(HERE, "contact_statistics", claims, sec, figs, p, time.time() - t0)
+    print(C.table([{"study": "contact_statistics", "claims": claims}]))
+    print(sec)
+
+
+if __name__ == "__main__":
+    main()
