@@ -562,10 +562,31 @@ def test_periodic_flat_floor_row_is_anchored_and_sum_rule_holds():
     assert r.wall_normal_forces.sum() == pytest.approx(1.0, rel=1e-14) and r.residual_mg < 1e-14
 
 
+def test_lowest_exclusive_and_support_solve_on_side_by_side_loop():
+    net = side_by_side()
+    sup, rep = I.lowest_exclusive(net)
+    assert rep["shared_in_lowest"] == 1 and rep["augmenting_paths"] == 1 and rep["deviated"] == 1
+    assert set(sup.index[1]) == {0, 1} and set(sup.index[0]) == {2, 3}     # the higher grain kept the contact
+    a = I.support_solve(net, sup)
+    p = I.propagate(net, sup)
+    assert rel(a.normal_forces, p.normal_forces) < 1e-14 and a.residual_mg < 1e-14
+
+
+def test_lowest_basis_equals_exact_solve_on_sequential_pack():
+    seq = pytest.importorskip("nullstress.packing.sequential")
+    net, sup = seq.sequential(2, 300, 12, seed=3)
+    B = I.LowestBasis(net)
+    assert B.report["redundant"] == 0 and B.report["swaps"] == 0
+    r = B.solve()
+    p = I.propagate(net, sup)
+    assert rel(np.r_[r.normal_forces, r.wall_normal_forces], np.r_[p.normal_forces, p.wall_normal_forces]) < 1e-9
+
+
 @pytest.mark.lammps
-def test_lammps_pack_admits_no_acyclic_support_graph():
-    """On a real frictionless LAMMPS pack the repair stalls: no grain left has d contacts with placed grains
-    or walls, which (the search being complete) proves no acyclic support graph exists."""
+def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis():
+    """On a real frictionless LAMMPS pack the acyclic repair stalls: no grain left has d contacts with placed
+    grains or walls, which (the search being complete) proves no acyclic support graph exists. The lowest
+    basis still gives an isostatic reference whose Green function obeys the sum rule to round-off."""
     pytest.importorskip("lammps")
     from nullstress.packing.pour import PourParams, pour
     net = pour(PourParams(dim=2, grains=150, stiffness=1e4, seed=1, sides="periodic", width=10))
@@ -575,10 +596,24 @@ def test_lammps_pack_admits_no_acyclic_support_graph():
     assert 0 < rep["fraction_placed"] < 1 and rep["on_loops_in_lowest"] > 0.1 * net.n_free
     placed = (sup.order >= 0) | net.fixed
     left = np.nonzero(~placed)[0]
-    # contacts of each grain left with placed grains, plus its wall contacts
     pi, pj = net.pairs[:, 0], net.pairs[:, 1]
     n_ok = (np.bincount(pi[placed[pj]], minlength=net.n_grains) + np.bincount(pj[placed[pi]], minlength=net.n_grains)
             + np.bincount(net.wall_grains, minlength=net.n_grains))
     assert np.all(n_ok[left] < net.dim)
-    # the placed part is a valid acyclic graph whose forces balance the placed grains
-    assert I.loop_statistics(net, sup)["on_loops"] > 0          # the grains left keep their loops
+    # the isostatic reference: rattlers out, then a basis of d M contact columns
+    keep = net.coordination() >= net.dim
+    net = net.filter(keep | net.fixed)
+    assert I.translation_modes(net) == [0]
+    B = I.LowestBasis(net)
+    assert B.report["kept"] == net.dim * net.n_free and B.report["exclusive_failed"] == 0
+    g = B.solve()
+    assert g.residual_mg < 1e-9 and abs(g.anchor_force[0]) < 1e-9 * net.mean_weight
+    top = np.argsort(np.where(net.fixed, -np.inf, net.positions[:, -1]))[-5:]
+    for s in top:
+        F = np.zeros((net.n_grains, 2))
+        F[s] = [0.0, -1.0]
+        r = B.solve(F)
+        _, fb = I.boundary_forces(net, r.normal_forces, r.wall_normal_forces)
+        tol = 1e-12 * max(1.0, r.amplification) * net.n_free
+        assert np.allclose(fb.sum(axis=0), [0.0, -1.0], rtol=0, atol=tol) and abs(r.anchor_force[0]) < tol
+        assert r.residual_mg * net.mean_weight < tol

@@ -35,7 +35,7 @@ from .network import ContactNetwork, Support
 __all__ = ["equilibrium_matrix", "count", "solve_forces", "ForceSolution", "support_graph", "support_levels",
            "loop_statistics", "propagate", "PropagateResult", "green_function", "floor_profile",
            "subregion_counts", "EquilibriumMatrix", "boundary_forces", "compare_forces", "lowest_acyclic",
-           "translation_modes", "ANCHOR"]
+           "translation_modes", "ANCHOR", "lowest_exclusive", "support_solve", "LowestBasis"]
 
 
 # ============================================================================================= matrix
@@ -588,8 +588,10 @@ def support_graph(network: ContactNetwork, rule: str = "lowest", recorded: Suppo
         return recorded
     if rule == "lowest-acyclic":
         return lowest_acyclic(network, independence)[0]
+    if rule == "lowest-exclusive":
+        return lowest_exclusive(network, independence)[0]
     if rule != "lowest":
-        raise InputError(f"rule={rule!r}; expected 'lowest', 'lowest-acyclic' or 'sequential'")
+        raise InputError(f"rule={rule!r}; expected 'lowest', 'lowest-acyclic', 'lowest-exclusive' or 'sequential'")
     C = _Contacts(network)
     free = np.nonzero(~network.fixed)[0]
     E = np.full((network.n_grains, network.dim), -1, np.int64)
@@ -782,6 +784,341 @@ def lowest_acyclic(network: ContactNetwork, independence: float = 1e-6, strict: 
                    "upward": int(up.sum()), "rounds": rounds, "unsupported": int((free & ~placed).sum()),
                    "fraction_placed": float(placed[frows].mean()) if len(frows) else 1.0})
     return sup, report
+
+
+def lowest_exclusive(network: ContactNetwork, independence: float = 1e-6):
+    """The §6.1 ``lowest`` rule with every contact supporting at most one grain: a square, non-causal system.
+
+    Where two side-by-side grains both count their shared contact among their ``d`` lowest (the 2-loops that
+    put 15-25 % of the grains of LAMMPS packs on loops), the contact is given to the grain it holds up
+    physically, the one with the higher centre; the lower grain, now one support short, takes the lowest
+    contact nobody uses, or one a neighbour uses if that neighbour can in turn take another (an augmenting
+    path, breadth first, lowest contacts first: grains low in the pack are served first). Under periodic sides on a flat frictionless floor
+    (:func:`translation_modes`) the lowest grain on the floor is gripped by ``d - 1`` virtual horizontal
+    supports (``kind == ANCHOR``) that take the horizontal load (zero under vertical loads).
+
+    Every free grain then has ``d`` supports and every support column is distinct, so the balance equations
+    restricted to them are square (``d M`` by ``d M``). Loops of three or more grains may remain, so the
+    forces are not found top-down: :func:`support_solve` solves the square system by sparse LU. Unlike an
+    acyclic graph (which LAMMPS packs do not admit, :func:`lowest_acyclic`), a force applied to a grain can
+    reach grains above it through the remaining loops.
+
+    Returns
+    -------
+    support : Support
+        Rule ``"lowest-exclusive"``; ``order`` as for ``"lowest"`` (``-2`` on and above loops).
+    report : dict
+        ``shared_in_lowest`` (contacts chosen by both their grains), ``deviated`` and ``fraction_deviated``,
+        ``augmenting_paths`` and ``longest_path`` (grains passing a support on), ``anchors``, ``failed``.
+
+    Raises
+    ------
+    LoopError
+        Some grain cannot get ``d`` supports of its own: the balance equations have a soft mode there.
+    """
+    N, d = network.n_grains, network.dim
+    v = network.vertical
+    y = network.positions[:, v]
+    C = _Contacts(network)
+    free = ~network.fixed
+    frows = np.nonzero(free)[0]
+    banned = np.zeros(len(C.g), bool)
+    E = np.full((N, d), -1, np.int64)
+    E[frows] = _lowest_choice(network, C, frows, banned, independence)
+    E0 = E.copy()
+    anchors = []
+    modes = translation_modes(network)
+    if modes:
+        floor_e = (C.kind == 1) & (np.abs(C.nout[:, v]) > 0.5)
+        cand = np.unique(C.g[floor_e])
+        if len(cand) and len(modes) == d - 1:
+            a = int(cand[np.argmin(y[cand])])
+            E[a] = -1
+            E[a, 0] = C.start[a] + np.nonzero(floor_e[C.start[a]:C.start[a] + C.cnt[a]])[0][0]
+            anchors = [(a, 1 + q, int(ax)) for q, ax in enumerate(modes)]
+    # exclusive assignment: owner[e] for the contact of entry e. A shared contact goes to the higher grain;
+    # a grain short of supports then takes, by an augmenting path (breadth first, lowest contacts first),
+    # a contact nobody uses, possibly passing one of its own on to a neighbour that needs one in turn.
+    # Such an assignment with d per grain exists iff the pinned (d, 0) count holds, which for generic
+    # positions is exactly when the square system is invertible (pinned Laman condition in 2D).
+    nc = network.n_contacts
+    owner = -np.ones(nc, np.int64)                     # grain that a grain-grain contact supports
+    ent_of = -np.ones((nc, 2), np.int64)               # the entry of each end, by end (pairs order)
+    gg = np.nonzero(C.kind == 0)[0]
+    end = (network.pairs[C.idx[gg], 1] == C.g[gg]).astype(np.int64)
+    ent_of[C.idx[gg], end] = gg
+    rows_, slot_ = np.nonzero(E >= 0)
+    ee = E[rows_, slot_]
+    g0 = C.kind[ee] == 0
+    rr, cc = rows_[g0], C.idx[ee[g0]]
+    o = np.lexsort((y[rr], cc))                         # a shared contact: the higher grain comes last, wins
+    owner[cc[o]] = rr[o]
+    shared = np.bincount(cc, minlength=nc) > 1
+    have = np.zeros(N, np.int64)
+    np.add.at(have, rr, owner[cc] == rr)
+    np.add.at(have, rows_[~g0], 1)
+    for q, _s, _a in anchors:
+        have[q] = d
+    wall_used = np.zeros(len(C.g), bool)
+    wall_used[ee[~g0]] = True
+    rep = {"shared_in_lowest": int(shared.sum()), "augmenting_paths": 0, "longest_path": 0}
+    short = np.nonzero(free & (have < d) & (C.cnt >= d))[0]
+    failed = []
+    for g in short[np.argsort(y[short], kind="stable")]:
+        while have[g] < d:
+            # BFS over grains; parent[h] = (grain that takes h's contact, that contact)
+            parent = {int(g): (-1, -1)}
+            queue = [int(g)]
+            found = None
+            qi = 0
+            while qi < len(queue) and found is None:
+                h = queue[qi]
+                qi += 1
+                for e in range(C.start[h], C.start[h] + C.cnt[h]):
+                    if C.kind[e] == 1:
+                        if not wall_used[e]:
+                            found = (h, e)
+                            break
+                        continue
+                    c = C.idx[e]
+                    w = owner[c]
+                    if w == h:
+                        continue
+                    if w < 0:
+                        found = (h, e)
+                        break
+                    if w not in parent and not network.fixed[w]:
+                        parent[w] = (h, c)
+                        queue.append(w)
+            if found is None:
+                failed.append(int(g))
+                break
+            h, e = found
+            if C.kind[e] == 1:
+                wall_used[e] = True
+            else:
+                owner[C.idx[e]] = h
+            length = 1
+            while h != g:                       # h got a new support; it gives its contact c to its parent
+                p_, c = parent[h]
+                owner[c] = p_
+                h = p_
+                length += 1
+            have[g] += 1
+            rep["augmenting_paths"] += 1
+            rep["longest_path"] = max(rep["longest_path"], length)
+    # supports of each grain: its owned contacts and used walls, lowest first
+    mine = np.zeros(len(C.g), bool)
+    mine[gg] = owner[C.idx[gg]] == C.g[gg]
+    mine |= wall_used
+    for q, _s, _a in anchors:
+        mine[C.start[q]:C.start[q] + C.cnt[q]] = False
+        mine[E[q, 0]] = True
+    sel = np.nonzero(mine)[0]                            # sorted by grain, then height
+    rank = np.arange(len(sel)) - np.searchsorted(C.g[sel], C.g[sel])
+    E = np.full((N, d), -1, np.int64)
+    k = rank < d
+    E[C.g[sel][k], rank[k]] = sel[k]
+    rep["failed"] = len(failed)
+    if failed:
+        r = np.array(failed[:5])
+        raise LoopError(f"lowest-exclusive: {len(failed)} grain(s) cannot get d={d} supports of their own (e.g. rows "
+                        f"{r.tolist()}, ids {network.ids[r].tolist()}): the pack has a soft mode there; remove "
+                        "rattlers and soft clusters (network.filter) or use solve_forces")
+    dev = (np.sort(E, axis=1) != np.sort(E0, axis=1)).any(axis=1) & free
+    rep.update({"deviated": int(dev.sum()), "fraction_deviated": float(dev.sum() / len(frows)) if len(frows) else 0.0,
+                "anchors": [[r, ax] for r, _, ax in anchors]})
+    return _support_from_entries(network, C, E, "lowest-exclusive", anchors), rep
+
+
+class _SquarePlan:
+    """The balance equations of the free grains restricted to their support columns, factorised once."""
+
+    def __init__(self, network, support):
+        N, d = network.n_grains, network.dim
+        free = ~network.fixed
+        rows = np.nonzero(free)[0]
+        if np.any(support.kind[rows] < 0):
+            bad = rows[np.any(support.kind[rows] < 0, axis=1)][:5]
+            raise InputError(f"free grains without d={d} supporters (e.g. rows {bad.tolist()}): remove rattlers "
+                             "(network.filter) before solving on a support graph")
+        tgt, nout = _support_edges(network, support)
+        fidx = -np.ones(N, np.int64)
+        fidx[rows] = np.arange(len(rows))
+        col = np.arange(len(rows) * d).reshape(-1, d)
+        # column (a, k): force f on a's k-th support. a gets -f nout, a free supporter s gets +f nout
+        r_a = (fidx[rows][:, None, None] * d + np.arange(d)[None, None, :]).repeat(d, axis=1)
+        v_a = -nout[rows]
+        c_a = np.repeat(col[:, :, None], d, axis=2)
+        s = tgt[rows]
+        ok = s >= 0
+        r_s = (fidx[np.maximum(s, 0)][:, :, None] * d + np.arange(d))[ok]
+        A = sp.csc_matrix((np.concatenate([v_a.ravel(), nout[rows][ok].ravel()]),
+                           (np.concatenate([r_a.ravel(), r_s.ravel()]),
+                            np.concatenate([c_a.ravel(), c_a[ok].ravel()]))), shape=(len(rows) * d,) * 2)
+        # a contact chosen by both its grains appears as two equal-and-opposite... columns: singular
+        try:
+            self.lu = spla.splu(A)
+        except RuntimeError:
+            raise LoopError("the support graph's balance equations are singular (a contact supports both its "
+                            "grains, or a loop has a soft mode); use rule 'lowest-exclusive' or solve_forces") from None
+        u = np.abs(self.lu.U.diagonal())
+        if u.min() <= 1e-13 * u.max():
+            raise LoopError(f"the support graph's balance equations are numerically singular (pivot ratio "
+                            f"{u.min() / u.max():.2g}); use solve_forces")
+        self.A, self.rows, self.kind, self.index = A, rows, support.kind, support.index
+        self.aslot = np.nonzero(support.kind[rows].ravel() == ANCHOR)[0]
+        B = np.transpose(nout[rows], (0, 2, 1))
+        self.max_cond = float(np.linalg.cond(B).max()) if len(rows) else 1.0
+
+
+def support_solve(network: ContactNetwork, support: Support, load=None, _plan=None) -> PropagateResult:
+    """Forces carried by the support graph alone, by sparse LU of its square balance equations (§4, §6.1).
+
+    Works on any support graph with ``d`` distinct supports per free grain, acyclic or not (e.g.
+    :func:`lowest_exclusive`); on an acyclic graph it equals :func:`propagate` to round-off. Returns a
+    :class:`PropagateResult` (``levels = -1``, ``F`` the force each grain passes to its supports).
+    """
+    plan = _plan if _plan is not None else _SquarePlan(network, support)
+    d = network.dim
+    L = np.ascontiguousarray(_load(network, load), dtype=float)
+    rows = plan.rows
+    f = plan.lu.solve(-L[rows].ravel()).reshape(-1, d)
+    fsup = np.zeros((network.n_grains, d))
+    fsup[rows] = f
+    fn = np.zeros(network.n_contacts)
+    fw = np.zeros(network.n_walls)
+    anchor = np.zeros(d)
+    k, ix = plan.kind[rows], plan.index[rows]
+    fn[ix[k == 0]] = f[k == 0]
+    fw[ix[k == 1]] = f[k == 1]
+    np.add.at(anchor, ix[k == ANCHOR], f[k == ANCHOR])
+    _, nout = _support_edges(network, Support(np.zeros(network.n_grains, np.int64), plan.kind, plan.index))
+    F = np.einsum("ak,akc->ac", fsup, nout)
+    tot = float(np.abs(L[rows]).sum()) or 1.0
+    amp = float(max(np.abs(fn).max(initial=0), np.abs(fw).max(initial=0)) / tot)
+    res = _residual_normal(network, fn, fw, L, plan, fsup)
+    return PropagateResult(fn, fw, F, -1, plan.max_cond, amp, res, "sparse LU of the support system", anchor)
+
+
+class LowestBasis:
+    """An isostatic reference for packs with no acyclic support graph: the lowest basis of the contacts.
+
+    The columns of the equilibrium matrix ``A`` (one per contact and wall contact, §2) are taken greedily in
+    order of preference and kept when independent of those kept already (a greedy basis of the column
+    matroid, which is the one of least total preference rank): first the supports of
+    :func:`lowest_exclusive` (the §6.1 lowest rule with each contact supporting one grain), lowest contact
+    point first, then every other contact by height. Under periodic sides on a flat frictionless floor a
+    virtual horizontal support on the lowest floor grain comes last (it is taken only for the translation
+    mode, and carries the horizontal load: zero under vertical loads). The kept ``d M`` columns form an
+    invertible square system: the forces of the isostatic sub-pack, unique for every load, with the sum
+    rule exact. On an acyclic pack the basis is the support graph's contacts and the forces equal
+    :func:`propagate`'s; on a LAMMPS pack loops remain, so a force also reaches grains above its source.
+
+    Greedy independence is read off the diagonal of a QR factorisation without pivoting of the reordered
+    dense ``A`` (``|R_jj| <= tol |R|_max``: dependent), so the cost is ``O((d M)^3)``: fine to a few thousand
+    grains. ``solve(load)`` then uses a sparse LU of the kept columns.
+
+    Attributes
+    ----------
+    columns : (d M,) int64
+        Kept columns of ``A`` (contacts first, in network order of ``equilibrium_matrix``, then walls; an
+        anchor column is numbered ``n_normal + axis``).
+    dropped_exclusive : int
+        Supports of :func:`lowest_exclusive` that were dependent and replaced.
+    report : dict
+    """
+
+    def __init__(self, network: ContactNetwork, tol: float = 1e-10, max_grains: int = 4000):
+        if network.n_free > max_grains:
+            raise InputError(f"LowestBasis: {network.n_free} free grains; the dense QR is limited to "
+                             f"max_grains={max_grains} (raise it if you have the memory: (d M)^2 doubles)")
+        d, v = network.dim, network.vertical
+        E = equilibrium_matrix(network)
+        A = E.A.tocsc()
+        dM = A.shape[0]
+        nc = len(E.contacts)
+        # height of each column's contact point
+        pc = network.positions[network.pairs[E.contacts, 0]] + \
+            network.radii[network.pairs[E.contacts, 0], None] * network.normals[E.contacts]
+        pw = network.positions[network.wall_grains] + network.radii[network.wall_grains, None] * network.wall_normals
+        height = np.r_[pc[:, v], pw[:, v]]
+        sup, rep = lowest_exclusive(network)
+        # anchor columns: the virtual horizontal supports of lowest_exclusive (a wall of normal e_axis)
+        ra, sa = np.nonzero(sup.kind == ANCHOR)
+        extra = []
+        for r, k in zip(ra, sa):
+            col = np.zeros(dM)
+            col[np.searchsorted(E.free_rows, r) * d + sup.index[r, k]] = -1.0
+            extra.append(col)
+        self.anchor_axes = [int(sup.index[r, k]) for r, k in zip(ra, sa)]
+        A_all = sp.hstack([A] + ([sp.csc_matrix(np.array(extra).T)] if extra else [])).tocsc()
+        ncol = A_all.shape[1]
+        key = np.r_[height, np.full(len(extra), np.inf)]
+        colof = -np.ones(network.n_contacts, np.int64)
+        colof[E.contacts] = np.arange(nc)
+        k0, k1 = sup.kind == 0, sup.kind == 1
+        S = np.r_[colof[sup.index[k0]], nc + sup.index[k1], A.shape[1] + np.arange(len(extra))].astype(np.int64)
+        if len(S) != dM or np.any(S < 0):
+            raise InputError(f"LowestBasis: lowest_exclusive gave {len(S)} supports for d M = {dM} equations: "
+                             "remove rattlers (grains with fewer than d contacts) first")
+        inS = np.zeros(ncol, bool)
+        inS[S] = True
+        Ad = A_all.toarray()
+        norms = np.linalg.norm(Ad, axis=0)
+        swaps = 0
+        for _ in range(50):
+            # exchange steps of the column matroid: while the square system has a null vector z (A_S z = 0)
+            # drop the highest of the columns it involves, and take the lowest outside column with a
+            # component on the left null vector u (so it restores the rank)
+            cols = np.nonzero(inS)[0]
+            U_, sv, Vt = np.linalg.svd(Ad[:, cols])
+            if sv[-1] > tol * sv[0]:
+                break
+            z, u = Vt[-1], U_[:, -1]
+            inv = np.abs(z) > 1e-8 * np.abs(z).max()
+            out = cols[inv][np.argmax(key[cols[inv]])]
+            proj = np.abs(u @ Ad) > 1e-8 * np.maximum(norms, 1e-300)
+            cand = np.nonzero(proj & ~inS)[0]
+            if not len(cand):
+                raise UnderdeterminedError("LowestBasis: the contacts do not span the balance equations (a soft "
+                                           "mode other than sliding): remove rattlers first")
+            inS[out] = False
+            inS[cand[np.argmin(key[cand])]] = True
+            swaps += 1
+        else:
+            raise UnderdeterminedError("LowestBasis: no invertible basis found after 50 exchanges")
+        cols = np.nonzero(inS)[0]
+        pref = np.zeros(ncol)
+        pref[S] = 0
+        self.network, self.E, self.columns, self.n_extra = network, E, cols, len(extra)
+        self.lu = spla.splu(A_all[:, cols].tocsc())
+        self.support = sup
+        self.dropped_exclusive = swaps
+        self.report = {"columns": int(ncol), "kept": int(len(cols)), "redundant": int(ncol - len(cols)),
+                       "swaps": swaps, "condition": float(sv[0] / sv[-1]),
+                       **{f"exclusive_{k}": v for k, v in rep.items()}}
+
+    def solve(self, load=None) -> PropagateResult:
+        """Forces of the isostatic sub-pack under ``load`` (default the network's body forces)."""
+        net, E, d = self.network, self.E, self.network.dim
+        L = _load(net, load)
+        x = np.zeros(E.A.shape[1] + self.n_extra)
+        x[self.columns] = self.lu.solve(-L[E.free_rows].ravel())
+        nc = len(E.contacts)
+        fn = np.zeros(net.n_contacts)
+        fn[E.contacts] = x[:nc]
+        fw = x[nc:nc + E.n_walls].copy()
+        anchor = np.zeros(d)
+        for q, ax in enumerate(self.anchor_axes):
+            anchor[ax] += x[E.A.shape[1] + q]
+        res = _residual_normal(net, fn, fw, L)
+        rows = E.free_rows
+        tot = float(np.abs(L[rows]).sum()) or 1.0
+        amp = float(max(np.abs(fn).max(initial=0), np.abs(fw).max(initial=0)) / tot)
+        # the residual leaves the anchor out: under a horizontal load it shows the anchor's reaction
+        return PropagateResult(fn, fw, np.zeros((net.n_grains, d)), -1, float("nan"), amp, res, "lowest basis (sparse LU)",
+                               anchor)
 
 
 def _independent(B, eps):
@@ -1296,7 +1633,8 @@ def boundary_forces(network: ContactNetwork, normal_forces, wall_normal_forces):
     return pts, f[:, None] * nout
 
 
-def floor_profile(network: ContactNetwork, support: Support, sources, force=None, bins=None):
+def floor_profile(network: ContactNetwork, support: Support, sources, force=None, bins=None, *,
+                  reference: "LowestBasis | None" = None):
     """Floor force profile against horizontal offset, averaged over sources (paper §4.2, §6.4).
 
     Parameters
@@ -1307,6 +1645,9 @@ def floor_profile(network: ContactNetwork, support: Support, sources, force=None
         Default one mean weight straight down.
     bins : array, optional
         Offset bin edges in mean diameters (default ``-H..H`` in steps of 1, ``H`` the pack height).
+    reference : LowestBasis, optional
+        Solve each source on this isostatic sub-pack instead of propagating on ``support`` (which may then
+        be None): for packs with no acyclic support graph, e.g. LAMMPS packs.
 
     Returns
     -------
@@ -1322,7 +1663,7 @@ def floor_profile(network: ContactNetwork, support: Support, sources, force=None
         force = np.zeros(d)
         force[v] = -network.mean_weight
     force = np.asarray(force, float)
-    plan = _Plan(network, support)
+    plan = _Plan(network, support) if reference is None else None
     pts0, _ = boundary_forces(network, np.zeros(network.n_contacts), np.zeros(network.n_walls))
     base = pts0[:, v].min() if len(pts0) else network.box_lo[v]
     if bins is None:
@@ -1333,7 +1674,12 @@ def floor_profile(network: ContactNetwork, support: Support, sources, force=None
     profs = np.zeros((len(src), len(bins) - 1))
     dev = 0.0
     for s_i, s in enumerate(src):
-        r = green_function(network, support, s, force, _plan=plan)
+        if reference is None:
+            r = green_function(network, support, s, force, _plan=plan)
+        else:
+            Ls = np.zeros((network.n_grains, d))
+            Ls[s] = force
+            r = reference.solve(Ls)
         pts, fb = boundary_forces(network, r.normal_forces, r.wall_normal_forces)
         dev = max(dev, float(np.linalg.norm(fb.sum(axis=0) - force) / np.linalg.norm(force)))
         off = pts[:, :v] - network.positions[s, :v]

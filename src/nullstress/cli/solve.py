@@ -20,9 +20,10 @@ def register(sub):
                     "is left as it was. If the file already has forces (e.g. from LAMMPS), prints the "
                     "force-weighted median and 95th-percentile relative difference.")
     p.add_argument("file", metavar="IN.h5")
-    p.add_argument("--support", choices=["lowest", "lowest-acyclic", "sequential"], default=None,
+    p.add_argument("--support", choices=["lowest", "lowest-acyclic", "lowest-exclusive", "sequential"], default=None,
                    help="use the unidirectional solve on this support graph instead of the sparse solve "
-                        "(lowest-acyclic: the lowest rule with its loops broken, isostatic.lowest_acyclic)")
+                        "(lowest-acyclic: the lowest rule with its loops broken, isostatic.lowest_acyclic; "
+                        "lowest-exclusive: each contact supports one grain, solved as a square sparse system)")
     p.add_argument("--tol", type=float, default=1e-6,
                    help="relative singular-value threshold of the rank count; default 1e-6")
     add_out(p)
@@ -37,7 +38,7 @@ def register(sub):
                     "support graph (§6.1).")
     q.add_argument("file", metavar="IN.h5")
     q.add_argument("--friction", action="store_true", help="count tangential forces as unknowns too")
-    q.add_argument("--support", choices=["lowest", "lowest-acyclic", "sequential"], default=None,
+    q.add_argument("--support", choices=["lowest", "lowest-acyclic", "lowest-exclusive", "sequential"], default=None,
                    help="also report loops and rise statistics of this support graph (lowest-acyclic: also how "
                         "many grains deviate from the lowest rule, and how many it could place)")
     q.add_argument("--tol", type=float, default=1e-6,
@@ -63,9 +64,11 @@ def run_solve(args):
     ref = np.concatenate([net.normal_forces, net.wall_normal_forces])
     if args.support:
         sup = _support(args.file, net, args.support)
-        res = isostatic.propagate(net, sup)
+        solver = isostatic.support_solve if args.support == "lowest-exclusive" else isostatic.propagate
+        res = solver(net, sup)
         group = res.to_group(sup.rule)
-        summary = {"status": "isostatic (unidirectional)", "method": group["attrs"]["method"],
+        summary = {"status": "isostatic (support system, sparse)" if args.support == "lowest-exclusive"
+                   else "isostatic (unidirectional)", "method": group["attrs"]["method"],
                    "support_rule": sup.rule, "levels": res.levels, "residual_mg": res.residual_mg,
                    "n_tensile": group["attrs"]["n_tensile"], "max_local_cond": res.max_local_cond,
                    "amplification": res.amplification}
