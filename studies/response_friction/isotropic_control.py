@@ -135,7 +135,8 @@ def main(argv=None):
                                f"{len(a.seeds)} seed(s) x {a.sources} sources: isotropic history vs gravity pour")
     wall = time.perf_counter() - t0
     res = {"study": "response_friction/isotropic_control", "config": {**cfg, "aspect": aspect},
-           "wall_time_s": wall, "isotropic_packs": iso_md, "table": rows}
+           "wall_time_s": wall, "isotropic_packs": iso_md,
+           "structure": {lab: [structure(n) for n in nets] for lab, nets in packs.items()}, "table": rows}
     (outdir / "isotropic_control.json").write_text(json.dumps(res, indent=1, default=float))
     head = ("| pack | h (d) | n | FWHM/h | two-peak index | Σ\\|p\\| | peak/h | above frac. | excess/M | δZ | "
             "mean overlap/d | K=σxx/σyy | fabric <ny²-nx²> |\n|" + "---|" * 13)
