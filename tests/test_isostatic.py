@@ -520,9 +520,10 @@ def test_lowest_acyclic_breaks_side_by_side_loop_physically():
     assert s.status == "isostatic" and rel(p.normal_forces, s.normal_forces) < 1e-12 and p.residual_mg < 1e-13
 
 
-def test_lowest_acyclic_equals_sparse_solve_on_sequential_pack():
+@pytest.mark.parametrize("dim,grains,width", [(2, 400, 15), (3, 200, 5)])
+def test_lowest_acyclic_equals_sparse_solve_on_sequential_pack(dim, grains, width):
     seq = pytest.importorskip("nullstress.packing.sequential")
-    net, _ = seq.sequential(2, 400, 15, seed=2)
+    net, _ = seq.sequential(dim, grains, width, seed=2)
     sup, rep = I.lowest_acyclic(net)
     assert rep["fraction_placed"] == 1.0 and rep["deviated"] <= rep["on_loops_in_lowest"]
     # a topological order: every free supporter comes earlier
@@ -583,13 +584,14 @@ def test_lowest_basis_equals_exact_solve_on_sequential_pack():
 
 
 @pytest.mark.lammps
-def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis():
+@pytest.mark.parametrize("dim,width", [(2, 10), (3, 4)])
+def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis(dim, width):
     """On a real frictionless LAMMPS pack the acyclic repair stalls: no grain left has d contacts with placed
     grains or walls, which (the search being complete) proves no acyclic support graph exists. The lowest
     basis still gives an isostatic reference whose Green function obeys the sum rule to round-off."""
     pytest.importorskip("lammps")
     from nullstress.packing.pour import PourParams, pour
-    net = pour(PourParams(dim=2, grains=150, stiffness=1e4, seed=1, sides="periodic", width=10))
+    net = pour(PourParams(dim=dim, grains=150, stiffness=1e4, seed=1, sides="periodic", width=width))
     with pytest.raises(LoopError, match="no acyclic"):
         I.support_graph(net, "lowest-acyclic")
     sup, rep = I.lowest_acyclic(net, strict=False)
@@ -603,17 +605,18 @@ def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis():
     # the isostatic reference: rattlers out, then a basis of d M contact columns
     keep = net.coordination() >= net.dim
     net = net.filter(keep | net.fixed)
-    assert I.translation_modes(net) == [0]
+    assert I.translation_modes(net) == list(range(dim - 1))
     B = I.LowestBasis(net)
     assert B.report["kept"] == net.dim * net.n_free and B.report["exclusive_failed"] == 0
     g = B.solve()
     assert g.residual_mg < 1e-9 and abs(g.anchor_force[0]) < 1e-9 * net.mean_weight
     top = np.argsort(np.where(net.fixed, -np.inf, net.positions[:, -1]))[-5:]
     for s in top:
-        F = np.zeros((net.n_grains, 2))
-        F[s] = [0.0, -1.0]
+        F = np.zeros((net.n_grains, dim))
+        F[s, -1] = -1.0
         r = B.solve(F)
         _, fb = I.boundary_forces(net, r.normal_forces, r.wall_normal_forces)
+        # round-off relative to the largest force (these frozen supports amplify: forces alternate in sign)
         tol = 1e-12 * max(1.0, r.amplification) * net.n_free
-        assert np.allclose(fb.sum(axis=0), [0.0, -1.0], rtol=0, atol=tol) and abs(r.anchor_force[0]) < tol
+        assert np.allclose(fb.sum(axis=0), F[s], rtol=0, atol=tol) and np.abs(r.anchor_force).max() < tol
         assert r.residual_mg * net.mean_weight < tol
