@@ -99,3 +99,16 @@ def test_unjammed_phi_is_refused(tmp_path):
     """Below jamming (phi = 0.6 in 2D) the relaxed periodic pack carries no pressure: no pack is made."""
     with pytest.raises(InputError, match="not jammed"):
         isotropic(grains=60, phi=0.6, log=tmp_path / "iso.log")
+
+
+def test_pack_cli_isotropic_protocol(tmp_path):
+    import json, subprocess, sys
+    out = tmp_path / "iso.h5"
+    r = subprocess.run([sys.executable, "-m", "nullstress", "pack", "--protocol", "isotropic", "--grains", "80",
+                        "--json", "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["protocol"] == "isotropic" and s["max_residual_mg"] < 1e-6
+    r = subprocess.run([sys.executable, "-m", "nullstress", "pack", "--protocol", "isotropic", "--friction", "0.3",
+                        "--out", str(tmp_path / "bad.h5")], capture_output=True, text=True)
+    assert r.returncode == 2 and "frictionless" in r.stderr and not (tmp_path / "bad.h5").exists()

@@ -28,9 +28,13 @@ def register(sub):
                         "or mono")
     p.add_argument("--sides", choices=["walls", "periodic"], default="walls",
                    help="flat side walls (default) or periodic sides")
-    p.add_argument("--protocol", choices=["bulk", "rain"], default="bulk",
+    p.add_argument("--protocol", choices=["bulk", "rain", "isotropic"], default="bulk",
                    help="bulk (default): pour the whole cloud at once; rain: physical sequential deposition, "
-                        "a batch of grains at a time onto a nearly static pile (lammps_inputs/rain.lmp)")
+                        "a batch of grains at a time onto a nearly static pile (lammps_inputs/rain.lmp); "
+                        "isotropic: frictionless, compressed without gravity in a periodic box (fix deform) to "
+                        "--pressure, then given a floor and loaded by gravity (lammps_inputs/isotropic.lmp)")
+    p.add_argument("--pressure", type=float, default=10.0, metavar="P",
+                   help="isotropic: target pressure of the compression, m g / d; default 10")
     p.add_argument("--batch", type=int, default=20, metavar="B", help="rain: grains per batch; default 20")
     p.add_argument("--freeze", type=float, default=10.0, metavar="D",
                    help="rain: freeze grains deeper than D diameters below the top while raining; default 10")
@@ -82,11 +86,21 @@ def run_pack(args):
     out = io.check_output_path(args.out, args.overwrite)  # fail before spending LAMMPS time
     params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
                         width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
-                        protocol=args.protocol, max_steps=args.max_steps).validated()
+                        protocol="bulk" if args.protocol == "isotropic" else args.protocol,
+                        max_steps=args.max_steps).validated()
+    if args.protocol == "isotropic" and (args.friction != 0 or args.nprocs != 1):
+        from ..errors import InputError
+        raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
+                         "drop --friction and --np")
     stem = out.with_suffix("")
     bar, update = _progress_bar(params.max_steps)
     try:
-        if params.protocol == "rain":
+        if args.protocol == "isotropic":
+            from ..packing.isotropic import isotropic
+            net = isotropic(dim=params.dim, grains=params.grains, seed=params.seed, stiffness=params.stiffness,
+                            pressure=args.pressure, radii=params.radii, log=stem.with_suffix(".log"),
+                            progress=update)
+        elif params.protocol == "rain":
             from ..packing.rain import from_pour_params, rain
             net = rain(from_pour_params(params, batch=args.batch, freeze=args.freeze),
                        log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
