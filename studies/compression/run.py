@@ -65,6 +65,43 @@ def compressions(q, p):
     return out
 
 
+def response_check(r):
+    """Floor response to a point force on compressed networks (the rigidity-length cross-check, issue 7).
+
+    One 2D pour per seed, compressed in the same LAMMPS run at ``r["gravity_factors"]``; on every step's
+    network ``response.respond`` (stiffness method: the linear response of the contact network, one
+    factorisation) with sources at each height of ``r["heights"]``. Returns one row per (step, height) with
+    the seed means of FWHM/h, the two-peak index p(0)/p_max and Σ|p| beside δZ (bulk), ℓ_measured and h·δZ.
+    """
+    from nullstress import response as RS
+    acc = {}
+    for seed in r["seeds"]:
+        params = PourParams(dim=r["dim"], grains=r["grains"], width=r["width"], stiffness=r["stiffness"], seed=seed)
+        _, res = CP.pour_and_compress(params, gravity_factors=r["gravity_factors"], margin=r["margin"])
+        for st, net in zip(res.states, res.networks):
+            for h in r["heights"]:
+                s, *_ = RS.respond(net, r["sources"], r["eps"], height=h, method="stiffness",
+                                   bin_width=r["bin_width"], green=False, seed=seed)
+                acc.setdefault((st["gravity_factor"], h), []).append(
+                    {"dZ": st["dZ"], "dZ_global": st["dZ_global"], "gamma": st["gamma_overlap_all"],
+                     "ell": st.get("rigidity_length_measured", np.nan), "h": s["h_mean"],
+                     "fwhm": s["fwhm_over_h"]["value"], "tpi": s["two_peak_index"]["value"],
+                     "tpi_sem": s["two_peak_index"]["sem"], "abs": s["floor_abs_sum"]["value"],
+                     "lin": s["linearity"]["value"], "sources": s["sources"]})
+    out = []
+    for (G, h), v in sorted(acc.items()):
+        m = {k: float(np.nanmean([x[k] for x in v])) if np.any(np.isfinite([x[k] for x in v])) else float("nan")
+             for k in v[0]}
+        for k in ("fwhm", "tpi", "abs"):
+            a = np.array([x[k] for x in v], float)
+            a = a[np.isfinite(a)]
+            if len(a) > 1 or k != "tpi":  # one seed: keep the source-to-source s.e.m. of the two-peak index
+                m[k + "_sem"] = float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else float("nan")
+        m.update({"G": G, "height": h, "seeds": len(v), "h_dZ": m["h"] * m["dZ"]})
+        out.append(m)
+    return out
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -125,6 +162,34 @@ def main():
                           "windows than the pack allows), spanning only a factor ~3 in δZ; ℓ_measured·δZ = "
                           + ", ".join(f"{l * z:.3g}" for l, z in zip(allp[:, 5], allp[:, 3]) if np.isfinite(l))))
 
+    resp = response_check(p["response"])
+    hmax = max(p["response"]["heights"])
+    deep = sorted([m for m in resp if m["height"] == hmax], key=lambda m: m["dZ"])
+    lo, hi = deep[0], deep[-1]
+    d_tpi = hi["tpi"] - lo["tpi"]
+    e_tpi = float(np.hypot(lo["tpi_sem"], hi["tpi_sem"]))
+    two_at_lo = lo["tpi"] < 1 - 2 * (lo["tpi_sem"] if np.isfinite(lo["tpi_sem"]) else 0.1)
+    def single(m):
+        return m["tpi"] >= 1 - 2 * max(m["tpi_sem"] if np.isfinite(m["tpi_sem"]) else 0.1, 0.02)
+    # the shape should change at the rigidity length: single-peaked rows with h < ℓ (ℓ measured) mean the
+    # change happens, but not where ℓ says
+    early = [m for m in resp if np.isfinite(m["ell"]) and m["h"] < m["ell"] and single(m)]
+    verdict = ("inconclusive" if not two_at_lo else
+               ("partly" if early else "supported") if single(hi) else "not supported")
+    claims.append(C.claim("§6.3: beyond the rigidity length the pack is elastic: the point-force response turns "
+                          "from two peaks to one as compression grows (2D)",
+                          f"change of the two-peak index p(0)/p_max from the least to the most compressed network "
+                          f"(source at h ≈ {hmax:g} d)", d_tpi, e_tpi,
+                          "> 0, reaching 1 once h·δZ ≳ ℓ*·δZ ≈ 5", verdict,
+                          f"two-peak index {lo['tpi']:.3f} ± {lo['tpi_sem']:.2g} at h·δZ = {lo['h_dZ']:.2g} "
+                          f"(G = {lo['G']:g}), {hi['tpi']:.3f} ± {hi['tpi_sem']:.2g} at h·δZ = {hi['h_dZ']:.2g} "
+                          f"(G = {hi['G']:g}); FWHM/h {lo['fwhm']:.3g} -> {hi['fwhm']:.3g}, Σ|p| {lo['abs']:.3g} -> "
+                          f"{hi['abs']:.3g}. " + (f"Already single-peaked below the rigidity length: "
+                          + "; ".join(f"G = {m['G']:g}, h/ℓ = {m['h'] / m['ell']:.2f}" for m in early) + ". "
+                          if early else "") + ("The least compressed network already has no clear two-peak "
+                                                   "response at this size, so there is no change of shape to "
+                                                   "detect" if not two_at_lo else "")))
+
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     g = np.logspace(-4, -0.5, 50)
     for key, mk in (("d2", "o"), ("d3", "s")):
@@ -142,9 +207,31 @@ def main():
     ax[1].set_xlabel("1/δZ (bulk)"); ax[1].set_ylabel("rigidity length (d)"); ax[1].legend(fontsize=7)
     ax[1].set_title("2D")
     figs = [C.savefig(fig, HERE, "compression.png")]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    for h, mk in zip(sorted({m["height"] for m in resp}), "os^"):
+        ms = sorted([m for m in resp if m["height"] == h], key=lambda m: m["h_dZ"])
+        x = [m["h_dZ"] for m in ms]
+        for a, k, lab in ((ax[0], "fwhm", "FWHM / h"), (ax[1], "tpi", "two-peak index p(0)/p_max"),
+                          (ax[2], "abs", "Σ|p| (floor)")):
+            a.errorbar(x, [m[k] for m in ms], [m[k + "_sem"] if np.isfinite(m[k + "_sem"]) else 0 for m in ms],
+                       fmt=mk + "-", capsize=3, label=f"source h ≈ {h:g} d")
+            a.set_xscale("log"); a.set_xlabel("h · δZ (bulk)"); a.set_ylabel(lab); a.legend(fontsize=7)
+    ax[1].axhline(1, c="k", lw=0.8)
+    if deep:
+        ax[0].axhline(1.287, c="k", lw=0.8, ls="--")  # Flamant FWHM/h (2D elastic half-plane)
+    figs.append(C.savefig(fig, HERE, "compression_response.png"))
     sec = "### Compression steps\n\n" + C.md_table(
         ["dim", "seed", "gravity factor", "γ", "δZ (whole pack)", "δZ (bulk)", "φ (bulk)", "ℓ* = (a/b)/δZ",
          "ℓ measured"], rows)
+    r = p["response"]
+    sec += (f"\n\n### Point-force response of the compressed networks ({r['dim']}D, {r['grains']} grains, seeds "
+            f"{', '.join(map(str, r['seeds']))}; {r['sources']} sources per height, stiffness method; seed means ± s.e.m.)\n\n"
+            + C.md_table(["G", "δZ (bulk)", "γ", "ℓ measured", "source h (d)", "h·δZ", "h/ℓ", "FWHM/h",
+                          "two-peak index p(0)/p_max", "Σ|p|", "linearity"],
+                         [[f"{m['G']:g}", f"{m['dZ']:.3f}", f"{m['gamma']:.3g}", f"{m['ell']:.3g}", f"{m['h']:.2f}",
+                           f"{m['h_dZ']:.2f}", f"{m['h'] / m['ell']:.2f}" if np.isfinite(m['ell']) else "nan",
+                           C.fmt(m["fwhm"], m["fwhm_sem"]), C.fmt(m["tpi"], m["tpi_sem"]), C.fmt(m["abs"], m["abs_sem"]),
+                           f"{m['lin']:.2g}"] for m in resp]))
     C.write_results(HERE, "compression", claims, sec, figs, p, time.time() - t0)
     print(C.table([{"study": "compression", "claims": claims}]))
 
