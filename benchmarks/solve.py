@@ -164,12 +164,12 @@ def main(argv=None):
     ap.add_argument("--propagate", type=int, nargs="+", metavar="N", help="only time propagate at these sizes")
     ap.add_argument("--green-lammps", metavar="IN.h5", help="only the ensemble floor profile of the isostatic "
                     "reference (LowestBasis) on this LAMMPS pack, sources at --height diameters")
-    ap.add_argument("--height", type=float, default=10.0)
+    ap.add_argument("--height", type=float, nargs="+", default=[10.0])
     ap.add_argument("--sources", type=int, default=50)
     a = ap.parse_args(argv)
     if a.green_lammps:
-        row = green_lammps(a.green_lammps, a.height, a.sources)
-        print(json.dumps({"profile_x": row["profile_x"], "profile": np.round(row["profile"], 4).tolist()}))
+        rows = green_lammps(a.green_lammps, a.height, a.sources)
+        print(json.dumps({"profile_x": rows[-1]["profile_x"], "profile": rows[-1]["profile"]}))
         return
     if a.propagate:
         pr = bench_propagate(a.propagate)
@@ -189,9 +189,9 @@ def main(argv=None):
 
 
 
-def green_lammps(path, h=10.0, n_sources=50, seed=0):
-    """Ensemble floor profile of the isostatic reference (``LowestBasis``) on a LAMMPS pack, sources at
-    height ``h`` (diameters) above the floor, against the mean-field cone ``±sqrt(lambda) h`` (§4.2)."""
+def green_lammps(path, heights=(10.0,), n_sources=50, seed=0):
+    """Ensemble floor profile of the isostatic reference (``LowestBasis``) on a LAMMPS pack, sources at each
+    height (diameters) above the floor, against the mean-field cone ``±sqrt(lambda) h`` (§4.2)."""
     from nullstress import io, meanfield
     net = io.read_network(path)
     for _ in range(50):                                  # rattlers (fewer than d contacts) carry nothing
@@ -202,58 +202,57 @@ def green_lammps(path, h=10.0, n_sources=50, seed=0):
     t0 = time.perf_counter()
     B = I.LowestBasis(net)
     t_basis = time.perf_counter() - t0
+    sup = B.support
+    tau = meanfield.geometric_tensor(net, sup, "bulk")
+    ax = meanfield.axial(tau.tau)
+    ns = meanfield.null_stress(tau.tau) if net.dim == 2 else None
+    print(json.dumps({"what": "green_lammps_reference", "file": str(path), "grains": net.n_free, "basis": B.report,
+                      "basis_s": t_basis, "lambda": ax.lam, "cone_offset_over_h": float(np.sqrt(max(ax.lam, 0))),
+                      "cone_half_angle_deg": ax.cone_half_angle_deg, "axial_deviation": ax.deviation,
+                      "null_stress_angles_deg": None if ns is None else np.asarray(ns.angles_deg).tolist(),
+                      "null_stress_ray_offsets_over_h": None if ns is None else
+                      np.tan(np.radians(np.asarray(ns.angles_deg))).tolist()}), flush=True)
     d0, v = net.mean_diameter, net.vertical
     pts0, _ = I.boundary_forces(net, np.zeros(net.n_contacts), np.zeros(net.n_walls))
     base = pts0[:, v].min()
     hgt = (net.positions[:, v] - base) / d0
-    cand = np.nonzero(~net.fixed & (np.abs(hgt - h) < 0.5))[0]
     rng = np.random.default_rng(seed)
-    src = np.sort(rng.choice(cand, size=min(n_sources, len(cand)), replace=False))
     F = np.zeros(net.dim)
     F[v] = -net.mean_weight
     Lx = (net.box_hi - net.box_lo)[0]
     bins = np.arange(-np.floor(Lx / 2 / d0) - 0.5, np.floor(Lx / 2 / d0) + 0.51, 1.0)
-    profs, absum, neg, sumrule, anch = [], [], [], 0.0, 0.0
-    for s in src:
-        Ls = np.zeros((net.n_grains, net.dim))
-        Ls[s] = F
-        r = B.solve(Ls)
-        pts, fb = I.boundary_forces(net, r.normal_forces, r.wall_normal_forces)
-        sumrule = max(sumrule, float(np.linalg.norm(fb.sum(axis=0) - F) / net.mean_weight))
-        anch = max(anch, float(np.abs(r.anchor_force).max() / net.mean_weight))
-        off = pts[:, 0] - net.positions[s, 0]
-        off -= Lx * np.round(off / Lx) if net.periodic[0] else 0.0
-        down = -fb[:, v] / net.mean_weight
-        profs.append(np.histogram(off / d0, bins=bins, weights=down)[0])
-        absum.append(np.abs(down).sum())
-        neg.append(-down[down < 0].sum() / np.abs(down).sum())
-    P = np.array(profs)
-    p = P.mean(axis=0)
     x = 0.5 * (bins[1:] + bins[:-1])
-    hh = float(np.mean(hgt[src]))
-    half = np.nonzero(p >= 0.5 * p.max())[0]
-    left, right = x < 0, x > 0
-    pk_l, pk_r = x[left][np.argmax(p[left])], x[right][np.argmax(p[right])]
-    sup = B.support
-    tau = meanfield.geometric_tensor(net, sup, "bulk")
-    ax = meanfield.axial(tau.tau)
-    ns = meanfield.null_stress(tau.tau)
-    row = {"what": "green_lammps", "file": str(path), "grains": net.n_free, "basis": B.report, "basis_s": t_basis,
-           "sources": int(len(src)), "mean_source_height": hh,
-           "sum_rule_max_dev_mg": sumrule, "anchor_max_mg": anch,
-           "profile_sum": float(p.sum()), "fwhm_over_h": float((x[half[-1]] - x[half[0]] + 1) / hh),
-           "two_peak_index_p0_over_peak": float(p[np.argmin(np.abs(x))] / p.max()),
-           "peak_offsets_over_h": [float(pk_l / hh), float(pk_r / hh)],
-           "sum_abs_p_mean": float(np.mean(absum)), "negative_fraction_mean": float(np.mean(neg)),
-           "lambda": ax.lam, "cone_offset_over_h": float(np.sqrt(ax.lam)) if ax.lam >= 0 else float("nan"),
-           "cone_half_angle_deg": ax.cone_half_angle_deg,
-           "axial_deviation": ax.deviation,
-           "null_stress_angles_deg": np.asarray(ns.angles_deg).tolist(), "hyperbolic": bool(ns.hyperbolic),
-           "rays_offsets_over_h": np.tan(np.radians(np.asarray(ns.angles_deg))).tolist(),
-           "profile_x": x.tolist(), "profile": p.tolist()}
-    print(json.dumps({k: v for k, v in row.items() if k not in ("profile_x", "profile")}), flush=True)
-    return row
-
+    rows = []
+    for h in heights:
+        cand = np.nonzero(~net.fixed & (np.abs(hgt - h) < 0.5))[0]
+        src = np.sort(rng.choice(cand, size=min(n_sources, len(cand)), replace=False))
+        profs, absum, neg, sumrule, anch = [], [], [], 0.0, 0.0
+        for s in src:
+            r = I.green_function(net, B, s, F)
+            pts, fb = I.boundary_forces(net, r.normal_forces, r.wall_normal_forces)
+            sumrule = max(sumrule, float(np.linalg.norm(fb.sum(axis=0) - F) / net.mean_weight))
+            anch = max(anch, float(np.abs(r.anchor_force).max() / net.mean_weight))
+            off = pts[:, 0] - net.positions[s, 0]
+            off -= Lx * np.round(off / Lx) if net.periodic[0] else 0.0
+            down = -fb[:, v] / net.mean_weight
+            profs.append(np.histogram(off / d0, bins=bins, weights=down)[0])
+            absum.append(np.abs(down).sum())
+            neg.append(-down[down < 0].sum() / np.abs(down).sum())
+        p = np.mean(profs, axis=0)
+        hh = float(np.mean(hgt[src]))
+        half = np.nonzero(p >= 0.5 * p.max())[0]
+        left, right = x < 0, x > 0
+        row = {"what": "green_lammps", "height": h, "sources": int(len(src)), "mean_source_height": hh,
+               "sum_rule_max_dev_mg": sumrule, "anchor_max_mg": anch, "profile_sum": float(p.sum()),
+               "fwhm_over_h": float((x[half[-1]] - x[half[0]] + 1) / hh),
+               "two_peak_index_p0_over_peak": float(p[np.argmin(np.abs(x))] / p.max()),
+               "peak_offsets_over_h": [float(x[left][np.argmax(p[left])] / hh), float(x[right][np.argmax(p[right])] / hh)],
+               "sum_abs_p_mean": float(np.mean(absum)), "sum_abs_p_median": float(np.median(absum)),
+               "negative_fraction_mean": float(np.mean(neg)), "negative_fraction_median": float(np.median(neg)),
+               "profile_x": x.tolist(), "profile": np.round(p, 4).tolist()}
+        print(json.dumps({k: v for k, v in row.items() if k not in ("profile_x", "profile")}), flush=True)
+        rows.append(row)
+    return rows
 
 if __name__ == "__main__":
     main()

@@ -614,7 +614,7 @@ def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis(dim, wid
     for s in top:
         F = np.zeros((net.n_grains, dim))
         F[s, -1] = -1.0
-        r = B.solve(F)
+        r = I.green_function(net, B, s, F[s])
         _, fb = I.boundary_forces(net, r.normal_forces, r.wall_normal_forces)
         # round-off relative to the largest force (these frozen supports amplify: forces alternate in sign)
         tol = 1e-12 * max(1.0, r.amplification) * net.n_free

@@ -1596,6 +1596,10 @@ def green_function(network: ContactNetwork, support: Support, source, force, _pl
 
     Parameters
     ----------
+    support : Support or LowestBasis
+        An acyclic support graph (propagated top-down), or a :class:`LowestBasis` built on ``network``
+        (solved by sparse LU; for packs with no acyclic support graph, e.g. LAMMPS packs: the response is
+        then not zero above the source).
     source : int or (k,) ints
         Row(s) of the grain(s) pushed.
     force : (d,) or (k, d) array
@@ -1608,12 +1612,15 @@ def green_function(network: ContactNetwork, support: Support, source, force, _pl
     """
     src = np.atleast_1d(np.asarray(source, np.int64))
     f = np.atleast_2d(np.asarray(force, float))
+    reference = support if isinstance(support, LowestBasis) else None
     if f.shape[1] != network.dim or len(f) not in (1, len(src)):
         raise InputError(f"force.shape={np.shape(force)}; expected ({network.dim},) or ({len(src)}, {network.dim})")
     if np.any((src < 0) | (src >= network.n_grains)) or np.any(network.fixed[src]):
         raise InputError("source must be rows of free grains")
     L = np.zeros((network.n_grains, network.dim))
     np.add.at(L, src, np.broadcast_to(f, (len(src), network.dim)))
+    if reference is not None:
+        return reference.solve(L)
     return propagate(network, support, L, _plan=_plan)
 
 
