@@ -43,6 +43,9 @@ def measure(q, p):
     per = {}
     for sp, net in packs(q, p):
         st = CT.contact_statistics(net, margin=q["margin"])
+        z = net.coordination()[net.bulk_mask(q["margin"])]
+        # grain-to-grain scatter of Z inside one pack: the error of Z_bulk when there is a single seed
+        st["Z_bulk_sem_pack"] = float(z.std(ddof=1) / np.sqrt(len(z))) if len(z) > 1 else float("nan")
         loc = CT.depth_normalised_forces(net, margin=q["margin"])
         per.setdefault(float(sp["friction"]), []).append((sp["seed"], st, loc))
     rows, agg = [], {}
@@ -52,6 +55,8 @@ def measure(q, p):
         a = {k: mean_sem([st[k] for _, st, _ in items]) for k in
              ("Z_bulk", "excess_per_grain", "sliding_fraction", "near_coulomb_fraction", "packing_fraction",
               "bulk_grains")}
+        if a["Z_bulk"][1] is None:
+            a["Z_bulk"] = (a["Z_bulk"][0], items[0][1]["Z_bulk_sem_pack"])
         forces = np.concatenate([loc for _, _, loc in items])
         # §6.2 pooled over seeds: one histogram on common bins, tail rate by maximum likelihood
         fd = CT.force_distribution(forces, tail_from=p["tail_from"]) if len(forces) else None
