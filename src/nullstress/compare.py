@@ -181,6 +181,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
                      "floor_abs_sum": m["floor_abs_sum"]["value"], "floor_sum": m["floor_sum"]["value"],
                      "green_two_peak_index": (gens.metrics["two_peak_index"]["value"] if gens else float("nan")),
                      "green_fwhm_over_h": (gens.metrics["fwhm_over_h"]["value"] if gens else float("nan")),
+                     "green_floor_abs_sum": (gens.metrics["floor_abs_sum"]["value"] if gens else float("nan")),
                      "verdict": _verdict(m), "note": summ.get("note", ""), "pack_seconds": pack_time.get(str(path), float("nan"))})
         # ground truth: LAMMPS fix addforce on a few sources of the first seed
         if cfg.lammps_check and seed == cfg.seeds[0]:
@@ -202,6 +203,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
     # 3. aggregate over seeds ---------------------------------------------------------------------------
     keys = ["Z", "Z_bulk", "excess_per_grain", "packing_fraction", "lambda_geometry", "lambda_from_peaks",
             "fwhm_over_h", "two_peak_index", "floor_abs_sum", "green_two_peak_index", "green_fwhm_over_h",
+            "green_floor_abs_sum",
             "max_residual_mg"]
     table = []
     for mu in cfg.frictions:
@@ -242,7 +244,11 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
         ax.errorbar(X, mean, yerr=sem, fmt="o-", ms=2, lw=1, capsize=1, label=f"LAMMPS pack, stiffness response")
         if mu in greens:
             g = np.concatenate([e.floor for e in greens[mu]]).mean(axis=0)
-            ax.plot(greens[mu][0].centres, g, "k:", lw=1, label="isostatic Green function")
+            gsum = np.nanmean([r["green_floor_abs_sum"] for r in rows if r["friction"] == mu])
+            if gsum < 5:
+                ax.plot(greens[mu][0].centres, g, "k:", lw=1, label="isostatic Green function")
+            else:  # the rigid-grain reference alternates in sign with loads of hundreds of F: off this scale
+                ax.plot([], [], "k:", lw=1, label=f"isostatic reference: Σ|p| = {gsum:.3g} F (off scale)")
         ax.plot(Xf, response.flamant(Xf), "k--", lw=1, label="Flamant (elastic)")
         lam = np.nanmean([r["lambda_geometry"] for r in rows if r["friction"] == mu])
         if np.isfinite(lam):
@@ -276,7 +282,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
              "Profile metrics are of the mean floor profile over every source of every seed (errors: bootstrap over "
              "sources); the other columns are means over seeds with standard errors.", "",
              "| mu | Z | excess/grain | phi_bulk | λ geometry | λ from peaks | FWHM/h | two-peak index | "
-             "Σ\\|p\\|/F | Green two-peak index | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "Σ\\|p\\|/F | isostatic reference Σ\\|p\\|/F | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for a in table:
         lines.append(f"| {a['friction']:g} | {_fmt(a['Z'], a['Z_sem'])} | "
                      f"{_fmt(a['excess_per_grain'], a['excess_per_grain_sem'])} | "
@@ -286,8 +292,11 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
                      f"{_fmt(a['pooled_fwhm_over_h'], a['pooled_fwhm_over_h_sem'])} | "
                      f"{_fmt(a['pooled_two_peak_index'], a['pooled_two_peak_index_sem'])} | "
                      f"{_fmt(a['pooled_floor_abs_sum'], a['pooled_floor_abs_sum_sem'])} | "
-                     f"{_fmt(a['green_two_peak_index'], a['green_two_peak_index_sem'])} | {a['verdict']} |")
-    lines += ["", "Flamant (elastic half-plane): FWHM/h = 1.287, two-peak index = 1.", ""]
+                     f"{_fmt(a['green_floor_abs_sum'], a['green_floor_abs_sum_sem'])} | {a['verdict']} |")
+    lines += ["", "Flamant (elastic half-plane): FWHM/h = 1.287, two-peak index = 1, Σ|p| = F. The isostatic "
+              "reference is the rigid-grain Green function of the same frictionless pack (rattlers dropped): "
+              "top-down on an acyclic support graph where one exists, else the lowest isostatic basis "
+              "(`isostatic.LowestBasis`).", ""]
     if lammps_checks:
         lines += ["LAMMPS `fix addforce` ground truth against the stiffness-matrix response (floor loads):", "",
                   "| mu | source | relative difference | LAMMPS linearity | contacts changed |", "|---|---|---|---|---|"]

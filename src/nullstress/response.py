@@ -619,17 +619,22 @@ def plot_delta_sigma(path, network: ContactNetwork, responses, width=1.0, overwr
     save(fig, path, overwrite=overwrite)
 
 
-def reference_support(network: ContactNetwork, drop_rattlers=True):
-    """The §6.1 ``lowest`` support graph for the Green-function reference, optionally without rattlers.
+def reference_support(network: ContactNetwork, drop_rattlers=True, basis_fallback=True, max_grains=4000):
+    """The isostatic reference for the Green function: an acyclic support graph, or the lowest basis.
 
     Grains with fewer than ``d + 1`` contacts (walls included) carry no determinate share of the load in an
     isostatic pack; with ``drop_rattlers`` they and their contacts are removed by
-    :meth:`ContactNetwork.filter` (repeatedly, as removing one may make another) before the support graph is
-    built. Closed loops of the support graph are *not* removed: if the graph has them, the isostatic
-    reference does not exist for this pack and the error of :func:`nullstress.isostatic.support_graph` is
-    raised. Returns ``(network_used, support, kept_rows)``; responses must be measured on ``network_used``.
+    :meth:`ContactNetwork.filter` (repeatedly, as removing one may make another). Then the §6.1 ``lowest``
+    support graph is built. If it has closed loops — as on every LAMMPS pack measured (no acyclic choice of
+    ``d`` supporters exists there, see :func:`nullstress.isostatic.lowest_acyclic`) — and ``basis_fallback``,
+    the reference is :class:`nullstress.isostatic.LowestBasis`: the isostatic sub-pack of the ``d M`` lowest
+    independent contacts, unique forces for every load with the sum rule exact, but with a response that is
+    not zero above the source. Without the fallback the loop error is raised.
+
+    Returns ``(network_used, support_or_basis, kept_rows)``; responses must be measured on ``network_used``.
     """
     from . import isostatic
+    from .errors import LoopError
     net = network
     kept = np.arange(network.n_grains)
     if drop_rattlers:
@@ -641,7 +646,13 @@ def reference_support(network: ContactNetwork, drop_rattlers=True):
             keep = ~bad
             net = net.filter(keep)
             kept = kept[keep]
-    return net, isostatic.support_graph(net, rule="lowest"), kept
+    sup = isostatic.support_graph(net, rule="lowest")
+    if len(isostatic.support_levels(net, sup)["stuck"]) == 0:  # acyclic: the unidirectional Green function
+        return net, sup, kept
+    if not basis_fallback or net.n_free > max_grains:
+        raise LoopError(f"the lowest support graph of this pack has closed loops and the lowest-basis "
+                        f"reference is {'off' if not basis_fallback else f'limited to {max_grains} grains'}")
+    return net, isostatic.LowestBasis(net), kept
 
 
 # ------------------------------------------------------------------------------------------- profiles
@@ -896,10 +907,15 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
     if green and fric == 0 and direction == "vertical":
         try:
             from . import isostatic
-            sup = isostatic.support_graph(base, rule="lowest")
-            gr = [green_function_response(base, s, r.push, support=sup) for s, r in zip(sources, resp)]
+            lam = meanfield_lambda(base, isostatic.support_graph(base, rule="lowest"))
+            ref_net, ref, kept = reference_support(base)
+            row = {int(old): new for new, old in enumerate(kept)}
+            gr = [green_function_response(ref_net, row[int(s)], r.push, support=ref)
+                  for s, r in zip(sources, resp) if int(s) in row]
             gens = ensemble(gr, bin_width=bin_width, x_max=x_max)
-            lam = meanfield_lambda(base, sup)
+            if isinstance(ref, isostatic.LowestBasis):
+                note = ("green function from the lowest basis (the pack has no acyclic support graph): "
+                        "not zero above the source")
         except Exception as exc:  # noqa: BLE001 -- a reference, not the measurement
             note = f"green function not available: {str(exc).splitlines()[0][:160]}"
     m = ens.metrics
