@@ -453,11 +453,13 @@ class Support:
         every supporter of a grain earlier in this order.
     kind : (N, d) int8
         ``0``: supporter is the grain-grain contact ``index`` into ``network.pairs``; ``1``: the wall contact
-        ``index`` into ``network.wall_grains``; ``-1``: none (fixed grains).
+        ``index`` into ``network.wall_grains``; ``2``: an anchor, a virtual horizontal support along axis
+        ``index`` (``isostatic.lowest_acyclic``); ``-1``: none (fixed grains).
     index : (N, d) int64
         Contact or wall-contact index, as ``kind`` says; ``-1`` where ``kind == -1``.
     rule : str
-        ``"sequential"`` (recorded by deposition) or ``"lowest"`` (paper §6.1).
+        ``"sequential"`` (recorded by deposition), ``"lowest"`` (paper §6.1), ``"lowest-acyclic"`` or
+        ``"lowest-exclusive"`` (see :func:`nullstress.isostatic.support_graph`).
 
     Notes
     -----
