@@ -267,7 +267,7 @@ def support_report(network: ContactNetwork) -> dict:
     return st
 
 
-def pack_statistics(network: ContactNetwork, margin: float = 3.0, bins=None) -> dict:
+def pack_statistics(network: ContactNetwork, margin: float = 3.0, bins=None, support=None) -> dict:
     """Numbers to compare packs by protocol: bulk packing fraction, Z, isostatic excess, contact angles.
 
     Parameters
@@ -276,12 +276,15 @@ def pack_statistics(network: ContactNetwork, margin: float = 3.0, bins=None) -> 
     margin : float
         Bulk margin in mean diameters (:meth:`ContactNetwork.bulk_mask`).
     bins : array of angle bin edges in degrees; default 0, 10, ..., 90.
+    support : Support, optional
+        For the geometric tensor (paper §4): default the §6.1 ``lowest`` rule.
 
     Returns
     -------
     dict with ``packing_fraction``, ``Z_bulk``, ``Z``, ``excess_per_grain`` (paper §2: ``(N_c + N_w - d M)/M``),
     ``angle_bins``, ``angle_histogram`` (fraction of free-free contacts per bin), ``mean_angle_deg``,
-    ``fabric_vertical`` (mean ``n_y^2``; 1/d for an isotropic fabric), and ``min_normal_force``.
+    ``fabric_vertical`` (mean ``n_y^2``; 1/d for an isotropic fabric), ``min_normal_force``, and from the
+    bulk geometric tensor ``τ`` (§4.2) ``lambda_geometry = τ^011/τ^000`` with ``tau_axial_deviation``.
     """
     bins = np.arange(0, 91, 10) if bins is None else np.asarray(bins, float)
     c = network.counts()
@@ -293,7 +296,18 @@ def pack_statistics(network: ContactNetwork, margin: float = 3.0, bins=None) -> 
             "angle_bins": bins.tolist(), "angle_histogram": _angle_histogram(network, bins),
             "mean_angle_deg": float(a.mean()) if len(a) else float("nan"),
             "fabric_vertical": float((nv**2).mean()) if len(nv) else float("nan"),
-            "min_normal_force": float(network.normal_forces.min()) if network.n_contacts else float("nan")}
+            "min_normal_force": float(network.normal_forces.min()) if network.n_contacts else float("nan"),
+            **_tensor_stats(network, support)}
+
+
+def _tensor_stats(network, support):
+    from .. import isostatic, meanfield
+    try:
+        sup = support if support is not None else isostatic.support_graph(network, rule="lowest")
+        ax = meanfield.axial(meanfield.geometric_tensor(network, sup, "bulk").tau)
+        return {"lambda_geometry": float(ax.lam), "tau_axial_deviation": float(ax.deviation)}
+    except Exception:  # noqa: BLE001 - too small a bulk, or no supporters: reported as missing
+        return {"lambda_geometry": float("nan"), "tau_axial_deviation": float("nan")}
 
 
 def compare_packs(a: ContactNetwork, b: ContactNetwork, labels=("rain", "sequential"), margin: float = 3.0) -> dict:
