@@ -344,7 +344,18 @@ class Axial:
 
 
 def axial(tau) -> Axial:
-    """Wave speed squared ``λ``, cone half-angle ``atan √λ`` and the deviation of ``τ`` from axial symmetry."""
+    """Wave speed squared ``λ``, cone half-angle ``atan √λ`` and the deviation of ``τ`` from axial symmetry.
+
+    Examples
+    --------
+    Monodisperse disks stacked on a flat floor, each on two supporters at ±30° (paper §4.2): ``λ = tan² 30°``.
+
+    >>> from nullstress.packing.lattices import triangular_lattice
+    >>> net, sup = triangular_lattice(8, 8)
+    >>> ax = axial(geometric_tensor(net, sup).tau)
+    >>> round(ax.lam, 12), round(ax.cone_half_angle_deg, 9)
+    (0.333333333333, 30.0)
+    """
     tau = np.asarray(tau, float)
     d = tau.shape[0]
     if tau.shape != (d, d, d) or d not in (2, 3):

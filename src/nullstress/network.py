@@ -73,6 +73,25 @@ class ContactNetwork:
         Wall contacts; ``wall_names[label]`` names the wall (e.g. ``"floor"``, ``"xlo"``).
     metadata : dict
         Every protocol parameter, seed included (written to ``/metadata`` attrs).
+
+    Examples
+    --------
+    The pocket disk of ``PHYSICS.md``: a disk of weight ``W`` on two fixed disks, contact normals at 30° from
+    the vertical, each contact carrying ``W / (2 cos 30°)``:
+
+    >>> import numpy as np
+    >>> th = np.deg2rad(30)
+    >>> x = [[-2 * np.sin(th), 0], [2 * np.sin(th), 0], [0, 2 * np.cos(th)]]
+    >>> net = ContactNetwork.from_arrays(x, [1, 1, 1], fixed=[True, True, False], pairs=[[2, 0], [2, 1]],
+    ...                                  gravity=1.0)
+    >>> net.pairs.tolist()                      # stored with i < j
+    [[0, 2], [1, 2]]
+    >>> c = net.counts()
+    >>> c["grains"], c["wall_contacts"], c["excess_total"]    # contacts with fixed grains are boundary
+    (1, 2, 0)
+    >>> W = net.masses[2]
+    >>> net.with_forces([W / (2 * np.cos(th))] * 2, []).max_residual() < 1e-14
+    True
     """
 
     dim: int
