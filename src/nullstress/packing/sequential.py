@@ -908,29 +908,68 @@ def _floor_3d(floor, spec, Wx, Wy, periodic, rng):
 def floor_hole_radius(network: ContactNetwork, spacing=0.01) -> float:
     """Largest sphere (disk) radius that falls vertically through the floor layer without touching it.
 
-    Samples the horizontal plane on a grid of ``spacing`` mean diameters, inside the side walls; a grain
-    of radius ``r`` can pass where every floor grain ``j`` is farther than ``r + r_j`` horizontally.
+    The clearance of a horizontal point ``p`` is ``min_j (|p - X_j| - r_j)`` over the floor grains (and the
+    distance to non-periodic side walls); the answer is its maximum over the plane. The clearance is
+    1-Lipschitz, so it is sampled on a coarse grid first (nearest floor grains from a KD-tree, periodic
+    images added), and refined to ``spacing`` only around the coarse points within one coarse cell diagonal
+    of the coarse maximum: exact to ``spacing`` at a cost linear in the floor area.
     """
+    from scipy.spatial import cKDTree
     f = network.fixed
     d = network.dim
     X = network.positions[f, : d - 1]
     R = network.radii[f]
     lo, hi = network.box_lo[: d - 1], network.box_hi[: d - 1]
-    axes = [np.arange(lo[k], hi[k], spacing) for k in range(d - 1)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d - 1)
     L = hi - lo
     per = network.periodic[: d - 1]
-    best = np.full(len(pts), np.inf)
-    for j in range(len(X)):
-        dv = pts - X[j]
-        dv -= per * L * np.round(dv / L)
-        best = np.minimum(best, np.linalg.norm(dv, axis=1) - R[j])
-    # a grain of radius r must also clear the side walls
-    wall = np.full(len(pts), np.inf)
-    for k in range(d - 1):
-        if not per[k]:
-            wall = np.minimum(wall, np.minimum(pts[:, k] - lo[k], hi[k] - pts[:, k]))
-    return float(np.minimum(best, wall).max())
+    if len(X) == 0:
+        return float("inf")
+    reach = 4 * R.max() + 4 * spacing
+    imgX, imgR = [X], [R]
+    for k in range(d - 1):  # periodic images of the grains near each periodic edge
+        if per[k]:
+            cur_X, cur_R = np.concatenate(imgX), np.concatenate(imgR)
+            for sgn in (-1.0, 1.0):
+                near = (cur_X[:, k] - lo[k] < reach) if sgn > 0 else (hi[k] - cur_X[:, k] < reach)
+                sh = cur_X[near].copy()
+                sh[:, k] += sgn * L[k]
+                imgX.append(sh)
+                imgR.append(cur_R[near])
+    XX, RR = np.concatenate(imgX), np.concatenate(imgR)
+    tree = cKDTree(XX)
+    kq = min(len(XX), 8)
+    spread = RR.max() - RR.min()
+
+    def clearance(pts):
+        dist, idx = tree.query(pts, k=kq)
+        dist, idx = dist.reshape(len(pts), -1), idx.reshape(len(pts), -1)
+        c = (dist - RR[idx]).min(axis=1)
+        # the k nearest centres hold the minimiser unless radii differ by more than the k-th gap
+        bad = dist[:, -1] - dist[:, 0] < spread
+        if bad.any() and kq < len(XX):
+            dd, ii = tree.query(pts[bad], k=min(len(XX), 32))
+            c[bad] = (dd - RR[ii]).min(axis=1)
+        for k in range(d - 1):  # a grain of radius r must also clear the side walls
+            if not per[k]:
+                c = np.minimum(c, np.minimum(pts[:, k] - lo[k], hi[k] - pts[:, k]))
+        return c
+
+    def grid(a, b, h):
+        axes = [np.arange(a[k], b[k] + 0.5 * h, h) for k in range(d - 1)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d - 1)
+
+    coarse = max(spacing, 0.1 * float(R.mean()))
+    pts = grid(lo, hi - 1e-12, coarse)
+    pts = pts[np.all(pts < hi, axis=1)]
+    c = clearance(pts)
+    if coarse <= spacing:
+        return float(c.max())
+    diag = coarse * np.sqrt(d - 1)
+    best = c.max()
+    for p in pts[c >= best - diag]:
+        q = grid(np.maximum(p - coarse, lo), np.minimum(p + coarse, hi - 1e-12), spacing)
+        best = max(best, float(clearance(q).max()))
+    return float(best)
 
 
 def _check_args(dim, grains, width, radii, sides, floor):
