@@ -58,6 +58,7 @@ def _support(path, net, rule):
 
 def run_solve(args):
     from .. import io, isostatic
+    from ..errors import InputError, LoopError, UnderdeterminedError
     from ..io import check_output_path
     check_output_path(args.out, args.overwrite)
     net = io.read_network(args.file)
@@ -65,7 +66,12 @@ def run_solve(args):
     if args.support:
         sup = _support(args.file, net, args.support)
         solver = isostatic.support_solve if args.support == "lowest-exclusive" else isostatic.propagate
-        res = solver(net, sup)
+        try:
+            res = solver(net, sup)
+        except (LoopError, UnderdeterminedError, InputError) as exc:
+            # the library names the loop or the rattlers; the command line user also needs the way out
+            raise type(exc)(f"{str(exc).rstrip('.')}. The top-down solve needs every grain on d supporters "
+                            f"and no loops; drop --support for the sparse global solve of this pack") from None
         group = res.to_group(sup.rule)
         summary = {"status": "isostatic (support system, sparse)" if args.support == "lowest-exclusive"
                    else "isostatic (unidirectional)", "method": group["attrs"]["method"],
