@@ -278,8 +278,12 @@ class ForceSolution:
                  "n_tensile": self.n_tensile}
         if self.support_rule is not None:
             attrs["support_rule"] = self.support_rule
-        return {"normal_force": np.asarray(self.normal_forces, float),
-                "wall_normal_force": np.asarray(self.wall_normal_forces, float), "attrs": attrs}
+        out = {"normal_force": np.asarray(self.normal_forces, float),
+               "wall_normal_force": np.asarray(self.wall_normal_forces, float), "attrs": attrs}
+        if self.tangential_forces is not None:  # frictional solve: tangential unknowns too
+            out["tangential_force"] = np.asarray(self.tangential_forces, float)
+            out["wall_tangential_force"] = np.asarray(self.wall_tangential_forces, float)
+        return out
 
     def summary(self) -> dict:
         f = np.concatenate([self.normal_forces, self.wall_normal_forces])

@@ -26,6 +26,9 @@ def register(sub):
                         "lowest-exclusive: each contact supports one grain, solved as a square sparse system)")
     p.add_argument("--tol", type=float, default=1e-6,
                    help="relative singular-value threshold of the rank count; default 1e-6")
+    p.add_argument("--friction", choices=["auto", "yes", "no"], default="auto",
+                   help="solve for tangential forces too (hyperstatic: min-norm); auto (default): yes when the "
+                        "pack's metadata has friction > 0 or it carries tangential forces")
     add_out(p)
     add_json(p)
     p.set_defaults(handler=run_solve)
@@ -80,7 +83,10 @@ def run_solve(args):
                    "amplification": res.amplification}
         sol = np.concatenate([res.normal_forces, res.wall_normal_forces])
     else:
-        res = isostatic.solve_forces(net, tol=args.tol)
+        fric = {"yes": True, "no": False}.get(args.friction)
+        if fric is None:
+            fric = float(net.metadata.get("friction", 0.0) or 0.0) > 0 or bool(np.any(net.tangential_forces != 0))
+        res = isostatic.solve_forces(net, tol=args.tol, friction=fric)
         group = res.to_group()
         summary = res.summary()
         sol = np.concatenate([res.normal_forces, res.wall_normal_forces])
