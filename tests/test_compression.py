@@ -4,7 +4,7 @@ import pytest
 
 from nullstress import InputError
 from nullstress.compression import (compress, fit_delta_z, gravity_factors_for_strains, pour_and_compress,
-                                    rigidity_length, subregion_counts, compression_state, bulk_pressure)
+                                    rigidity_length, window_counts, compression_state, bulk_pressure)
 from nullstress.packing.lattices import hexagonal_lattice, triangular_lattice
 
 
@@ -13,7 +13,7 @@ from nullstress.packing.lattices import hexagonal_lattice, triangular_lattice
 def test_window_counting_on_lattices(builder, dZ, size):
     """§2: N_0 = d M' - N_int equals ½ N_ext - ½ M' δZ window by window (Z = 4 and Z = 6 lattices)."""
     net, _ = builder(20, 24)
-    c = subregion_counts(net, size)
+    c = window_counts(net, size)
     assert len(c["M"]) > 5 and np.all(c["M"] > 0)
     assert np.array_equal(2 * c["N_0"], c["N_ext"] - dZ * c["M"])
 

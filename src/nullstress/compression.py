@@ -50,7 +50,7 @@ from .contacts import bulk_region, power_law_fit
 from .errors import InputError
 from .network import ContactNetwork
 
-__all__ = ["compression_state", "bulk_pressure", "subregion_counts", "rigidity_length", "fit_delta_z",
+__all__ = ["compression_state", "bulk_pressure", "window_counts", "rigidity_length", "fit_delta_z",
            "gravity_factors_for_strains", "depth_profile", "compress", "compress_simulation", "pour_and_compress",
            "CompressionResult", "result_tree", "STATE_KEYS"]
 
@@ -162,8 +162,11 @@ def depth_profile(network: ContactNetwork, slab: float = 2.0, margin: float = 3.
 
 
 # ---------------------------------------------------------------------------------------------- windows
-def subregion_counts(network: ContactNetwork, size: float, margin: float = 3.0, offsets: int = 2) -> dict:
+def window_counts(network: ContactNetwork, size: float, margin: float = 3.0, offsets: int = 2) -> dict:
     """Count every square (cubic) window of side ``size`` (lj lengths) tiling the bulk counting box (§2).
+
+    The tiled-window form of §2's subregion counting, for the rigidity length: every grain counted once per
+    tiling, linear cost. :func:`nullstress.isostatic.subregion_counts` samples random discs (balls) instead.
 
     A grain belongs to the window holding its centre; only free grains count in ``M'``. Windows that do not
     fit entirely in the counting box are dropped. ``offsets`` shifted tilings (by ``size / offsets``
@@ -251,7 +254,7 @@ def rigidity_length(network: ContactNetwork, sizes=None, margin: float = 3.0, of
     sizes = np.asarray(sizes, float)
     rows = []
     for s in sizes:
-        c = subregion_counts(network, s, margin, offsets)
+        c = window_counts(network, s, margin, offsets)
         if len(c["M"]) == 0:
             continue
         rows.append((s, c["M"].mean(), c["N_ext"].mean(), c["N_0"].mean(), len(c["M"]),
