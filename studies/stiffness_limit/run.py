@@ -1,0 +1,292 @@
+"""Stiffness limit (paper §2, §6.2, §6.4): frictionless packs as kappa -> infinity, counting, forces, response.
+
+``python studies/stiffness_limit/run.py [--quick]``. See README.md.
+
+For each contact stiffness kappa = k_n d/(m g) one (or a few) frictionless 2D periodic pours; per pack the
+isostatic excess (N_c + N_w - dM)/M (``ContactNetwork.counts``, rattlers removed), the mean overlap / contact
+distance, the bulk coordination excess Z - 2d, the geometry-only forces (``isostatic.solve_forces``) against
+LAMMPS's (``compare_forces``), and the stiffness-matrix floor response to a point force at two source
+heights (``response.respond``): FWHM/h, two-peak index, Σ|p| and the peak positions beside √λ (mean field
+λ of the pack's support graph) and the rigidity length 1/δZ.
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import claims as C  # noqa: E402
+
+import matplotlib  # noqa: E402
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from nullstress import isostatic as I  # noqa: E402
+from nullstress import response as rs  # noqa: E402
+from nullstress.errors import NullstressError  # noqa: E402
+from nullstress.io import read_network, write_network  # noqa: E402
+from nullstress.packing.pour import PourParams, pour  # noqa: E402
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def without_rattlers(net):
+    """Remove grains with fewer than 2 contacts, repeatedly (as studies/isostaticity: §2 counts the
+    force-bearing network; a rattler adds d equations and no unknowns)."""
+    while True:
+        keep = net.fixed | (net.coordination() >= 2)
+        if keep.all():
+            return net
+        net = net.filter(keep)
+
+
+def fit_power(x, y):
+    """Least squares of log y = log A + b log x over y > 0: (b, stderr of b) or (nan, nan)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0)
+    if ok.sum() < 3:
+        return float("nan"), float("nan")
+    X = np.vstack([np.ones(ok.sum()), np.log(x[ok])]).T
+    coef, *_ = np.linalg.lstsq(X, np.log(y[ok]), rcond=None)
+    r = np.log(y[ok]) - X @ coef
+    cov = np.linalg.inv(X.T @ X) * (r @ r) / max(1, ok.sum() - 2)
+    return float(coef[1]), float(np.sqrt(cov[1, 1]))
+
+
+def get_pack(p, kappa, seed):
+    """Pour (or read the cached pour of) one frictionless pack; the cache key is every pour parameter."""
+    pp = PourParams(dim=p["dim"], grains=p["grains"], width=p["width"], sides="periodic", stiffness=kappa,
+                    seed=seed, radii=p["radii"], friction=0.0, ftol=p["ftol"], max_steps=p["max_steps"])
+    cache = HERE / "results" / "packs"
+    cache.mkdir(parents=True, exist_ok=True)
+    f = cache / (f"d{p['dim']}_N{p['grains']}_W{p['width']:g}_k{kappa:g}_s{seed}_ftol{p['ftol']:g}"
+                 f"_{p['radii'].replace(':', '')}.h5")
+    if f.exists():                                   # the pour's own wall time is in its metadata
+        net = read_network(f)
+        return net, -float(net.metadata.get("wall_time_s", 0.0))   # negative: cached, not spent now
+    t = time.perf_counter()
+    net = pour(pp)
+    wall = time.perf_counter() - t
+    write_network(f, net)
+    log(f"pour kappa={kappa:g} N={p['grains']} seed={seed}: {wall:.0f} s, {net.metadata['lammps_steps']} steps")
+    return net, wall
+
+
+def measure(raw, p):
+    """Every per-pack number of the study (one dict)."""
+    net = without_rattlers(raw)
+    cnt = net.counts()
+    rad = net.radii
+    overlap = float(np.mean(net.overlaps / (rad[net.pairs[:, 0]] + rad[net.pairs[:, 1]])))
+    rec = {"kappa": float(raw.metadata["stiffness"]), "seed": int(raw.metadata["seed"]), "M": cnt["grains"],
+           "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"],
+           "excess_total": cnt["excess_total"], "overlap": overlap,
+           "dZ_bulk": net.bulk_stats(p["bulk_margin"])["Z_bulk"] - 2 * net.dim,
+           "steps": int(raw.metadata["lammps_steps"])}
+    try:
+        sol = I.solve_forces(net)
+        fw = np.concatenate([net.normal_forces, net.wall_normal_forces])
+        fs = np.concatenate([sol.normal_forces, sol.wall_normal_forces])
+        cmp = I.compare_forces(fw, fs)
+        rec.update(solver=sol.status, diff=cmp["mean_rel"], diff_median=cmp["median_rel"])
+    except NullstressError as e:                      # a soft mode the load excites: say so, go on
+        rec.update(solver=type(e).__name__, diff=float("nan"), diff_median=float("nan"))
+    # mean-field λ of the support graph (§4), as response.respond computes it; a reference, may fail
+    try:
+        rec["lambda"] = float(rs.meanfield_lambda(raw, I.support_graph(raw, rule="lowest")))
+    except Exception as exc:  # noqa: BLE001 -- say why, go on
+        rec["lambda"], rec["lambda_note"] = float("nan"), str(exc).splitlines()[0][:160]
+    rec["resp"] = {}
+    for h in p["heights"]:
+        t = time.perf_counter()
+        # the stiffness path of response.respond (method="stiffness"), unrolled so that the per-source
+        # responses of several seeds can be pooled into one ensemble (respond returns only the ensemble);
+        # the pack as poured: rattlers carry nothing
+        src = rs.choose_sources(raw, p["sources"], height=h, seed=rec["seed"])
+        rec["resp"][h] = rs.stiffness_responses(raw, src, p["eps"])
+        log(f"  response h={h:g}: {len(src)} sources, {time.perf_counter() - t:.1f} s")
+    return rec
+
+
+def mean_sem(v):
+    v = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
+    if not len(v):
+        return float("nan"), float("nan")
+    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
+
+
+def main():
+    args = C.options(__doc__)
+    p = C.load_spec(HERE, args.quick)
+    t0 = time.time()
+    recs, pour_s, cached_s = [], {}, 0.0
+    for k in p["kappa"]:
+        for s in p["seeds"]:
+            raw, wall = get_pack(p, k, s)
+            pour_s[k] = pour_s.get(k, 0.0) + abs(wall)
+            cached_s += max(0.0, -wall)
+            recs.append(measure(raw, p))
+            r = recs[-1]
+            log(f"kappa={k:g}: excess {r['excess']:.4g} ({r['excess_total']} contacts), overlap {r['overlap']:.3g}, "
+                f"bulk dZ {r['dZ_bulk']:.3g}, solver diff {r['diff']:.3g}, "
+                + f"λ {r['lambda']:.3g}")
+    kap = sorted({r["kappa"] for r in recs})
+    by = {k: [r for r in recs if r["kappa"] == k] for k in kap}
+    hs = sorted(p["heights"])
+
+    # ---------------------------------------------------------------- per-kappa table
+    agg = {}
+    for k in kap:
+        rr = by[k]
+        a = {key: mean_sem([r[key] for r in rr]) for key in ("excess", "overlap", "dZ_bulk", "diff", "diff_median")}
+        a["excess_total"] = float(np.mean([r["excess_total"] for r in rr]))
+        a["M"] = float(np.mean([r["M"] for r in rr]))
+        a["resp"] = {}
+        for h in hs:
+            # pool the sources of all seeds of this kappa into one ensemble
+            ens = rs.ensemble([x for r in rr for x in r["resp"][h]], bin_width=p["bin"], x_max=p["x_max"])
+            m = ens.metrics
+            lam = float(np.nanmean([r["lambda"] for r in rr]))
+            a["resp"][h] = {key: (m[key]["value"], m[key]["sem"]) for key in
+                            ("h", "fwhm_over_h", "two_peak_index", "floor_abs_sum", "peaks_over_h", "floor_sum",
+                             "above_fraction")}
+            a["resp"][h]["lambda"] = lam
+            a["resp"][h]["ens"] = ens
+        agg[k] = a
+
+    def inv(x):
+        return 1.0 / x if np.isfinite(x) and x > 0 else float("nan")
+
+    rows = []
+    for k in kap:
+        a = agg[k]
+        rows.append([f"{k:g}", f"{a['M']:.0f}", C.fmt(*a["excess"]), f"{a['excess_total']:.3g}",
+                     f"{a['overlap'][0]:.2e}", C.fmt(*a["dZ_bulk"]), C.fmt(*a["diff"]), C.fmt(*a["diff_median"]),
+                     f"{pour_s.get(k, 0):.0f}"])
+    rrows = []
+    for k in kap:
+        a = agg[k]
+        for h in hs:
+            q = a["resp"][h]
+            rrows.append([f"{k:g}", f"{q['h'][0]:.2f}", C.fmt(*q["fwhm_over_h"]), C.fmt(*q["two_peak_index"]),
+                          C.fmt(*q["floor_abs_sum"]), C.fmt(*q["peaks_over_h"]),
+                          f"{np.sqrt(q['lambda']):.3g}" if np.isfinite(q["lambda"]) and q["lambda"] > 0 else "–",
+                          f"{inv(a['dZ_bulk'][0]):.3g}", f"{inv(2 * a['excess'][0]):.3g}", f"{q['floor_sum'][0]:.6f}"])
+
+    # ---------------------------------------------------------------- claims
+    claims = []
+    b, be = fit_power([r["overlap"] for r in recs], [r["excess"] for r in recs])
+    bb, bbe = fit_power([r["overlap"] for r in recs], [r["dZ_bulk"] for r in recs])
+    # the same fit over the packs whose excess is not integer-limited (at least 5 excess contacts)
+    big = [r for r in recs if r["excess_total"] >= 5]
+    b5, b5e = fit_power([r["overlap"] for r in big], [r["excess"] for r in big])
+    ex = [agg[k]["excess"][0] for k in kap]
+    mono = all(x2 <= x1 for x1, x2 in zip(ex, ex[1:]))
+    n_hi = agg[kap[-1]]["excess_total"]
+    ok_b = np.isfinite(b) and abs(b - 0.5) < 2 * be + 0.1
+    claims.append(C.claim(
+        "§2 rigid limit: a frictionless pack tends to isostatic, excess ∝ overlap^b with b = 1/2",
+        f"exponent b of (N_c+N_w-dM)/M ∝ (mean overlap/d)^b over kappa {kap[0]:g}..{kap[-1]:g} (rattlers removed)",
+        b, be, "excess → 0 monotonically; b = 0.5",
+        ("supported" if mono and ok_b else ("partly" if mono else "not supported")) if n_hi > 3 else
+        ("partly" if mono else "not supported"),
+        "excess by kappa: " + ", ".join(f"{k:g}: {agg[k]['excess'][0]:.4g} ({agg[k]['excess_total']:.3g} contacts)"
+                                        for k in kap)
+        + f"; over the {len(big)} packs with >= 5 excess contacts b = {b5:.3g} ± {b5e:.2g}"
+        + f"; bulk Z - 4 gives b = {bb:.3g} ± {bbe:.2g} over the packs where it is positive "
+        f"({sum(r['dZ_bulk'] > 0 for r in recs)} of {len(recs)}). At the stiffest kappa the pack is "
+        f"hyperstatic by only {n_hi:.3g} contacts: integer-limited, so the top of the kappa range does not test the law "
+        "at this size. Bulk Z - 4 does not vanish at fixed pack size: the global count is isostatic, and the "
+        "bulk's excess balances the under-coordinated free surface (a boundary effect, O(height^-1))"
+        + ("" if mono else "; the excess is not monotonic in kappa")))
+    d = [agg[k]["diff"][0] for k in kap]
+    dfin = [x for x in d if np.isfinite(x)]
+    dec = len(dfin) == len(d) and all(x2 <= x1 for x1, x2 in zip(d, d[1:]))
+    claims.append(C.claim(
+        "§2: the forces follow from the geometry alone (solver → LAMMPS as kappa → ∞)",
+        f"Σ|f_solver - f_LAMMPS| / Σ f_LAMMPS at kappa = {kap[-1]:g}", d[-1], agg[kap[-1]]["diff"][1],
+        "decreases with kappa towards 0",
+        ("supported" if d[-1] < 0.05 else "partly") if dec else ("inconclusive" if not dfin else "not supported"),
+        "by kappa: " + ", ".join(f"{k:g}: {x:.3g}" for k, x in zip(kap, d)) + " (median relative difference: "
+        + ", ".join(f"{k:g}: {agg[k]['diff_median'][0]:.3g}" for k in kap) + "); solver status: "
+        + ", ".join(sorted({str(r.get('solver')) for r in recs}))
+        + ". A pack hyperstatic by n contacts has an n-parameter family of balanced forces; the solver's "
+        "min-norm member differs from LAMMPS's elastic one unless n = 0"))
+    sabs = {h: [agg[k]["resp"][h]["floor_abs_sum"] for k in kap] for h in hs}
+    tpi = {h: [agg[k]["resp"][h]["two_peak_index"] for k in kap] for h in hs}
+    hi = kap[-1]
+    cone = all(agg[hi]["resp"][h]["two_peak_index"][0] < 0.7 and agg[hi]["resp"][h]["floor_abs_sum"][0] < 1.5
+               for h in hs)
+    falls = all(sabs[h][-1][0] < sabs[h][0][0] for h in hs)
+    grows = any(sabs[h][-1][0] > sabs[h][0][0] + 2 * np.hypot(np.nan_to_num(sabs[h][-1][1] or 0),
+                                                              np.nan_to_num(sabs[h][0][1] or 0)) for h in hs)
+    claims.append(C.claim(
+        "§6.2/§6.4: as kappa → ∞ the frictionless response approaches the null-stress shape (two peaks at "
+        "±√λ h, positive, Σ|p| → 1)",
+        f"Σ|p| of the mean floor profile at h ≈ {hs[0]:g} d, kappa = {hi:g}", sabs[hs[0]][-1][0], sabs[hs[0]][-1][1],
+        "Σ|p| falls to 1, two-peak index < 1, peaks at √λ",
+        "supported" if cone and falls else ("not supported" if grows or not falls else "partly"),
+        "; ".join(f"h={h:g}: Σ|p| " + ", ".join(f"{k:g}: {v:.3g}±{e:.2g}" for k, (v, e) in zip(kap, sabs[h]))
+                  + "; two-peak index " + ", ".join(f"{k:g}: {v:.3g}" for k, (v, _) in zip(kap, tpi[h]))
+                  + "; peak/h " + ", ".join(f"{k:g}: {agg[k]['resp'][h]['peaks_over_h'][0]:.2g}" for k in kap)
+                  for h in hs)
+        + f"; mean-field √λ ≈ {np.sqrt(np.nanmean([r['lambda'] for r in recs])):.2g}"
+        + ". Σ|p| > 1 means the mean response alternates in sign (not a positive light cone)"))
+    fs = max(abs(agg[k]["resp"][h]["floor_sum"][0] - 1) for k in kap for h in hs)
+    claims.append(C.claim("sum rule: the floor receives exactly the applied force (sanity of the response)",
+                          "max |Σ p - 1| over all kappa and heights", fs, None, "< 1e-9",
+                          "supported" if fs < 1e-9 else "not supported"))
+
+    # ---------------------------------------------------------------- figures
+    figs = []
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    ov = np.array([r["overlap"] for r in recs])
+    exv = np.array([r["excess"] for r in recs])
+    dzb = np.array([r["dZ_bulk"] for r in recs])
+    ax[0].loglog(ov[exv > 0], exv[exv > 0], "o", label="(N_c+N_w-dM)/M")
+    ax[0].loglog(ov[dzb > 0], dzb[dzb > 0], "s", mfc="none", label="bulk Z - 4")
+    if (exv > 0).any():
+        a0 = np.exp(np.mean(np.log(exv[exv > 0]) - 0.5 * np.log(ov[exv > 0])))
+        g = np.logspace(np.log10(ov.min()) - 0.2, np.log10(ov.max()) + 0.2, 20)
+        ax[0].loglog(g, a0 * np.sqrt(g), "k--", label="∝ sqrt(overlap)")
+        ax[0].axhline(1.0 / np.mean([r["M"] for r in recs]), color="gray", lw=0.8, ls=":", label="1 contact / M")
+    ax[0].set_xlabel("mean overlap / contact distance"); ax[0].legend(fontsize=7)
+    ax[1].loglog([r["kappa"] for r in recs], [r["diff"] for r in recs], "o-", label="Σ|Δf|/Σf")
+    ax[1].loglog([r["kappa"] for r in recs], [r["diff_median"] for r in recs], "s--", label="median rel.")
+    ax[1].set_xlabel("kappa"); ax[1].set_title("solver vs LAMMPS, mu = 0"); ax[1].legend(fontsize=7)
+    for h in hs:
+        ax[2].errorbar(kap, [v for v, _ in sabs[h]], yerr=[np.nan_to_num(e) for _, e in sabs[h]], fmt="o-",
+                       label=f"Σ|p|, h={h:g} d")
+        ax[2].plot(kap, [v for v, _ in tpi[h]], "s--", label=f"two-peak index, h={h:g} d")
+    ax[2].axhline(1, color="k", lw=0.8); ax[2].set_xscale("log"); ax[2].set_xlabel("kappa")
+    ax[2].set_title("floor response (null stress: Σ|p| = 1, index < 1)"); ax[2].legend(fontsize=7)
+    figs.append(C.savefig(fig, HERE, "stiffness_limit.png"))
+    for h in hs:
+        lam = agg[hi]["resp"][h]["lambda"]
+        name = f"profiles_h{h:g}.png"
+        rs.plot_profiles(HERE / "results" / name, {f"kappa={k:g}": agg[k]["resp"][h]["ens"] for k in kap},
+                         lam=lam if np.isfinite(lam) else None,
+                         title=f"frictionless floor profiles against kappa, source height {h:g} d")
+        figs.append(name)
+
+    sec = ("### Counting and forces (rattlers removed; one row per kappa, mean ± s.e. over seeds)\n\n"
+           + C.md_table(["kappa", "M", "(N_c+N_w-dM)/M", "excess contacts", "mean overlap/d", "bulk Z - 4",
+                         "solver vs LAMMPS Σ|Δf|/Σf", "median rel.", "pour s"], rows)
+           + "\n\n### Floor response (stiffness matrix, sources pooled; ± bootstrap s.e.)\n\n"
+           + C.md_table(["kappa", "h (d)", "FWHM/h", "two-peak index", "Σ|p|", "peak/h", "√λ (mean field)",
+                         "1/δZ bulk (d)", "1/(2·excess) (d)", "Σp"], rrows))
+    # seconds: this run plus the recorded wall time of the cached pours it reused (the cost of a fresh run)
+    C.write_results(HERE, "stiffness_limit", claims, sec + f"\n\nPours reused from results/packs/: {cached_s:.0f} s "
+                    "of their recorded LAMMPS time is included in the run time above.", figs, p,
+                    time.time() - t0 + cached_s)
+    print(C.table([{"study": "stiffness_limit", "claims": claims}]))
+    print(sec)
+
+
+if __name__ == "__main__":
+    main()
