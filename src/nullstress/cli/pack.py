@@ -38,8 +38,9 @@ def register(sub):
     p.add_argument("--batch", type=int, default=20, metavar="B", help="rain: grains per batch; default 20")
     p.add_argument("--freeze", type=float, default=10.0, metavar="D",
                    help="rain: freeze grains deeper than D diameters below the top while raining; default 10")
-    p.add_argument("--max-steps", type=int, default=1_000_000, metavar="STEPS",
-                   help="settle step budget; default 1000000")
+    p.add_argument("--max-steps", type=int, default=None, metavar="STEPS",
+                   help="settle step budget; default 1e6 x max(1, sqrt(kappa / 1e4)) (the time step shrinks "
+                        "as 1/sqrt(kappa))")
     p.add_argument("--np", type=int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",

@@ -71,7 +71,8 @@ class PourParams:
     protocol : "bulk" (pour the whole cloud at once onto a flat floor)
     gravity, density, restitution : lj units; normal restitution of two mean grains
     ftol, ketol : static criteria (relative to m g and m g d)
-    max_steps : step budget of the settle
+    max_steps : step budget of the settle; None (default): 1e6 x max(1, sqrt(kappa / 1e4)), since the time
+        step is a fixed fraction of the contact time ~ 1/sqrt(kappa)
     """
 
     dim: int = 2
@@ -88,7 +89,7 @@ class PourParams:
     restitution: float = 0.1
     ftol: float = 1e-6
     ketol: float = 1e-10
-    max_steps: int = 1_000_000
+    max_steps: int | None = None
 
     def validated(self) -> "PourParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
@@ -117,6 +118,8 @@ class PourParams:
                 raise InputError(f"{name}={getattr(p, name)}: expected > 0")
         if not 0 < p.restitution < 1:
             raise InputError(f"restitution={p.restitution}: expected 0 < e < 1")
+        if p.max_steps is None:
+            p.max_steps = int(1_000_000 * max(1.0, math.sqrt(p.stiffness / 1e4)))
         if int(p.max_steps) < 1:
             raise InputError(f"max_steps={p.max_steps}: expected >= 1")
         p.seed = int(p.seed)
