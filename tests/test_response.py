@@ -17,6 +17,9 @@ def test_references_are_normalised_and_flamant_width():
     m = rs.profile_metrics(c, rs.flamant(c))
     assert abs(m["fwhm_over_h"] - rs.FLAMANT_FWHM) < 1e-3
     assert m["peaks_over_h"] == 0.0 and abs(m["two_peak_index"] - 1) < 1e-3
+    r = np.linspace(0.0025, 2.9975, 600)        # 3D profiles are radial: FWHM = twice the half-maximum radius
+    m3 = rs.profile_metrics(r, rs.boussinesq(r), dim=3)
+    assert abs(m3["fwhm_over_h"] - rs.BOUSSINESQ_FWHM) < 1e-3
 
 
 def test_two_peak_metrics_find_the_cone():

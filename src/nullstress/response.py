@@ -36,11 +36,13 @@ from .network import ContactNetwork
 __all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "choose_sources", "push_vector",
            "SourceResponse", "stiffness_responses", "lammps_responses", "lammps_session", "pour_session", "meanfield_lambda", "from_networks", "response_from_forces", "bin_profile",
            "profile_metrics", "Ensemble", "ensemble", "width_exponent", "meanfield_cone", "green_function_response",
-           "plot_profiles", "FLAMANT_FWHM", "delta_network", "delta_stress", "cut_load",
+           "plot_profiles", "FLAMANT_FWHM", "BOUSSINESQ_FWHM", "delta_network", "delta_stress", "cut_load",
            "plot_delta_sigma", "reference_support"]
 
 #: Full width at half maximum of the Flamant profile over h: (1+X²)^-2 = 1/2 at X² = √2 - 1.
 FLAMANT_FWHM = 2.0 * math.sqrt(math.sqrt(2.0) - 1.0)
+#: FWHM / h of Boussinesq's sigma_zz ~ (1 + rho^2)^(-5/2): half maximum at rho^2 = 2^(2/5) - 1
+BOUSSINESQ_FWHM = 2.0 * math.sqrt(2.0 ** 0.4 - 1.0)
 
 
 # ------------------------------------------------------------------------------------------- references
@@ -927,6 +929,7 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
                "floor_abs_sum": m["floor_abs_sum"], "floor_sum": m["floor_sum"],
                "above_fraction": m["above_fraction"], "width_exponent": m["width_exponent"],
                "flamant_fwhm_over_h": FLAMANT_FWHM if base.dim == 2 else float("nan"),
+               "boussinesq_fwhm_over_h": BOUSSINESQ_FWHM if base.dim == 3 else float("nan"),
                "lambda_meanfield": lam, "wall_time_s": wall}
     if gens is not None:
         summary["green_fwhm_over_h"] = gens.metrics["fwhm_over_h"]
