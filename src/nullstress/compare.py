@@ -251,7 +251,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
                 ax.plot([], [], "k:", lw=1, label=f"isostatic reference: Σ|p| = {gsum:.3g} F (off scale)")
         ax.plot(Xf, response.flamant(Xf), "k--", lw=1, label="Flamant (elastic)")
         lam = np.nanmean([r["lambda_geometry"] for r in rows if r["friction"] == mu])
-        if np.isfinite(lam):
+        if np.isfinite(lam) and lam > 0:  # a negative λ (non-hyperbolic τ) has no real cone to draw
             for s in (-1, 1):
                 ax.axvline(s * math.sqrt(lam), color="tab:gray", lw=0.8, ls="-.")
             ax.plot([], [], color="tab:gray", lw=0.8, ls="-.", label=f"mean-field cone ±√λ, λ={lam:.2f}")
