@@ -451,6 +451,30 @@ def _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, U, b, out, crd):
 
 
 @njit(cache=True)
+def _rest_here(i, p, r, d, S, coef, Ct, Ci, Cd, Cu, rad, geo, igeo, per, Ub, bb, ab, crd, pos, head, nxt, bx, by,
+               bz, sup_t, sup_i, coefs, ext_t, ext_i):
+    """Grain ``i`` comes to rest on the contacts ``S``: record its supporters and shares, snap it exactly onto
+    them, and record its other (degenerate, non-supporting) contacts. Returns how many of those."""
+    for k in range(d):
+        sup_t[i, k] = Ct[S[k]]
+        sup_i[i, k] = Ci[S[k]]
+        coefs[i, k] = coef[k]
+    _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, Ub, bb, ab, crd)
+    nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
+    ne = 0
+    for m in range(nC):
+        is_sup = False
+        for k in range(d):
+            if sup_t[i, k] == Ct[m] and sup_i[i, k] == Ci[m]:
+                is_sup = True
+        if not is_sup and ne < ext_t.shape[1]:
+            ext_t[i, ne] = Ct[m]
+            ext_i[i, ne] = Ci[m]
+            ne += 1
+    return ne
+
+
+@njit(cache=True)
 def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
             sup_t, sup_i, ext_t, ext_i, n_ext, coefs):
     """Deposit grains ``start..stop-1`` (rows of ``pos``/``rad``) onto the grains already in the grid.
@@ -512,23 +536,8 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
             nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
             # 1. rest on d contacts
             if _rest_set(Cu, nC, d, g, tolcoef, S, coef, Ub, ab, idxb):
-                for k in range(d):
-                    sup_t[i, k] = Ct[S[k]]
-                    sup_i[i, k] = Ci[S[k]]
-                    coefs[i, k] = coef[k]
-                _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, Ub, bb, ab, crd)
-                nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
-                ne = 0
-                for m in range(nC):
-                    is_sup = False
-                    for k in range(d):
-                        if sup_t[i, k] == Ct[m] and sup_i[i, k] == Ci[m]:
-                            is_sup = True
-                    if not is_sup and ne < ext_t.shape[1]:
-                        ext_t[i, ne] = Ct[m]
-                        ext_i[i, ne] = Ci[m]
-                        ne += 1
-                n_ext[i] = ne
+                n_ext[i] = _rest_here(i, p, r, d, S, coef, Ct, Ci, Cd, Cu, rad, geo, igeo, per, Ub, bb, ab, crd,
+                                      pos, head, nxt, bx, by, bz, sup_t, sup_i, coefs, ext_t, ext_i)
                 done = True
                 break
             moved = False
@@ -695,23 +704,8 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
             # every admissible motion is blocked and every d-subset has a zero share. Rest on the lowest
             # subset whose shares are >= 0 to round-off; a zero share is recorded (n_ext < 0 flag).
             if _rest_set(Cu, nC, d, g, -1e-9, S, coef, Ub, ab, idxb):
-                for k in range(d):
-                    sup_t[i, k] = Ct[S[k]]
-                    sup_i[i, k] = Ci[S[k]]
-                    coefs[i, k] = coef[k]
-                _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, Ub, bb, ab, crd)
-                nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
-                ne = 0
-                for m in range(nC):
-                    is_sup = False
-                    for k in range(d):
-                        if sup_t[i, k] == Ct[m] and sup_i[i, k] == Ci[m]:
-                            is_sup = True
-                    if not is_sup and ne < ext_t.shape[1]:
-                        ext_t[i, ne] = Ct[m]
-                        ext_i[i, ne] = Ci[m]
-                        ne += 1
-                n_ext[i] = ne
+                n_ext[i] = _rest_here(i, p, r, d, S, coef, Ct, Ci, Cd, Cu, rad, geo, igeo, per, Ub, bb, ab, crd,
+                                      pos, head, nxt, bx, by, bz, sup_t, sup_i, coefs, ext_t, ext_i)
                 done = True
                 break
             return 3, i
