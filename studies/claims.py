@@ -20,6 +20,8 @@ import os
 import sys
 import time
 import tomllib
+
+import numpy as np
 from pathlib import Path
 
 STUDIES = Path(__file__).resolve().parent
@@ -56,6 +58,18 @@ def claim(claim: str, measured: str, value, error, expected: str, verdict: str, 
         raise ValueError(f"verdict {verdict!r}: expected one of {VERDICTS}")
     return {"claim": claim, "measured": measured, "value": _finite(value), "error": _finite(error),
             "expected": expected, "verdict": verdict, "note": note}
+
+
+def fit_power(x, y):
+    """``y = A x^b`` over the points with ``y > 0`` (:func:`nullstress.contacts.power_law_fit`, unweighted,
+    covariance scaled by the residuals): ``(b, stderr of b)``, or ``(nan, nan)`` with fewer than 3 points."""
+    from nullstress.contacts import power_law_fit
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0)
+    if ok.sum() < 3:
+        return float("nan"), float("nan")
+    fit = power_law_fit(x[ok], y[ok])
+    return float(fit.beta), float(fit.beta_err)
 
 
 def fmt(value, error=None) -> str:

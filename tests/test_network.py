@@ -145,3 +145,17 @@ def test_info_cli(tmp_path):
     bad.write_text("x")
     r = subprocess.run([sys.executable, "-m", "nullstress", "info", str(bad)], capture_output=True, text=True)
     assert r.returncode != 0 and "not an HDF5" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_without_rattlers_is_repeated_and_keeps_row_map():
+    # a chain resting on a fixed grain: 0 (fixed) - 1 - 2 - 3; grain 3 has one contact, so once it goes, 2 has
+    # one too, and so on: all free grains are rattlers at min_contacts = 2
+    x = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 2.0], [0.0, 3.0], [5.0, 0.5]])
+    net = ns.ContactNetwork.from_arrays(x, [0.5] * 5, fixed=[True, False, False, False, False],
+                                        pairs=[[0, 1], [1, 2], [2, 3]], wall_grains=[4, 4],
+                                        wall_normals=[[0, -1], [1, 0]], gravity=1.0)
+    kept_net, kept = net.without_rattlers(2)
+    assert kept.tolist() == [0, 4]                      # grain 4 has two wall contacts and stays
+    np.testing.assert_array_equal(kept_net.positions, net.positions[kept])
+    assert kept_net.n_contacts == 0 and kept_net.n_walls == 2
+    assert net.without_rattlers(3)[1].tolist() == [0]   # d + 1 = 3 contacts drops grain 4 too

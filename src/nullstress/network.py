@@ -415,6 +415,22 @@ class ContactNetwork:
             wall_tangential_forces=self.wall_tangential_forces[kw], wall_names=self.wall_names,
             metadata=self.metadata)
 
+    def without_rattlers(self, min_contacts: int | None = None):
+        """Drop free grains with fewer than ``min_contacts`` contacts (walls included), repeatedly, since
+        removing one may leave a neighbour short too.
+
+        ``min_contacts`` defaults to ``d + 1`` (a grain with fewer carries no determinate share of the load
+        in an isostatic pack); counting (§2) of the force-bearing network uses 2. Returns
+        ``(network, kept_rows)`` with ``kept_rows`` the rows of ``self`` that remain, in order.
+        """
+        need = self.dim + 1 if min_contacts is None else int(min_contacts)
+        net, kept = self, np.arange(self.n_grains)
+        while True:
+            keep = net.fixed | (net.coordination() >= need)
+            if keep.all():
+                return net, kept
+            net, kept = net.filter(keep), kept[keep]
+
     def filter_contacts(self, contact_mask, wall_mask=None) -> "ContactNetwork":
         """A new network with the same grains and only the selected contacts (e.g. force-bearing ones)."""
         kc = np.asarray(contact_mask, bool)

@@ -637,17 +637,7 @@ def reference_support(network: ContactNetwork, drop_rattlers=True, basis_fallbac
     """
     from . import isostatic
     from .errors import LoopError
-    net = network
-    kept = np.arange(network.n_grains)
-    if drop_rattlers:
-        for _ in range(50):
-            z = net.coordination()   # walls included
-            bad = (~net.fixed) & (z < net.dim + 1)
-            if not bad.any():
-                break
-            keep = ~bad
-            net = net.filter(keep)
-            kept = kept[keep]
+    net, kept = network.without_rattlers() if drop_rattlers else (network, np.arange(network.n_grains))
     sup = isostatic.support_graph(net, rule="lowest")
     if len(isostatic.support_levels(net, sup)["stuck"]) == 0:  # acyclic: the unidirectional Green function
         return net, sup, kept

@@ -21,29 +21,8 @@ from nullstress import isostatic as I  # noqa: E402
 from nullstress.errors import NullstressError  # noqa: E402
 
 
-def without_rattlers(net, d=2):
-    """Remove grains with fewer than 2 contacts, repeatedly (a grain on 2 contacts can rest under gravity).
-
-    Counting (§2) is about the force-bearing network; a rattler adds d unknown-free equations.
-    """
-    while True:
-        keep = net.fixed | (net.coordination() >= 2)
-        if keep.all():
-            return net
-        net = net.filter(keep)
 
 
-def fit_power(x, y):
-    """Least squares of log y = log A + b log x over y > 0: (b, stderr of b) or (nan, nan)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = (x > 0) & (y > 0)
-    if ok.sum() < 3:
-        return float("nan"), float("nan")
-    X = np.vstack([np.ones(ok.sum()), np.log(x[ok])]).T
-    coef, res, *_ = np.linalg.lstsq(X, np.log(y[ok]), rcond=None)
-    r = np.log(y[ok]) - X @ coef
-    cov = np.linalg.inv(X.T @ X) * (r @ r) / max(1, ok.sum() - 2)
-    return float(coef[1]), float(np.sqrt(cov[1, 1]))
 
 
 def main():
@@ -53,7 +32,7 @@ def main():
     packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"])
     recs = []
     for sp, raw in packs:
-        net = without_rattlers(raw)
+        net = raw.without_rattlers(2)[0]
         cnt = I.count(net)
         gamma = float(np.mean(net.overlaps / (net.radii[net.pairs[:, 0]] + net.radii[net.pairs[:, 1]])))
         rec = {"mu": sp["friction"], "kappa": sp["stiffness"], "seed": sp["seed"], "M": cnt["M"],
@@ -94,8 +73,8 @@ def main():
     claims = []
     fr = [r for r in recs if r["mu"] == 0.0]
     g0 = group(0.0, "excess")
-    b, be = fit_power([r["overlap"] for r in fr], [r["excess"] for r in fr])
-    bb, bbe = fit_power([r["overlap"] for r in fr], [r["dZ_bulk"] for r in fr])
+    b, be = C.fit_power([r["overlap"] for r in fr], [r["excess"] for r in fr])
+    bb, bbe = C.fit_power([r["overlap"] for r in fr], [r["dZ_bulk"] for r in fr])
     ex_hi, ex_hi_e = g0[-1][1], g0[-1][2]
     n_stiff = float(np.mean([r["excess"] * r["M"] for r in fr if r["kappa"] == g0[-1][0]]))
     claims.append(C.claim("§2: a frictionless pack of rigid grains is isostatic, N_c + N_w = dM",

@@ -35,27 +35,8 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def without_rattlers(net):
-    """Remove grains with fewer than 2 contacts, repeatedly (as studies/isostaticity: §2 counts the
-    force-bearing network; a rattler adds d equations and no unknowns)."""
-    while True:
-        keep = net.fixed | (net.coordination() >= 2)
-        if keep.all():
-            return net
-        net = net.filter(keep)
 
 
-def fit_power(x, y):
-    """Least squares of log y = log A + b log x over y > 0: (b, stderr of b) or (nan, nan)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = (x > 0) & (y > 0)
-    if ok.sum() < 3:
-        return float("nan"), float("nan")
-    X = np.vstack([np.ones(ok.sum()), np.log(x[ok])]).T
-    coef, *_ = np.linalg.lstsq(X, np.log(y[ok]), rcond=None)
-    r = np.log(y[ok]) - X @ coef
-    cov = np.linalg.inv(X.T @ X) * (r @ r) / max(1, ok.sum() - 2)
-    return float(coef[1]), float(np.sqrt(cov[1, 1]))
 
 
 def get_pack(p, kappa, seed):
@@ -79,7 +60,7 @@ def get_pack(p, kappa, seed):
 
 def measure(raw, p):
     """Every per-pack number of the study (one dict)."""
-    net = without_rattlers(raw)
+    net = raw.without_rattlers(2)[0]
     cnt = net.counts()
     rad = net.radii
     overlap = float(np.mean(net.overlaps / (rad[net.pairs[:, 0]] + rad[net.pairs[:, 1]])))
@@ -180,11 +161,11 @@ def main():
 
     # ---------------------------------------------------------------- claims
     claims = []
-    b, be = fit_power([r["overlap"] for r in recs], [r["excess"] for r in recs])
-    bb, bbe = fit_power([r["overlap"] for r in recs], [r["dZ_bulk"] for r in recs])
+    b, be = C.fit_power([r["overlap"] for r in recs], [r["excess"] for r in recs])
+    bb, bbe = C.fit_power([r["overlap"] for r in recs], [r["dZ_bulk"] for r in recs])
     # the same fit over the packs whose excess is not integer-limited (at least 5 excess contacts)
     big = [r for r in recs if r["excess_total"] >= 5]
-    b5, b5e = fit_power([r["overlap"] for r in big], [r["excess"] for r in big])
+    b5, b5e = C.fit_power([r["overlap"] for r in big], [r["excess"] for r in big])
     ex = [agg[k]["excess"][0] for k in kap]
     mono = all(x2 <= x1 for x1, x2 in zip(ex, ex[1:]))
     n_hi = agg[kap[-1]]["excess_total"]
