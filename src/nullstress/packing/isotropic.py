@@ -42,7 +42,8 @@ class IsotropicParams:
     phi : target packing fraction instead of a pressure (it must jam there), or None
     aspect : box height / width (the compression keeps it)
     radii : see :func:`nullstress.packing.pour.parse_radii`
-    gravity, density, restitution, ftol, ketol, max_steps : as :class:`PourParams`
+    gravity, density, restitution, ftol, ketol, max_steps : as :class:`PourParams` (max_steps None: the
+        pour's default, growing as sqrt(kappa))
     erate : slow-compression strain rate per lj time unit; plo : accept the relaxed pressure once
         >= plo * pressure; ke_iso : relaxed once KE per grain < ke_iso m g d; iso_steps : compression budget
     """
@@ -60,7 +61,7 @@ class IsotropicParams:
     restitution: float = 0.1
     ftol: float = 1e-6
     ketol: float = 1e-10
-    max_steps: int = 1_000_000
+    max_steps: int | None = None
     erate: float = 2e-3
     plo: float = 0.5
     ke_iso: float = 1e-10
@@ -69,7 +70,8 @@ class IsotropicParams:
     def validated(self) -> "IsotropicParams":
         """A copy with checked values; raises :class:`InputError` on bad input."""
         p = type(self)(**asdict(self))
-        self._pour(p).validated()  # dim, grains, stiffness, radii, gravity, ..., seed: the pour's checks
+        # dim, grains, stiffness, radii, gravity, ..., seed: the pour's checks, and its kappa-scaled step budget
+        p.max_steps = self._pour(p).validated().max_steps
         p.dim, p.grains, p.seed = int(p.dim), int(p.grains), int(p.seed)
         if p.phi is not None and not 0.3 < p.phi < 1:
             raise InputError(f"--phi {p.phi}: expected a packing fraction in (0.3, 1) above jamming "
