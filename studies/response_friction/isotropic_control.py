@@ -24,6 +24,9 @@ from nullstress import response as rs
 from nullstress.packing.isotropic import IsotropicParams, isotropic
 from nullstress.packing.pour import PourParams, pour
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run import fmt  # noqa: E402  (the study's one table formatter)
+
 HERE = Path(__file__).resolve().parent
 # area per disk of diameters uniform in [0.8, 1.2]: pi/4 <d^2> = pi/4 (1 + 0.2^2/3)
 AREA = math.pi / 4 * (1 + 0.2**2 / 3)
@@ -76,14 +79,6 @@ def row(label, R, nets, cfg):
         r[key] = float(np.mean([s[key] for s in st]))
     return r, ens
 
-
-def fmt(v, e=None, nd=3):
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "–"
-    s = f"{v:.{nd}g}"
-    if e is not None and isinstance(e, float) and math.isfinite(e):
-        s += f" ± {e:.2g}"
-    return s
 
 
 def main(argv=None):
