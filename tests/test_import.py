@@ -2,7 +2,6 @@
 into the same network; geometric contacts without a contact dump; clear errors on foreign files."""
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest

@@ -6,7 +6,6 @@ the independent /work/shared/tools/netcheck.py.
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import h5py
 import numpy as np

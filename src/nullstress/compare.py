@@ -19,9 +19,8 @@ import concurrent.futures as cf
 import json
 import math
 import multiprocessing as mp
-import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -113,7 +112,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
     """Run the comparison and write the report folder ``out``. Returns the summary dictionary."""
     from tqdm import tqdm
 
-    from . import io, isostatic, meanfield, response
+    from . import io, isostatic, response
     from .plots import figure, force_network, save
 
     cfg = (config or CompareConfig()).validated()
@@ -241,7 +240,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
         X = ens_list[0].centres
         mean = floor.mean(axis=0)
         sem = floor.std(axis=0, ddof=1) / np.sqrt(len(floor)) if len(floor) > 1 else None
-        ax.errorbar(X, mean, yerr=sem, fmt="o-", ms=2, lw=1, capsize=1, label=f"LAMMPS pack, stiffness response")
+        ax.errorbar(X, mean, yerr=sem, fmt="o-", ms=2, lw=1, capsize=1, label="LAMMPS pack, stiffness response")
         if mu in greens:
             g = np.concatenate([e.floor for e in greens[mu]]).mean(axis=0)
             gsum = np.nanmean([r["green_floor_abs_sum"] for r in rows if r["friction"] == mu])
@@ -275,7 +274,7 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
                "wall_time_s": time.perf_counter() - t_start}
     with io.atomic_output(out / "summary.json", overwrite=True) as tmp:
         tmp.write_text(json.dumps(summary, indent=1, default=float))
-    lines = [f"# nullstress compare", "",
+    lines = ["# nullstress compare", "",
              f"{cfg.dim}D LAMMPS packs of {cfg.grains} grains (periodic width {cfg.width:g}, kappa = "
              f"{cfg.stiffness:g}), seeds {list(cfg.seeds)}; vertical pushes of {cfg.eps:g} m g on "
              f"{cfg.sources} sources at h = {cfg.height:g} per pack (stiffness-matrix linear response).", "",

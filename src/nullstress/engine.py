@@ -307,7 +307,7 @@ class Simulation:
             If the budget runs out; the message says how far it got.
         """
         if max_steps is not None:
-            self.command(f"variable max_steps delete", stage)
+            self.command("variable max_steps delete", stage)
             self.command(f"variable max_steps equal {int(max_steps)}", stage)
         budget = int(self._num("max_steps"))
         ftol = self._num("ftol")

@@ -14,7 +14,7 @@ Sign conventions are those of ``shared/PHYSICS.md`` (binding for the whole packa
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Mapping
 
 import numpy as np

@@ -25,7 +25,7 @@ def force_network(ax, network, *, max_width=3.0, color="k", title=None, show_gra
 
     v = network.vertical
     x = network.positions[:, [0, v]]
-    i, j = network.pairs[:, 0], network.pairs[:, 1]
+    i = network.pairs[:, 0]
     seg_a = x[i]
     seg_b = x[i] + network.branch_vectors[:, [0, v]]  # minimum image: no segments across the box
     f = network.normal_forces

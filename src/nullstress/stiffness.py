@@ -249,7 +249,6 @@ class StiffnessMatrix:
         """Contact and wall force changes for a dof vector ``q`` (see the module notes for the law)."""
         net = self.network
         d = net.dim
-        r = 1 if d == 2 else 3
         qp = np.concatenate([[0.0], q])  # index 0 is a fixed dof
         idx = self.dof + 1
         disp = np.zeros((net.n_grains, 3))

@@ -182,7 +182,6 @@ def make_grid(network: ContactNetwork, cells, width: float, kernel: str = "gauss
 
 def _discrete_kernel(grid: Grid, width, kernel, dim):
     """The kernel sampled at grid offsets (wrap-around order), normalised so that its weights sum to 1."""
-    c = kernel_cutoff(width, kernel)
     offs = []
     for k in range(grid.dim):
         n = grid.shape[k]

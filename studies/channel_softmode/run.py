@@ -68,7 +68,6 @@ def main():
 
     rel = np.array([s[4] for s in per_seed])
     geo = np.array([s[2] for s in per_seed])
-    sol = np.array([s[3] for s in per_seed])
     claims = [
         C.claim("§2 Fig. 2: a lid force f^y and wall force f^x balance a channel pack iff f^x/f^y = ε/δ",
                 "max over seeds of |ε/δ - (f^x/f^y)_solver| / (f^x/f^y), smallest δ", float(rel.max()), None,

@@ -184,7 +184,7 @@ def main():
                           f"two-peak index {lo['tpi']:.3f} ± {lo['tpi_sem']:.2g} at h·δZ = {lo['h_dZ']:.2g} "
                           f"(G = {lo['G']:g}), {hi['tpi']:.3f} ± {hi['tpi_sem']:.2g} at h·δZ = {hi['h_dZ']:.2g} "
                           f"(G = {hi['G']:g}); FWHM/h {lo['fwhm']:.3g} -> {hi['fwhm']:.3g}, Σ|p| {lo['abs']:.3g} -> "
-                          f"{hi['abs']:.3g}. " + (f"Already single-peaked below the rigidity length: "
+                          f"{hi['abs']:.3g}. " + ("Already single-peaked below the rigidity length: "
                           + "; ".join(f"G = {m['G']:g}, h/ℓ = {m['h'] / m['ell']:.2f}" for m in early) + ". "
                           if early else "") + ("The least compressed network already has no clear two-peak "
                                                    "response at this size, so there is no change of shape to "

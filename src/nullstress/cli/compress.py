@@ -76,7 +76,6 @@ def _check_png(path, overwrite):
 
 
 def run_compress(args):
-    import numpy as np
     from .. import compression, contacts, io
     from ..io import check_output_path
 

@@ -425,7 +425,6 @@ def _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, U, b, out, crd):
             else:
                 w = Ci[m]
                 ax = w // 2
-                L = Wx if ax == 0 else Wy
                 # Cd of a wall is its normal times r: distance to the wall plane minus r
                 fk = 0.0 if abs(Cd[m, ax]) == 0 else abs(Cd[m, ax]) - r
                 for jj in range(d):
@@ -481,9 +480,9 @@ def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
 
     Returns ``(status, row)``: status 0 when every grain is placed, otherwise the row where it stopped.
     """
-    Wx, Wy, csx, csy, csz, rmax, tolc, tolv, tolcoef = (geo[0], geo[1], geo[2], geo[3], geo[4], geo[5],
-                                                        geo[6], geo[7], geo[8])
-    d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
+    Wx, Wy, csx, csy, csz, rmax = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
+    tolv, tolcoef = geo[7], geo[8]
+    d, ncx, ncy, ncz, per = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1
     g = np.array([0.0, 0.0, -1.0])
     Ct = np.zeros(MAXC, np.int64)
     Ci = np.zeros(MAXC, np.int64)
