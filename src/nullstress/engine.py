@@ -47,6 +47,7 @@ Units are LAMMPS ``lj``: mean diameter ~ 1, density 1, g = 1 by default. The dim
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import importlib.metadata
 import os
@@ -64,7 +65,7 @@ from .errors import InputError, LammpsError, SettleError
 from .network import ContactNetwork
 
 __all__ = ["INPUTS", "Simulation", "SettleReport", "preload_mpi", "lammps_module", "lammps_version",
-           "run_lmp_mpi", "mpirun_path", "lmp_path", "WALL_FIXES"]
+           "run_lmp_mpi", "mpi_process", "mpirun_path", "lmp_path", "WALL_FIXES"]
 
 #: folder of the LAMMPS scripts shipped with nullstress
 INPUTS = Path(__file__).resolve().parents[2] / "lammps_inputs"
@@ -622,29 +623,28 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     seen, last = 0, 0
-    while True:
-        try:
-            proc.wait(timeout=0.3)
-            done = True
-        except subprocess.TimeoutExpired:
-            done = False
-        if Path(log).exists():
-            lines = Path(log).read_text(errors="replace").splitlines()
-            for ln in lines[seen:]:
-                m = _SETTLE_RE.match(ln)
-                if m:
-                    last = int(m.group(1))
-                    if progress is not None:
-                        progress(last, int(m.group(2)), float(m.group(3)), float(m.group(4)))
-            seen = len(lines)
-        if done:
-            break
-        if timeout is not None and time.perf_counter() - t0 > timeout:
-            proc.kill()
-            raise LammpsError(f"mpirun did not finish within {timeout} s", script=script, stage="mpirun")
-    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    with mpi_process(cmd, env=env) as proc:
+        while True:
+            try:
+                proc.wait(timeout=0.3)
+                done = True
+            except subprocess.TimeoutExpired:
+                done = False
+            if Path(log).exists():
+                lines = Path(log).read_text(errors="replace").splitlines()
+                for ln in lines[seen:]:
+                    m = _SETTLE_RE.match(ln)
+                    if m:
+                        last = int(m.group(1))
+                        if progress is not None:
+                            progress(last, int(m.group(2)), float(m.group(3)), float(m.group(4)))
+                seen = len(lines)
+            if done:
+                break
+            if timeout is not None and time.perf_counter() - t0 > timeout:
+                raise LammpsError(f"mpirun did not finish within {timeout} s", script=script, stage="mpirun")
+    err = proc.stderr_text
     text = Path(log).read_text(errors="replace") if Path(log).exists() else ""
     errs = [ln for ln in text.splitlines() if ln.startswith("ERROR")]
     if proc.returncode != 0 or errs:
@@ -654,3 +654,115 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
         raise LammpsError(msg, script=str(INPUTS / script), stage=f"mpirun -np {nprocs}")
     m = re.findall(r"^nullstress-static step (\d+)", text, re.M)
     return (int(m[-1]) if m else last), time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------------------------- child processes
+# ``mpirun`` starts ``hydra_pmi_proxy`` and the ``lmp`` ranks. They must never outlive the Python process that
+# started them, however it ends: an exception or Ctrl-C (the ``finally`` of :func:`mpi_process` ends the whole
+# process group), SIGTERM (the command line turns it into :class:`~nullstress.errors.Terminated`, so the same
+# ``finally`` runs), or SIGKILL, which no handler sees: then ``PR_SET_PDEATHSIG`` makes the kernel send SIGTERM
+# to ``mpirun`` (which ends its proxies and ranks), and a watchdog process that waits for the end of a pipe from
+# the parent kills the process group in case anything survived.
+_PR_SET_PDEATHSIG = 1
+_WATCHDOG = (
+    "import os, signal, sys, time\n"
+    "pg = int(sys.argv[1])\n"
+    "sys.stdin.buffer.read()\n"               # returns when the parent's end of the pipe closes
+    "for sig in (signal.SIGTERM, signal.SIGKILL):\n"
+    "    try:\n"
+    "        os.killpg(pg, sig)\n"
+    "    except (ProcessLookupError, PermissionError):\n"
+    "        break\n"
+    "    time.sleep(2.0)\n")
+
+
+def _die_with_parent(parent_pid, sig=15):
+    """``preexec_fn``: the kernel sends ``sig`` to this child when its parent dies (Linux prctl)."""
+    def set_pdeathsig():
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - not Linux
+            return
+        if os.getppid() != parent_pid:     # the parent died before prctl took effect
+            os.kill(os.getpid(), int(sig))
+    return set_pdeathsig
+
+
+def descendants(pid):
+    """Process ids of every descendant of ``pid`` (Linux ``/proc``; empty elsewhere)."""
+    out, todo = [], [int(pid)]
+    while todo:
+        p = todo.pop()
+        kids = []
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{p}/task"):
+                with contextlib.suppress(OSError), open(f"/proc/{p}/task/{task}/children") as fh:
+                    kids += [int(k) for k in fh.read().split()]
+        out += kids
+        todo += kids
+    return out
+
+
+def _end_group(pgid, grace=3.0, reap=None):
+    """SIGTERM then, after ``grace`` seconds, SIGKILL to every process of group ``pgid`` and to every
+    descendant of its leader (MPI ranks may sit in process groups of their own); ``reap()`` collects the
+    leader's exit status (a zombie still counts as a member of its group)."""
+    import signal
+    kids = descendants(pgid)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for k in kids:
+            with contextlib.suppress(OSError):
+                os.kill(k, sig)
+        try:
+            os.killpg(pgid, sig)
+        except (ProcessLookupError, PermissionError):
+            return
+        t = time.monotonic() + grace
+        while time.monotonic() < t:
+            if reap is not None:
+                reap()
+            try:
+                os.killpg(pgid, 0)
+            except (ProcessLookupError, PermissionError):
+                return
+            time.sleep(0.05)
+
+
+class _Child(subprocess.Popen):
+    stderr_text = ""
+
+
+@contextlib.contextmanager
+def mpi_process(cmd, env=None):
+    """Start ``cmd`` (an ``mpirun`` line) in its own process group, tied to this process's life.
+
+    Yields the :class:`subprocess.Popen`; on leaving (normally, by an exception, Ctrl-C or SIGTERM turned into
+    an exception) every process of the group is ended, SIGTERM first, SIGKILL after 3 s. The child's stderr
+    goes to a temporary file (no pipe to fill up); its text is ``proc.stderr_text`` after the block.
+    """
+    import tempfile
+    errf = tempfile.TemporaryFile()
+    proc = _Child(cmd, stdout=subprocess.DEVNULL, stderr=errf, stdin=subprocess.DEVNULL, env=env,
+                  start_new_session=True, preexec_fn=_die_with_parent(os.getpid()))
+    watchdog = None
+    try:
+        watchdog = subprocess.Popen([sys.executable, "-c", _WATCHDOG, str(proc.pid)], stdin=subprocess.PIPE,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                    start_new_session=True)
+    except OSError:  # pragma: no cover - the group is still ended by the finally below and PDEATHSIG
+        watchdog = None
+    try:
+        yield proc
+    finally:
+        # mpirun still running: end it and its ranks; mpirun exited: end any rank it left behind
+        _end_group(proc.pid, grace=3.0 if proc.poll() is None else 0.5, reap=proc.poll)
+        with contextlib.suppress(Exception):
+            proc.wait(timeout=5)
+        if watchdog is not None:
+            with contextlib.suppress(Exception):
+                watchdog.stdin.close()
+                watchdog.wait(timeout=5)
+        with contextlib.suppress(Exception):
+            errf.seek(0)
+            proc.stderr_text = errf.read().decode(errors="replace")
+        errf.close()

@@ -39,3 +39,12 @@ class UnderdeterminedError(NullstressError, ArithmeticError):
 
 class LoopError(NullstressError, ArithmeticError):
     """A support graph has a closed loop, so the unidirectional (top-down) solve is impossible."""
+
+
+class Terminated(BaseException):
+    """The process received SIGTERM. Raised by the command line's signal handler so that every ``finally``
+    (temporary folders, partial outputs, MPI child processes) runs, as it does for Ctrl-C."""
+
+    def __init__(self, signum=15):
+        self.signum = int(signum)
+        super().__init__(f"terminated by signal {self.signum}")

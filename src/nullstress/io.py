@@ -9,7 +9,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import h5py
@@ -19,7 +21,7 @@ from .errors import FormatError, InputError
 from .network import ContactNetwork, Support
 
 __all__ = ["FORMAT", "VERSION", "write_network", "read_network", "read_support", "read_solution",
-           "read_group", "add_groups", "atomic_output", "check_output_path", "write_h5", "read_h5"]
+           "read_group", "add_groups", "atomic_output", "check_output_path", "write_h5", "read_h5", "sweep_stale_temp"]
 
 FORMAT = "nullstress.network"
 VERSION = 1
@@ -68,6 +70,63 @@ def atomic_output(path, overwrite=False, suffix=None):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+# ---------------------------------------------------------------------------------------------- temp folders
+_TEMP_KINDS = ("pour", "rain", "relax", "iso", "compress")
+
+
+def _referenced_paths():
+    """Every path an accessible process has open, its working folder, and its command-line words."""
+    refs = set()
+    for pid in os.listdir("/proc") if os.path.isdir("/proc") else ():
+        if not pid.isdigit():
+            continue
+        base = f"/proc/{pid}"
+        with contextlib.suppress(OSError):
+            refs.add(os.readlink(f"{base}/cwd"))
+        with contextlib.suppress(OSError):
+            for fd in os.listdir(f"{base}/fd"):
+                with contextlib.suppress(OSError):
+                    refs.add(os.readlink(f"{base}/fd/{fd}"))
+        with contextlib.suppress(OSError):
+            with open(f"{base}/cmdline", "rb") as fh:
+                refs.update(w.decode(errors="replace") for w in fh.read().split(b"\0") if w)
+    return refs
+
+
+def sweep_stale_temp(min_age_s=120.0, root=None):
+    """Remove ``nullstress-<kind>-*`` temporary folders that a killed run left behind; return their paths.
+
+    A folder is stale when it belongs to this user, has not changed for ``min_age_s`` seconds, and no running
+    process has a file open in it, works in it, or names it on its command line (so a concurrent run's folder
+    is never touched). Called by the command line at every start.
+    """
+    root = Path(root or tempfile.gettempdir())
+    try:
+        cands = [p for k in _TEMP_KINDS for p in root.glob(f"nullstress-{k}-*")]
+    except OSError:
+        return []
+    now = time.time()
+    uid = os.getuid()
+    old = []
+    for p in cands:
+        with contextlib.suppress(OSError):
+            st = p.lstat()
+            if p.is_dir() and not p.is_symlink() and st.st_uid == uid and now - st.st_mtime >= min_age_s:
+                old.append(p)
+    if not old:
+        return []
+    refs = _referenced_paths()
+    removed = []
+    for p in old:
+        name = str(p)
+        if any(r == name or r.startswith(name + os.sep) for r in refs):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        if not p.exists():
+            removed.append(p)
+    return removed
 
 
 # ---------------------------------------------------------------------------------------------- attrs
