@@ -51,12 +51,6 @@ def test_pack_is_static_from_the_file(packs, dim, mu):
     assert net.dim == dim and net.n_grains == CASES[dim, mu]["grains"]
     assert len(np.unique(net.ids)) == net.n_grains  # no ghost duplicates
     assert net.max_residual() < FTOL
-    chk = netcheck(f)
-    assert chk["max_residual_mg"] < FTOL and chk["normal_unit_err"] < 1e-12 and chk["min_normal_force"] > 0
-    if mu == 0:
-        assert np.all(net.tangential_forces == 0) and chk["max_tangential_over_normal"] == 0
-    else:
-        assert 0 < chk["max_tangential_over_normal"] <= mu * (1 + 1e-9)  # Coulomb
     md = net.metadata
     for k in ("protocol", "dim", "grains", "friction", "stiffness", "k_n", "k_t", "gravity", "density", "dt",
               "seed", "radii", "sides", "width", "lammps_steps", "wall_time_s", "lammps_version"):
@@ -67,6 +61,18 @@ def test_pack_is_static_from_the_file(packs, dim, mu):
     assert md["friction"] == mu and md["dim"] == dim and md["seed"] == 2
     # radii uniform within +-20% of the mean diameter
     assert 0.4 <= net.radii.min() and net.radii.max() <= 0.6
+
+
+@pytest.mark.parametrize("dim,mu", list(CASES))
+def test_pack_passes_the_independent_checker(packs, dim, mu):
+    """netcheck.py on the same files (skipped as a whole where the checker is absent, never midway)."""
+    chk = netcheck(packs[dim, mu])
+    net = io.read_network(packs[dim, mu])
+    assert chk["max_residual_mg"] < FTOL and chk["normal_unit_err"] < 1e-12 and chk["min_normal_force"] > 0
+    if mu == 0:
+        assert np.all(net.tangential_forces == 0) and chk["max_tangential_over_normal"] == 0
+    else:
+        assert 0 < chk["max_tangential_over_normal"] <= mu * (1 + 1e-9)  # Coulomb
 
 
 @pytest.mark.parametrize("dim", [2, 3])

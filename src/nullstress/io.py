@@ -12,6 +12,7 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -20,10 +21,17 @@ import numpy as np
 from .errors import FormatError, InputError
 from .network import ContactNetwork, Support
 
-__all__ = ["FORMAT", "VERSION", "write_network", "read_network", "read_support", "read_solution",
-           "read_group", "add_groups", "atomic_output", "check_output_path", "write_h5", "read_h5", "sweep_stale_temp"]
+__all__ = ["FORMAT", "VERSION", "NETWORK_VERSIONS", "network_version", "write_network", "read_network", "read_support", "read_solution",
+           "read_group", "add_groups", "atomic_output", "check_output_path", "write_h5", "read_h5", "sweep_stale_temp",
+           "DumpFrame", "read_dump", "build_network", "force_check", "gravity_vector", "read_ids",
+           "read_lammps_dumps", "write_lammps_dumps"]
 
 FORMAT = "nullstress.network"
+#: network files: version 1 holds compressive contacts only (normal forces >= 0); version 2 has the same
+#: groups and may hold tensile ones (normal forces < 0: cohesion, damping of separating pairs). A network is
+#: written as version 2 only if it has a tensile contact, so files of compressive packs stay version 1.
+NETWORK_VERSIONS = (1, 2)
+#: result files (response, stress, compression)
 VERSION = 1
 
 _GRAIN_FIELDS = {"id": "ids", "position": "positions", "radius": "radii", "mass": "masses",
@@ -43,16 +51,44 @@ def _version():
 
 
 # ---------------------------------------------------------------------------------------------- paths
-def check_output_path(path, overwrite=False) -> Path:
-    """Refuse an output path whose folder is missing, or that exists without ``overwrite``."""
+def check_output_path(path, overwrite=False, inputs=()) -> Path:
+    """Refuse an output path before any work: its folder missing or not writable, a folder in its place, an
+    existing file without ``overwrite``, or the same file as one of ``inputs`` (even with ``overwrite``)."""
     p = Path(path)
     if not p.parent.exists():
         raise InputError(f"output folder {p.parent} does not exist: create it first or choose another --out")
-    if p.exists() and not overwrite:
-        raise InputError(f"{p} already exists: pass --overwrite to replace it, or choose another --out")
     if p.is_dir():
         raise InputError(f"{p} is a folder; expected a file name")
+    for q in inputs or ():
+        if q and _same_file(p, q):
+            raise InputError(f"{p} is also an input ({q}): writing it would destroy the input; choose another "
+                             f"output name")
+    if p.exists() and not overwrite:
+        raise InputError(f"{p} already exists: pass --overwrite to replace it, or choose another --out")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+    except OSError as exc:
+        raise InputError(f"output folder {p.parent} is not writable ({exc.strerror}): choose another --out") from None
+    os.close(fd)
+    os.unlink(probe)
     return p
+
+
+def _same_file(a, b):
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def _umask_mode():
+    """File mode a newly created file gets under the current umask (0o666 & ~umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 @contextlib.contextmanager
@@ -65,6 +101,7 @@ def atomic_output(path, overwrite=False, suffix=None):
         yield Path(tmp)
         if p.exists() and not overwrite:  # appeared meanwhile
             raise InputError(f"{p} appeared while writing: pass --overwrite to replace it")
+        os.chmod(tmp, _umask_mode())   # mkstemp makes 0600; a result follows the umask like any new file
         os.replace(tmp, p)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -203,6 +240,12 @@ def support_tree(support: Support):
             "attrs": {"rule": support.rule}}
 
 
+def network_version(network: ContactNetwork) -> int:
+    """2 if ``network`` has a tensile contact (grain or wall normal force < 0), else 1 (docs/format.md)."""
+    tensile = bool(np.any(network.normal_forces < 0) or np.any(network.wall_normal_forces < 0))
+    return 2 if tensile else 1
+
+
 def write_network(path, network: ContactNetwork, *, support: Support | None = None, solution=None,
                   groups=None, overwrite=False, lammps_version=None):
     """Write ``network`` (and optionally ``/support``, ``/solution`` and other groups) atomically.
@@ -212,7 +255,7 @@ def write_network(path, network: ContactNetwork, *, support: Support | None = No
     with atomic_output(path, overwrite, suffix=".h5.part") as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
-            f.attrs["version"] = VERSION
+            f.attrs["version"] = network_version(network)
             f.attrs["dim"] = network.dim
             f.attrs["units"] = "lj"
             f.attrs["nullstress_version"] = _version()
@@ -259,9 +302,10 @@ def _open_checked(path):
         f.close()
         raise FormatError(f"{p}: attribute format={fmt!r}; expected {FORMAT!r} (is this a nullstress network file?)")
     ver = int(f.attrs.get("version", -1))
-    if ver != VERSION:
+    if ver not in NETWORK_VERSIONS:
         f.close()
-        raise FormatError(f"{p}: format version {ver}; this nullstress reads version {VERSION}")
+        raise FormatError(f"{p}: format version {ver}; this nullstress reads versions "
+                          f"{', '.join(map(str, NETWORK_VERSIONS))}: upgrade nullstress to read it")
     return f
 
 
@@ -351,47 +395,377 @@ def read_h5(path, kind=None) -> dict:
 
 # ---------------------------------------------------------------------------------------------- LAMMPS dumps
 # Reading the dumps of a LAMMPS run (``nullstress import-lammps``; ``docs/lammps.md`` lists the script lines
-# that write them). Per-atom dumps are read with MDAnalysis; local dumps (one row per contact) with numpy.
+# that write them) in two steps: :func:`read_dump` reads the last frame of one text dump and checks it (every
+# row complete, every number finite); :func:`build_network` turns the three frames into a network.
 
-def _last_frame_header(path):
-    """``(timestep, box_lo (3,), box_hi (3,), periodic (3,), item_line, first_data_line, n_rows)`` of the
-    last frame of a LAMMPS text dump."""
-    lines = Path(path).read_text().splitlines()
+@dataclass(frozen=True)
+class DumpFrame:
+    """The last frame of a LAMMPS text dump (``dump custom`` per atom or ``dump local``).
+
+    ``lo``, ``hi``, ``periodic`` are the three box axes as LAMMPS writes them; ``data`` has one row per atom or
+    entry and one column per name in ``columns``.
+    """
+    path: Path
+    step: int
+    lo: np.ndarray
+    hi: np.ndarray
+    periodic: np.ndarray
+    columns: tuple
+    data: np.ndarray
+
+    def has(self, *names):
+        return all(n in self.columns for n in names)
+
+    def col(self, name):
+        return self.data[:, self.columns.index(name)]
+
+
+def _dump_text(path, what):
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p} does not exist; expected {what}")
+    if p.is_dir():
+        raise InputError(f"{p} is a folder; expected {what}")
+    raw = p.read_bytes()
+    if raw[:8] == b"\x89HDF\r\n\x1a\n":
+        raise FormatError(f"{p} is an HDF5 file; expected {what} (a LAMMPS text dump, docs/lammps.md)")
+    try:
+        return raw.decode()
+    except UnicodeDecodeError:
+        raise FormatError(f"{p} is not a text file; expected {what} (a LAMMPS text dump; binary and "
+                          f"compressed dumps are not read)") from None
+
+
+def read_dump(path, what="a LAMMPS text dump") -> DumpFrame:
+    """The last frame of a LAMMPS text dump, checked: a complete header, as many rows as its ``NUMBER OF``
+    line says, each with one finite number per column. Errors name the line and the fix."""
+    p = Path(path)
+    lines = _dump_text(p, what).splitlines()
     starts = [k for k, ln in enumerate(lines) if ln.startswith("ITEM: TIMESTEP")]
     if not starts:
-        raise FormatError(f"{path}: not a LAMMPS text dump (no 'ITEM: TIMESTEP' line)")
+        raise FormatError(f"{p}: not a LAMMPS text dump (no 'ITEM: TIMESTEP' line); expected {what}")
     k = starts[-1]
-    step = int(lines[k + 1])
-    n = int(lines[k + 3])
+    if len(lines) < k + 9:
+        raise FormatError(f"{p}: the last frame (line {k + 1}) ends inside its header: the dump is truncated; "
+                          f"let LAMMPS finish writing it, or drop the incomplete frame")
+    try:
+        step = int(lines[k + 1])
+        n = int(lines[k + 3])
+    except ValueError:
+        raise FormatError(f"{p}: lines {k + 2} and {k + 4} must hold the timestep and the number of rows") from None
     bb = lines[k + 4].split()
     if bb[:3] != ["ITEM:", "BOX", "BOUNDS"]:
-        raise FormatError(f"{path}: expected 'ITEM: BOX BOUNDS' at line {k + 5}; got {lines[k + 4]!r}")
+        raise FormatError(f"{p}: expected 'ITEM: BOX BOUNDS' at line {k + 5}; got {lines[k + 4]!r}")
     if "xy" in bb:
-        raise FormatError(f"{path}: triclinic boxes are not supported; use an orthogonal box")
-    flags = bb[3:6]
-    lo = np.array([float(lines[k + 5 + a].split()[0]) for a in range(3)])
-    hi = np.array([float(lines[k + 5 + a].split()[1]) for a in range(3)])
-    periodic = np.array([f == "pp" for f in flags], bool)
-    return step, lo, hi, periodic, lines[k + 8], lines, k + 9, n
+        raise FormatError(f"{p}: triclinic boxes are not supported; use an orthogonal box")
+    try:
+        b = np.array([[float(v) for v in lines[k + 5 + a].split()[:2]] for a in range(3)])
+    except ValueError:
+        b = np.zeros((0, 2))
+    if b.shape != (3, 2):
+        raise FormatError(f"{p}: lines {k + 6}-{k + 8} must hold the box bounds 'lo hi' of x, y and z")
+    item = lines[k + 8].split()
+    if item[:2] not in (["ITEM:", "ATOMS"], ["ITEM:", "ENTRIES"]):
+        raise FormatError(f"{p}: expected 'ITEM: ATOMS ...' or 'ITEM: ENTRIES ...' at line {k + 9}")
+    cols = tuple(item[2:])
+    rows = lines[k + 9:k + 9 + n]
+    if len(rows) < n:
+        raise FormatError(f"{p}: the last frame has {len(rows)} rows but its header says {n} "
+                          f"(NUMBER OF ATOMS/ENTRIES): the dump is truncated; let LAMMPS finish writing it")
+    split = [r.split() for r in rows]
+    for q, r in enumerate(split):
+        if len(r) != len(cols):
+            raise FormatError(f"{p}: line {k + 10 + q} has {len(r)} values but the header names {len(cols)} "
+                              f"columns ({' '.join(cols)}): the row is cut short or the file was edited")
+    try:
+        data = np.array(split, float).reshape(n, len(cols))
+    except ValueError:
+        bad = next(q for q, r in enumerate(split) if not all(_is_float(v) for v in r))
+        raise FormatError(f"{p}: line {k + 10 + bad} holds a value that is not a number: {rows[bad]!r}") from None
+    finite = np.isfinite(data)
+    if not finite.all():
+        q, c = np.argwhere(~finite)[0]
+        raise FormatError(f"{p}: line {k + 10 + q}, column {cols[c]} is {data[q, c]}: LAMMPS wrote a "
+                          f"non-finite number (an unstable run?); expected finite values everywhere")
+    periodic = np.array([f == "pp" for f in bb[3:6]] + [False] * (3 - len(bb[3:6])), bool)
+    return DumpFrame(p, step, b[:, 0].copy(), b[:, 1].copy(), periodic, cols, data)
 
 
-def _table(path, names_expected=None):
-    step, lo, hi, per, item, lines, first, n = _last_frame_header(path)
-    cols = item.split()[2:]
-    data = np.loadtxt(lines[first:first + n], ndmin=2) if n else np.zeros((0, len(cols)))
-    if data.shape[1] != len(cols):
-        raise FormatError(f"{path}: the header names {len(cols)} columns but rows have {data.shape[1]}")
-    return step, lo, hi, per, cols, data
+def _is_float(v):
+    try:
+        float(v)
+        return True
+    except ValueError:
+        return False
 
 
-def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None, metadata=None):
-    """A :class:`ContactNetwork` from the last frame of LAMMPS dumps.
+def gravity_vector(gravity, dim) -> np.ndarray:
+    """The acceleration of gravity as a ``(dim,)`` vector: a number ``g >= 0`` means ``-g`` along the last
+    axis (the vertical); a sequence is the vector itself, ``(gx, gy[, gz])`` in the box axes (in 2D a third
+    component must be 0), as ``fix gravity G vector X Y Z`` gives ``G (X, Y, Z) / |(X, Y, Z)|``."""
+    d = int(dim)
+    g = np.atleast_1d(np.asarray(gravity, float)).ravel() if not isinstance(gravity, str) else None
+    if g is None or g.size == 0 or not np.all(np.isfinite(g)):
+        raise InputError(f"gravity {gravity!r}: expected a finite number G >= 0 (body force -m G along the "
+                         f"vertical) or a vector gx,gy[,gz], e.g. --gravity 1 or --gravity 0.438,0,-0.899")
+    if g.size == 1:
+        if g[0] < 0:
+            raise InputError(f"gravity {g[0]:g}: a number is the magnitude g >= 0 (pointing down the last "
+                             f"axis); give a vector gx,gy[,gz] for any other direction")
+        v = np.zeros(d)
+        v[-1] = -g[0]
+        return v
+    if g.size == d:
+        return g.copy()
+    if g.size == 3 and d == 2:
+        if g[2] != 0:
+            raise InputError(f"gravity {tuple(g)}: a 2D run has no z component; expected gx,gy (or gx,gy,0)")
+        return g[:2].copy()
+    raise InputError(f"gravity {tuple(g)}: expected 1 or {d} components for a {d}D run")
+
+
+def read_ids(path) -> np.ndarray:
+    """LAMMPS atom ids from a text file (whitespace- or comma-separated integers, ``#`` comments)."""
+    text = _dump_text(path, "a text file of LAMMPS atom ids")
+    words = [w for ln in text.splitlines() for w in ln.split("#")[0].replace(",", " ").split()]
+    try:
+        ids = np.array([int(w) for w in words], np.int64)
+    except ValueError:
+        raise InputError(f"{path}: expected LAMMPS atom ids (integers separated by spaces, commas or "
+                         f"newlines)") from None
+    if not len(ids):
+        raise InputError(f"{path}: holds no atom id; expected the LAMMPS ids of the frozen grains")
+    return ids
+
+
+def _rows_of(ids, wanted, src, atoms):
+    """Rows of ``wanted`` LAMMPS ids in the sorted ``ids``; error naming an id that is absent."""
+    w = np.asarray(wanted, np.int64)
+    r = np.searchsorted(ids, w)
+    r = np.minimum(r, max(len(ids) - 1, 0))
+    bad = (ids[r] != w) if len(ids) else np.ones(len(w), bool)
+    if bad.any():
+        raise FormatError(f"{src}: names atom id {int(w[bad][0])} ({int(bad.sum())} ids in all) that is not in "
+                          f"{atoms}: the dumps must come from the same run and timestep")
+    return r
+
+
+def build_network(atoms: DumpFrame, contacts: DumpFrame | None = None, walls: DumpFrame | None = None, *,
+                  gravity=1.0, dim=None, fixed_types=(), fixed_ids=(), metadata=None) -> ContactNetwork:
+    """A :class:`ContactNetwork` from the last frames of LAMMPS dumps (:func:`read_dump`).
+
+    Every interacting pair of the contact dump is kept: compressive (``normal_force > 0``), tensile
+    (``< 0``: cohesion, or the damping of a separating pair) and pairs beyond touching distance whose force is
+    nonzero (cohesive necks); a row is dropped only if its force is zero and the grains do not overlap (a
+    neighbour-list pair that does not interact). Sign conventions of ``docs/format.md``: the force of
+    contact ``c`` on grain ``i`` is ``-f_c n_c + t_c``. See :func:`read_lammps_dumps` for the columns.
+    """
+    cols = atoms.columns
+    need = [c for c in ("id", "x", "y", "z", "radius") if c not in cols]
+    if need:
+        raise FormatError(f"{atoms.path}: the dump lacks column(s) {', '.join(need)}; write it with "
+                          f"`write_dump all custom FILE id type x y z radius mass fx fy fz` (docs/lammps.md)")
+    ids = atoms.col("id").astype(np.int64)
+    order = np.argsort(ids, kind="stable")  # rows sorted by LAMMPS id
+    a = atoms.data[order]
+    ids = ids[order]
+    if len(ids) == 0:
+        raise FormatError(f"{atoms.path}: the last frame has no atoms")
+    if np.any(np.diff(ids) == 0):
+        dup = int(ids[1:][np.diff(ids) == 0][0])
+        raise FormatError(f"{atoms.path}: atom id {dup} appears twice in the last frame; expected one row per atom")
+    x3 = a[:, [cols.index(c) for c in ("x", "y", "z")]]
+    radius = a[:, cols.index("radius")]
+    if np.any(radius <= 0):
+        raise FormatError(f"{atoms.path}: atom {int(ids[radius <= 0][0])} has radius "
+                          f"{radius[radius <= 0][0]:g}; expected radii > 0 (atom_style sphere)")
+    if dim is None:
+        dim = 2 if np.all(x3[:, 2] == 0) else 3
+    if dim not in (2, 3):
+        raise InputError(f"dim={dim}: expected 2 or 3")
+    d = int(dim)
+    if d == 2 and np.any(x3[:, 2] != 0):
+        raise InputError(f"{atoms.path}: --dim 2 but some z coordinates are nonzero (up to "
+                         f"{np.abs(x3[:, 2]).max():g}); drop --dim or pass --dim 3")
+    x = x3[:, :d]
+    if "mass" in cols:
+        mass = a[:, cols.index("mass")]
+        if np.any(mass <= 0):
+            raise FormatError(f"{atoms.path}: atom {int(ids[mass <= 0][0])} has mass <= 0; expected masses > 0")
+    else:
+        mass = np.pi * radius**2 if d == 2 else 4 / 3 * np.pi * radius**3
+    gvec = gravity_vector(gravity, d)
+    body = mass[:, None] * gvec[None, :]
+    box_lo, box_hi, per = atoms.lo[:d], atoms.hi[:d], atoms.periodic[:d]
+    L = box_hi - box_lo
+    fixed = np.zeros(len(ids), bool)
+    ftypes = [int(t) for t in (fixed_types or ())]
+    if ftypes:
+        if "type" not in cols:
+            raise FormatError(f"{atoms.path}: --fixed-type needs a 'type' column in the atom dump "
+                              f"(write_dump all custom FILE id type x y z ...)")
+        ty = a[:, cols.index("type")].astype(np.int64)
+        for t in ftypes:
+            if not np.any(ty == t):
+                raise InputError(f"--fixed-type {t}: no atom of type {t} in {atoms.path} (types present: "
+                                 f"{', '.join(str(v) for v in np.unique(ty))})")
+            fixed |= ty == t
+    if fixed_ids is not None and len(fixed_ids):
+        fixed[_rows_of(ids, fixed_ids, "--fixed-ids", atoms.path)] = True
+    if fixed.all():
+        raise InputError("every grain is marked fixed (--fixed-type/--fixed-ids): nothing is left to balance")
+    kw = {}
+    for other in (contacts, walls):
+        if other is not None and other.step != atoms.step:
+            raise FormatError(f"{other.path}: last frame is step {other.step} but {atoms.path} ends at step "
+                              f"{atoms.step}; write all dumps at the same timestep (docs/lammps.md)")
+    if contacts is not None:
+        c = contacts.data
+        ccols = contacts.columns
+        if ccols and ccols[0] == "index":
+            c = c[:, 1:]
+        if c.shape[1] not in (5, 8, 11):
+            raise FormatError(f"{contacts.path}: expected 5, 8 or 11 columns (patom1 patom2 fx fy fz [p1 p2 p3] "
+                              f"[p10 p11 p12]); got {c.shape[1]} (see docs/lammps.md)")
+        ii = _rows_of(ids, c[:, 0], contacts.path, atoms.path)
+        jj = _rows_of(ids, c[:, 1], contacts.path, atoms.path)
+        if np.any(ii == jj):
+            raise FormatError(f"{contacts.path}: a row pairs atom {int(c[ii == jj][0, 0])} with itself")
+        Fn = c[:, 2:5][:, :d]
+        Ft = c[:, 5:8][:, :d] if c.shape[1] >= 8 else np.zeros((len(c), d))
+        geo = x[jj] - x[ii]
+        geo = geo - per * L * np.round(geo / L)
+        branch = geo
+        if c.shape[1] == 11:
+            # p10..p12 = x_i - x_j; pair/local writes zeros for a listed pair that does not interact
+            branch = np.where(np.any(c[:, 8:11] != 0, axis=1)[:, None], -c[:, 8:11][:, :d], geo)
+        r = np.linalg.norm(branch, axis=1)
+        if np.any(r == 0):
+            raise FormatError(f"{contacts.path}: atoms {int(c[r == 0][0, 0])} and {int(c[r == 0][0, 1])} share a "
+                              f"centre; expected distinct positions")
+        n = branch / r[:, None]
+        fn = -np.einsum("ij,ij->i", Fn, n)  # normal force on i is -f n (docs/format.md), signed
+        ov = radius[ii] + radius[jj] - r
+        interacting = (ov > 0) | np.any(Fn != 0, axis=1) | np.any(Ft != 0, axis=1)
+        # canonical order (i < j, sorted by i then j), as nullstress.engine extracts them
+        sw = ii > jj
+        ii, jj = np.where(sw, jj, ii), np.where(sw, ii, jj)
+        s_ = np.where(sw, -1.0, 1.0)[:, None]
+        branch, n, Ft = branch * s_, n * s_, Ft * s_
+        keep = np.nonzero(interacting)[0]
+        keep = keep[np.lexsort((jj[keep], ii[keep]))]
+        pr = np.stack([ii, jj], 1)[keep]
+        if len(pr) > 1 and np.any(np.all(np.diff(pr, axis=0) == 0, axis=1)):
+            raise FormatError(f"{contacts.path}: a pair of atoms appears twice; with several MPI ranks set "
+                              f"`newton on` (the default) so that each pair is listed once")
+        kw.update(pairs=pr, branch_vectors=branch[keep], normals=n[keep], overlaps=ov[keep],
+                  normal_forces=fn[keep], tangential_forces=Ft[keep])
+    else:
+        kw["pairs"] = _geometric_pairs(x, radius, box_lo, per, L)
+    if walls is not None:
+        kw.update(_wall_contacts(walls, ids, x, d, atoms.path))
+    md = {"protocol": "import-lammps", "dim": d, "grains": int(len(ids)), "gravity": float(np.linalg.norm(gvec)),
+          "gravity_vector": [float(v) for v in gvec], "lammps_step": int(atoms.step),
+          "source_atoms": str(atoms.path), "source_contacts": str(contacts.path if contacts else ""),
+          "source_walls": str(walls.path if walls else ""), "fixed_grains": int(fixed.sum())}
+    md.update(metadata or {})
+    return ContactNetwork.from_arrays(x, radius, masses=mass, ids=ids, body_forces=body, fixed=fixed,
+                                      box_lo=box_lo, box_hi=box_hi, periodic=per, metadata=md, **kw)
+
+
+def _geometric_pairs(x, radius, box_lo, per, L):
+    """Pairs with overlap > 0 (minimum image on periodic axes), sorted."""
+    from scipy.spatial import cKDTree
+    # candidate pairs within the largest contact distance (periodic axes wrapped into the box)
+    xs = x - box_lo
+    xs = np.where(per, np.mod(xs, np.where(per, L, 1.0)), xs)
+    if per.any():
+        # non-periodic axes get a box far larger than the data so they never wrap
+        span = np.where(per, L, 4.0 * (np.ptp(xs, axis=0) + L + 1.0))
+        xs = np.where(per, xs, xs - xs.min(axis=0))
+        tree = cKDTree(xs, boxsize=span)
+    else:
+        tree = cKDTree(xs)
+    pr = tree.query_pairs(2 * radius.max(), output_type="ndarray")
+    b = x[pr[:, 1]] - x[pr[:, 0]]
+    b = b - per * L * np.round(b / L)
+    ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(b, axis=1)
+    pr = np.sort(pr[ov > 0], axis=1)
+    return pr[np.lexsort((pr[:, 1], pr[:, 0]))]
+
+
+def _wall_contacts(walls: DumpFrame, ids, x, d, atoms_path):
+    wcols = walls.columns
+    if "id" not in wcols:
+        raise FormatError(f"{walls.path}: needs an id column (docs/lammps.md)")
+    w = walls.data
+    wid = w[:, wcols.index("id")].astype(np.int64)
+    rows_all = _rows_of(ids, wid, walls.path, atoms_path)
+    if len(np.unique(wid)) != len(ids):
+        missing = np.setdiff1d(ids, wid)
+        raise FormatError(f"{walls.path}: has rows for {len(np.unique(wid))} of the {len(ids)} atoms of "
+                          f"{atoms_path} (atom {int(missing[0]) if len(missing) else int(wid[0])} "
+                          f"{'missing' if len(missing) else 'twice'}); write it with `write_dump all custom ...`")
+    names = [cc[2:-3] for cc in wcols if cc.startswith("f_") and cc.endswith("[1]")]
+    if not names:
+        raise FormatError(f"{walls.path}: no f_NAME[1] .. f_NAME[7] columns of a `fix NAME all wall/gran ... "
+                          f"contacts`; see docs/lammps.md")
+    wg, wl, wn, wf, wt = [], [], [], [], []
+    for label, name in enumerate(names):
+        try:
+            k = [wcols.index(f"f_{name}[{q}]") for q in range(1, 8)]
+        except ValueError:
+            raise FormatError(f"{walls.path}: fix {name} needs columns f_{name}[1] .. f_{name}[7]") from None
+        a = w[:, k]
+        t = a[:, 0] > 0
+        rows = rows_all[t]
+        F = a[t, 1:4][:, :d]
+        v = a[t, 4:7][:, :d] - x[rows]
+        dist = np.linalg.norm(v, axis=1)
+        if np.any(dist == 0):
+            raise FormatError(f"{walls.path}: atom {int(wid[t][dist == 0][0])} touches wall {name} at its "
+                              f"centre; expected the contact point on the wall (f_{name}[5..7])")
+        nv = v / dist[:, None]
+        f = -np.einsum("ij,ij->i", F, nv)   # signed: < 0 is a tensile (cohesive) wall contact
+        wg.append(rows); wl.append(np.full(len(rows), label)); wn.append(nv)
+        wf.append(f); wt.append(F + f[:, None] * nv)
+    return dict(wall_grains=np.concatenate(wg), wall_labels=np.concatenate(wl), wall_normals=np.concatenate(wn),
+                wall_normal_forces=np.concatenate(wf), wall_tangential_forces=np.concatenate(wt),
+                wall_names=tuple(names))
+
+
+def force_check(network: ContactNetwork, atoms: DumpFrame) -> dict | None:
+    """Compare the network's net force on every free grain (contacts + walls + body force) with LAMMPS's own
+    per-atom force ``fx fy fz`` of the atom dump; ``None`` if the dump has no such columns.
+
+    Returns ``max_mismatch_mg`` (the worst ``|F_network - F_lammps|`` in mean grain weights), the atom id where
+    it occurs, the median, and ``lammps_max_force_mg`` (LAMMPS's own largest net force, for scale). What the
+    network does not carry shows up here: torques (rolling and twisting resistance) do not, but any force
+    outside pair, wall/gran and gravity does (``fix addforce``, a second pair style, a drag).
+    """
+    if not atoms.has("fx", "fy", "fz"):
+        return None
+    ids = atoms.col("id").astype(np.int64)
+    rows = _rows_of(network.ids, ids, atoms.path, atoms.path)
+    F_l = np.zeros((network.n_grains, network.dim))
+    F_l[rows] = np.stack([atoms.col(c) for c in ("fx", "fy", "fz")], axis=1)[:, :network.dim]
+    free = ~network.fixed
+    mis = np.linalg.norm(network.net_forces() - F_l, axis=1)[free] / network.mean_weight
+    own = np.linalg.norm(F_l, axis=1)[free] / network.mean_weight
+    k = int(np.argmax(mis))
+    return {"max_mismatch_mg": float(mis[k]), "median_mismatch_mg": float(np.median(mis)),
+            "worst_atom_id": int(network.ids[free][k]), "lammps_max_force_mg": float(own.max())}
+
+
+def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None, metadata=None, fixed_types=(),
+                      fixed_ids=()):
+    """A :class:`ContactNetwork` from the last frame of LAMMPS dumps (:func:`read_dump` + :func:`build_network`).
 
     Parameters
     ----------
     atoms : path
-        Per-atom ``custom`` dump with ``id``, ``x y z`` and ``radius`` (and ``mass``, else unit density),
-        read with MDAnalysis (``additional_columns`` keep ``x y z`` in double precision).
+        Per-atom ``custom`` dump with ``id``, ``x y z`` and ``radius`` (and ``mass``, else unit density;
+        ``type`` for ``fixed_types``; ``fx fy fz`` for :func:`force_check`).
     contacts : path or None
         ``dump local`` with columns, in this order: ``patom1 patom2`` (compute property/local), then
         compute pair/local ``fx fy fz`` (normal force on patom1), optionally ``p1 p2 p3`` (tangential force on
@@ -400,156 +774,31 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
     walls : path or None
         Per-atom dump ``id f_NAME[1] ... f_NAME[7]`` for each ``fix NAME ... wall/gran ... contacts`` (touching
         flag, force on the grain, contact point on the wall); ``NAME`` becomes the wall label name.
-    gravity : float
-        Body force ``-m g`` along the vertical (last axis).
+    gravity : float or sequence
+        ``g`` (body force ``-m g`` along the vertical, the last axis) or the acceleration vector
+        (:func:`gravity_vector`).
     dim : 2, 3 or None
         ``None``: 2 if every z coordinate is 0, else 3.
+    fixed_types, fixed_ids : sequences of int
+        LAMMPS atom types and ids of frozen grains (``fix freeze``, a base layer): boundary, not balanced.
 
     Returns
     -------
     ContactNetwork
-        Only touching, force-bearing contacts (when forces are given); PHYSICS.md sign conventions.
+        Every interacting pair (normal forces signed, < 0 tensile); ``docs/format.md`` sign conventions.
     """
-    import warnings
-    try:
-        import MDAnalysis as mda
-    except ImportError:  # pragma: no cover
-        raise InputError("reading LAMMPS dumps needs MDAnalysis: pip install MDAnalysis") from None
-    atoms = Path(atoms)
-    if not atoms.exists():
-        raise InputError(f"{atoms} does not exist; expected a LAMMPS per-atom custom dump")
-    step, lo, hi, periodic, item, _, _, _ = _last_frame_header(atoms)
-    cols = item.split()[2:]
-    need = [c for c in ("id", "x", "y", "z", "radius") if c not in cols]
-    if need:
-        raise FormatError(f"{atoms}: the dump lacks column(s) {', '.join(need)}; write it with "
-                          f"`dump ID all custom N FILE id type x y z radius mass` (docs/lammps.md)")
-    extra = ["x", "y", "z", "radius"] + (["mass"] if "mass" in cols else [])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        u = mda.Universe(str(atoms), format="LAMMPSDUMP", additional_columns=extra)
-        ts = u.trajectory[-1]
-        ids = np.asarray(u.atoms.ids, np.int64)
-        x3 = np.stack([np.asarray(ts.data[c], float) for c in ("x", "y", "z")], axis=1)
-        radius = np.asarray(ts.data["radius"], float)
-        mass = np.asarray(ts.data["mass"], float) if "mass" in extra else None
-    order = np.argsort(ids, kind="stable")  # rows sorted by LAMMPS id
-    ids, x3, radius = ids[order], x3[order], radius[order]
-    mass = None if mass is None else mass[order]
-    if dim is None:
-        dim = 2 if np.all(x3[:, 2] == 0) else 3
-    d = int(dim)
-    if d not in (2, 3):
-        raise InputError(f"dim={dim}: expected 2 or 3")
-    x = x3[:, :d]
-    if mass is None:
-        mass = np.pi * radius**2 if d == 2 else 4 / 3 * np.pi * radius**3
-    body = np.zeros((len(ids), d))
-    body[:, -1] = -mass * float(gravity)
-    box_lo, box_hi, per = lo[:d], hi[:d], periodic[:d]
-    L = box_hi - box_lo
-    kw = {}
-    if contacts is not None:
-        cstep, _, _, _, ccols, c = _table(contacts)
-        if cstep != step:
-            raise FormatError(f"{contacts}: last frame is step {cstep} but {atoms} ends at step {step}")
-        if ccols and ccols[0] == "index":
-            c = c[:, 1:]
-        if c.shape[1] not in (5, 8, 11):
-            raise FormatError(f"{contacts}: expected 5, 8 or 11 columns (patom1 patom2 fx fy fz [p1 p2 p3] "
-                              f"[p10 p11 p12]); got {c.shape[1]} (see docs/lammps.md)")
-        ii = np.searchsorted(ids, c[:, 0].astype(np.int64))
-        jj = np.searchsorted(ids, c[:, 1].astype(np.int64))
-        if len(c) and (ii.max() >= len(ids) or np.any(ids[ii] != c[:, 0]) or np.any(ids[jj] != c[:, 1])):
-            raise FormatError(f"{contacts}: names atom ids absent from {atoms}")
-        Fn = c[:, 2:5][:, :d]
-        Ft = c[:, 5:8][:, :d] if c.shape[1] >= 8 else np.zeros((len(c), d))
-        if c.shape[1] == 11:
-            branch = -c[:, 8:11][:, :d]  # p10..p12 = x_i - x_j
-        else:
-            branch = x[jj] - x[ii]
-            branch = branch - per * L * np.round(branch / L)
-        r = np.linalg.norm(branch, axis=1)
-        ok = r > 0
-        n = np.zeros_like(branch)
-        n[ok] = branch[ok] / r[ok, None]
-        fn = -np.einsum("ij,ij->i", Fn, n)  # normal force on i is -f n (PHYSICS.md)
-        ov = radius[ii] + radius[jj] - r
-        keep = ok & (ov > 0) & (fn > 0)
-        # canonical order (i < j, sorted by i then j), as nullstress.engine extracts them
-        sw = ii > jj
-        ii, jj = np.where(sw, jj, ii), np.where(sw, ii, jj)
-        s_ = np.where(sw, -1.0, 1.0)[:, None]
-        branch, n, Ft = branch * s_, n * s_, Ft * s_
-        keep = np.nonzero(keep)[0]
-        keep = keep[np.lexsort((jj[keep], ii[keep]))]
-        kw.update(pairs=np.stack([ii, jj], 1)[keep], branch_vectors=branch[keep], normals=n[keep],
-                  overlaps=ov[keep], normal_forces=fn[keep], tangential_forces=Ft[keep])
-    else:
-        from scipy.spatial import cKDTree
-        if len(ids):
-            # candidate pairs within the largest contact distance (periodic axes wrapped into the box), then
-            # overlap > 0 with minimum-image branch vectors
-            xs = x - box_lo
-            xs = np.where(per, np.mod(xs, np.where(per, L, 1.0)), xs)
-            if per.any():
-                # non-periodic axes get a box far larger than the data so they never wrap
-                span = np.where(per, L, 4.0 * (np.ptp(xs, axis=0) + L + 1.0))
-                xs = np.where(per, xs, xs - xs.min(axis=0))
-                tree = cKDTree(xs, boxsize=span)
-            else:
-                tree = cKDTree(xs)
-            pr = tree.query_pairs(2 * radius.max(), output_type="ndarray")
-            b = x[pr[:, 1]] - x[pr[:, 0]]
-            b = b - per * L * np.round(b / L)
-            ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(b, axis=1)
-            pr = pr[ov > 0]
-            pr = np.sort(pr, axis=1)
-            kw["pairs"] = pr[np.lexsort((pr[:, 1], pr[:, 0]))]
-    if walls is not None:
-        wstep, _, _, _, wcols, w = _table(walls)
-        if wstep != step:
-            raise FormatError(f"{walls}: last frame is step {wstep} but {atoms} ends at step {step}")
-        if "id" not in wcols:
-            raise FormatError(f"{walls}: needs an id column (docs/lammps.md)")
-        wid = w[:, wcols.index("id")].astype(np.int64)
-        rows_all = np.searchsorted(ids, wid)
-        names = []
-        for ccol in wcols:
-            if ccol.startswith("f_") and ccol.endswith("[1]"):
-                names.append(ccol[2:-3])
-        wg, wl, wn, wf, wt = [], [], [], [], []
-        for label, name in enumerate(names):
-            try:
-                k = [wcols.index(f"f_{name}[{q}]") for q in range(1, 8)]
-            except ValueError:
-                raise FormatError(f"{walls}: fix {name} needs columns f_{name}[1] .. f_{name}[7]") from None
-            a = w[:, k]
-            t = a[:, 0] > 0
-            rows = rows_all[t]
-            F = a[t, 1:4][:, :d]
-            v = a[t, 4:7][:, :d] - x[rows]
-            nv = v / np.linalg.norm(v, axis=1)[:, None]
-            f = -np.einsum("ij,ij->i", F, nv)
-            good = f > 0
-            wg.append(rows[good]); wl.append(np.full(good.sum(), label)); wn.append(nv[good])
-            wf.append(f[good]); wt.append((F + f[:, None] * nv)[good])
-        if names:
-            kw.update(wall_grains=np.concatenate(wg), wall_labels=np.concatenate(wl),
-                      wall_normals=np.concatenate(wn), wall_normal_forces=np.concatenate(wf),
-                      wall_tangential_forces=np.concatenate(wt), wall_names=tuple(names))
-    md = {"protocol": "import-lammps", "dim": d, "grains": int(len(ids)), "gravity": float(gravity),
-          "lammps_step": int(step), "source_atoms": str(atoms), "source_contacts": str(contacts or ""),
-          "source_walls": str(walls or "")}
-    md.update(metadata or {})
-    return ContactNetwork.from_arrays(x, radius, masses=mass, ids=ids, body_forces=body, box_lo=box_lo,
-                                      box_hi=box_hi, periodic=per, metadata=md, **kw)
+    a = read_dump(atoms, "a LAMMPS per-atom custom dump (id x y z radius ...)")
+    c = None if contacts is None else read_dump(contacts, "a LAMMPS local dump of contacts")
+    w = None if walls is None else read_dump(walls, "a LAMMPS per-atom dump of wall/gran contacts")
+    return build_network(a, c, w, gravity=gravity, dim=dim, fixed_types=fixed_types, fixed_ids=fixed_ids,
+                         metadata=metadata)
 
 
 def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite=False):
     """Write ``network`` as the three LAMMPS dumps :func:`read_lammps_dumps` reads (and OVITO opens).
 
-    ``PREFIX.atoms.dump`` (custom: id type x y z radius mass fx fy fz, fx.. = body force),
+    ``PREFIX.atoms.dump`` (custom: id type x y z radius mass fx fy fz; ``fx fy fz`` the net force on the grain,
+    as LAMMPS writes it, so that :func:`force_check` holds exactly),
     ``PREFIX.contacts.dump`` (local: patom1 patom2, normal force on patom1 ``-f n``, tangential force on
     patom1 ``t``, ``x_i - x_j``) and ``PREFIX.walls.dump`` (per atom, 7 columns per wall: touching, force on
     the grain, contact point ``x + r n_w``). Columns as LAMMPS writes them for ``nullstress pack --dump``;
@@ -584,7 +833,7 @@ def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite
 
     M = net.n_grains
     x3 = pad(net.positions)
-    atoms = np.column_stack([net.ids, np.ones(M), x3, net.radii, net.masses, pad(net.body_forces)])
+    atoms = np.column_stack([net.ids, np.ones(M), x3, net.radii, net.masses, pad(net.net_forces())])
     fmt_a = ["%d", "%d"] + ["%.17g"] * 8
     Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (PHYSICS.md)
     cont = np.column_stack([net.ids[net.pairs[:, 0]], net.ids[net.pairs[:, 1]], Fn, pad(net.tangential_forces),

@@ -23,8 +23,15 @@ Every command takes --help. Files are HDF5 (docs/format.md), LAMMPS units lj.
 """
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments: one line (what was expected, and where the help is) and exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="nullstress",
         description="Stress propagation through packed grains (Tkachenko & Witten 1999): LAMMPS packs, "
                     "isostatic force solves, mean-field null-stress analysis, response experiments.",

@@ -21,7 +21,7 @@ Compression file (``io.write_h5(kind="compression")``)::
 """
 from __future__ import annotations
 
-from ._common import add_json, add_out, emit
+from ._common import add_json, add_out, check_outputs, emit, figure_path, nonnegative, positive_int, refuse_tensile
 
 ORDER = 60
 
@@ -46,29 +46,30 @@ def register(sub):
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--strain-steps", metavar="S1,S2,...", help="target strains (mean overlap per contact distance)")
     g.add_argument("--gravity-factors", metavar="G1,G2,...", help="gravity at each step relative to the pack's")
-    p.add_argument("--margin", type=float, default=3.0, help="bulk margin in mean diameters (default 3)")
+    p.add_argument("--margin", type=nonnegative, default=3.0, help="bulk margin in mean diameters (default 3)")
     p.add_argument("--no-rigidity", action="store_true", help="skip the subregion counting")
-    p.add_argument("--max-steps", type=int, default=None, help="LAMMPS step budget of each re-settle")
-    p.add_argument("--figure", metavar="FIG.png", help="dZ against gamma on log axes, with the 4 gamma line and the fit")
+    p.add_argument("--max-steps", type=positive_int, default=None, help="LAMMPS step budget of each re-settle")
+    p.add_argument("--figure", type=figure_path, metavar="FIG.png", help="dZ against gamma on log axes, with the 4 gamma line and the fit")
     p.add_argument("--networks", metavar="PREFIX", help="also write each step's network to PREFIX_kNN.h5")
     add_out(p)
     add_json(p)
     p.set_defaults(handler=run_compress)
 
 
-def _check_png(path, overwrite):
+def _check_png(path, overwrite, inputs=()):
     from ..io import check_output_path
     if path:
-        check_output_path(path, overwrite=True)
+        check_output_path(path, overwrite, inputs=inputs)
 
 
 def run_compress(args):
     from .. import compression, contacts, io
-    from ..io import check_output_path
-
-    check_output_path(args.out, args.overwrite)
-    _check_png(args.figure, True)
+    kw = ({"strain_steps": _floats(args.strain_steps, "--strain-steps")} if args.strain_steps
+          else {"gravity_factors": _floats(args.gravity_factors, "--gravity-factors")})
+    nets = [f"{args.networks}_k{k:02d}.h5" for k in range(len(next(iter(kw.values()))))] if args.networks else []
+    check_outputs([args.out, args.figure, *nets], args.overwrite, inputs=[args.pack])
     net = io.read_network(args.pack)
+    refuse_tensile(net, args.pack, "compress", "it re-settles the pack in LAMMPS with a repulsive hooke law")
     kw = ({"strain_steps": _floats(args.strain_steps, "--strain-steps")} if args.strain_steps
           else {"gravity_factors": _floats(args.gravity_factors, "--gravity-factors")})
     res = compression.compress(net, margin=args.margin, rigidity=not args.no_rigidity, max_steps=args.max_steps,

@@ -1,7 +1,7 @@
 """``nullstress contacts``: contact statistics (Z, excess, sliding fraction, P(f), near contacts)."""
 from __future__ import annotations
 
-from ._common import add_json, emit
+from ._common import add_json, emit, figure_path, nonnegative, positive, positive_int, refuse_tensile
 from .compress import _check_png
 
 ORDER = 60
@@ -13,19 +13,22 @@ def register(sub):
                                    "force distribution tail, gap pair correlation g(h) and cumulative near "
                                    "contacts Z(h) of a network file.")
     c.add_argument("file", metavar="PACK.h5")
-    c.add_argument("--margin", type=float, default=3.0, help="bulk margin in mean diameters (default 3)")
-    c.add_argument("--h-max", type=float, default=0.2, help="largest gap of the near-contact table (default 0.2)")
-    c.add_argument("--bins", type=int, default=10, help="gap bins (default 10)")
-    c.add_argument("--mu", type=float, default=None, help="friction coefficient (default: the file's metadata)")
-    c.add_argument("--figure", metavar="FIG.png", help="P(f/<f>) and Z(h)")
+    c.add_argument("--margin", type=nonnegative, default=3.0, help="bulk margin in mean diameters (default 3)")
+    c.add_argument("--h-max", type=positive, default=0.2, help="largest gap of the near-contact table (default 0.2)")
+    c.add_argument("--bins", type=positive_int, default=10, help="gap bins (default 10)")
+    c.add_argument("--mu", type=nonnegative, default=None, help="friction coefficient (default: the file's metadata)")
+    c.add_argument("--figure", type=figure_path, metavar="FIG.png", help="P(f/<f>) and Z(h)")
     add_json(c)
+    c.add_argument("--overwrite", action="store_true", help="replace an existing --figure file")
     c.set_defaults(handler=run_contacts)
 
 
 def run_contacts(args):
     from .. import contacts, io
-    _check_png(args.figure, True)
+    _check_png(args.figure, args.overwrite, inputs=[args.file])
     net = io.read_network(args.file)
+    refuse_tensile(net, args.file, "contacts", "P(f/<f>), the sliding fraction |t| >= 0.99 mu f and the tail rate "
+                   "are defined for compressive forces")
     st = contacts.contact_statistics(net, margin=args.margin, h_max=args.h_max, bins=args.bins, mu=args.mu)
     if args.figure:
         contacts_figure(net, st, args.figure)

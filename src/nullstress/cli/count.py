@@ -1,7 +1,7 @@
 """``nullstress count``: the counting report of paper §2."""
 from __future__ import annotations
 
-from ._common import add_json, emit
+from ._common import add_json, emit, unit_open
 from .solve import _support
 
 ORDER = 31
@@ -19,7 +19,7 @@ def register(sub):
     q.add_argument("--support", choices=["lowest", "lowest-acyclic", "lowest-exclusive", "sequential"], default=None,
                    help="also report loops and rise statistics of this support graph (lowest-acyclic: also how "
                         "many grains deviate from the lowest rule, and how many it could place)")
-    q.add_argument("--tol", type=float, default=1e-6,
+    q.add_argument("--tol", type=unit_open, default=1e-6,
                    help="relative singular-value threshold of the rank count; default 1e-6")
     add_json(q)
     q.set_defaults(handler=run_count)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from ._common import add_json, emit
+from ._common import add_json, emit, positive_int
 
 ORDER = 50
 
@@ -37,8 +37,7 @@ def register(sub):
     p.add_argument("file", metavar="IN.h5")
     p.add_argument("--support", choices=("sequential", "lowest"), default=None,
                    help="support rule (default: the file's /support, else 'lowest')")
-    p.add_argument("--slabs", type=int, default=4, help="number of horizontal slabs (default 4)")
-    p.add_argument("--margin", type=float, default=3.0, help="bulk margin in diameters (default 3)")
+    p.add_argument("--slabs", type=positive_int, default=4, help="number of horizontal slabs (default 4)")
     add_json(p)
     p.set_defaults(handler=run_meanfield)
 
@@ -48,7 +47,7 @@ def run_meanfield(args):
     from ..meanfield import analyse
     net = io.read_network(args.file)
     sup = load_support(args.file, net, args.support)
-    s = analyse(net, sup, n_slabs=args.slabs, margin=args.margin)
+    s = analyse(net, sup, n_slabs=args.slabs)
     if args.json:
         emit(s, True)
         return 0

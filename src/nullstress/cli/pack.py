@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
-from ._common import add_json, add_out, emit
+from ._common import add_json, add_out, check_outputs, emit, nonnegative, positive, positive_int, seed
 
 ORDER = 10
 
@@ -14,14 +15,14 @@ def register(sub):
         description="Pour disks (2D) or spheres (3D) onto a flat floor in LAMMPS (lammps_inputs/pour.lmp), "
                     "settle until max |net force| < 1e-6 m g and KE per grain < 1e-10 m g d, and write the "
                     "contact network (docs/format.md). The LAMMPS log goes to FILE.log beside the output.")
-    p.add_argument("--dim", type=int, default=2, help="2 (disks) or 3 (spheres); default 2")
-    p.add_argument("--grains", type=int, default=300, metavar="N", help="number of grains; default 300")
-    p.add_argument("--friction", type=float, default=0.0, metavar="MU",
+    p.add_argument("--dim", type=int, choices=[2, 3], default=2, help="2 (disks) or 3 (spheres); default 2")
+    p.add_argument("--grains", type=positive_int, default=300, metavar="N", help="number of grains; default 300")
+    p.add_argument("--friction", type=nonnegative, default=0.0, metavar="MU",
                    help="Coulomb coefficient mu; 0 (default): frictionless, no tangential force")
-    p.add_argument("--seed", type=int, default=1, metavar="S", help="random seed; default 1")
-    p.add_argument("--width", type=float, default=None, metavar="W",
+    p.add_argument("--seed", type=seed, default=1, metavar="S", help="random seed; default 1")
+    p.add_argument("--width", type=positive, default=None, metavar="W",
                    help="channel width in mean diameters; default 20 (2D) or 8 (3D)")
-    p.add_argument("--stiffness", type=float, default=1e4, metavar="KAPPA",
+    p.add_argument("--stiffness", type=positive, default=1e4, metavar="KAPPA",
                    help="kappa = k_n d / (m g); default 1e4")
     p.add_argument("--radii", default="uniform:0.2", metavar="SPEC",
                    help="uniform:W (diameters 1-W..1+W, default uniform:0.2), bidisperse:R (ratio R, e.g. 1.4) "
@@ -33,15 +34,15 @@ def register(sub):
                         "a batch of grains at a time onto a nearly static pile (lammps_inputs/rain.lmp); "
                         "isotropic: frictionless, compressed without gravity in a periodic box (fix deform) to "
                         "--pressure, then given a floor and loaded by gravity (lammps_inputs/isotropic.lmp)")
-    p.add_argument("--pressure", type=float, default=10.0, metavar="P",
+    p.add_argument("--pressure", type=positive, default=10.0, metavar="P",
                    help="isotropic: target pressure of the compression, m g / d; default 10")
-    p.add_argument("--batch", type=int, default=20, metavar="B", help="rain: grains per batch; default 20")
-    p.add_argument("--freeze", type=float, default=10.0, metavar="D",
+    p.add_argument("--batch", type=positive_int, default=20, metavar="B", help="rain: grains per batch; default 20")
+    p.add_argument("--freeze", type=positive, default=10.0, metavar="D",
                    help="rain: freeze grains deeper than D diameters below the top while raining; default 10")
     p.add_argument("--max-steps", type=int, default=None, metavar="STEPS",
                    help="settle step budget; default 1e6 x max(1, sqrt(kappa / 1e4)) (the time step shrinks "
                         "as 1/sqrt(kappa))")
-    p.add_argument("--np", type=int, default=1, metavar="P", dest="nprocs",
+    p.add_argument("--np", type=positive_int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
                    help="also write FILE.atoms.dump, FILE.contacts.dump, FILE.walls.dump (LAMMPS dumps)")
@@ -66,7 +67,10 @@ def run_pack(args):
     from .. import io
     from ..packing.pour import PourParams, pour
     from .info import network_summary
-    out = io.check_output_path(args.out, args.overwrite)  # fail before spending LAMMPS time
+    stem = Path(args.out).with_suffix("")
+    dumps = [f"{stem}.{k}.dump" for k in ("atoms", "contacts", "walls")] if args.dump else []
+    # fail before spending LAMMPS time: the network, its LAMMPS log and the dumps all respect --overwrite
+    out = check_outputs([args.out, stem.with_suffix(".log"), *dumps], args.overwrite)
     params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
                         width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
                         protocol="bulk" if args.protocol == "isotropic" else args.protocol,
@@ -75,7 +79,6 @@ def run_pack(args):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
                          "drop --friction and --np")
-    stem = out.with_suffix("")
     bar, update = _progress_bar(params.max_steps)
     try:
         if args.protocol == "isotropic":

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_json, add_out, emit
+from ._common import add_json, add_out, check_outputs, emit, figure_path, positive, positive_int, refuse_tensile, seed
 
 ORDER = 60
 
@@ -30,20 +30,20 @@ def register(sub):
                     "with standard errors, beside Flamant/Boussinesq and the isostatic Green function.",
         epilog=SCHEMA, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("pack", metavar="PACK.h5", help="network file of a static pack (nullstress pack)")
-    p.add_argument("--sources", type=int, default=8, metavar="K", help="number of source grains; default 8")
-    p.add_argument("--force", type=float, default=1e-2, metavar="EPS",
+    p.add_argument("--sources", type=positive_int, default=8, metavar="K", help="number of source grains; default 8")
+    p.add_argument("--force", type=positive, default=1e-2, metavar="EPS",
                    help="push in units of the source's weight m g; default 1e-2")
     p.add_argument("--direction", choices=["vertical", "horizontal"], default="vertical",
                    help="push down (extra weight, default) or along +x")
-    p.add_argument("--height", type=float, default=None, metavar="H",
+    p.add_argument("--height", type=positive, default=None, metavar="H",
                    help="source height above the floor in mean diameters; default half the pile height")
     p.add_argument("--method", choices=["stiffness", "lammps"], default="stiffness",
                    help="stiffness-matrix linear response (default) or LAMMPS fix addforce")
     p.add_argument("--restart", default=None, metavar="FILE",
                    help="LAMMPS restart of the pack (keeps contact history; --method lammps)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the source choice; default 0")
-    p.add_argument("--bin", type=float, default=0.1, metavar="DX", help="profile bin width in units of h")
-    p.add_argument("--figure", default=None, metavar="FIG.png",
+    p.add_argument("--seed", type=seed, default=0, help="seed of the source choice; default 0")
+    p.add_argument("--bin", type=positive, default=0.1, metavar="DX", help="profile bin width in units of h")
+    p.add_argument("--figure", type=figure_path, default=None, metavar="FIG.png",
                    help="profile figure; default beside --out with suffix .png")
     add_out(p)
     add_json(p)
@@ -54,18 +54,21 @@ def run(args):
     from tqdm import tqdm
 
     from .. import io, response
-    from ..io import check_output_path
-    out = check_output_path(args.out, args.overwrite)
+    out = Path(args.out)
     fig = Path(args.figure) if args.figure else out.with_suffix(".png")
-    check_output_path(fig, True)
+    log = out.with_suffix(".log") if args.method == "lammps" else None
+    # the result, its figure and (lammps) its log all respect --overwrite, and none may be the input
+    check_outputs([out, fig, log], args.overwrite, inputs=[args.pack, args.restart])
     net = io.read_network(args.pack)
+    refuse_tensile(net, args.pack, "respond", "the stiffness matrix and the LAMMPS re-settle use a repulsive "
+                   "hooke law on touching contacts")
 
     def bar(items):
         return tqdm(items, desc=f"respond ({args.method})", unit="source", disable=args.json, leave=False)
 
     summary, tree, ens, gens = response.respond(
         net, args.sources, args.force, args.direction, height=args.height, method=args.method, seed=args.seed,
-        bin_width=args.bin, progress=bar, log=out.with_suffix(".log") if args.method == "lammps" else None,
+        bin_width=args.bin, progress=bar, log=log,
         restart=args.restart)
     tree["attrs"]["source_file"] = str(args.pack)
     io.write_h5(out, tree, kind="response", overwrite=args.overwrite)

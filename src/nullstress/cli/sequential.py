@@ -1,7 +1,7 @@
 """``nullstress sequential``: random sequential deposition with exact support trees (paper §3)."""
 from __future__ import annotations
 
-from ._common import add_json, add_out, emit
+from ._common import add_json, add_out, emit, positive, positive_int, seed
 
 ORDER = 12
 
@@ -14,11 +14,11 @@ def register(sub):
                     "supporters (grains, side walls, fixed floor grains) and never moves again. Writes the "
                     "network and its support graph (/support, docs/format.md); normal forces are left zero "
                     "(use 'nullstress solve' for the full-load forces).")
-    p.add_argument("--dim", type=int, default=2, help="2 (disks) or 3 (spheres); default 2")
-    p.add_argument("--grains", type=int, required=True, metavar="N", help="number of free grains")
-    p.add_argument("--width", type=float, required=True, metavar="W",
+    p.add_argument("--dim", type=int, choices=[2, 3], default=2, help="2 (disks) or 3 (spheres); default 2")
+    p.add_argument("--grains", type=positive_int, required=True, metavar="N", help="number of free grains")
+    p.add_argument("--width", type=positive, required=True, metavar="W",
                    help="horizontal size in mean diameters (3D: both x and y; y rounds to whole floor rows)")
-    p.add_argument("--seed", type=int, default=1, metavar="S", help="random seed; default 1")
+    p.add_argument("--seed", type=seed, default=1, metavar="S", help="random seed; default 1")
     p.add_argument("--radii", default="uniform:0.2", metavar="SPEC",
                    help="uniform:W (diameters 1-W..1+W; default uniform:0.2), bidisperse:R or mono")
     p.add_argument("--sides", default="walls", metavar="{walls,periodic}",

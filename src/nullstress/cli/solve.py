@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import add_json, add_out, emit
+from ._common import add_json, add_out, emit, unit_open
 
 ORDER = 30
 
@@ -24,7 +24,7 @@ def register(sub):
                    help="use the unidirectional solve on this support graph instead of the sparse solve "
                         "(lowest-acyclic: the lowest rule with its loops broken, isostatic.lowest_acyclic; "
                         "lowest-exclusive: each contact supports one grain, solved as a square sparse system)")
-    p.add_argument("--tol", type=float, default=1e-6,
+    p.add_argument("--tol", type=unit_open, default=1e-6,
                    help="relative singular-value threshold of the rank count; default 1e-6")
     p.add_argument("--friction", choices=["auto", "yes", "no"], default="auto",
                    help="solve for tangential forces too (hyperstatic: min-norm); auto (default): yes when the "
@@ -47,7 +47,7 @@ def run_solve(args):
     from .. import io, isostatic
     from ..errors import InputError, LoopError, UnderdeterminedError
     from ..io import check_output_path
-    check_output_path(args.out, args.overwrite)
+    check_output_path(args.out, args.overwrite)   # the input itself is allowed: /solution is added, the rest kept
     net = io.read_network(args.file)
     ref = np.concatenate([net.normal_forces, net.wall_normal_forces])
     if args.support:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from ..errors import InputError
-from ._common import add_json, add_out, emit
+from ._common import add_json, add_out, check_outputs, emit, positive
 from .meanfield import load_support
 
 ORDER = 51
@@ -16,7 +16,7 @@ def register(sub):
                                    "support graph also the paper's stress, the mean-field stress rho Fbar tau, tau "
                                    "and (2D) the null-stress violation |sigma:u|/(|sigma||u|).")
     q.add_argument("file", metavar="IN.h5")
-    q.add_argument("--width", type=float, required=True, metavar="W", help="kernel width (lj length units)")
+    q.add_argument("--width", type=positive, required=True, metavar="W", help="kernel width (lj length units)")
     q.add_argument("--grid", required=True, metavar="NX[,NY]", help="cells across the box per axis")
     q.add_argument("--kernel", choices=("gaussian", "lucy"), default="gaussian")
     q.add_argument("--walls", choices=("point", "branch"), default="point",
@@ -36,15 +36,52 @@ def _parse_grid(text):
         raise InputError(f"--grid {text!r}: expected NX or NX,NY (integers >= 2)") from None
     if not cells:
         raise InputError(f"--grid {text!r}: expected NX or NX,NY (integers >= 2)")
+    if any(c < 2 for c in cells):
+        raise InputError(f"--grid {text!r}: expected NX or NX,NY (integers >= 2)")
     return cells
+
+
+#: bytes per grid cell the coarse-graining holds at once, per tensor component: the Love, support and
+#: mean-field sums, their FFTs (complex) and the kernel, with room for temporaries
+_BYTES_PER_CELL_COMPONENT = 8 * 12
+
+
+def _available_memory():
+    try:
+        for ln in open("/proc/meminfo"):
+            if ln.startswith("MemAvailable:"):
+                return int(ln.split()[1]) * 1024
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return 8 * 2**30
+
+
+def check_memory(net, width, cells, kernel):
+    """Refuse a grid whose fields would not fit in memory, before allocating anything."""
+    from ..stress import make_grid
+    grid = make_grid(net, cells, width, kernel)
+    n = 1
+    for k in grid.shape:
+        n *= int(k)
+    need = n * net.dim * net.dim * _BYTES_PER_CELL_COMPONENT
+    have = _available_memory()
+    if need > 0.5 * have:
+        raise InputError(f"--grid {','.join(map(str, cells))} with --width {width:g} makes a padded grid of "
+                         f"{' x '.join(map(str, grid.shape))} cells, about {need / 2**30:.3g} GiB of fields; "
+                         f"{have / 2**30:.3g} GiB are available: use fewer cells or a smaller --width")
+    return need
 
 
 def run_stress(args):
     from .. import io
     from ..stress import fields_tree
+    from pathlib import Path
     cells = _parse_grid(args.grid)
-    io.check_output_path(args.out, args.overwrite)
+    stem = Path(args.out).with_suffix("")
+    pngs_out = [f"{stem}_szz.png", f"{stem}_sxz.png"] if args.png else []
+    check_outputs([args.out, *pngs_out], args.overwrite, inputs=[args.file])
     net = io.read_network(args.file)
+    check_memory(net, args.width, cells, args.kernel)
     sup = None
     if args.support != "none":
         try:
@@ -59,11 +96,6 @@ def run_stress(args):
     summary["forces"] = how
     tree["attrs"]["forces"] = how
     pngs = []
-    if args.png:  # refuse before writing anything
-        from pathlib import Path
-        stem = Path(args.out).with_suffix("")
-        for suffix in ("_szz.png", "_sxz.png"):
-            io.check_output_path(f"{stem}{suffix}", args.overwrite)
     io.write_h5(args.out, tree, kind="stress", overwrite=args.overwrite)
     if args.png:
         from ..stress import plot_fields
