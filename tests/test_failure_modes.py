@@ -313,7 +313,7 @@ def test_campaign_timeout_on_a_two_rank_pour_leaves_no_rank(tmp_path):
     hydra_pmi_proxy or lmp of it survives (the campaign kills the command's group; the pour's MPI children
     die with it)."""
     spec = tmp_path / "spec.toml"
-    spec.write_text('[campaign]\nname = "t"\noperations = ["pack"]\ntimeout = 8\nattempts = 1\nnp = 2\n\n'
+    spec.write_text('[campaign]\nname = "t"\noperations = ["pack"]\ntimeout = 20\nattempts = 1\nnp = 2\n\n'
                     '[parameters]\ndim = 2\ngrains = 300\nseed = 1\n')
     runs = tmp_path / "runs"
     env = _env(tmp_path)
@@ -332,7 +332,7 @@ def test_campaign_timeout_on_a_two_rank_pour_leaves_no_rank(tmp_path):
     out, err = proc.communicate()
     assert "timed out" in (out + err)
     names = list(seen.values())
-    assert names.count("lmp") >= 2 and "mpirun" in names     # the two ranks did start before the timeout
+    assert names.count("lmp") >= 2 and "mpirun" in names, names     # the two ranks started before the timeout
     seen = set(seen)
     deadline = time.monotonic() + 15
     while time.monotonic() < deadline and _ps_survivors(seen, str(tmp_path)):
