@@ -595,8 +595,9 @@ def _clean_job(job, spec, op, fh):
     for part in Path(job.path).glob(".*.part"):
         with contextlib.suppress(FileNotFoundError):
             part.unlink()
-    with contextlib.suppress(FileNotFoundError):
-        os.unlink(job.fn(op.output))
+    for stale in (op.output, str(Path(op.output).with_suffix(".log"))):   # the command refuses an existing log too
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(job.fn(stale))
     _write_lock(fh, {})
 
 
