@@ -105,7 +105,7 @@ def test_killed_pack_leaves_no_mpi_process_and_no_temp_folder(tmp_path, sig):
     else:
         assert proc.returncode == (143 if sig == signal.SIGTERM else 130), err
         assert "nothing half-written was kept" in err
-        assert left == []
+        assert left == [] and not (tmp_path / "p.log").exists()   # a re-run needs no --overwrite
 
 
 def test_sweep_keeps_folders_in_use(tmp_path):

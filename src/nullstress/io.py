@@ -1,4 +1,9 @@
-"""Files: the versioned HDF5 network format (``docs/format.md``) and atomic writes.
+"""Files: the versioned HDF5 network format (``docs/format.md``), atomic writes, and LAMMPS dumps.
+
+Network files are version 1 (compressive contacts only) or 2 (signed normal forces: tensile contacts of a
+cohesive or flowing state, kept by ``import-lammps``). Outputs are checked before any work
+(:func:`check_output_path`: folder writable, no overwrite without ``overwrite``, never an input) and are
+created with the mode the umask gives a new file.
 
 LAMMPS's 1-based atom ids are converted to 0-based rows here and nowhere else; ``/grains/id`` keeps them.
 Every file is written to a temporary name in the target folder and renamed into place, so a crash or a kill
@@ -798,7 +803,8 @@ def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite
     """Write ``network`` as the three LAMMPS dumps :func:`read_lammps_dumps` reads (and OVITO opens).
 
     ``PREFIX.atoms.dump`` (custom: id type x y z radius mass fx fy fz; ``fx fy fz`` the net force on the grain,
-    as LAMMPS writes it, so that :func:`force_check` holds exactly),
+    as LAMMPS writes it, so that :func:`force_check` holds exactly; type 2 for fixed grains, 1 for the others,
+    so that ``--fixed-type 2`` marks them again),
     ``PREFIX.contacts.dump`` (local: patom1 patom2, normal force on patom1 ``-f n``, tangential force on
     patom1 ``t``, ``x_i - x_j``) and ``PREFIX.walls.dump`` (per atom, 7 columns per wall: touching, force on
     the grain, contact point ``x + r n_w``). Columns as LAMMPS writes them for ``nullstress pack --dump``;
@@ -833,7 +839,7 @@ def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite
 
     M = net.n_grains
     x3 = pad(net.positions)
-    atoms = np.column_stack([net.ids, np.ones(M), x3, net.radii, net.masses, pad(net.net_forces())])
+    atoms = np.column_stack([net.ids, np.where(net.fixed, 2, 1), x3, net.radii, net.masses, pad(net.net_forces())])
     fmt_a = ["%d", "%d"] + ["%.17g"] * 8
     Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (PHYSICS.md)
     cont = np.column_stack([net.ids[net.pairs[:, 0]], net.ids[net.pairs[:, 1]], Fn, pad(net.tangential_forces),

@@ -65,6 +65,7 @@ def _progress_bar(max_steps):
 
 def run_pack(args):
     from .. import io
+    from ..errors import Terminated
     from ..packing.pour import PourParams, pour
     from .info import network_summary
     stem = Path(args.out).with_suffix("")
@@ -94,6 +95,11 @@ def run_pack(args):
         else:
             net = pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
                        dumps=str(stem) if args.dump else None)
+    except (KeyboardInterrupt, Terminated):
+        # an interrupted run keeps nothing: its partial log and dumps would block the re-run without --overwrite
+        for side in (stem.with_suffix(".log"), *dumps):
+            Path(side).unlink(missing_ok=True)
+        raise
     finally:
         bar.close()
     io.write_network(out, net, overwrite=args.overwrite)
