@@ -4,7 +4,7 @@ import importlib
 
 import pytest
 
-MODULES = ["nullstress.network", "nullstress.meanfield"]
+MODULES = ["nullstress.network", "nullstress.meanfield", "nullstress.stats"]
 
 
 @pytest.mark.parametrize("name", MODULES)

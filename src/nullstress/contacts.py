@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .network import ContactNetwork
+from .stats import PowerLawFit, power_law_fit  # noqa: F401 - re-exported (the fit lives in stats)
 
 __all__ = ["GapPairs", "NearContacts", "gap_pairs", "near_contacts", "predicted_delta_z",
            "sliding_statistics", "force_distribution", "power_law_fit", "PowerLawFit", "bulk_region",
@@ -418,75 +419,6 @@ def depth_normalised_forces(network: ContactNetwork, slab: float = 2.0, margin: 
     f = network.normal_forces[use]
     mean = np.bincount(k, weights=f) / np.maximum(np.bincount(k), 1)
     return f / mean[k]
-
-
-# ---------------------------------------------------------------------------------------------- fits
-@dataclass(frozen=True)
-class PowerLawFit:
-    """``y = A x^β`` fitted in log space. ``cov`` is the covariance of ``(log A, β)``."""
-
-    A: float
-    beta: float
-    beta_err: float
-    logA_err: float
-    cov: np.ndarray
-    chi2: float
-    dof: int
-
-    def __call__(self, x):
-        return self.A * np.asarray(x, float) ** self.beta
-
-    def as_dict(self) -> dict:
-        return {"A": self.A, "beta": self.beta, "beta_err": self.beta_err, "logA_err": self.logA_err,
-                "chi2": self.chi2, "dof": self.dof}
-
-
-def power_law_fit(x, y, y_err=None, absolute_sigma: bool = True) -> PowerLawFit:
-    """Fit ``y = A x^β`` by weighted least squares on ``log y = log A + β log x``.
-
-    Parameters
-    ----------
-    x, y : (K,) float
-        Positive data (e.g. strain ``γ`` and excess coordination ``δZ``); non-positive points are refused.
-    y_err : (K,) float, optional
-        One-sigma errors on ``y``; in log space they become ``y_err / y``. Without them all points weigh
-        the same and the covariance is scaled by the residual variance.
-    absolute_sigma : bool
-        With ``y_err``: ``True`` takes the errors as absolute (covariance ``(A^T W A)^{-1}``); ``False``
-        rescales it by ``chi2 / dof``.
-
-    Returns
-    -------
-    PowerLawFit
-        ``beta_err`` is the square root of the covariance's ``β`` entry.
-    """
-    x = np.asarray(x, float)
-    y = np.asarray(y, float)
-    if x.shape != y.shape or x.ndim != 1:
-        raise InputError(f"x.shape={x.shape}, y.shape={y.shape}; expected two 1-D arrays of equal length")
-    if len(x) < 2 + (y_err is None):
-        raise InputError(f"power_law_fit needs at least {2 + (y_err is None)} points; got {len(x)}")
-    if np.any(x <= 0) or np.any(y <= 0) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise InputError("power_law_fit: x and y must be finite and > 0 (a power law is fitted in log space)")
-    X = np.column_stack([np.ones_like(x), np.log(x)])
-    ly = np.log(y)
-    if y_err is None:
-        w = np.ones_like(x)
-    else:
-        s = np.asarray(y_err, float) / y
-        if s.shape != x.shape or np.any(~(s > 0)):
-            raise InputError("y_err must have the shape of y and be > 0 everywhere")
-        w = 1.0 / s**2
-    XtW = X.T * w
-    cov = np.linalg.inv(XtW @ X)
-    p = cov @ (XtW @ ly)
-    r = ly - X @ p
-    chi2 = float((w * r**2).sum())
-    dof = len(x) - 2
-    if y_err is None or not absolute_sigma:
-        cov = cov * (chi2 / dof if dof > 0 else np.nan)
-    return PowerLawFit(float(np.exp(p[0])), float(p[1]), float(np.sqrt(cov[1, 1])), float(np.sqrt(cov[0, 0])),
-                       cov, chi2, dof)
 
 
 # ---------------------------------------------------------------------------------------------- summary
