@@ -83,6 +83,8 @@ PARAMETERS = {p.name: p for p in (
     Parameter("sides", "str", "lateral boundaries: walls or periodic"),
     Parameter("max_steps", "int", "settle step budget of a LAMMPS pour"),
     Parameter("protocol", "str", "pour protocol (see `nullstress pack --help`)"),
+    Parameter("settle", "str", "settle route of a LAMMPS pour: md or fire"),
+    Parameter("from_stiffness", "float", "stiffness continuation of a LAMMPS pour: the kappa it starts from"),
     Parameter("floor", "any", "floor of a sequential pack (see `nullstress sequential --help`)"),
     Parameter("sources", "int", "number of perturbation sources of `respond`"),
     Parameter("force", "float", "perturbation force of `respond`, in units of mg"),
@@ -176,7 +178,7 @@ def _flags(*names, step=None):
 BUILTIN = {
     "pack": Operation("pack", (("pack", "--np", "{np}", "--out", "{out}", "--json"),), "pack.h5",
                       _flags("dim", "grains", "friction", "seed", "width", "stiffness", "radii", "sides",
-                             "protocol", "max_steps"), mpi=True),
+                             "protocol", "max_steps", "settle", "from_stiffness"), mpi=True),
     "sequential": Operation("sequential", (("sequential", "--out", "{out}", "--json"),), "pack.h5",
                             _flags("dim", "grains", "width", "seed", "radii", "sides", "floor")),
     "relax": Operation("relax", (("relax", "{source}", "--out", "{out}", "--json"),), "relaxed.h5",

@@ -505,19 +505,16 @@ class Simulation:
     def set_stiffness(self, kappa: float, stage="stiffness"):
         """Re-issue the contact law of grains and walls with ``kappa = k_n d / (m g)`` at the current g.
 
-        Runs ``contact_law.lmp`` again (``redefine = 1``): pair contact history is kept, the wall fixes
-        are re-created (their tangential history restarts) and the time step follows the new contact time.
+        Runs ``stiffen.lmp`` (``contact_law.lmp`` again with ``redefine = 1``): pair contact history is kept,
+        the wall fixes are re-created (their tangential history restarts) and the time step follows the new
+        contact time; the stiffness continuation of ``pour.lmp`` runs the same file.
         Returns the new ``k_n``.
         """
         kappa = float(kappa)
         if not kappa > 0:
             raise InputError(f"kappa={kappa}: expected > 0")
-        g = self._num("g")
-        self.commands(["variable kappa delete", f"variable kappa index {kappa!r}", "variable kn delete",
-                       f"variable kn equal {kappa!r}*v_mref*{g!r}/v_dmean",
-                       "variable redefine delete", "variable redefine index 1"], stage)
-        self.run_file(INPUTS / "contact_law.lmp", stage=stage)
-        self.commands(["variable redefine delete", "variable redefine index 0"], stage)
+        self.commands(["variable kappa_next delete", f"variable kappa_next string {kappa!r}"], stage)
+        self.run_file(INPUTS / "stiffen.lmp", stage=stage)
         self.variables["kappa"] = kappa
         return self._num("kn")
 

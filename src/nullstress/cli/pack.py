@@ -41,6 +41,12 @@ def register(sub):
     p.add_argument("--max-steps", type=int, default=None, metavar="STEPS",
                    help="settle step budget; default 1e6 x max(1, sqrt(kappa / 1e4)) (the time step shrinks "
                         "as 1/sqrt(kappa))")
+    p.add_argument("--settle", choices=["md", "fire"], default="md",
+                   help="md (default): damped dynamics to rest; fire: the same fall for half its length, then "
+                        "FIRE energy minimisation (frictionless packs only), checked with the full force field")
+    p.add_argument("--from-stiffness", type=float, default=None, metavar="KAPPA0",
+                   help="stiffness continuation: pour at KAPPA0, then raise kappa x10 per step to --stiffness, "
+                        "settling again after each step (e.g. --stiffness 1e6 --from-stiffness 1e4)")
     p.add_argument("--np", type=int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
@@ -88,11 +94,16 @@ def run_pack(args):
     params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
                         width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
                         protocol="bulk" if args.protocol == "isotropic" else args.protocol,
-                        max_steps=args.max_steps).validated()
+                        max_steps=args.max_steps, settle=args.settle,
+                        from_stiffness=args.from_stiffness).validated()
     if args.protocol == "isotropic" and (args.friction != 0 or args.nprocs != 1):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
                          "drop --friction and --np")
+    if args.protocol != "bulk" and (args.settle != "md" or args.from_stiffness is not None):
+        from ..errors import InputError
+        raise InputError(f"--settle fire and --from-stiffness apply to --protocol bulk; --protocol "
+                         f"{args.protocol} settles by damped dynamics: drop --settle / --from-stiffness")
     stem = out.with_suffix("")
     bar, update = _progress_bar(params.max_steps)
     try:

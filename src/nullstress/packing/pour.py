@@ -20,9 +20,16 @@ from pathlib import Path
 from ..errors import InputError, SettleError
 from ..network import ContactNetwork
 
-__all__ = ["PourParams", "parse_radii", "pour", "lammps_variables"]
+__all__ = ["PourParams", "PourRecord", "PourSession", "parse_radii", "pour", "pour_session", "load_session",
+           "lammps_variables", "stiffness_ladder", "SETTLES"]
 
 PROTOCOLS = ("bulk", "rain")  # rain: packing.rain (grains a batch at a time, §3 physical deposition)
+
+#: settle routes after the pour's fall (``PourParams.settle``):
+#: ``md``: damped dynamics (fall with contact damping, then fix viscous, then a static test: settle_chunk.lmp);
+#: ``fire``: the same fall for ``fire_switch`` of its length, then FIRE energy minimisation (settle_fire.lmp),
+#: then the same static test with the full force field. ``fire`` needs frictionless (conservative) contacts.
+SETTLES = ("md", "fire")
 
 
 def parse_radii(spec: str):
@@ -73,6 +80,15 @@ class PourParams:
     ftol, ketol : static criteria (relative to m g and m g d)
     max_steps : step budget of the settle; None (default): 1e6 x max(1, sqrt(kappa / 1e4)), since the time
         step is a fixed fraction of the contact time ~ 1/sqrt(kappa)
+    settle : "md" (damped dynamics, today's route) or "fire" (FIRE minimisation after the fall), see
+        :data:`SETTLES`; "fire" needs ``friction == 0``
+    from_stiffness : None, or the kappa to pour at before raising it to ``stiffness`` in steps of
+        ``continuation_factor``, re-settling (re-minimising with "fire") after each step: stiffness
+        continuation, the same deposition history with stiffer grains
+    continuation_factor : ratio of two successive kappa of the continuation (> 1)
+    fire_switch : fraction of the fall phase (``fallfac`` free-fall times of the top of the insertion cloud)
+        run as real dynamics before FIRE takes over; 0.5: the top of the cloud has fallen its own height
+    fire_maxiter : iteration budget of each FIRE minimisation
     """
 
     dim: int = 2
@@ -90,6 +106,11 @@ class PourParams:
     ftol: float = 1e-6
     ketol: float = 1e-10
     max_steps: int | None = None
+    settle: str = "md"
+    from_stiffness: float | None = None
+    continuation_factor: float = 10.0
+    fire_switch: float = 0.5
+    fire_maxiter: int = 200_000
 
     def validated(self) -> "PourParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
@@ -125,33 +146,269 @@ class PourParams:
         p.seed = int(p.seed)
         if not 0 < p.seed < 900_000_000:
             raise InputError(f"--seed {p.seed}: expected 0 < seed < 900000000 (LAMMPS random seeds are positive)")
+        _check_settle(p)
         return p
 
 
+def _check_settle(p):
+    """The settle route and the stiffness continuation (raises :class:`InputError` before LAMMPS starts)."""
+    if p.settle not in SETTLES:
+        raise InputError(f"--settle {p.settle!r}: expected one of {', '.join(SETTLES)}")
+    if p.settle == "fire" and p.friction > 0:
+        raise InputError(f"--settle fire minimises the energy, which needs frictionless contacts (the tangential "
+                         f"springs carry history); got --friction {p.friction:g}: use --settle md")
+    if p.from_stiffness is not None:
+        k0 = p.from_stiffness
+        if not (k0 > 0 and math.isfinite(k0)):
+            raise InputError(f"--from-stiffness {k0}: expected the kappa to pour at, > 0, e.g. 1e4")
+        if not k0 < p.stiffness:
+            raise InputError(f"--from-stiffness {k0:g} with --stiffness {p.stiffness:g}: a continuation raises "
+                             f"kappa, so expected --from-stiffness < --stiffness (or drop --from-stiffness)")
+        p.from_stiffness = float(k0)
+    if not (p.continuation_factor > 1 and math.isfinite(p.continuation_factor)):
+        raise InputError(f"continuation_factor={p.continuation_factor}: expected a ratio > 1, e.g. 10")
+    if not 0 < p.fire_switch <= 1:
+        raise InputError(f"fire_switch={p.fire_switch}: expected a fraction of the fall phase in (0, 1]")
+    if int(p.fire_maxiter) != p.fire_maxiter or p.fire_maxiter < 1:
+        raise InputError(f"fire_maxiter={p.fire_maxiter}: expected a whole number of iterations >= 1")
+    p.fire_maxiter = int(p.fire_maxiter)
+
+
+def stiffness_ladder(p: PourParams) -> list:
+    """The kappa of every stage of the pour: ``[stiffness]``, or the continuation ``[k0, k0 r, ..., stiffness]``."""
+    if p.from_stiffness is None:
+        return [float(p.stiffness)]
+    ks = [float(p.from_stiffness)]
+    while ks[-1] * p.continuation_factor < p.stiffness * (1 - 1e-12):
+        ks.append(ks[-1] * p.continuation_factor)
+    return ks + [float(p.stiffness)]
+
+
 def lammps_variables(p: PourParams) -> dict:
-    """The ``pack_setup.lmp`` variables for these parameters."""
+    """The ``pack_setup.lmp`` variables for these parameters (``kappa`` is the final stiffness; a continuation
+    pours at ``kappa_start``)."""
     dmin, dmax, bi = parse_radii(p.radii)
     return {"dim": p.dim, "grains": p.grains, "seed": p.seed, "width": float(p.width),
             "periodic": int(p.sides == "periodic"), "kappa": float(p.stiffness), "mu": float(p.friction),
             "dmin": dmin, "dmax": dmax, "bidisperse": bi, "density": float(p.density), "g": float(p.gravity),
             "restitution": float(p.restitution), "ftol": float(p.ftol), "ketol": float(p.ketol),
-            "max_steps": int(p.max_steps)}
+            "max_steps": int(p.max_steps), "settle": p.settle, "fire_switch": float(p.fire_switch),
+            "fire_maxiter": int(p.fire_maxiter), "cont_factor": float(p.continuation_factor),
+            "kappa_start": float(p.from_stiffness or 0.0)}
+
+
+SETTLE_PROTOCOLS = {
+    "md": "fall with contact damping for fallfac free-fall times, fix viscous until max|f| < ftol m g and "
+          "KE < kevisc, then an undamped static test (lammps_inputs/settle_chunk.lmp)",
+    "fire": "fall with contact damping for fire_switch of the md fall phase, FIRE minimisation of elastic plus "
+            "gravitational energy (gravity and flat walls as fix addforce, contact damping off; "
+            "lammps_inputs/settle_fire.lmp), then the md static test with the full force field",
+}
+
+
+@dataclass(frozen=True)
+class PourRecord:
+    """What LAMMPS reported about a pour; :meth:`metadata` turns it and the parameters into the network's
+    ``/metadata`` (every protocol parameter, the settle route and the stiffness history by name).
+
+    Attributes
+    ----------
+    kn, kt, dt : the contact law and time step of the final stiffness
+    steps : LAMMPS steps, i.e. force evaluations (a FIRE iteration is one step of the timestep counter)
+    wall_s : wall time so far
+    version : LAMMPS version
+    nprocs : MPI ranks
+    stages : one dict per stiffness stage: ``kappa``, ``steps`` (force evaluations of the stage), ``fire_iterations``
+    fall_steps : steps of real dynamics before the first FIRE minimisation (``settle="fire"``), else 0
+    python_s : wall time outside LAMMPS runs, or None
+    """
+
+    kn: float
+    kt: float
+    dt: float
+    steps: int
+    wall_s: float
+    version: str
+    nprocs: int = 1
+    stages: tuple = ()
+    fall_steps: int = 0
+    python_s: float | None = None
+
+    def metadata(self, p: PourParams, lvars: dict | None = None) -> dict:
+        lvars = lammps_variables(p) if lvars is None else lvars
+        md = {f"param_{k}": v for k, v in lvars.items()}
+        md.update({"protocol": p.protocol, "dim": p.dim, "grains": p.grains, "friction": float(p.friction),
+                   "stiffness": float(p.stiffness), "k_n": float(self.kn),
+                   "k_t": float(self.kt) if p.friction > 0 else 0.0,
+                   "gravity": float(p.gravity), "density": float(p.density), "dt": float(self.dt), "seed": p.seed,
+                   "radii": p.radii, "sides": p.sides, "width": float(p.width), "restitution": float(p.restitution),
+                   "ftol": float(p.ftol), "ketol": float(p.ketol), "max_steps": int(p.max_steps),
+                   "tangential_law": "linear_history" if p.friction > 0 else "none",
+                   "normal_law": "hooke", "damping": "mass_velocity", "lammps_steps": int(self.steps),
+                   "wall_time_s": float(self.wall_s), "lammps_version": str(self.version),
+                   "nprocs": int(self.nprocs), "lammps_script": "lammps_inputs/pour.lmp",
+                   "settle": p.settle, "settle_protocol": SETTLE_PROTOCOLS[p.settle],
+                   "force_evaluations": int(self.steps),
+                   "stiffness_protocol": "continuation" if p.from_stiffness is not None else "direct",
+                   "continuation_factor": float(p.continuation_factor)})
+        if p.from_stiffness is not None:
+            md["from_stiffness"] = float(p.from_stiffness)
+        if p.settle == "fire":
+            md.update({"fire_switch": float(p.fire_switch), "fire_maxiter": int(p.fire_maxiter),
+                       "fire_fall_steps": int(self.fall_steps),
+                       "fire_iterations": int(sum(s.get("fire_iterations", 0) for s in self.stages))})
+        if self.stages:
+            md["stiffness_stages"] = [float(s["kappa"]) for s in self.stages]
+            md["stage_steps"] = [int(s["steps"]) for s in self.stages]
+        if self.python_s is not None:
+            md["python_time_s"] = float(self.python_s)
+        return md
 
 
 def _metadata(p: PourParams, lvars: dict, kn, kt, dt, steps, wall, version, nprocs, python_s=None):
-    md = {f"param_{k}": v for k, v in lvars.items()}
-    md.update({"protocol": p.protocol, "dim": p.dim, "grains": p.grains, "friction": float(p.friction),
-               "stiffness": float(p.stiffness), "k_n": float(kn), "k_t": float(kt) if p.friction > 0 else 0.0,
-               "gravity": float(p.gravity), "density": float(p.density), "dt": float(dt), "seed": p.seed,
-               "radii": p.radii, "sides": p.sides, "width": float(p.width), "restitution": float(p.restitution),
-               "ftol": float(p.ftol), "ketol": float(p.ketol), "max_steps": int(p.max_steps),
-               "tangential_law": "linear_history" if p.friction > 0 else "none",
-               "normal_law": "hooke", "damping": "mass_velocity", "lammps_steps": int(steps),
-               "wall_time_s": float(wall), "lammps_version": str(version), "nprocs": int(nprocs),
-               "lammps_script": "lammps_inputs/pour.lmp"})
-    if python_s is not None:
-        md["python_time_s"] = float(python_s)
-    return md
+    """``PourRecord(...).metadata(p, lvars)`` (kept for callers of the old positional form)."""
+    return PourRecord(kn, kt, dt, steps, wall, version, nprocs, python_s=python_s).metadata(p, lvars)
+
+
+@dataclass
+class PourSession:
+    """A live one-rank LAMMPS instance holding a settled pour (a context manager that closes it).
+
+    Attributes
+    ----------
+    sim : nullstress.engine.Simulation
+    network : ContactNetwork       the settled state, metadata from :class:`PourRecord`
+    report : nullstress.engine.SettleReport of the last settle
+    record : PourRecord
+    """
+
+    sim: object
+    network: ContactNetwork
+    report: object
+    record: PourRecord
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.sim.close()
+        return False
+
+    def __iter__(self):  # sim, network, report = pour_session(...)
+        return iter((self.sim, self.network, self.report))
+
+
+def settle_pack(sim, p: PourParams, progress=None):
+    """Settle the pour set up in ``sim`` (``pack_setup.lmp`` run) by ``p.settle``, through every stiffness stage.
+
+    ``md``: :meth:`Simulation.settle` (fall, viscous, static test). ``fire``: ``fire_switch`` of the fall phase
+    as dynamics (``progress`` after every chunk, phase 1), FIRE (``settle_fire.lmp``), then the static test
+    (phase 3) with the full force field. A continuation then sets each next kappa (:func:`stiffness_ladder`,
+    :meth:`Simulation.set_stiffness`) and settles again: FIRE again, or the viscous and static phases.
+    Each stage has the budget ``p.max_steps``. The static criterion is checked in Python by ``settle``.
+
+    Returns ``(SettleReport, stages, fall_steps)``.
+
+    Raises
+    ------
+    SettleError
+        A stage is not static within its budget, or FIRE stops above ``ftol`` (its numbers in the message).
+    """
+    from .. import engine
+    from ..errors import SettleError
+    stages, fall = [], 0
+    for i, kappa in enumerate(stiffness_ladder(p)):
+        s0 = sim.step
+        fire_it = 0
+        if i > 0:
+            sim.set_stiffness(kappa)
+        if p.settle == "fire":
+            if i == 0:
+                fall = int(math.ceil(p.fire_switch * sim.number("fall_steps")))
+                chunk = int(sim.number("chunk"))
+                done = 0
+                while done < fall:
+                    n = min(chunk, fall - done)
+                    sim.command(f"run {n}", "fall")
+                    done += n
+                    if progress is not None:
+                        progress(sim.step, 1, sim.number("kerel"), sim.number("frel"))
+            sim.run_file(engine.INPUTS / "settle_fire.lmp", stage="fire")
+            fire_it = int(sim.number("fire_iter"))
+            fm = sim.number("fire_fmax")
+            if not fm < p.ftol:
+                raise SettleError(f"FIRE stopped after {fire_it} iterations at kappa {kappa:g} with max |net force| "
+                                  f"= {fm:.3g} m g (needed < {p.ftol:g}): raise fire_maxiter, or use --settle md")
+            sim.restart_settle(phase=3, extra_steps=p.max_steps)
+        elif i > 0:
+            sim.restart_settle(phase=2, extra_steps=p.max_steps)
+        rep = sim.settle(progress=progress)
+        stages.append({"kappa": float(kappa), "steps": int(sim.step - s0), "fire_iterations": fire_it})
+    return rep, stages, fall
+
+
+def pour_session(params: PourParams | None = None, *, log=None, progress=None, **kw) -> PourSession:
+    """Pour and settle a pack in this process and keep the LAMMPS instance: the one in-process pour.
+
+    Set-up (``pack_setup.lmp``), the insertion check, :func:`settle_pack`, the metadata record and the
+    extraction, in that order; the caller owns ``session.sim`` (``with pour_session(p) as s: ...`` closes it),
+    so responses and compressions are measured in exactly the settled state with its contact history.
+
+    Raises
+    ------
+    InputError
+        Bad parameters, or LAMMPS inserted fewer grains than asked. :class:`SettleError` if not static.
+    """
+    from .. import engine
+    p = (params or PourParams(**kw)).validated()
+    lvars = lammps_variables(p)
+    t0 = time.perf_counter()
+    sim = engine.Simulation(log=log)
+    try:
+        sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup")
+        _check_inserted(int(sim.lmp.get_natoms()), p)
+        t_set = time.perf_counter()
+        rep, stages, fall = settle_pack(sim, p, progress)
+        t_run = time.perf_counter()
+        rec = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), rep.steps, t_run - t0, sim.version,
+                         1, tuple(stages), fall)
+        md = rec.metadata(p, lvars)
+        net = sim.extract(metadata=md)
+        t_end = time.perf_counter()
+        # share of the time not spent in LAMMPS runs (set-up parsing, extraction, checks): benchmarks/pack.py
+        rec = PourRecord(rec.kn, rec.kt, rec.dt, rec.steps, t_end - t0, rec.version, 1, rec.stages, fall,
+                         python_s=(t_set - t0) + (t_end - t_run))
+        net = net.replace(metadata=rec.metadata(p, lvars))
+        return PourSession(sim, net, rep, rec)
+    except BaseException:
+        sim.close()
+        raise
+
+
+def load_session(network: ContactNetwork, *, restart=None, log=None, phase: int = 2, max_steps=None):
+    """A live one-rank LAMMPS instance holding ``network``'s pack, settled again: ``(Simulation, baseline)``.
+
+    With ``restart`` (a restart file written by the pack step) the contact history is exact; otherwise the
+    configuration is loaded (:meth:`Simulation.load_network`) with the protocol variables of its metadata
+    (``param_*``) and re-settled from ``phase`` (2: viscous then static test; 3: static test only). For
+    frictional packs the tangential history is rebuilt, so the returned baseline, not ``network``, is the
+    state that later measurements are made about. The caller closes the simulation.
+    """
+    from .. import engine
+    md = dict(network.metadata)
+    lv = {k[6:]: v for k, v in md.items() if k.startswith("param_")}
+    lv.pop("kappa_start", None)  # the pack is loaded at its final stiffness
+    sim = (engine.Simulation.from_restart(restart, log=log, variables=lv) if restart is not None
+           else engine.Simulation(log=log))
+    try:
+        if restart is None:
+            sim.load_network(network, variables=lv)
+        sim.restart_settle(phase=phase, extra_steps=max_steps)
+        sim.settle()
+        return sim, sim.extract(metadata=md)
+    except BaseException:
+        sim.close()
+        raise
 
 
 def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: int = 1, dumps=None,
@@ -166,14 +423,15 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     progress : callable(step, phase, ke_mgd, max_force_mg) or None
         Called after every settle chunk.
     nprocs : int
-        1: LAMMPS in this process. P > 1: ``mpirun -np P lmp -in pour.lmp`` and dumps read back.
+        1: LAMMPS in this process (:func:`pour_session`). P > 1: ``mpirun -np P lmp -in pour.lmp`` (the same
+        settle routes and continuation, written in the script) and dumps read back.
     dumps : str or None
         Prefix of the final LAMMPS dumps (``.atoms.dump``, ``.contacts.dump``, ``.walls.dump``).
 
     Returns
     -------
     ContactNetwork
-        With ``metadata`` holding every protocol parameter (see :func:`_metadata`).
+        With ``metadata`` holding every protocol parameter (see :class:`PourRecord`).
 
     Raises
     ------
@@ -189,31 +447,13 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
         logp = Path(log) if log else Path(tmpdir.name) / "log.lammps"
         t0 = time.perf_counter()
         if int(nprocs) == 1:
-            return _pour_inprocess(p, lvars, logp, progress, dumps, t0)
+            with pour_session(p, log=logp, progress=progress) as s:
+                if dumps:
+                    s.sim.write_dumps(dumps)
+                return s.network
         return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0)
     finally:
         tmpdir.cleanup()
-
-
-def _pour_inprocess(p, lvars, logp, progress, dumps, t0):
-    from .. import engine
-    with engine.Simulation(log=logp) as sim:
-        sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup")
-        _check_inserted(int(sim.lmp.get_natoms()), p)
-        t_set = time.perf_counter()
-        rep = sim.settle(progress=progress)
-        t_run = time.perf_counter()
-        kn, kt, dt = sim._num("kn"), sim._num("kt"), sim._num("dt")
-        wall = time.perf_counter() - t0
-        md = _metadata(p, lvars, kn, kt, dt, rep.steps, wall, sim.version, 1)
-        net = sim.extract(metadata=md)
-        if dumps:
-            sim.write_dumps(dumps)
-        t_end = time.perf_counter()
-        # share of the time not spent in LAMMPS runs (set-up parsing, extraction, checks): benchmarks/pack.py
-        md["python_time_s"] = float((t_set - t0) + (t_end - t_run))
-        md["wall_time_s"] = float(t_end - t0)
-        return net.replace(metadata=md)
 
 
 def _check_inserted(n, p):
@@ -232,12 +472,24 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0):
     m = re.search(r"^nullstress-params kn (\S+) kt (\S+) etan \S+ dt (\S+) inserted (\d+)", text, re.M)
     kn, kt, dt, n = float(m.group(1)), float(m.group(2)), float(m.group(3)), int(m.group(4))
     _check_inserted(n, p)
+    for ms in re.finditer(r"^nullstress-stiffness kappa \S+ kn (\S+) dt (\S+)", text, re.M):  # continuation
+        kn, dt = float(ms.group(1)), float(ms.group(2))
+        kt = kn * float(lvars.get("ktratio", 2 / 7))
+    stages, last = [], 0
+    fire = [int(x) for x in re.findall(r"^nullstress-fire kappa \S+ iterations (\d+)", text, re.M)]
+    for k, ms in enumerate(re.finditer(r"^nullstress-stage kappa (\S+) step (\d+)", text, re.M)):
+        stages.append({"kappa": float(ms.group(1)), "steps": int(ms.group(2)) - last,
+                       "fire_iterations": fire[k] if k < len(fire) else 0})
+        last = int(ms.group(2))
+    fall = int(math.ceil(p.fire_switch * float(re.search(r"fall_steps (\d+)", text).group(1)))) \
+        if p.settle == "fire" else 0
     ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
     with engine.Simulation() as sim:
         version = sim.version
     net = io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
                                gravity=p.gravity, dim=p.dim)
-    md = _metadata(p, lvars, kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs)
+    md = PourRecord(kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs, tuple(stages), fall).metadata(
+        p, lvars)
     if ver:
         md["lammps_version_string"] = ver.group(1)
     net = net.replace(metadata=md)

@@ -75,6 +75,9 @@ class RainParams(PourParams):
     def validated(self) -> "RainParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
         p = super().validated()  # every pour check (dim, N, mu, radii, width, ...)
+        if p.settle != "md" or p.from_stiffness is not None:
+            raise InputError("rain settles by damped dynamics at one stiffness: expected settle='md' and no "
+                             "from_stiffness (drop --settle / --from-stiffness)")
         if int(p.batch) != p.batch or p.batch < 1:
             raise InputError(f"--batch {p.batch}: expected a whole number of grains per batch >= 1, e.g. 20")
         p.batch = int(p.batch)
