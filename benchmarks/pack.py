@@ -4,6 +4,13 @@ gran/hooke/history). Prints a table; not a timed test.
 
     python benchmarks/pack.py                       # the table: 2D N = 500 1000 2000 4000, 1 and 2 ranks
     python benchmarks/pack.py --sizes 500 --ranks 1 # smallest size only (a quick check that it works)
+    python benchmarks/pack.py --compare --sizes 2000 --kappa 1e4 1e6 --seeds 1   # settle routes side by side
+
+``--compare`` pours the same N, kappa and seed with each settle route (``md``: today's damped dynamics;
+``fire``: FIRE after half the fall; ``fire-cont``: FIRE, poured at ``--from-stiffness`` and raised x10 per
+step) and prints force evaluations (LAMMPS steps; one FIRE iteration is one step), wall time, the residual
+reached, Z (bulk), phi (bulk), excess per grain and two P(f) moments, with the ratio of force evaluations
+to ``md`` of the same case; with several seeds, the paired statistics of each route against ``md``.
 
 Where the time goes is read from the LAMMPS log of each run (the "MPI task timing breakdown" of every settle
 chunk, summed): Pair (contact forces), Neigh, Comm, Modify (fixes: walls, gravity, integration, viscous),
@@ -62,13 +69,98 @@ def bench_chute(nprocs, tmp):
     return {"us_atom_step": 1e6 * loop / atom_steps, "sections": sect, "loop_s": loop}
 
 
+ROUTES = {"md": {"settle": "md"}, "fire": {"settle": "fire"}, "fire-cont": {"settle": "fire", "from_stiffness": None},
+          "md-cont": {"settle": "md", "from_stiffness": None}}
+
+
+def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls"):
+    kw = dict(ROUTES[route])
+    if "from_stiffness" in kw:
+        if not kappa > from_kappa:
+            return None
+        kw["from_stiffness"] = from_kappa
+    log = Path(tmp) / f"{route}_{n}_{kappa:g}_{seed}_{nprocs}.log"
+    t0 = time.perf_counter()
+    net = pour(PourParams(dim=dim, grains=n, width=width, seed=seed, stiffness=kappa, sides=sides, **kw),
+               log=log, nprocs=nprocs)
+    wall = time.perf_counter() - t0
+    s = net.summary()
+    f = np.asarray(net.normal_forces, float)
+    f = f / f.mean()
+    md = net.metadata
+    return {"N": n, "kappa": kappa, "seed": seed, "route": route, "ranks": nprocs, "evals": md["lammps_steps"],
+            "fire_iterations": md.get("fire_iterations", 0), "wall_s": wall, "residual": net.max_residual(),
+            "Z": s["Z"], "Z_bulk": s["Z_bulk"], "phi": s["packing_fraction"], "excess": s["excess_per_grain"],
+            "f2": float(np.mean(f ** 2)), "p_small": float(np.mean(f < 0.2)), "forces": f,
+            "stages": md.get("stage_steps")}
+
+
+def compare(args):
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.sizes:
+            width = args.width or float(np.ceil(np.sqrt(n / args.aspect / 0.85)))
+            for kappa in args.kappa:
+                for seed in args.seeds:
+                    for route in args.routes:
+                        for p in args.ranks:
+                            r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
+                                            dim=args.dim, sides=args.sides)
+                            if r is None:
+                                continue
+                            rows.append(r)
+                            print(f"# N={n} kappa={kappa:g} seed={seed} {route} ranks={p}: {r['evals']} evals, "
+                                  f"{r['wall_s']:.1f} s", file=sys.stderr, flush=True)
+    print(f"{'N':>6} {'kappa':>7} {'seed':>4} {'route':>9} {'ranks':>5} {'evals':>8} {'FIRE it':>7} {'md/evals':>8} "
+          f"{'wall s':>8} {'residual':>9} {'Z':>6} {'Z_bulk':>6} {'phi':>6} {'excess':>8} {'<f2>':>6} "
+          f"{'P(f<.2)':>7}")
+    for r in rows:
+        ref = [q for q in rows if q["route"] == "md" and (q["N"], q["kappa"], q["seed"], q["ranks"]) ==
+               (r["N"], r["kappa"], r["seed"], r["ranks"])]
+        ratio = ref[0]["evals"] / r["evals"] if ref else float("nan")
+        print(f"{r['N']:>6} {r['kappa']:>7.0e} {r['seed']:>4} {r['route']:>9} {r['ranks']:>5} {r['evals']:>8} "
+              f"{r['fire_iterations']:>7} {ratio:>8.2f} {r['wall_s']:>8.1f} {r['residual']:>9.2e} {r['Z']:>6.3f} "
+              f"{r['Z_bulk']:>6.3f} {r['phi']:>6.4f} {r['excess']:>8.4f} {r['f2']:>6.3f} {r['p_small']:>7.3f}")
+    if len(args.seeds) > 1:
+        from scipy import stats
+        print("paired over seeds (route - md): mean +- sem; P(f): two-sample KS on the pooled f/<f>")
+        for n in args.sizes:
+            for kappa in args.kappa:
+                md = {r["seed"]: r for r in rows if (r["N"], r["kappa"], r["route"]) == (n, kappa, "md")}
+                for route in args.routes:
+                    if route == "md":
+                        continue
+                    other = {r["seed"]: r for r in rows if (r["N"], r["kappa"], r["route"]) == (n, kappa, route)}
+                    seeds = sorted(set(md) & set(other))
+                    if len(seeds) < 2:
+                        continue
+                    line = f"N={n} kappa={kappa:g} {route}:"
+                    for k in ("Z_bulk", "phi", "excess", "f2", "p_small"):
+                        d = np.array([other[s][k] - md[s][k] for s in seeds])
+                        line += f" d{k} = {d.mean():+.4f} +- {d.std(ddof=1) / np.sqrt(len(d)):.4f};"
+                    ks = stats.ks_2samp(np.concatenate([md[s]["forces"] for s in seeds]),
+                                        np.concatenate([other[s]["forces"] for s in seeds]))
+                    print(line + f" KS D = {ks.statistic:.3f}, p = {ks.pvalue:.3f}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--compare", action="store_true", help="settle routes side by side (see above)")
+    ap.add_argument("--routes", nargs="+", default=["md", "fire", "fire-cont"], choices=sorted(ROUTES))
+    ap.add_argument("--kappa", type=float, nargs="+", default=[1e4])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1])
+    ap.add_argument("--from-stiffness", type=float, default=1e4)
+    ap.add_argument("--width", type=float, default=None)
+    ap.add_argument("--dim", type=int, default=2)
+    ap.add_argument("--sides", default="walls")
     ap.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 2000, 4000])
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--aspect", type=float, default=2.0, help="pile height / width (2D); width = sqrt(N/aspect/0.85)")
     ap.add_argument("--no-chute", action="store_true", help="skip LAMMPS's in.chute reference")
     args = ap.parse_args(argv)
+    if args.compare:
+        return compare(args)
     with tempfile.TemporaryDirectory() as tmp:
         chute = {} if args.no_chute else {p: bench_chute(p, tmp) for p in args.ranks}
         rows = []

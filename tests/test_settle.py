@@ -1,0 +1,139 @@
+"""Settle routes of a LAMMPS pour: FIRE minimisation after the fall, stiffness continuation, bad combinations.
+
+Small frictionless packs (60-150 disks). Every route must reach the unchanged static criterion (max |net force|
+< 1e-6 m g recomputed from the extracted forces, KE per grain < 1e-10 m g d), checked here against closed
+forms that do not go through the package's residual: the floor carries the whole weight (global balance),
+and every contact force is the hooke law k_n * overlap of the final stiffness (kappa m g / d).
+"""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from nullstress import InputError, io
+from nullstress.cli import main
+from nullstress.packing.pour import PourParams, pour, pour_session, stiffness_ladder
+
+from conftest import netcheck_path
+
+FTOL = 1e-6
+SMALL = dict(dim=2, grains=120, width=12, seed=4)
+
+
+def _floor_balance(net):
+    """|sum of wall vertical forces - total weight| / (N m g): the global balance of a static pile."""
+    d = net.dim
+    wf = -net.wall_normal_forces[:, None] * net.wall_normals + net.wall_tangential_forces  # wall force on grain
+    weight = -net.body_forces[:, -1].sum()
+    return abs(wf[:, d - 1].sum() - weight) / weight
+
+
+def _mref(kappa):  # k_n = kappa m g / d for a mean disk (d = 1, density 1, g = 1): m = pi/4
+    return kappa * math.pi / 4
+
+
+@pytest.mark.lammps
+def test_fire_reaches_the_static_criterion_with_the_full_force_field(tmp_path):
+    with pour_session(PourParams(settle="fire", **SMALL), log=tmp_path / "fire.log") as s:
+        net, rep = s.network, s.report
+        # checked after FIRE by dynamics with fix gravity and fix wall/gran (the static test, phase 3)
+        assert rep.phase == 3 and rep.ke_mgd < 1e-10 and rep.residual_mg < FTOL
+    assert net.max_residual() < FTOL
+    assert _floor_balance(net) < FTOL  # the walls carry the weight: sum_i f_wall,y = N m g
+    md = net.metadata
+    assert md["settle"] == "fire" and md["fire_iterations"] > 0 and md["stiffness_protocol"] == "direct"
+    assert md["lammps_steps"] == md["force_evaluations"] >= md["fire_fall_steps"] + md["fire_iterations"]
+    # frictionless hooke at rest: f = k_n * overlap on every contact (no damping left, no tangential force)
+    kn = _mref(1e4)
+    assert md["k_n"] == pytest.approx(kn, rel=1e-12)
+    np.testing.assert_allclose(net.normal_forces, kn * net.overlaps, rtol=1e-6, atol=1e-8)
+    log = (tmp_path / "fire.log").read_text()
+    assert "min_style" not in log or "fire" in log
+    assert "Minimization stats" in log
+
+
+@pytest.mark.lammps
+def test_fire_and_md_make_the_same_kind_of_pack():
+    # one small pair only (the statistics over seeds are in benchmarks/results/settle_stats_N500.txt)
+    a = pour(PourParams(settle="md", **SMALL))
+    b = pour(PourParams(settle="fire", **SMALL))
+    assert a.n_grains == b.n_grains
+    # both isostatic up to rattlers and a few excess contacts: excess per grain within 0.05 of each other
+    assert abs(a.summary()["excess_per_grain"] - b.summary()["excess_per_grain"]) < 0.05
+    assert b.metadata["lammps_steps"] < a.metadata["lammps_steps"]
+
+
+@pytest.mark.lammps
+def test_continuation_raises_kappa_in_steps_and_says_so(tmp_path):
+    p = PourParams(settle="fire", stiffness=1e5, from_stiffness=1e3, continuation_factor=10, **SMALL)
+    assert stiffness_ladder(p.validated()) == [1e3, 1e4, 1e5]
+    net = pour(p)
+    md = net.metadata
+    assert md["stiffness_protocol"] == "continuation" and md["from_stiffness"] == 1e3
+    assert md["stiffness_stages"] == [1e3, 1e4, 1e5] and len(md["stage_steps"]) == 3
+    assert sum(md["stage_steps"]) == md["lammps_steps"]
+    assert md["stiffness"] == 1e5 and md["k_n"] == pytest.approx(_mref(1e5), rel=1e-12)
+    # the pack holds the final law: f = k_n(1e5) * overlap, and the walls carry the weight
+    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=1e-8)
+    assert net.max_residual() < FTOL and _floor_balance(net) < FTOL
+    f = tmp_path / "cont.h5"
+    io.write_network(f, net)
+    back = io.read_network(f).metadata
+    assert back["stiffness_stages"] == [1e3, 1e4, 1e5] and back["settle"] == "fire"
+    out = subprocess.run([sys.executable, str(netcheck_path()), str(f)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+@pytest.mark.lammps
+def test_md_continuation_is_static_at_the_final_kappa():
+    net = pour(PourParams(settle="md", stiffness=1e4, from_stiffness=1e3, grains=60, width=8, seed=2))
+    assert net.metadata["stiffness_stages"] == [1e3, 1e4] and net.max_residual() < FTOL
+    np.testing.assert_allclose(net.normal_forces, _mref(1e4) * net.overlaps, rtol=1e-6, atol=1e-8)
+
+
+BAD = [
+    (["--settle", "fire", "--friction", "0.5"], "needs frictionless contacts"),
+    (["--stiffness", "1e4", "--from-stiffness", "1e5"], "expected --from-stiffness < --stiffness"),
+    (["--stiffness", "1e4", "--from-stiffness", "1e4"], "expected --from-stiffness < --stiffness"),
+    (["--from-stiffness", "-1"], "expected the kappa to pour at, > 0"),
+    (["--protocol", "rain", "--settle", "fire"], "apply to --protocol bulk"),
+    (["--protocol", "isotropic", "--from-stiffness", "1e3"], "apply to --protocol bulk"),
+]
+
+
+@pytest.mark.parametrize("args,msg", BAD)
+def test_bad_combinations_one_line_error_before_lammps(tmp_path, capsys, args, msg):
+    out = tmp_path / "x.h5"
+    assert main(["pack", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1 and err.startswith("nullstress pack: error:")
+    assert list(tmp_path.iterdir()) == []  # not even a LAMMPS log: nothing started
+
+
+def test_bad_settle_in_the_library():
+    with pytest.raises(InputError, match="--settle 'sd': expected one of md, fire"):
+        PourParams(settle="sd").validated()
+    with pytest.raises(InputError, match="fire_switch"):
+        PourParams(settle="fire", fire_switch=0).validated()
+    with pytest.raises(InputError, match="continuation_factor"):
+        PourParams(from_stiffness=1e3, continuation_factor=1).validated()
+    assert stiffness_ladder(PourParams(stiffness=3e6, from_stiffness=1e4).validated()) == [1e4, 1e5, 1e6, 3e6]
+
+
+@pytest.mark.lammps
+@pytest.mark.mpi
+def test_fire_continuation_on_two_ranks(tmp_path, capsys):
+    f = tmp_path / "mpi.h5"
+    assert main(["pack", "--np", "2", "--grains", "60", "--width", "8", "--seed", "7", "--settle", "fire",
+                 "--stiffness", "1e5", "--from-stiffness", "1e4", "--json", "--out", str(f)]) == 0
+    json.loads(capsys.readouterr().out)
+    net = io.read_network(f)
+    md = net.metadata
+    assert md["nprocs"] == 2 and md["settle"] == "fire" and md["stiffness_stages"] == [1e4, 1e5]
+    assert md["fire_iterations"] > 0 and net.max_residual() < FTOL and _floor_balance(net) < FTOL
+    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=1e-8)
+    log = (tmp_path / "mpi.log").read_text()
+    assert "nullstress-fire kappa 100000 iterations" in log and "MPI processor grid" in log
