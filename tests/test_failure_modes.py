@@ -294,7 +294,7 @@ def test_bad_numbers_are_refused_before_any_work(lattice, tmp_path, capsys):
             (["respond", L, "--height", "0", "--out", o], "--height"),
             (["respond", L, "--bin", "0", "--out", o], "--bin"), (["respond", L, "--bin", "-1", "--out", o], "--bin"),
             (["respond", L, "--bin", "nan", "--out", o], "--bin"), (["respond", L, "--seed", "-1", "--out", o], "--seed"),
-            (["pack", "--width", "inf", "--out", o], "--width"), (["pack", "--grains", "0", "--out", o], "--grains"),
+            (["pack", "--width", "inf", "--out", o], "--width"), (["pack", "--grains", "0", "--out", o], "grains"), (["pack", "--friction", "nan", "--out", o], "--friction"),
             (["sequential", "--grains", "10", "--width", "6", "--seed", "-1", "--out", o], "--seed"),
             (["sequential", "--grains", "10", "--width", "6", "--seed", str(2**63), "--out", o], "--seed"),
             (["stress", L, "--width", "1", "--grid", "100000,100000", "--out", o], "GiB"),

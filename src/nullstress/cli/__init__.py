@@ -57,7 +57,10 @@ def _raise_terminated(signum, frame):
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:      # --help, --version (0) and bad arguments (2, one line already printed)
+        return int(exc.code or 0)
     if not getattr(args, "handler", None):
         parser.print_help()
         return 0 if argv is None and len(sys.argv) <= 1 else 2

@@ -80,6 +80,7 @@ def ranged(kind=float, lo=None, hi=None, lo_open=False, hi_open=False, what=None
     return parse
 
 
+finite = ranged(float)
 positive = ranged(float, lo=0, lo_open=True)
 nonnegative = ranged(float, lo=0)
 positive_int = ranged(int, lo=1)

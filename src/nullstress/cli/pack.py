@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ._common import add_json, add_out, check_outputs, emit, nonnegative, positive, positive_int, seed
+from ._common import add_json, add_out, check_outputs, emit, finite, positive, positive_int, seed
 
 ORDER = 10
 
@@ -15,14 +15,14 @@ def register(sub):
         description="Pour disks (2D) or spheres (3D) onto a flat floor in LAMMPS (lammps_inputs/pour.lmp), "
                     "settle until max |net force| < 1e-6 m g and KE per grain < 1e-10 m g d, and write the "
                     "contact network (docs/format.md). The LAMMPS log goes to FILE.log beside the output.")
-    p.add_argument("--dim", type=int, choices=[2, 3], default=2, help="2 (disks) or 3 (spheres); default 2")
-    p.add_argument("--grains", type=positive_int, default=300, metavar="N", help="number of grains; default 300")
-    p.add_argument("--friction", type=nonnegative, default=0.0, metavar="MU",
+    p.add_argument("--dim", type=int, default=2, help="2 (disks) or 3 (spheres); default 2")
+    p.add_argument("--grains", type=int, default=300, metavar="N", help="number of grains; default 300")
+    p.add_argument("--friction", type=finite, default=0.0, metavar="MU",
                    help="Coulomb coefficient mu; 0 (default): frictionless, no tangential force")
     p.add_argument("--seed", type=seed, default=1, metavar="S", help="random seed; default 1")
     p.add_argument("--width", type=positive, default=None, metavar="W",
                    help="channel width in mean diameters; default 20 (2D) or 8 (3D)")
-    p.add_argument("--stiffness", type=positive, default=1e4, metavar="KAPPA",
+    p.add_argument("--stiffness", type=finite, default=1e4, metavar="KAPPA",
                    help="kappa = k_n d / (m g); default 1e4")
     p.add_argument("--radii", default="uniform:0.2", metavar="SPEC",
                    help="uniform:W (diameters 1-W..1+W, default uniform:0.2), bidisperse:R (ratio R, e.g. 1.4) "
