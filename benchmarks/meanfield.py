@@ -20,7 +20,7 @@ import numpy as np
 
 from nullstress import meanfield as mf
 from nullstress import stress as st
-from nullstress.network import ContactNetwork, Support
+from nullstress.network import ContactNetwork, Support, SupportKind
 
 
 def synthetic(n_contacts, rng, dim=2):
@@ -37,7 +37,7 @@ def synthetic(n_contacts, rng, dim=2):
                                      normals=l, overlaps=np.zeros(2 * M), normal_forces=rng.uniform(0, 2, 2 * M),
                                      box_lo=[-1, -1], box_hi=[side + 1, side + 1])
     # support: each grain's own two contacts (indices 2a, 2a + 1 before the i < j reordering keep their rows)
-    kind = np.zeros((M, 2), np.int8)
+    kind = np.full((M, 2), SupportKind.CONTACT, np.int8)
     index = np.arange(2 * M).reshape(M, 2)
     return net, Support(np.arange(M), kind, index, "synthetic")
 

@@ -1,4 +1,4 @@
-"""Benchmark of the isostatic solver (issue 4). Not a timed test; run by hand.
+"""Benchmark of the isostatic solver. Not a timed test; run by hand.
 
     python benchmarks/solve.py                 # the issue's sizes: propagate 1e5, 1e6; solve_forces 1e4, 1e5
     python benchmarks/solve.py --small         # a quick check that it works (seconds)
@@ -8,9 +8,10 @@
 
 Packs: exact 2D sequential packs built geometrically (each grain placed on two neighbours of the layer
 below, periodic sides; ``stacked_sequential_pack``), so every size has an exact support tree and is exactly
-isostatic. ``propagate`` is timed with the compiled serial loop and with numpy level by level;
-``solve_forces`` is timed against ``scipy.sparse.linalg.spsolve`` and ``lsqr`` on the same matrix
-(printed as ratios). Cost growth is reported as the exponent between consecutive sizes.
+isostatic. ``propagate`` is timed end to end (plan + solve + residual, as users call it); ``solve_forces``
+against ``scipy.sparse.linalg.spsolve`` and ``lsqr`` on the same matrix (printed as ratios). Both are
+also timed with the baseline implementation (``isostatic.py`` of commit ``BASELINE``, read with ``git
+show``) in the same run, side by side. Cost growth is reported as the exponent between consecutive sizes.
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 from nullstress import ContactNetwork, Support
+from nullstress.network import SupportKind
 from nullstress import isostatic as I
 
 
@@ -70,9 +72,9 @@ def stacked_sequential_pack(n_grains, width=None, seed=0):
     pairs = np.concatenate(pairs)
     net = ContactNetwork.from_arrays(pos, rad, fixed=fixed, pairs=pairs, gravity=1.0, box_lo=[0, 0],
                                      box_hi=[Lx, pos[:, 1].max() + 1], periodic=[True, False])
-    kind = np.full((N, 2), -1, np.int8)
+    kind = np.full((N, 2), SupportKind.NONE, np.int8)
     index = np.full((N, 2), -1, np.int64)
-    kind[nx:] = 0
+    kind[nx:] = SupportKind.CONTACT
     index[nx:] = np.arange(2 * (N - nx)).reshape(-1, 2)
     order = np.where(fixed, -1, np.arange(N) - nx)
     return net, Support(order, kind, index, "sequential")
@@ -91,38 +93,72 @@ def _t(fn, repeat=1):
     return best, out
 
 
-def bench_propagate(sizes):
+BASELINE = "d61a094"   # the commit before isostatic became a package (its one-file isostatic.py is the baseline)
+
+
+def baseline_isostatic(commit=BASELINE):
+    """The isostatic module as it was at ``commit``, imported beside today's (``git show``; None if unavailable)."""
+    import importlib.util
+    import pathlib
+    import subprocess
+    import tempfile
+    root = pathlib.Path(__file__).resolve().parents[1]
+    try:
+        src = subprocess.run(["git", "-C", str(root), "show", f"{commit}:src/nullstress/isostatic.py"],
+                             check=True, capture_output=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    path = pathlib.Path(tempfile.gettempdir()) / f"nullstress_isostatic_{commit}.py"
+    path.write_bytes(src)
+    spec = importlib.util.spec_from_file_location("nullstress._isostatic_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench_propagate(sizes, base=None):
+    """``propagate`` end to end (plan + solve + residual, as users call it), today's against the baseline's."""
     rows = []
     for n in sizes:
         net, sup = stacked_sequential_pack(n)
-        tp, plan = _t(lambda: I._Plan(net, sup))
-        I.propagate(net, sup, _plan=plan)  # compile / warm up
-        tn, _ = _t(lambda: I.propagate(net, sup, _plan=plan, method="numba", residual=False), 5)
-        tv, r2 = _t(lambda: I.propagate(net, sup, _plan=plan, method="numpy", residual=False), 1)
-        # the full call as users make it: kernel, scatter onto contacts, and the balance residual
-        tf, r = _t(lambda: I.propagate(net, sup, _plan=plan), 5)
+        I.propagate(net, sup)                                        # compile / warm up
+        tp, plan = _t(lambda: I._Plan(net, sup), 3)
+        tk, _ = _t(lambda: I.propagate(net, sup, _plan=plan, residual=False), 5)
+        te, r = _t(lambda: I.propagate(net, sup), 5)
         M = net.n_free
-        rows.append({"what": "propagate", "grains": M, "levels": r.levels, "plan_s": tp, "numba_s": tn,
-                     "numba_grains_per_s": M / tn, "full_call_s": tf, "full_call_grains_per_s": M / tf,
-                     "numpy_s": tv, "numpy_grains_per_s": M / tv,
-                     "amplification": r.amplification, "residual_mg": r.residual_mg,
-                     "numba_vs_numpy_rel": float(np.abs(r.normal_forces - r2.normal_forces).max()
-                                                 / np.abs(r2.normal_forces).max())})
-        print(json.dumps(rows[-1]), flush=True)
+        row = {"what": "propagate", "grains": M, "levels": r.levels, "plan_s": tp, "solve_no_residual_s": tk,
+               "end_to_end_s": te, "end_to_end_grains_per_s": M / te, "status": r.status,
+               "amplification": r.amplification, "residual_mg": r.residual_mg}
+        if base is not None:
+            base.propagate(net, sup)
+            tb, rb = _t(lambda: base.propagate(net, sup), 3)
+            row.update({"baseline_end_to_end_s": tb, "baseline_grains_per_s": M / tb, "speedup": tb / te,
+                        "max_rel_diff_vs_baseline": float(np.abs(r.normal_forces - rb.normal_forces).max()
+                                                          / np.abs(rb.normal_forces).max())})
+        rows.append(row)
+        print(json.dumps(row), flush=True)
     return rows
 
 
-def bench_solve(sizes, with_lsqr=True):
+def bench_solve(sizes, with_lsqr=True, base=None):
     rows = []
     for n in sizes:
         net, sup = stacked_sequential_pack(n)
-        ts, s = _t(lambda: I.solve_forces(net))
+        ts, s = _t(lambda: I.solve_forces(net), 3)
         E = I.equilibrium_matrix(net)
         A = E.A.tocsc()
         b = -net.body_forces[E.free_rows].ravel()
-        tsp, x = _t(lambda: spla.spsolve(A, b))
+        tsp, x = _t(lambda: spla.spsolve(A, b), 3)
         row = {"what": "solve_forces", "grains": net.n_free, "solve_forces_s": ts, "status": s.status,
-               "residual_mg": s.residual_mg, "spsolve_s": tsp, "ratio_solve_forces_over_spsolve": ts / tsp}
+               "residual_mg": s.residual_mg, "spsolve_s": tsp, "ratio_solve_forces_over_spsolve": ts / tsp,
+               "rel_diff_vs_spsolve": float(np.abs(x[:len(E.contacts)] - s.normal_forces[E.contacts]).max()
+                                            / np.abs(x).max())}
+        if base is not None:
+            tb, sb = _t(lambda: base.solve_forces(net), 3)
+            row.update({"baseline_solve_forces_s": tb, "baseline_ratio_over_spsolve": tb / tsp,
+                        "speedup": tb / ts, "same_status": sb.status == s.status,
+                        "max_rel_diff_vs_baseline": float(np.abs(sb.normal_forces - s.normal_forces).max()
+                                                          / np.abs(sb.normal_forces).max())})
         tc, c = _t(lambda: I.count(net))
         row["count_s"] = tc
         row["rank_ok"] = c["rank"] == c["dM"]
@@ -135,6 +171,22 @@ def bench_solve(sizes, with_lsqr=True):
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows
+
+
+def table(pr, sr):
+    """The side-by-side summary: today against the baseline, and against the targets."""
+    print(f"{'propagate N':>12} {'end-to-end s':>13} {'grains/s':>10} {'baseline s':>11} {'baseline g/s':>12} "
+          f"{'speedup':>8}  (target >= 2e7 grains/s on 1e6, linear in N)")
+    for r in pr:
+        print(f"{r['grains']:>12} {r['end_to_end_s']:>13.4f} {r['end_to_end_grains_per_s']:>10.3g} "
+              f"{r.get('baseline_end_to_end_s', float('nan')):>11.4f} {r.get('baseline_grains_per_s', float('nan')):>12.3g} "
+              f"{r.get('speedup', float('nan')):>8.1f}")
+    print(f"{'solve N':>12} {'solve_forces s':>14} {'spsolve s':>10} {'ratio':>6} {'baseline s':>11} "
+          f"{'base ratio':>10}  (target ratio <= 1.5)")
+    for r in sr:
+        print(f"{r['grains']:>12} {r['solve_forces_s']:>14.4f} {r['spsolve_s']:>10.4f} "
+              f"{r['ratio_solve_forces_over_spsolve']:>6.2f} {r.get('baseline_solve_forces_s', float('nan')):>11.4f} "
+              f"{r.get('baseline_ratio_over_spsolve', float('nan')):>10.2f}")
 
 
 def growth(rows, key):
@@ -164,6 +216,8 @@ def main(argv=None):
     ap.add_argument("--propagate", type=int, nargs="+", metavar="N", help="only time propagate at these sizes")
     ap.add_argument("--green-lammps", metavar="IN.h5", help="only the ensemble floor profile of the isostatic "
                     "reference (LowestBasis) on this LAMMPS pack, sources at --height diameters")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the baseline (the isostatic.py of commit "
+                    f"{BASELINE}, read with git) printed side by side")
     ap.add_argument("--height", type=float, nargs="+", default=[10.0])
     ap.add_argument("--sources", type=int, default=50)
     a = ap.parse_args(argv)
@@ -171,19 +225,22 @@ def main(argv=None):
         rows = green_lammps(a.green_lammps, a.height, a.sources)
         print(json.dumps({"profile_x": rows[-1]["profile_x"], "profile": rows[-1]["profile"]}))
         return
+    base = None if a.no_baseline else baseline_isostatic()
     if a.propagate:
-        pr = bench_propagate(a.propagate)
-        print(json.dumps({"propagate_growth_exponent": growth(pr, "full_call_s")}))
+        pr = bench_propagate(a.propagate, base)
+        print(json.dumps({"propagate_growth_exponent": growth(pr, "end_to_end_s")}))
+        table(pr, [])
         return
     if a.small:
-        pr = bench_propagate([10_000, 40_000])
-        sr = bench_solve([2_000, 8_000])
+        pr = bench_propagate([10_000, 40_000], base)
+        sr = bench_solve([2_000, 8_000], base=base)
     else:
-        pr = bench_propagate([100_000, 1_000_000])
-        sr = bench_solve([10_000, 100_000], with_lsqr=True)
-    print(json.dumps({"propagate_growth_exponent": growth(pr, "full_call_s"),
+        pr = bench_propagate([100_000, 1_000_000], base)
+        sr = bench_solve([10_000, 100_000], with_lsqr=True, base=base)
+    print(json.dumps({"propagate_growth_exponent": growth(pr, "end_to_end_s"),
                       "solve_forces_growth_exponent": growth(sr, "solve_forces_s"),
                       "count_growth_exponent": growth(sr, "count_s")}))
+    table(pr, sr)
     if a.lammps:
         bench_lammps(a.lammps)
 

@@ -3,6 +3,8 @@ import numpy as np
 import pytest
 
 from nullstress import ContactNetwork, InputError, LoopError, Support, UnderdeterminedError
+from nullstress.network import SupportKind
+from topdown_oracle import topdown
 from nullstress import isostatic as I
 from nullstress.packing import lattices as L
 
@@ -91,11 +93,11 @@ def stacked_pack(n_floor=12, layers=8, seed=1, periodic=True):
     fixed = np.zeros(N, bool)
     fixed[:n_floor] = True
     pairs = []
-    kind = -np.ones((N, 2), np.int8)
+    kind = np.full((N, 2), SupportKind.NONE, np.int8)
     index = -np.ones((N, 2), np.int64)
     for q in range(n_floor, N):
         for k, s in enumerate(sups[q]):
-            kind[q, k] = 0
+            kind[q, k] = SupportKind.CONTACT
             index[q, k] = len(pairs)
             pairs.append((s, q))
     order = np.where(fixed, -1, np.arange(N) - n_floor)
@@ -234,8 +236,8 @@ def test_propagate_equals_solve_forces_on_sequential_pack():
     assert s.status == "isostatic" and s.residual_mg < 1e-10
     p = I.propagate(net, sup)
     assert rel(p.normal_forces, s.normal_forces) < 1e-10
-    q = I.propagate(net, sup, method="numpy")
-    assert rel(q.normal_forces, p.normal_forces) < 1e-13
+    qn, qw = topdown(net, sup)               # the slow independent oracle
+    assert rel(qn, p.normal_forces) < 1e-13 and len(qw) == len(p.wall_normal_forces) == 0   # a fixed floor
     assert p.levels >= 10
 
 
@@ -277,7 +279,7 @@ def test_green_function_linear_sum_rule_and_causal():
                 stack.append(int(q))
     reach = np.array(sorted(reach))
     used = np.zeros(net.n_contacts, bool)
-    used[sup.index[reach][sup.kind[reach] == 0]] = True
+    used[sup.index[reach][sup.kind[reach] == SupportKind.CONTACT]] = True
     assert np.all(ga.normal_forces[~used] == 0.0)
     assert np.count_nonzero(ga.normal_forces[used]) > 0
 

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from nullstress import InputError
+from nullstress.network import SupportKind
 from nullstress.packing import lattices as L
 
 BUILDERS = {
@@ -25,11 +26,11 @@ def test_geometry_exact_and_support_sequential(name):
     assert np.abs(net.overlaps).max() < 1e-12
     free = np.nonzero(~net.fixed)[0]
     # every free grain has d supporters that are its own contacts, all earlier in the order
-    assert np.all(sup.kind[free] >= 0)
+    assert np.all(sup.kind[free] != SupportKind.NONE)
     s = sup.supporters(net)
     for r in free:
         for k in range(net.dim):
-            if sup.kind[r, k] == 0:
+            if sup.kind[r, k] == SupportKind.CONTACT:
                 assert r in net.pairs[sup.index[r, k]]
                 q = s[r, k]
                 assert net.fixed[q] or sup.order[q] < sup.order[r]

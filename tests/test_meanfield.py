@@ -7,7 +7,7 @@ import pytest
 from nullstress import InputError
 from nullstress import meanfield as mf
 from nullstress import stress as st
-from nullstress.network import ContactNetwork, Support
+from nullstress.network import ContactNetwork, Support, SupportKind
 from nullstress.packing import lattices as L
 
 
@@ -24,7 +24,7 @@ def propagate(net, sup, load=None):
             continue
         fa = b.duals[a] @ F[a]
         for g in range(net.dim):
-            if sup.kind[a, g] == 0:
+            if sup.kind[a, g] == SupportKind.CONTACT:
                 f[sup.index[a, g]] = fa[g]
                 if below[a, g] >= 0:
                     F[below[a, g]] += fa[g] * b.directions[a, g]
@@ -52,7 +52,7 @@ def fcc_stack(n, layers):
     # orthogonal periodic box needs the oblique lattice mapped: keep n even so the sheared cell tiles it
     pos[:, 0] = pos[:, 0] - np.floor(pos[:, 1 - 1] * 0 + pos[:, 0] / Lbox[0]) * Lbox[0]
     m = len(base)
-    pairs, kind, index = [], -np.ones((len(pos), 3), np.int8), -np.ones((len(pos), 3), np.int64)
+    pairs, kind, index = [], np.full((len(pos), 3), SupportKind.NONE, np.int8), -np.ones((len(pos), 3), np.int64)
     for k in range(1, layers):
         up = np.arange(k * m, (k + 1) * m)
         dn = np.arange((k - 1) * m, k * m)
@@ -65,7 +65,7 @@ def fcc_stack(n, layers):
         r, c = np.nonzero(near)
         start = len(pairs)
         pairs += list(zip(dn[c], up[r]))
-        kind[up] = 0
+        kind[up] = SupportKind.CONTACT
         index[up] = (start + np.arange(len(r))).reshape(m, 3)
     fixed = np.arange(len(pos)) < m
     net = ContactNetwork.from_arrays(pos, np.full(len(pos), 0.5), fixed=fixed, pairs=pairs, gravity=1.0,

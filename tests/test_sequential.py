@@ -8,7 +8,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from nullstress import InputError, io
-from nullstress.network import Support
+from nullstress.network import Support, SupportKind
+from topdown_oracle import topdown
 from nullstress.packing import sequential as seq
 
 from conftest import netcheck_path
@@ -51,12 +52,12 @@ def test_exactly_d_supporters_and_isostatic_count(pack):
     d = net.dim
     free = ~net.fixed
     assert np.array_equal(sup.order >= 0, free)
-    assert np.all(sup.kind[free] >= 0) and np.all(sup.index[free] >= 0)
+    assert np.all(sup.kind[free] != SupportKind.NONE) and np.all(sup.index[free] >= 0)
     # the d supporting contacts of a grain are distinct and all involve that grain
     for k in range(d):
-        g = free & (sup.kind[:, k] == 0)
+        g = free & (sup.kind[:, k] == SupportKind.CONTACT)
         assert np.all(np.any(net.pairs[sup.index[g, k]] == np.nonzero(g)[0][:, None], axis=1))
-        w = free & (sup.kind[:, k] == 1)
+        w = free & (sup.kind[:, k] == SupportKind.WALL)
         assert np.array_equal(net.wall_grains[sup.index[w, k]], np.nonzero(w)[0])
     key = sup.kind.astype(np.int64) * 10**9 + sup.index
     assert all(len(set(r)) == d for r in key[free])
@@ -123,21 +124,20 @@ def test_floor_grains_touch(pack):
 
 
 def test_full_load_forces_balance_and_match_solver(pack):
-    """Top-down solve (§4): balances every grain; isostatic.propagate gives the same forces."""
+    """Top-down solve (§4): the oracle balances every grain; the package's one kernel gives the same forces."""
     net, sup = pack
-    fn, fw = seq.full_load_forces(net, sup, method="local")
+    fn, fw = topdown(net, sup)               # the slow independent oracle
     scale = max(np.abs(fn).max(), 1.0)
     res = net.with_forces(fn, fw).max_residual()
     assert res < 1e-10 * scale
-    pytest.importorskip("nullstress.isostatic")
-    gn, gw = seq.full_load_forces(net, sup, method="isostatic")
+    gn, gw = seq.full_load_forces(net, sup)
     assert np.abs(gn - fn).max(initial=0) < 1e-10 * scale and np.abs(gw - fw).max(initial=0) < 1e-10 * scale
 
 
 def test_tensile_forces_under_full_load_2d():
     """The issue's finding: frozen supports give tensile contacts growing with depth in a disordered pack."""
     net, sup = seq.sequential(2, 6000, 60, seed=3, sides="periodic")
-    prof = seq.full_load_profile(net, sup, bin_width=4.0, method="local")
+    prof = seq.full_load_profile(net, sup, bin_width=4.0)
     deep = (prof["depth"] > 30) & (prof["count"] > 50)
     assert deep.any() and np.all(prof["tensile_fraction"][deep] > 0.25)
     assert 2.0 < prof["growth_length"] < 15.0
@@ -164,7 +164,7 @@ def test_mono_lattice_floor_gives_triangular_crystal():
     assert np.allclose(np.abs(net.normals[deg, 0]), 1.0, atol=1e-12)
     assert net.counts()["excess_total"] == len(deg)
     # the crystal carries its full weight with positive forces
-    fn, fw = seq.full_load_forces(net, sup, method="local")
+    fn, fw = seq.full_load_forces(net, sup)
     assert np.all(np.delete(fn, deg) > 0) and np.all(fn[deg] == 0)
 
 
@@ -200,8 +200,8 @@ def test_relabelling_changes_nothing_physical(dim):
     a = seq.self_weight_coefficients(net, sup)
     b = seq.self_weight_coefficients(pn, ps)
     assert np.allclose(b[~pn.fixed], a[perm][~pn.fixed], rtol=0, atol=1e-12)
-    f1, w1 = seq.full_load_forces(net, sup, method="local")
-    f2, w2 = seq.full_load_forces(pn, ps, method="local")
+    f1, w1 = seq.full_load_forces(net, sup)
+    f2, w2 = seq.full_load_forces(pn, ps)
     assert np.allclose(f1, f2, rtol=1e-12, atol=1e-12) and np.allclose(w1, w2, rtol=1e-12, atol=1e-12)
 
 
@@ -234,7 +234,7 @@ def test_channel_soft_mode_virtual_work():
     # lid force F down on the top grain, no gravity; frozen-support solve
     load = np.zeros_like(net.body_forces)
     load[r1["top_grain"], -1] = -1.0
-    fn, fw = seq.full_load_forces(net.replace(body_forces=load), sup, method="local")
+    fn, fw = seq.full_load_forces(net.replace(body_forces=load), sup)
     xhi = net.wall_names.index("xhi")
     fx = fw[net.wall_labels == xhi].sum()
     assert fx == pytest.approx(r1["ratio"], rel=1e-4)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .network import ContactNetwork, Support
+from .network import ContactNetwork, Support, SupportKind
 from .stress import Region, bulk_region, love_stress, slab_regions
 
 __all__ = ["DualBasis", "dual_basis", "GeometricTensor", "geometric_tensor", "MeanField", "mean_field",
@@ -112,7 +112,7 @@ def dual_basis(network: ContactNetwork, support: Support, cond_max: float = 1e8)
     n = np.zeros((N, d, d))
     R = np.zeros((N, d))
     f = np.zeros((N, d))
-    g = kind == 0
+    g = kind == SupportKind.CONTACT
     if g.any():
         c = index[g]
         if c.max() >= network.n_contacts or c.min() < 0:
@@ -122,7 +122,7 @@ def dual_basis(network: ContactNetwork, support: Support, cond_max: float = 1e8)
         n[g] = sgn[:, None] * network.normals[c]
         R[g] = np.linalg.norm(network.branch_vectors[c], axis=1)
         f[g] = network.normal_forces[c]
-    w = kind == 1
+    w = kind == SupportKind.WALL
     if w.any():
         c = index[w]
         if c.max() >= network.n_walls or c.min() < 0:
@@ -131,7 +131,7 @@ def dual_basis(network: ContactNetwork, support: Support, cond_max: float = 1e8)
         n[w] = network.wall_normals[c]
         R[w] = network.radii[rows]  # centre to contact point (overlap neglected)
         f[w] = network.wall_normal_forces[c]
-    valid = np.all(kind >= 0, axis=1) & ~network.fixed
+    valid = np.all(kind != SupportKind.NONE, axis=1) & ~network.fixed
     A = np.swapaxes(n, 1, 2)  # columns are the supporting directions
     A_ok = np.where(valid[:, None, None], A, np.eye(d))
     # columns are unit vectors, so |det A| is the volume they span: a cheap stand-in for 1 / condition number

@@ -15,13 +15,14 @@ Sign conventions are those of ``shared/PHYSICS.md`` (binding for the whole packa
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Mapping
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["ContactNetwork", "Support"]
+__all__ = ["ContactNetwork", "Support", "SupportKind"]
 
 
 def _ro(a):
@@ -477,6 +478,22 @@ _FIELDS = ["positions", "radii", "masses", "ids", "body_forces", "fixed", "box_l
            "wall_names", "metadata"]
 
 
+class SupportKind(IntEnum):
+    """What a slot of :attr:`Support.kind` names (stored as ``int8`` in arrays and in ``/support/kind``).
+
+    ``CONTACT``: the grain-grain contact ``index`` into ``network.pairs`` (its other end may be a fixed
+    grain, which ends a support path like a wall); ``WALL``: the wall contact ``index`` into
+    ``network.wall_grains``; ``ANCHOR``: a virtual horizontal support along axis ``index``, for packs that
+    can slide as a whole (``isostatic.lowest_acyclic``, ``isostatic.lowest_exclusive``); ``NONE``: no
+    supporter (fixed grains, rattlers).
+    """
+
+    NONE = -1
+    CONTACT = 0
+    WALL = 1
+    ANCHOR = 2
+
+
 @dataclass(frozen=True, eq=False)
 class Support:
     """Which contacts hold each grain up (paper §3, §6.1): the support graph of a pack.
@@ -487,18 +504,18 @@ class Support:
         Deposition (or processing) rank of each grain; ``-1`` for fixed grains. A valid support graph has
         every supporter of a grain earlier in this order.
     kind : (N, d) int8
-        ``0``: supporter is the grain-grain contact ``index`` into ``network.pairs``; ``1``: the wall contact
-        ``index`` into ``network.wall_grains``; ``2``: an anchor, a virtual horizontal support along axis
-        ``index`` (``isostatic.lowest_acyclic``); ``-1``: none (fixed grains).
+        A :class:`SupportKind` per slot: ``CONTACT`` (``index`` into ``network.pairs``), ``WALL`` (``index``
+        into ``network.wall_grains``), ``ANCHOR`` (a virtual horizontal support along axis ``index``) or
+        ``NONE`` (fixed grains).
     index : (N, d) int64
-        Contact or wall-contact index, as ``kind`` says; ``-1`` where ``kind == -1``.
+        Contact or wall-contact index, as ``kind`` says; ``-1`` where ``kind == SupportKind.NONE``.
     rule : str
-        ``"sequential"`` (recorded by deposition), ``"lowest"`` (paper §6.1), ``"lowest-acyclic"`` or
-        ``"lowest-exclusive"`` (see :func:`nullstress.isostatic.support_graph`).
+        The rule that chose the supporters: a name in ``nullstress.isostatic.SUPPORT_RULES`` (``"sequential"``:
+        recorded by deposition; ``"lowest"``: paper §6.1; see :func:`nullstress.isostatic.support_graph`).
 
     Notes
     -----
-    A contact between a free grain and a fixed (floor) grain is a grain-grain contact (``kind == 0``) whose
+    A contact between a free grain and a fixed (floor) grain is a grain-grain contact (``SupportKind.CONTACT``) whose
     other end is fixed: it ends a support path like a wall does.
     """
 
@@ -520,7 +537,7 @@ class Support:
     def supporters(self, network: ContactNetwork):
         """(N, d) int64: the row of the supporting grain, or ``-1`` for a wall or none."""
         out = -np.ones(self.index.shape, np.int64)
-        g = self.kind == 0
+        g = self.kind == SupportKind.CONTACT
         c = self.index[g]
         rows = np.nonzero(g)[0]
         i, j = network.pairs[c, 0], network.pairs[c, 1]

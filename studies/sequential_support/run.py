@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from nullstress import isostatic as I  # noqa: E402
+from nullstress.network import SupportKind  # noqa: E402
 from nullstress.packing import sequential as S  # noqa: E402
 
 
@@ -31,11 +32,11 @@ def loop_geometry(net, sup):
     kinds, idx = np.asarray(sup.kind), np.asarray(sup.index)
     out = []
     grains = net.pairs
-    # grain a is supported by contact c (kind 0 = grain-grain contact, by the Support convention)
+    # grain a is supported by contact c (SupportKind.CONTACT: a grain-grain contact)
     sup_pairs = set()
     for a in range(net.n_grains):
         for k, c in zip(kinds[a], idx[a]):
-            if k == 0 and c >= 0:
+            if k == SupportKind.CONTACT and c >= 0:
                 i, j = grains[c]
                 sup_pairs.add((a, j if i == a else i))
     for a, b in sup_pairs:
@@ -57,7 +58,7 @@ def main():
     for seed in sq["seeds"]:
         net, sup = S.sequential(2, sq["grains"], sq["width"], seed=seed)
         cnt = I.count(net)
-        nsup = (np.asarray(sup.kind)[~net.fixed] >= 0).sum(axis=1)
+        nsup = (np.asarray(sup.kind)[~net.fixed] != SupportKind.NONE).sum(axis=1)
         fl = S.full_load_profile(net, sup)
         excess.append(cnt["excess_total"])
         exact_d.append(float(np.mean(nsup == 2)))

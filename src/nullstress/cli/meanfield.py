@@ -15,11 +15,10 @@ def load_support(path, network, rule=None):
     sup = io.read_support(path)
     if sup is not None and (rule is None or sup.rule == rule):
         return sup
-    try:
-        from ..isostatic import support_graph
-    except ImportError:  # pragma: no cover - solver module not installed yet
-        raise InputError(f"{path} has no /support{'' if rule is None else f' with rule {rule!r}'} and "
-                         f"nullstress.isostatic is not available to build one: run 'nullstress solve' first") from None
+    if rule == "sequential":
+        raise InputError(f"{path} has no /support group recorded by deposition; use --support lowest (or another "
+                         "rule) to build a support graph")
+    from ..isostatic import support_graph
     return support_graph(network, rule=rule or "lowest")
 
 
@@ -28,6 +27,7 @@ def _fmt_tensor(t):
 
 
 def register(sub):
+    from ..isostatic import support_rule_names   # the registry of support rules: one place to add one
     p = sub.add_parser("meanfield", help="geometric tensor, wave speed, characteristics, Ansatz ratio",
                        description="Mean-field analysis of a pack (paper §4): the geometric tensor tau^kij, number "
                                    "density rho, lambda = tau^011/tau^000 and the cone half-angle, the 2D "
@@ -35,7 +35,7 @@ def register(sub):
                                    "|sigma - rho Fbar tau| / |rho Fbar tau|, in the bulk and per horizontal slab. "
                                    "Uses the file's /support, or builds one with the given rule.")
     p.add_argument("file", metavar="IN.h5")
-    p.add_argument("--support", choices=("sequential", "lowest"), default=None,
+    p.add_argument("--support", choices=support_rule_names(), default=None,
                    help="support rule (default: the file's /support, else 'lowest')")
     p.add_argument("--slabs", type=int, default=4, help="number of horizontal slabs (default 4)")
     p.add_argument("--margin", type=float, default=3.0, help="bulk margin in diameters (default 3)")
@@ -54,7 +54,7 @@ def register(sub):
     q.add_argument("--kernel", choices=("gaussian", "lucy"), default="gaussian")
     q.add_argument("--walls", choices=("point", "branch"), default="point",
                    help="wall forces as point forces at grain centres (default) or spread to the contact point")
-    q.add_argument("--support", choices=("sequential", "lowest", "none"), default=None,
+    q.add_argument("--support", choices=support_rule_names() + ["none"], default=None,
                    help="support rule for the mean-field fields (default: the file's /support if any; 'none' skips)")
     q.add_argument("--png", action="store_true", help="also write OUT_szz.png and OUT_sxz.png maps")
     add_out(q)

@@ -9,6 +9,7 @@ ORDER = 30
 
 
 def register(sub):
+    from ..isostatic import support_rule_names   # the registry of support rules: one place to add one
     p = sub.add_parser(
         "solve", help="compute contact forces from the pack's geometry alone (isostatic solver)",
         description="Solve the equilibrium equations A f = -load for the normal contact forces (paper §2). "
@@ -20,7 +21,7 @@ def register(sub):
                     "is left as it was. If the file already has forces (e.g. from LAMMPS), prints the "
                     "force-weighted median and 95th-percentile relative difference.")
     p.add_argument("file", metavar="IN.h5")
-    p.add_argument("--support", choices=["lowest", "lowest-acyclic", "lowest-exclusive", "sequential"], default=None,
+    p.add_argument("--support", choices=support_rule_names(), default=None,
                    help="use the unidirectional solve on this support graph instead of the sparse solve "
                         "(lowest-acyclic: the lowest rule with its loops broken, isostatic.lowest_acyclic; "
                         "lowest-exclusive: each contact supports one grain, solved as a square sparse system)")
@@ -41,7 +42,7 @@ def register(sub):
                     "support graph (§6.1).")
     q.add_argument("file", metavar="IN.h5")
     q.add_argument("--friction", action="store_true", help="count tangential forces as unknowns too")
-    q.add_argument("--support", choices=["lowest", "lowest-acyclic", "lowest-exclusive", "sequential"], default=None,
+    q.add_argument("--support", choices=support_rule_names(), default=None,
                    help="also report loops and rise statistics of this support graph (lowest-acyclic: also how "
                         "many grains deviate from the lowest rule, and how many it could place)")
     q.add_argument("--tol", type=float, default=1e-6,
@@ -76,8 +77,7 @@ def run_solve(args):
             raise type(exc)(f"{str(exc).rstrip('.')}. The top-down solve needs every grain on d supporters "
                             f"and no loops; drop --support for the sparse global solve of this pack") from None
         group = res.to_group(sup.rule)
-        summary = {"status": "isostatic (support system, sparse)" if args.support == "lowest-exclusive"
-                   else "isostatic (unidirectional)", "method": group["attrs"]["method"],
+        summary = {"status": res.status, "method": group["attrs"]["method"],
                    "support_rule": sup.rule, "levels": res.levels, "residual_mg": res.residual_mg,
                    "n_tensile": group["attrs"]["n_tensile"], "max_local_cond": res.max_local_cond,
                    "amplification": res.amplification}

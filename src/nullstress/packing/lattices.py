@@ -35,7 +35,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
-from ..network import ContactNetwork, Support
+from ..network import ContactNetwork, Support, SupportKind
 
 __all__ = ["pocket_disk", "pocket_disk_forces", "square_lattice", "square_lattice_forces",
            "sheared_square_lattice", "buckled_square_lattice", "triangular_lattice",
@@ -189,16 +189,16 @@ def square_lattice(nx, ny, sides="both", gravity=1.0):
                                      metadata={"protocol": "lattice:square", "nx": nx, "ny": ny,
                                                "sides": sides, "gravity": float(gravity)})
     _check_no_extra_contacts(net.positions, net.radii, net.pairs, net.box_lo, net.box_hi, net.periodic, net.fixed)
-    kind = np.zeros((M, 2), np.int8)
+    kind = np.full((M, 2), SupportKind.CONTACT, np.int8)
     index = np.zeros((M, 2), np.int64)
     # supporter 0: below. Vertical contact (r - nx, r) has index of r - nx in `vert` == r - nx.
     below_is_floor = kk == 0
-    kind[below_is_floor, 0] = 1
+    kind[below_is_floor, 0] = SupportKind.WALL
     index[below_is_floor, 0] = np.arange(len(floor))
     index[~below_is_floor, 0] = r[~below_is_floor] - nx
     # supporter 1: left. Horizontal contact (r - 1, r) has index nv + position of r - 1 in `hor`.
     left_is_wall = ii == 0
-    kind[left_is_wall, 1] = 1
+    kind[left_is_wall, 1] = SupportKind.WALL
     index[left_is_wall, 1] = len(floor) + np.arange(len(left))
     rl = r[~left_is_wall] - 1
     index[~left_is_wall, 1] = nv + kk[~left_is_wall] * (nx - 1) + ii[rl]
@@ -297,9 +297,9 @@ def rhombus_lattice(h_bonds, v_bonds, nx, ny, sides="both", gravity=1.0, protoco
     hidx = -np.ones(N, np.int64)
     hidx[hor + 1] = len(vert) + np.arange(len(hor))
     free = ~fixed
-    kind = -np.ones((N, 2), np.int8)
+    kind = np.full((N, 2), SupportKind.NONE, np.int8)
     index = -np.ones((N, 2), np.int64)
-    kind[free] = 0
+    kind[free] = SupportKind.CONTACT
     index[free, 0] = vidx[free]
     index[free, 1] = hidx[free]
     order = -np.ones(N, np.int64)
@@ -390,10 +390,10 @@ def buckled_square_lattice(ncx, ncy, buckle=0.15, gravity=1.0):
                                      metadata={"protocol": "lattice:buckled_square", "buckle": dl,
                                                "cells": [ncx, ncy], "gravity": float(gravity), "K": K})
     _check_no_extra_contacts(net.positions, net.radii, net.pairs, net.box_lo, net.box_hi, net.periodic, net.fixed)
-    kind = -np.ones((N, 2), np.int8)
+    kind = np.full((N, 2), SupportKind.NONE, np.int8)
     index = -np.ones((N, 2), np.int64)
     u = np.arange(len(up))
-    kind[up] = 0
+    kind[up] = SupportKind.CONTACT
     index[up, 0] = 2 * u
     index[up, 1] = 2 * u + 1
     order = -np.ones(N, np.int64)
@@ -450,9 +450,9 @@ def _triangular(nx, ny, angle, periodic, side_contacts, gravity, protocol):
         chk = net.pairs
     _check_no_extra_contacts(net.positions, net.radii, chk, net.box_lo, net.box_hi, net.periodic, net.fixed)
     # support: contacts 2u (left below) and 2u+1 (right below) of the u-th free grain
-    kind = -np.ones((N, 2), np.int8)
+    kind = np.full((N, 2), SupportKind.NONE, np.int8)
     index = -np.ones((N, 2), np.int64)
-    kind[up] = 0
+    kind[up] = SupportKind.CONTACT
     u = np.arange(len(up))
     index[up, 0] = 2 * u
     index[up, 1] = 2 * u + 1

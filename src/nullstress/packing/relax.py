@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SettleError
-from ..network import ContactNetwork, Support
+from ..network import ContactNetwork, Support, SupportKind
 
 __all__ = ["RelaxResult", "relax", "contact_changes", "support_changes", "displacements"]
 
@@ -127,9 +127,9 @@ def _supporter_keys(net: ContactNetwork, sup: Support):
         keys = []
         for s in range(net.dim):
             k = sup.kind[r, s]
-            if k == 0:
+            if k == SupportKind.CONTACT:
                 keys.append(int(net.ids[other[r, s]]))
-            elif k == 1:
+            elif k == SupportKind.WALL:
                 keys.append(net.wall_names[int(net.wall_labels[sup.index[r, s]])])
         out[int(net.ids[r])] = frozenset(keys)
     return out

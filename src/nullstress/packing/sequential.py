@@ -737,41 +737,12 @@ def _build_grid(pos, rad, n, geo, igeo, head, nxt, colmax):
             colmax[cx, cy] = pos[i, 2] + rad[i]
 
 
-@njit(cache=True)
-def _top_down(order_rows, sup_rows, normals, d, out_F, out_f):
-    """Unidirectional full-load solve (paper §4): grains from last to first, ``f = <F|n>`` on supporters.
-
-    ``order_rows`` lists free rows in deposition order; ``sup_rows[i, k]`` is the supporting row (or -1 for
-    a wall/floor), ``normals[i, k]`` the unit vector from ``i`` to supporter ``k``.
-    ``out_F`` must hold the body forces on entry. ``out_F[i]`` is then the total force grain ``i`` passes
-    down, ``out_f[i, k]`` its force on supporter ``k``
-    (compressive positive).
-    """
-    U = np.empty((3, 3))
-    a = np.empty(3)
-    F = np.empty(3)
-    for q in range(len(order_rows) - 1, -1, -1):
-        i = order_rows[q]
-        # F_alpha = f_ext + sum of the pushes of the grains alpha supports (accumulated in out_F[i])
-        for c in range(3):
-            F[c] = out_F[i, c]
-        for k in range(d):
-            for c in range(3):
-                U[k, c] = normals[i, k, c]
-        _solve(U, F, d, a)
-        for k in range(d):
-            out_f[i, k] = a[k]
-            s = sup_rows[i, k]
-            if s >= 0:
-                for c in range(3):
-                    out_F[s, c] += a[k] * normals[i, k, c]
-
-
 # ================================================================================================ Python API
 import time  # noqa: E402
 
 from ..errors import InputError  # noqa: E402
-from ..network import ContactNetwork, Support  # noqa: E402
+from ..isostatic import propagate  # noqa: E402
+from ..network import ContactNetwork, Support, SupportKind  # noqa: E402
 
 __all__ = ["sequential", "parse_radii", "floor_hole_radius", "self_weight_coefficients", "full_load_forces",
            "full_load_profile",
@@ -1088,9 +1059,9 @@ def _assemble(dim, pos, radall, n0, sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, p
     wall_names = ["xlo", "xhi", "base"] if d == 2 else ["xlo", "xhi", "ylo", "yhi", "base"]
     label_of = np.array([0, 1, -1, -1, 2]) if d == 2 else np.arange(5)
     index = np.where(g, cidx, widx).reshape(-1)[: st.size].reshape(-1, d)
-    kind = np.full((N, d), -1, np.int8)
+    kind = np.full((N, d), SupportKind.NONE, np.int8)
     idx = -np.ones((N, d), np.int64)
-    kind[n0:] = st
+    kind[n0:] = st     # the loop's contact types 0 (grain) and 1 (wall) are SupportKind.CONTACT / WALL
     idx[n0:] = index
     order = -np.ones(N, np.int64)
     order[n0:] = np.arange(N - n0)
@@ -1209,7 +1180,7 @@ def _supporting_normals(network: ContactNetwork, support: Support):
     free = support.order >= 0
     for k in range(d):
         kk, ii = support.kind[:, k], support.index[:, k]
-        g = free & (kk == 0)
+        g = free & (kk == SupportKind.CONTACT)
         c = ii[g]
         i = np.nonzero(g)[0]
         # normals point pair[0] -> pair[1]; flip where this grain is the second member
@@ -1217,7 +1188,7 @@ def _supporting_normals(network: ContactNetwork, support: Support):
         nout[np.ix_(i, [k], cols)] = (sgn[:, None] * network.normals[c])[:, None, :]
         other = np.where(sgn > 0, network.pairs[c, 1], network.pairs[c, 0])
         rows_sup[i, k] = np.where(network.fixed[other], -1, other)
-        w = free & (kk == 1)
+        w = free & (kk == SupportKind.WALL)
         nout[np.ix_(np.nonzero(w)[0], [k], cols)] = network.wall_normals[ii[w]][:, None, :]
     return rows_sup, nout
 
@@ -1244,36 +1215,14 @@ def self_weight_coefficients(network: ContactNetwork, support: Support) -> np.nd
 def full_load_forces(network: ContactNetwork, support: Support, method="auto"):
     """Contact and wall normal forces under the full weight with the supports frozen (paper §4).
 
-    Uses :func:`nullstress.isostatic.propagate` when available (``method="auto"`` or ``"isostatic"``);
-    ``method="local"`` runs this module's own compiled top-down loop (kept as an independent check).
+    The top-down solve of :func:`nullstress.isostatic.propagate` (its one compiled kernel).
     Returns ``(normal_forces (Nc,), wall_normal_forces (Nw,))``; compressive is positive.
+    ``method`` is kept for existing calls: ``"auto"`` and ``"isostatic"`` both mean that solve.
     """
-    if method in ("auto", "isostatic"):
-        try:
-            from ..isostatic import propagate
-        except ImportError:
-            if method == "isostatic":
-                raise
-        else:
-            res = propagate(network, support)
-            return np.asarray(res.normal_forces), np.asarray(res.wall_normal_forces)
-    d = network.dim
-    rows_sup, nout = _supporting_normals(network, support)
-    cols = [0, 2] if d == 2 else [0, 1, 2]
-    F = np.zeros((network.n_grains, 3))
-    F[:, cols] = network.body_forces
-    fsup = np.zeros((network.n_grains, d))
-    order_rows = np.argsort(np.where(support.order >= 0, support.order, -1), kind="stable")
-    order_rows = order_rows[support.order[order_rows] >= 0]
-    _top_down(order_rows, rows_sup, nout, d, F, fsup)
-    fn = np.zeros(network.n_contacts)
-    fw = np.zeros(network.n_walls)
-    free = support.order >= 0
-    for k in range(d):
-        kk, ii = support.kind[:, k], support.index[:, k]
-        fn[ii[free & (kk == 0)]] = fsup[free & (kk == 0), k]
-        fw[ii[free & (kk == 1)]] = fsup[free & (kk == 1), k]
-    return fn, fw
+    if method not in ("auto", "isostatic"):
+        raise InputError(f"method={method!r}; expected 'auto' (the top-down solve of isostatic.propagate)")
+    res = propagate(network, support)
+    return np.asarray(res.normal_forces), np.asarray(res.wall_normal_forces)
 
 
 def full_load_profile(network: ContactNetwork, support: Support, bin_width=2.0, method="auto",
