@@ -101,6 +101,7 @@ def baseline_isostatic(commit=BASELINE):
     import importlib.util
     import pathlib
     import subprocess
+    import sys
     import tempfile
     root = pathlib.Path(__file__).resolve().parents[1]
     try:
@@ -112,6 +113,7 @@ def baseline_isostatic(commit=BASELINE):
     path.write_bytes(src)
     spec = importlib.util.spec_from_file_location("nullstress._isostatic_baseline", path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
 

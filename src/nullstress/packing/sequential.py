@@ -40,6 +40,8 @@ share on one supporter), ``min_self_weight_share``, ``forces`` (normal forces ar
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -47,8 +49,28 @@ MAXC = 32        # contacts remembered at one position (crystals have at most 12
 MAXSTEP = 400    # events per grain before giving up
 MAXCOEF = 1e9    # a rest whose self-weight share exceeds this is a knife-edge wedge, not a support
 
-# geo (float): Wx, Wy, csx, csy, csz, rmax, tolc, tolv, tolcoef
-# igeo (int):  d, ncx, ncy, ncz, periodic, walls
+Geometry = namedtuple("Geometry", ["Wx", "Wy", "csx", "csy", "csz", "rmax", "tolc", "tolv", "tolcoef",
+                                   "d", "ncx", "ncy", "ncz", "per", "walls"])
+Geometry.__doc__ = """The box, cell grid and tolerances of one deposition, as the compiled kernels read them.
+
+``Wx, Wy``: box widths (``Wy = 1`` in 2D); ``csx, csy, csz``: cell sizes; ``rmax``: largest radius; ``tolc``:
+contact gap, ``tolv``: approach speed, ``tolcoef``: smallest supporting share (all in mean diameters);
+``d``: dimension; ``ncx, ncy, ncz``: cells per axis; ``per``: periodic sides; ``walls``: side walls present."""
+
+Grid = namedtuple("Grid", ["head", "nxt", "colmax"])
+Grid.__doc__ = """Linked-cell grid of the placed grains: ``head[cx, cy, cz]`` the first row in a cell (-1: none),
+``nxt[row]`` the next row in its cell, ``colmax[cx, cy]`` the highest grain surface in a column."""
+
+Record = namedtuple("Record", ["sup_t", "sup_i", "ext_t", "ext_i", "n_ext", "coefs"])
+Record.__doc__ = """What deposition records per row: the supporters' types (0 grain, 1 wall: the values of
+``SupportKind.CONTACT`` / ``WALL``) and ids ``sup_t, sup_i`` (N, 3), the other touching contacts
+``ext_t, ext_i`` (N, 8) and their number ``n_ext``, and the self-weight shares ``coefs`` (N, 3)."""
+
+Work = namedtuple("Work", ["Ct", "Ci", "Cd", "Cu", "bx", "by", "bz", "S", "coef", "p", "c0r", "e1", "e2", "t", "v",
+                           "rel", "ah", "c0b", "Ub", "ab", "bb", "idxb", "crd", "g"])
+Work.__doc__ = """Scratch arrays of one grain's motion: its contacts (type, id, centre offsets ``Cd``, unit
+normals ``Cu``), cell spans, the support set ``S`` and shares, the position ``p`` and circle frame, small
+linear-algebra buffers, the coordinates used in 2D (``crd``) and gravity's direction ``g``."""
 
 
 BASE = 4  # wall id of the plane z = 0 the floor rests on (side walls: 0 xlo, 1 xhi, 2 ylo, 3 yhi)
@@ -158,10 +180,10 @@ def _in(x, arr, n):
 
 
 @njit(cache=True)
-def _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz):
+def _contacts(p, r, pos, rad, head, nxt, geo, Ct, Ci, Cd, Cu, bx, by, bz):
     """All grains and walls within ``tolc`` of a sphere of radius ``r`` at ``p``."""
-    Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
-    d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
+    Wx, Wy, csx, csy, csz, rmax, tolc = geo.Wx, geo.Wy, geo.csx, geo.csy, geo.csz, geo.rmax, geo.tolc
+    d, ncx, ncy, ncz, per, walls = geo.d, geo.ncx, geo.ncy, geo.ncz, geo.per, geo.walls
     nC = 0
     reach = r + rmax + tolc
     mx = _span(p[0], reach, csx, ncx, per, bx)
@@ -206,10 +228,10 @@ def _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz):
 
 
 @njit(cache=True)
-def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
+def _fall(p, r, pos, rad, head, nxt, geo, Ci, Ct, nC, bx, by):
     """Height of the first touch falling straight down from ``p`` (contacts ``Ci`` excluded)."""
-    Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
-    d, ncx, ncy, ncz, per = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1
+    Wx, Wy, csx, csy, csz, rmax, tolc = geo.Wx, geo.Wy, geo.csx, geo.csy, geo.csz, geo.rmax, geo.tolc
+    d, ncx, ncy, ncz, per = geo.d, geo.ncx, geo.ncy, geo.ncz, geo.per
     mx = _span(p[0], r + rmax, csx, ncx, per, bx)
     my = _span(p[1], r + rmax, csy, ncy, per, by)
     best = -np.inf
@@ -248,15 +270,15 @@ def _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by):
 
 
 @njit(cache=True)
-def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, nC, S, nS, rel, nrel,
+def _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, Ct, Ci, nC, S, nS, rel, nrel,
                   bx, by, bz, c0):
     """First event along the circle ``c0 + rho (cos phi e1 + sin phi e2)``: a touch or a release.
 
     Contacts kept (``S``) stay touching by construction; contacts left behind (in ``C`` but not ``S``) are
     obstacles again where the circle comes back to them.
     """
-    Wx, Wy, csx, csy, csz, rmax, tolc = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6]
-    d, ncx, ncy, ncz, per, walls = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1, igeo[5] == 1
+    Wx, Wy, csx, csy, csz, rmax, tolc = geo.Wx, geo.Wy, geo.csx, geo.csy, geo.csz, geo.rmax, geo.tolc
+    d, ncx, ncy, ncz, per, walls = geo.d, geo.ncx, geo.ncy, geo.ncz, geo.per, geo.walls
     for c in range(3):
         c0[c] = p[c] + c0r[c]
     best = np.pi
@@ -412,7 +434,7 @@ def _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, U, b, out, crd):
     Coincident events (a crystal's slot reached at a sphere's equator) are resolved to ~1e-12 only; left
     alone, such errors would accumulate row after row. The correction is of that size.
     """
-    Wx, Wy = geo[0], geo[1]
+    Wx, Wy = geo.Wx, geo.Wy
     for it in range(3):
         # rows A[k] = grad f_k; solve A delta = -f through _solve (which solves U^T out = b)
         for k in range(d):
@@ -450,291 +472,302 @@ def _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, U, b, out, crd):
 
 
 @njit(cache=True)
-def _rest_here(i, p, r, d, S, coef, Ct, Ci, Cd, Cu, rad, geo, igeo, per, Ub, bb, ab, crd, pos, head, nxt, bx, by,
-               bz, sup_t, sup_i, coefs, ext_t, ext_i):
-    """Grain ``i`` comes to rest on the contacts ``S``: record its supporters and shares, snap it exactly onto
-    them, and record its other (degenerate, non-supporting) contacts. Returns how many of those."""
+def _rest_here(i, r, pos, rad, grid, geo, rec, w):
+    """Grain ``i`` comes to rest on the contacts ``w.S``: record its supporters and shares, snap it exactly
+    onto them, and record its other (degenerate, non-supporting) contacts. Returns how many of those."""
+    d = geo.d
     for k in range(d):
-        sup_t[i, k] = Ct[S[k]]
-        sup_i[i, k] = Ci[S[k]]
-        coefs[i, k] = coef[k]
-    _snap(p, r, d, S, Ct, Ci, Cd, rad, geo, per, Ub, bb, ab, crd)
-    nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
+        rec.sup_t[i, k] = w.Ct[w.S[k]]
+        rec.sup_i[i, k] = w.Ci[w.S[k]]
+        rec.coefs[i, k] = w.coef[k]
+    _snap(w.p, r, d, w.S, w.Ct, w.Ci, w.Cd, rad, geo, geo.per, w.Ub, w.bb, w.ab, w.crd)
+    nC = _contacts(w.p, r, pos, rad, grid.head, grid.nxt, geo, w.Ct, w.Ci, w.Cd, w.Cu, w.bx, w.by, w.bz)
     ne = 0
     for m in range(nC):
         is_sup = False
         for k in range(d):
-            if sup_t[i, k] == Ct[m] and sup_i[i, k] == Ci[m]:
+            if rec.sup_t[i, k] == w.Ct[m] and rec.sup_i[i, k] == w.Ci[m]:
                 is_sup = True
-        if not is_sup and ne < ext_t.shape[1]:
-            ext_t[i, ne] = Ct[m]
-            ext_i[i, ne] = Ci[m]
+        if not is_sup and ne < rec.ext_t.shape[1]:
+            rec.ext_t[i, ne] = w.Ct[m]
+            rec.ext_i[i, ne] = w.Ci[m]
             ne += 1
     return ne
 
 
 @njit(cache=True)
-def _deposit(pos, rad, start, stop, entries, tieb, geo, igeo, head, nxt, colmax,
-            sup_t, sup_i, ext_t, ext_i, n_ext, coefs):
-    """Deposit grains ``start..stop-1`` (rows of ``pos``/``rad``) onto the grains already in the grid.
+def _work(d):
+    """Fresh scratch arrays (:data:`Work`) for a deposition in ``d`` dimensions."""
+    return Work(np.zeros(MAXC, np.int64), np.zeros(MAXC, np.int64), np.zeros((MAXC, 3)), np.zeros((MAXC, 3)),
+                np.zeros(64, np.int64), np.zeros(64, np.int64), np.zeros(64, np.int64), np.zeros(3, np.int64),
+                np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(3),
+                np.zeros(3, np.int64), np.array([0, 2, 2]) if d == 2 else np.array([0, 1, 2]),
+                np.array([0.0, 0.0, -1.0]))
+
+
+@njit(cache=True)
+def _enter(i, r, entries, geo, grid, w):
+    """Put grain ``i`` at its entry point just above the local top of the pile; False if the grid is too
+    short for it (grow and resume)."""
+    p = w.p
+    p[0] = entries[i, 0]
+    p[1] = entries[i, 1]
+    mx = _span(p[0], r + geo.rmax, geo.csx, geo.ncx, geo.per, w.bx)
+    my = _span(p[1], r + geo.rmax, geo.csy, geo.ncy, geo.per, w.by)
+    top = 0.0
+    for a in range(mx):
+        for b in range(my):
+            if grid.colmax[w.bx[a], w.by[b]] > top:
+                top = grid.colmax[w.bx[a], w.by[b]]
+    p[2] = top + r + 1e-9
+    return not (int(np.floor((p[2] + 2 * geo.rmax) / geo.csz)) >= geo.ncz - 1)
+
+
+@njit(cache=True)
+def _roll_on_two(r, nC, tb, pos, rad, grid, geo, w):
+    """Motion 2 (3D): roll keeping two constraints, sphere-sphere or sphere-wall, along the circle that
+    keeps both, to its first event. Returns 1 moved, 0 no admissible such motion, -1 stuck."""
+    Ct, Cd, Cu, S, p, c0r, e1, e2, t, rel, ah, g = w.Ct, w.Cd, w.Cu, w.S, w.p, w.c0r, w.e1, w.e2, w.t, w.rel, w.ah, w.g
+    tolv, tolcoef = geo.tolv, geo.tolcoef
+    for q0 in range(nC):
+        for q1 in range(nC):
+            if q1 == q0 or Ct[q0] != 0:
+                continue
+            if Ct[q1] == 0 and q1 < q0:
+                continue
+            # q0 is a sphere j; q1 a sphere k or a wall
+            if Ct[q1] == 0:
+                for c in range(3):
+                    t[c] = Cd[q1, c] - Cd[q0, c]
+            else:
+                for c in range(3):
+                    t[c] = Cu[q1, c]
+            nt = np.sqrt(_dot(t, t))
+            for c in range(3):
+                ah[c] = t[c] / nt
+            sj = _dot(Cd[q0], ah)
+            for c in range(3):
+                c0r[c] = Cd[q0, c] - sj * ah[c]
+            rho = np.sqrt(_dot(c0r, c0r))
+            if rho < 1e-12:
+                continue
+            for c in range(3):
+                e1[c] = -c0r[c] / rho
+            # t = ah x e1
+            t[0] = ah[1] * e1[2] - ah[2] * e1[1]
+            t[1] = ah[2] * e1[0] - ah[0] * e1[2]
+            t[2] = ah[0] * e1[1] - ah[1] * e1[0]
+            gt = _dot(g, t)
+            sg = 1.0 if gt > 0 else -1.0
+            if abs(gt) < 1e-12:
+                sg = 1.0 if tb < 0.5 else -1.0
+            # sigma, tau of u = sigma ah - tau e1 for both constraints
+            Rj = np.sqrt(_dot(Cd[q0], Cd[q0]))
+            sig_j = (sj - _dot(c0r, ah)) / Rj
+            tau_j = rho / Rj
+            if Ct[q1] == 0:
+                Rk = np.sqrt(_dot(Cd[q1], Cd[q1]))
+                sig_k = (_dot(Cd[q1], ah) - _dot(c0r, ah)) / Rk
+                tau_k = rho / Rk
+            else:
+                sig_k = 1.0
+                tau_k = 0.0
+            alpha = _dot(g, ah)
+            beta0 = _dot(g, e1)
+            det = sig_k * tau_j - sig_j * tau_k
+            if abs(det) < 1e-14:
+                continue
+            aj = (-alpha * tau_k - sig_k * beta0) / det
+            ak = (sig_j * beta0 + tau_j * alpha) / det
+            if aj <= tolcoef or ak <= tolcoef:
+                continue
+            ok = False
+            for flip in range(2):
+                for c in range(3):
+                    e2[c] = sg * t[c]
+                S[0] = q0
+                S[1] = q1
+                if _admissible_velocity(e2, Cu, nC, S, 2, tolv):
+                    ok = True
+                    break
+                if abs(gt) >= 1e-12:
+                    break
+                sg = -sg
+            if not ok:
+                continue
+            nrel = 0
+            if abs(sig_k) > 1e-14:
+                rel[nrel, 0] = _dot(g, e1)
+                rel[nrel, 1] = _dot(g, e2)
+                rel[nrel, 2] = -alpha * tau_k / sig_k
+                nrel += 1
+            if abs(sig_j) > 1e-14:
+                rel[nrel, 0] = _dot(g, e1)
+                rel[nrel, 1] = _dot(g, e2)
+                rel[nrel, 2] = -tau_j * alpha / sig_j
+                nrel += 1
+            phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, grid.head, grid.nxt, geo,
+                                      Ct, w.Ci, nC, S, 2, rel, nrel, w.bx, w.by, w.bz, w.c0b)
+            if kind < 0:
+                return -1
+            cp, sp = np.cos(phi), np.sin(phi)
+            for c in range(3):
+                p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
+            return 1
+    return 0
+
+
+@njit(cache=True)
+def _roll_on_one(r, nC, tb, pos, rad, grid, geo, w):
+    """Motion 3: roll on one sphere along the great circle in the vertical plane through both centres, to
+    its first event. Returns 1 moved, 0 no admissible such motion, -1 stuck."""
+    Ct, Cd, Cu, S, p, c0r, e1, e2, t, v, rel, g = w.Ct, w.Cd, w.Cu, w.S, w.p, w.c0r, w.e1, w.e2, w.t, w.v, w.rel, w.g
+    d, tolv, tolcoef = geo.d, geo.tolv, geo.tolcoef
+    for q0 in range(nC):
+        if Ct[q0] != 0:
+            continue
+        rho = np.sqrt(_dot(Cd[q0], Cd[q0]))
+        for c in range(3):
+            c0r[c] = Cd[q0, c]
+            e1[c] = -Cd[q0, c] / rho
+        a0 = -_dot(g, e1)  # = g . u_j, the self-weight share on this sphere
+        if a0 <= tolcoef:
+            continue
+        ge = _dot(g, e1)
+        for c in range(3):
+            t[c] = g[c] - ge * e1[c]
+        nt = np.sqrt(_dot(t, t))
+        ok = False
+        S[0] = q0
+        if nt > 1e-9:
+            for c in range(3):
+                e2[c] = t[c] / nt
+            ok = _admissible_velocity(e2, Cu, nC, S, 1, tolv)
+        else:
+            # balanced on the very top: roll off in a direction fixed by the seed
+            for trial in range(16):
+                if d == 2:
+                    s = 1.0 if (tb < 0.5) == (trial % 2 == 0) else -1.0
+                    v[0] = s
+                    v[1] = 0.0
+                    v[2] = 0.0
+                else:
+                    ang = 2 * np.pi * (tb + trial / 16.0)
+                    v[0] = np.cos(ang)
+                    v[1] = np.sin(ang)
+                    v[2] = 0.0
+                vv = _dot(v, e1)
+                for c in range(3):
+                    e2[c] = v[c] - vv * e1[c]
+                ne2 = np.sqrt(_dot(e2, e2))
+                for c in range(3):
+                    e2[c] /= ne2
+                if _admissible_velocity(e2, Cu, nC, S, 1, tolv):
+                    ok = True
+                    break
+        if not ok:
+            continue
+        rel[0, 0] = _dot(g, e1)
+        rel[0, 1] = _dot(g, e2)
+        rel[0, 2] = 0.0
+        phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, grid.head, grid.nxt, geo,
+                                  Ct, w.Ci, nC, S, 1, rel, 1, w.bx, w.by, w.bz, w.c0b)
+        if kind < 0:
+            return -1
+        cp, sp = np.cos(phi), np.sin(phi)
+        for c in range(3):
+            p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
+        return 1
+    return 0
+
+
+@njit(cache=True)
+def _settle_grain(i, r, tb, pos, rad, geo, grid, rec, w):
+    """Move grain ``i`` through its exact motions until it rests (module docstring). Returns 0 at rest, or
+    a status of :func:`_deposit`: 2 fell through the floor, 3 stuck, 4 too many events."""
+    d, per = geo.d, geo.per
+    p = w.p
+    falling = True
+    nC = 0
+    for step in range(MAXSTEP):
+        if falling:
+            zc, jb = _fall(p, r, pos, rad, grid.head, grid.nxt, geo, w.Ci, w.Ct, nC, w.bx, w.by)
+            if jb == -1:
+                return 2
+            p[2] = zc
+        nC = _contacts(p, r, pos, rad, grid.head, grid.nxt, geo, w.Ct, w.Ci, w.Cd, w.Cu, w.bx, w.by, w.bz)
+        # 1. rest on d contacts
+        if _rest_set(w.Cu, nC, d, w.g, geo.tolcoef, w.S, w.coef, w.Ub, w.ab, w.idxb):
+            rec.n_ext[i] = _rest_here(i, r, pos, rad, grid, geo, rec, w)
+            return 0
+        moved = 0
+        # 2. keep two constraints (3D): circle through both
+        if d == 3:
+            moved = _roll_on_two(r, nC, tb, pos, rad, grid, geo, w)
+        # 3. keep one sphere: great circle
+        if moved == 0:
+            moved = _roll_on_one(r, nC, tb, pos, rad, grid, geo, w)
+        if moved < 0:
+            return 3
+        if moved == 1:
+            falling = False
+            if per:
+                p[0] = p[0] % geo.Wx
+                if d == 3:
+                    p[1] = p[1] % geo.Wy
+            continue
+        # 4. free fall, leaving every contact
+        if _admissible_velocity(w.g, w.Cu, nC, w.S, 0, geo.tolv):
+            falling = True
+            continue
+        # 5. degenerate site (e.g. four equal spheres in a rectangle below, gravity through its centre):
+        # every admissible motion is blocked and every d-subset has a zero share. Rest on the lowest
+        # subset whose shares are >= 0 to round-off; a zero share is recorded (n_ext < 0 flag).
+        if _rest_set(w.Cu, nC, d, w.g, -1e-9, w.S, w.coef, w.Ub, w.ab, w.idxb):
+            rec.n_ext[i] = _rest_here(i, r, pos, rad, grid, geo, rec, w)
+            return 0
+        return 3
+    return 4
+
+
+@njit(cache=True)
+def _insert(i, p, r, pos, geo, grid):
+    """Place grain ``i`` at ``p`` for good: its row of ``pos`` and its cell of the grid."""
+    for c in range(3):
+        pos[i, c] = p[c]
+    cx = _cell(p[0], geo.csx, geo.ncx, geo.per)
+    cy = _cell(p[1], geo.csy, geo.ncy, geo.per)
+    cz = _cell(p[2], geo.csz, geo.ncz, False)
+    grid.nxt[i] = grid.head[cx, cy, cz]
+    grid.head[cx, cy, cz] = i
+    if p[2] + r > grid.colmax[cx, cy]:
+        grid.colmax[cx, cy] = p[2] + r
+
+
+@njit(cache=True)
+def _deposit(pos, rad, start, stop, entries, tieb, geo, grid, rec):
+    """Deposit grains ``start..stop-1`` (rows of ``pos``/``rad``) onto the grains already in ``grid``.
 
     Returns ``(status, row)``: status 0 when every grain is placed, otherwise the row where it stopped.
     """
-    Wx, Wy, csx, csy, csz, rmax = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
-    tolv, tolcoef = geo[7], geo[8]
-    d, ncx, ncy, ncz, per = igeo[0], igeo[1], igeo[2], igeo[3], igeo[4] == 1
-    g = np.array([0.0, 0.0, -1.0])
-    Ct = np.zeros(MAXC, np.int64)
-    Ci = np.zeros(MAXC, np.int64)
-    Cd = np.zeros((MAXC, 3))
-    Cu = np.zeros((MAXC, 3))
-    bx = np.zeros(64, np.int64)
-    by = np.zeros(64, np.int64)
-    bz = np.zeros(64, np.int64)
-    S = np.zeros(3, np.int64)
-    coef = np.zeros(3)
-    p = np.zeros(3)
-    c0r = np.zeros(3)
-    e1 = np.zeros(3)
-    e2 = np.zeros(3)
-    t = np.zeros(3)
-    v = np.zeros(3)
-    rel = np.zeros((3, 3))
-    ah = np.zeros(3)
-    c0b = np.zeros(3)
-    Ub = np.zeros((3, 3))
-    ab = np.zeros(3)
-    bb = np.zeros(3)
-    idxb = np.zeros(3, np.int64)
-    crd = np.array([0, 2, 2]) if d == 2 else np.array([0, 1, 2])
+    w = _work(geo.d)
     for i in range(start, stop):
         r = rad[i]
-        # entry above the local top of the pile
-        p[0] = entries[i, 0]
-        p[1] = entries[i, 1]
-        mx = _span(p[0], r + rmax, csx, ncx, per, bx)
-        my = _span(p[1], r + rmax, csy, ncy, per, by)
-        top = 0.0
-        for a in range(mx):
-            for b in range(my):
-                if colmax[bx[a], by[b]] > top:
-                    top = colmax[bx[a], by[b]]
-        p[2] = top + r + 1e-9
-        if int(np.floor((p[2] + 2 * rmax) / csz)) >= ncz - 1:
+        if not _enter(i, r, entries, geo, grid, w):
             return 1, i
-        falling = True
-        nC = 0
-        tb = tieb[i]
-        done = False
-        for step in range(MAXSTEP):
-            if falling:
-                zc, jb = _fall(p, r, pos, rad, head, nxt, geo, igeo, Ci, Ct, nC, bx, by)
-                if jb == -1:
-                    return 2, i
-                p[2] = zc
-            nC = _contacts(p, r, pos, rad, head, nxt, geo, igeo, Ct, Ci, Cd, Cu, bx, by, bz)
-            # 1. rest on d contacts
-            if _rest_set(Cu, nC, d, g, tolcoef, S, coef, Ub, ab, idxb):
-                n_ext[i] = _rest_here(i, p, r, d, S, coef, Ct, Ci, Cd, Cu, rad, geo, igeo, per, Ub, bb, ab, crd,
-                                      pos, head, nxt, bx, by, bz, sup_t, sup_i, coefs, ext_t, ext_i)
-                done = True
-                break
-            moved = False
-            # 2. keep two constraints (3D): circle through both
-            if d == 3:
-                for q0 in range(nC):
-                    if moved:
-                        break
-                    for q1 in range(nC):
-                        if q1 == q0 or Ct[q0] != 0:
-                            continue
-                        if Ct[q1] == 0 and q1 < q0:
-                            continue
-                        # q0 is a sphere j; q1 a sphere k or a wall
-                        if Ct[q1] == 0:
-                            for c in range(3):
-                                t[c] = Cd[q1, c] - Cd[q0, c]
-                        else:
-                            for c in range(3):
-                                t[c] = Cu[q1, c]
-                        nt = np.sqrt(_dot(t, t))
-                        for c in range(3):
-                            ah[c] = t[c] / nt
-                        sj = _dot(Cd[q0], ah)
-                        for c in range(3):
-                            c0r[c] = Cd[q0, c] - sj * ah[c]
-                        rho = np.sqrt(_dot(c0r, c0r))
-                        if rho < 1e-12:
-                            continue
-                        for c in range(3):
-                            e1[c] = -c0r[c] / rho
-                        # t = ah x e1
-                        t[0] = ah[1] * e1[2] - ah[2] * e1[1]
-                        t[1] = ah[2] * e1[0] - ah[0] * e1[2]
-                        t[2] = ah[0] * e1[1] - ah[1] * e1[0]
-                        gt = _dot(g, t)
-                        sg = 1.0 if gt > 0 else -1.0
-                        if abs(gt) < 1e-12:
-                            sg = 1.0 if tb < 0.5 else -1.0
-                        # sigma, tau of u = sigma ah - tau e1 for both constraints
-                        Rj = np.sqrt(_dot(Cd[q0], Cd[q0]))
-                        sig_j = (sj - _dot(c0r, ah)) / Rj
-                        tau_j = rho / Rj
-                        if Ct[q1] == 0:
-                            Rk = np.sqrt(_dot(Cd[q1], Cd[q1]))
-                            sig_k = (_dot(Cd[q1], ah) - _dot(c0r, ah)) / Rk
-                            tau_k = rho / Rk
-                        else:
-                            sig_k = 1.0
-                            tau_k = 0.0
-                        alpha = _dot(g, ah)
-                        beta0 = _dot(g, e1)
-                        det = sig_k * tau_j - sig_j * tau_k
-                        if abs(det) < 1e-14:
-                            continue
-                        aj = (-alpha * tau_k - sig_k * beta0) / det
-                        ak = (sig_j * beta0 + tau_j * alpha) / det
-                        if aj <= tolcoef or ak <= tolcoef:
-                            continue
-                        ok = False
-                        for flip in range(2):
-                            for c in range(3):
-                                e2[c] = sg * t[c]
-                            S[0] = q0
-                            S[1] = q1
-                            if _admissible_velocity(e2, Cu, nC, S, 2, tolv):
-                                ok = True
-                                break
-                            if abs(gt) >= 1e-12:
-                                break
-                            sg = -sg
-                        if not ok:
-                            continue
-                        nrel = 0
-                        if abs(sig_k) > 1e-14:
-                            rel[nrel, 0] = _dot(g, e1)
-                            rel[nrel, 1] = _dot(g, e2)
-                            rel[nrel, 2] = -alpha * tau_k / sig_k
-                            nrel += 1
-                        if abs(sig_j) > 1e-14:
-                            rel[nrel, 0] = _dot(g, e1)
-                            rel[nrel, 1] = _dot(g, e2)
-                            rel[nrel, 2] = -tau_j * alpha / sig_j
-                            nrel += 1
-                        phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo,
-                                                  Ct, Ci, nC, S, 2, rel, nrel, bx, by, bz, c0b)
-                        if kind < 0:
-                            return 3, i
-                        cp, sp = np.cos(phi), np.sin(phi)
-                        for c in range(3):
-                            p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
-                        moved = True
-                        break
-            # 3. keep one sphere: great circle
-            if not moved:
-                for q0 in range(nC):
-                    if Ct[q0] != 0:
-                        continue
-                    rho = np.sqrt(_dot(Cd[q0], Cd[q0]))
-                    for c in range(3):
-                        c0r[c] = Cd[q0, c]
-                        e1[c] = -Cd[q0, c] / rho
-                    a0 = -_dot(g, e1)  # = g . u_j, the self-weight share on this sphere
-                    if a0 <= tolcoef:
-                        continue
-                    ge = _dot(g, e1)
-                    for c in range(3):
-                        t[c] = g[c] - ge * e1[c]
-                    nt = np.sqrt(_dot(t, t))
-                    ok = False
-                    S[0] = q0
-                    if nt > 1e-9:
-                        for c in range(3):
-                            e2[c] = t[c] / nt
-                        ok = _admissible_velocity(e2, Cu, nC, S, 1, tolv)
-                    else:
-                        # balanced on the very top: roll off in a direction fixed by the seed
-                        for trial in range(16):
-                            if d == 2:
-                                s = 1.0 if (tb < 0.5) == (trial % 2 == 0) else -1.0
-                                v[0] = s
-                                v[1] = 0.0
-                                v[2] = 0.0
-                            else:
-                                ang = 2 * np.pi * (tb + trial / 16.0)
-                                v[0] = np.cos(ang)
-                                v[1] = np.sin(ang)
-                                v[2] = 0.0
-                            vv = _dot(v, e1)
-                            for c in range(3):
-                                e2[c] = v[c] - vv * e1[c]
-                            ne2 = np.sqrt(_dot(e2, e2))
-                            for c in range(3):
-                                e2[c] /= ne2
-                            if _admissible_velocity(e2, Cu, nC, S, 1, tolv):
-                                ok = True
-                                break
-                    if not ok:
-                        continue
-                    rel[0, 0] = _dot(g, e1)
-                    rel[0, 1] = _dot(g, e2)
-                    rel[0, 2] = 0.0
-                    phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, head, nxt, geo, igeo,
-                                              Ct, Ci, nC, S, 1, rel, 1, bx, by, bz, c0b)
-                    if kind < 0:
-                        return 3, i
-                    cp, sp = np.cos(phi), np.sin(phi)
-                    for c in range(3):
-                        p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
-                    moved = True
-                    break
-            if moved:
-                falling = False
-                if per:
-                    p[0] = p[0] % Wx
-                    if d == 3:
-                        p[1] = p[1] % Wy
-                continue
-            # 4. free fall, leaving every contact
-            if _admissible_velocity(g, Cu, nC, S, 0, tolv):
-                falling = True
-                continue
-            # 5. degenerate site (e.g. four equal spheres in a rectangle below, gravity through its centre):
-            # every admissible motion is blocked and every d-subset has a zero share. Rest on the lowest
-            # subset whose shares are >= 0 to round-off; a zero share is recorded (n_ext < 0 flag).
-            if _rest_set(Cu, nC, d, g, -1e-9, S, coef, Ub, ab, idxb):
-                n_ext[i] = _rest_here(i, p, r, d, S, coef, Ct, Ci, Cd, Cu, rad, geo, igeo, per, Ub, bb, ab, crd,
-                                      pos, head, nxt, bx, by, bz, sup_t, sup_i, coefs, ext_t, ext_i)
-                done = True
-                break
-            return 3, i
-        if not done:
-            return 4, i
-        for c in range(3):
-            pos[i, c] = p[c]
-        cx = _cell(p[0], csx, ncx, per)
-        cy = _cell(p[1], csy, ncy, per)
-        cz = _cell(p[2], csz, ncz, False)
-        nxt[i] = head[cx, cy, cz]
-        head[cx, cy, cz] = i
-        if p[2] + r > colmax[cx, cy]:
-            colmax[cx, cy] = p[2] + r
+        status = _settle_grain(i, r, tieb[i], pos, rad, geo, grid, rec, w)
+        if status != 0:
+            return status, i
+        _insert(i, w.p, r, pos, geo, grid)
     return 0, stop
 
 
 @njit(cache=True)
-def _build_grid(pos, rad, n, geo, igeo, head, nxt, colmax):
+def _build_grid(pos, rad, n, geo, grid):
     """Insert rows ``0..n-1`` into an empty grid."""
-    csx, csy, csz = geo[2], geo[3], geo[4]
-    ncx, ncy, ncz, per = igeo[1], igeo[2], igeo[3], igeo[4] == 1
     for i in range(n):
-        cx = _cell(pos[i, 0], csx, ncx, per)
-        cy = _cell(pos[i, 1], csy, ncy, per)
-        cz = _cell(pos[i, 2], csz, ncz, False)
-        nxt[i] = head[cx, cy, cz]
-        head[cx, cy, cz] = i
-        if pos[i, 2] + rad[i] > colmax[cx, cy]:
-            colmax[cx, cy] = pos[i, 2] + rad[i]
+        _insert(i, pos[i], rad[i], pos, geo, grid)
 
 
 # ================================================================================================ Python API
@@ -1000,24 +1033,17 @@ def _run(dim, floor_pos, floor_rad, rad, frac, tieb, Wx, Wy, periodic, walls):
     vol = (np.pi * rad**2).sum() if dim == 2 else (4 / 3 * np.pi * rad**3).sum()
     height = (floor_pos[:, 2] + floor_rad).max() + vol / (area * 0.4) + 4 * cs
     ncz = int(height / cs) + 4
-    geo = np.array([Wx, Wy if dim == 3 else 1.0, Wx / ncx, (Wy / ncy) if dim == 3 else 1.0, cs, rmax,
-                    TOL_CONTACT, _TOLV, _TOLCOEF])
-    sup_t = -np.ones((N, 3), np.int64)
-    sup_i = -np.ones((N, 3), np.int64)
-    ext_t = -np.ones((N, 8), np.int64)
-    ext_i = -np.ones((N, 8), np.int64)
-    n_ext = np.zeros(N, np.int64)
-    coefs = np.zeros((N, 3))
+    rec = Record(-np.ones((N, 3), np.int64), -np.ones((N, 3), np.int64), -np.ones((N, 8), np.int64),
+                 -np.ones((N, 8), np.int64), np.zeros(N, np.int64), np.zeros((N, 3)))
     placed = n0
     t0 = time.perf_counter()
     while True:
-        igeo = np.array([dim, ncx, ncy, ncz, int(periodic), int(walls)], np.int64)
-        head = -np.ones((ncx, ncy, ncz), np.int64)
-        nxt = -np.ones(N, np.int64)
-        colmax = np.zeros((ncx, ncy))
-        _build_grid(pos, radall, placed, geo, igeo, head, nxt, colmax)
-        status, row = _deposit(pos, radall, placed, N, entries, tb, geo, igeo, head, nxt, colmax,
-                               sup_t, sup_i, ext_t, ext_i, n_ext, coefs)
+        geo = Geometry(float(Wx), float(Wy) if dim == 3 else 1.0, float(Wx / ncx), float(Wy / ncy) if dim == 3 else 1.0,
+                       float(cs), float(rmax), TOL_CONTACT, _TOLV, _TOLCOEF, int(dim), int(ncx), int(ncy), int(ncz),
+                       bool(periodic), bool(walls))
+        grid = Grid(-np.ones((ncx, ncy, ncz), np.int64), -np.ones(N, np.int64), np.zeros((ncx, ncy)))
+        _build_grid(pos, radall, placed, geo, grid)
+        status, row = _deposit(pos, radall, placed, N, entries, tb, geo, grid, rec)
         if status == 0:
             break
         if status == 1:
@@ -1027,7 +1053,7 @@ def _run(dim, floor_pos, floor_rad, rad, frac, tieb, Wx, Wy, periodic, walls):
         raise RuntimeError(f"sequential deposition failed at grain {row - n0}: {_STATUS[status]}; "
                            f"this is a bug, please report it with the seed")
     _run.last_deposit_time = time.perf_counter() - t0
-    return pos, radall, sup_t, sup_i, ext_t, ext_i, n_ext, coefs
+    return pos, radall, rec.sup_t, rec.sup_i, rec.ext_t, rec.ext_i, rec.n_ext, rec.coefs
 
 
 def _assemble(dim, pos, radall, n0, sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, periodic, metadata):
