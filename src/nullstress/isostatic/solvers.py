@@ -93,7 +93,8 @@ class SupportSolution:
             return float("nan")
         if not len(self._rows):
             return 1.0
-        return float(np.linalg.cond(np.transpose(self._nout[self._rows], (0, 2, 1))).max())
+        nout = self._nout() if callable(self._nout) else self._nout
+        return float(np.linalg.cond(np.transpose(nout[self._rows], (0, 2, 1))).max())
 
     @property
     def message(self) -> str:
@@ -119,100 +120,74 @@ PropagateResult = SupportSolution
 
 # ============================================================================== compiled kernels
 @numba.njit(cache=True)
-def _edges_kernel(kind, index, pairs, normals, wall_normals, fixed, tgt, nout):  # pragma: no cover - compiled
-    """Outward unit vector of every support slot and its free supporter (-1: wall, fixed grain, anchor).
+def _plan_kernel(kind, index, pairs, fixed, tgt, seq, level):  # pragma: no cover - compiled
+    """The support-level plan of :func:`propagate` in one compiled pass per stage:
 
-    Returns the number of free grains with a missing supporter (``SupportKind.NONE``)."""
+    1. ``tgt[a, k]``: the free grain holding up slot ``k`` of ``a`` (-1: a wall, a fixed grain, an anchor);
+    2. ``level[a] = 1 + max(level of a's free supporters)`` (fixed grains 0), by an iterative depth-first
+       search that stops at the first closed loop;
+    3. ``seq``: the free grains by decreasing level, rows ascending within a level (every supported grain
+       before its supporters: the processing order of the top-down solve).
+
+    Returns ``(status, contact and wall slots of free grains, anchor slots of free grains, deepest level)``;
+    status 0, ``-1`` (some free grain lacks a supporter) or ``-2`` (a closed loop)."""
     N, d = kind.shape
     missing = 0
+    used = 0
+    anchors = 0
     for a in range(N):
-        short = False
         for k in range(d):
             kk = kind[a, k]
             tgt[a, k] = -1
-            for q in range(d):
-                nout[a, k, q] = 0.0
             if kk == _CONTACT:
                 c = index[a, k]
-                i = pairs[c, 0]
-                j = pairs[c, 1]
-                s = 1.0 if i == a else -1.0
-                o = j if i == a else i
-                for q in range(d):
-                    nout[a, k, q] = normals[c, q] * s
+                o = pairs[c, 1] if pairs[c, 0] == a else pairs[c, 0]
                 if not fixed[o]:
                     tgt[a, k] = o
-            elif kk == _WALL:
-                w = index[a, k]
-                for q in range(d):
-                    nout[a, k, q] = wall_normals[w, q]
-            elif kk == _ANCHOR:
-                nout[a, k, index[a, k]] = 1.0
-            else:
-                short = True
-        if short and not fixed[a]:
-            missing += 1
-    return missing
-
-
-@numba.njit(cache=True)
-def _order_kernel(tgt, fixed, seq, level):  # pragma: no cover - compiled
-    """Kahn's algorithm on the support graph: ``level = 1 + max(level of free supporters)`` (fixed: 0).
-
-    ``seq`` gets the free grains by decreasing level, rows ascending within a level (the processing order
-    of the top-down solve). Returns ``(grains ordered, deepest level)``; grains on or above a loop are left
-    out (level -1)."""
-    N, d = tgt.shape
-    pending = np.zeros(N, np.int64)
-    ptr = np.zeros(N + 1, np.int64)
-    nfree = 0
+            if not fixed[a]:
+                if kk == _CONTACT or kk == _WALL:
+                    used += 1
+                elif kk == _ANCHOR:
+                    anchors += 1
+                else:
+                    missing += 1
+    if missing:
+        return -1, used, anchors, 0
     for a in range(N):
-        level[a] = 0 if fixed[a] else -1
-        if fixed[a]:
-            continue
-        nfree += 1
-        for k in range(d):
-            g = tgt[a, k]
-            if g >= 0:
-                pending[a] += 1
-                ptr[g + 1] += 1
-    for g in range(N):
-        ptr[g + 1] += ptr[g]
-    rev = np.empty(ptr[N], np.int64)
-    fill = ptr[:N].copy()
-    for a in range(N):
-        if fixed[a]:
-            continue
-        for k in range(d):
-            g = tgt[a, k]
-            if g >= 0:
-                rev[fill[g]] = a
-                fill[g] += 1
-    queue = np.empty(nfree, np.int64)
-    head = 0
-    tail = 0
-    for a in range(N):
-        if not fixed[a] and pending[a] == 0:
-            queue[tail] = a
-            tail += 1
+        level[a] = 0 if fixed[a] else -1          # -1: not visited yet, -2: on the search path
+    stack = np.empty(N, np.int64)
     deepest = 0
-    while head < tail:
-        a = queue[head]
-        head += 1
-        lv = 1
-        for k in range(d):
-            g = tgt[a, k]
-            if g >= 0 and level[g] + 1 > lv:
-                lv = level[g] + 1
-        level[a] = lv
-        if lv > deepest:
-            deepest = lv
-        for e in range(ptr[a], ptr[a + 1]):
-            b = rev[e]
-            pending[b] -= 1
-            if pending[b] == 0:
-                queue[tail] = b
-                tail += 1
+    for a0 in range(N):
+        if level[a0] != -1:
+            continue
+        top = 0
+        stack[0] = a0
+        level[a0] = -2
+        while top >= 0:
+            a = stack[top]
+            pushed = False
+            for k in range(d):
+                g = tgt[a, k]
+                if g >= 0:
+                    if level[g] == -1:
+                        level[g] = -2
+                        top += 1
+                        stack[top] = g
+                        pushed = True
+                        break
+                    if level[g] == -2:
+                        return -2, used, anchors, 0    # a supporter on the search path: a loop
+            if pushed:
+                continue
+            lv = 1
+            for k in range(d):
+                g = tgt[a, k]
+                if g >= 0 and level[g] + 1 > lv:
+                    lv = level[g] + 1
+            level[a] = lv
+            if lv > deepest:
+                deepest = lv
+            top -= 1
     # counting sort by decreasing level, rows ascending within a level
     start = np.zeros(deepest + 2, np.int64)
     for a in range(N):
@@ -228,7 +203,7 @@ def _order_kernel(tgt, fixed, seq, level):  # pragma: no cover - compiled
         if lv > 0:
             seq[start[lv]] = a
             start[lv] += 1
-    return head, deepest
+    return 0, used, anchors, deepest
 
 
 @numba.njit(cache=True)
@@ -237,39 +212,71 @@ def _det3(m00, m01, m02, m10, m11, m12, m20, m21, m22):  # pragma: no cover - co
 
 
 @numba.njit(cache=True)
-def _prop_kernel(seq, tgt, nout, load, F, fsup):  # pragma: no cover - compiled
+def _prop_kernel(seq, tgt, kind, index, pairs, normals, wall_normals, load, F, fsup, fn, fw,
+                 anchor):  # pragma: no cover - compiled
     """The top-down solve of paper §4, the one implementation: grains in ``seq`` order (every supported
-    grain before its supporters), ``F_a = load_a + pushes received``, ``sum_k f_k nout[a, k] = F_a``
-    (Cramer's rule on the ``d x d`` system whose columns are the supporting directions), then each
-    ``f_k nout[a, k]`` pushed onto the free supporter ``tgt[a, k]``."""
-    d = nout.shape[1]
+    grain before its supporters), ``F_a = load_a + pushes received``, ``sum_k f_k n_k = F_a`` with ``n_k``
+    the unit vector from ``a`` towards its ``k``-th support (Cramer's rule on the ``d x d`` system whose
+    columns are the ``n_k``), then each ``f_k n_k`` pushed onto the free supporter ``tgt[a, k]``.
+
+    The supporting forces are also scattered onto ``fn`` / ``fw`` / ``anchor`` as they are found; returns
+    ``(sum |load| over seq, largest |f|)`` for the amplification."""
+    d = F.shape[1]
+    n = np.zeros((3, 3))
+    tot = 0.0
+    big = 0.0
     for q in range(len(seq)):
         a = seq[q]
         for k in range(d):
             F[a, k] += load[a, k]
+            tot += abs(load[a, k])
+            kk = kind[a, k]
+            ix = index[a, k]
+            if kk == _CONTACT:
+                s = 1.0 if pairs[ix, 0] == a else -1.0
+                for c in range(d):
+                    n[k, c] = normals[ix, c] * s
+            elif kk == _WALL:
+                for c in range(d):
+                    n[k, c] = wall_normals[ix, c]
+            else:                               # anchor: a virtual support along axis ix
+                for c in range(d):
+                    n[k, c] = 1.0 if c == ix else 0.0
         if d == 2:
-            a00 = nout[a, 0, 0]
-            a01 = nout[a, 1, 0]
-            a10 = nout[a, 0, 1]
-            a11 = nout[a, 1, 1]
+            a00 = n[0, 0]
+            a01 = n[1, 0]
+            a10 = n[0, 1]
+            a11 = n[1, 1]
             det = a00 * a11 - a01 * a10
             fsup[a, 0] = (F[a, 0] * a11 - a01 * F[a, 1]) / det
             fsup[a, 1] = (a00 * F[a, 1] - a10 * F[a, 0]) / det
         else:
-            # m[r, c] = nout[a, c, r]; column c replaced by F for Cramer's rule
-            m00, m01, m02 = nout[a, 0, 0], nout[a, 1, 0], nout[a, 2, 0]
-            m10, m11, m12 = nout[a, 0, 1], nout[a, 1, 1], nout[a, 2, 1]
-            m20, m21, m22 = nout[a, 0, 2], nout[a, 1, 2], nout[a, 2, 2]
+            # m[r, c] = n[c, r]; column c replaced by F for Cramer's rule
+            m00, m01, m02 = n[0, 0], n[1, 0], n[2, 0]
+            m10, m11, m12 = n[0, 1], n[1, 1], n[2, 1]
+            m20, m21, m22 = n[0, 2], n[1, 2], n[2, 2]
             b0, b1, b2 = F[a, 0], F[a, 1], F[a, 2]
             det = _det3(m00, m01, m02, m10, m11, m12, m20, m21, m22)
             fsup[a, 0] = _det3(b0, m01, m02, b1, m11, m12, b2, m21, m22) / det
             fsup[a, 1] = _det3(m00, b0, m02, m10, b1, m12, m20, b2, m22) / det
             fsup[a, 2] = _det3(m00, m01, b0, m10, m11, b1, m20, m21, b2) / det
         for k in range(d):
+            f = fsup[a, k]
+            kk = kind[a, k]
+            if kk == _CONTACT or kk == _WALL:
+                if kk == _CONTACT:
+                    fn[index[a, k]] = f
+                else:
+                    fw[index[a, k]] = f
+                if abs(f) > big:
+                    big = abs(f)
+            else:
+                anchor[index[a, k]] += f
             g = tgt[a, k]
             if g >= 0:
                 for c in range(d):
-                    F[g, c] += fsup[a, k] * nout[a, k, c]
+                    F[g, c] += f * n[k, c]
+    return tot, big
 
 
 @numba.njit(cache=True)
@@ -289,18 +296,39 @@ def _scatter_kernel(rows, kind, index, fsup, fn, fw, anchor):  # pragma: no cove
 
 
 @numba.njit(cache=True)
-def _finish_kernel(pairs, normals, fn, wall_grains, wall_normals, fw, load, fixed, arows, aaxes, aforce,
-                   weight, residual):  # pragma: no cover - compiled
-    """``(sum |load| over free grains, largest per-grain |load + normal contact forces + anchor reactions|
-    over the mean weight)``, the second only if ``residual``."""
+def _finish_kernel(pairs, normals, fn, wall_grains, wall_normals, fw, load, body, fixed, arows, aaxes, aforce,
+                   residual, sums):  # pragma: no cover - compiled
+    """``(sum |load| over free grains, max |f| over contacts and walls, largest per-grain |load + normal
+    contact forces + anchor reactions| over the mean weight)``; the last is NaN unless ``residual``. The
+    mean weight is the mean ``|body force|`` of the free grains (``ContactNetwork.mean_weight``)."""
     N, d = load.shape
     tot = 0.0
+    big_f = 0.0
+    if sums:
+        for a in range(N):
+            if not fixed[a]:
+                for k in range(d):
+                    tot += abs(load[a, k])
+        for c in range(len(fn)):
+            if abs(fn[c]) > big_f:
+                big_f = abs(fn[c])
+        for w in range(len(fw)):
+            if abs(fw[w]) > big_f:
+                big_f = abs(fw[w])
+    if not residual:
+        return tot, big_f, np.nan
+    nfree = 0
+    wsum = 0.0
     for a in range(N):
         if not fixed[a]:
+            nfree += 1
+            b = 0.0
             for k in range(d):
-                tot += abs(load[a, k])
-    if not residual:
-        return tot, np.nan
+                b += body[a, k] * body[a, k]
+            wsum += np.sqrt(b)
+    weight = wsum / nfree if nfree else 1.0
+    if not weight > 0:
+        weight = 1.0
     F = load.copy()
     for c in range(len(fn)):
         i = pairs[c, 0]
@@ -324,7 +352,7 @@ def _finish_kernel(pairs, normals, fn, wall_grains, wall_normals, fw, load, fixe
             r += F[a, k] * F[a, k]
         if r > big:
             big = r
-    return tot, (np.sqrt(big) / weight if N else 0.0)
+    return tot, big_f, (np.sqrt(big) / weight if N else 0.0)
 
 
 @numba.njit(cache=True)
@@ -351,7 +379,7 @@ def _count_support_columns(kind_rows):
 
 # ============================================================================== the finishing step
 def _finish(network, fn, fw, anchor_rows, anchor_axes, anchor_f, L, *, F, levels, method, redundant,
-            residual=True, nout=None, rows=None):
+            residual=True, nout=None, rows=None, sums=None):
     """The step every solver on a support graph ends with: anchor totals, amplification, balance residual
     and status, as one :class:`SupportSolution`."""
     d = network.dim
@@ -360,11 +388,12 @@ def _finish(network, fn, fw, anchor_rows, anchor_axes, anchor_f, L, *, F, levels
     anchor_f = np.asarray(anchor_f, float)
     anchor = np.zeros(d)
     np.add.at(anchor, anchor_axes, anchor_f)
-    tot, res = _finish_kernel(network.pairs, network.normals, fn, network.wall_grains, network.wall_normals, fw,
-                              L, network.fixed, anchor_rows, anchor_axes, anchor_f, network.mean_weight,
-                              bool(residual))
-    tot = tot or 1.0
-    amp = float(max(np.abs(fn).max(initial=0), np.abs(fw).max(initial=0)) / tot)
+    tot, big_f, res = _finish_kernel(network.pairs, network.normals, fn, network.wall_grains, network.wall_normals,
+                                     fw, L, network.body_forces, network.fixed, anchor_rows, anchor_axes, anchor_f,
+                                     bool(residual), sums is None)
+    if sums is not None:             # (sum |load|, max |f|) found by the solver itself
+        tot, big_f = sums
+    amp = float(big_f / (tot or 1.0))
     status = "isostatic" if redundant == 0 else "support-subsystem"
     return SupportSolution(fn, fw, F, levels, amp, float(res), method, anchor, status, int(redundant), nout, rows)
 
@@ -379,8 +408,8 @@ def _anchor_slots(kind, index, rows, fsup):
 
 # ============================================================================== propagate
 class _Plan:
-    """Everything :func:`propagate` needs from (network, support), computed once and reusable: the support
-    edges, Kahn's order and levels (compiled, linear in the number of grains)."""
+    """Everything :func:`propagate` needs from (network, support), computed once and reusable: each slot's
+    free supporter, the levels and the processing order (:func:`_plan_kernel`, linear in the grains)."""
 
     def __init__(self, network, support):
         N, d = network.n_grains, network.dim
@@ -389,33 +418,34 @@ class _Plan:
         if kind.shape != (N, d):
             raise InputError(f"support.kind.shape={kind.shape}; expected shape = ({N}, {d}) for this network")
         tgt = np.empty((N, d), np.int64)
-        nout = np.empty((N, d, d))
-        missing = _edges_kernel(kind, index, network.pairs, network.normals, network.wall_normals, network.fixed,
-                                tgt, nout)
-        if missing:
-            rows = np.nonzero(~network.fixed & np.any(kind == SupportKind.NONE, axis=1))[0]
+        seq = np.empty(N, np.int64)
+        level = np.empty(N, np.int64)
+        status, used, n_anchor, deepest = _plan_kernel(kind, index, network.pairs, network.fixed, tgt, seq, level)
+        if status == -1:
+            rows = np.nonzero(~network.fixed & np.any(kind == int(SupportKind.NONE), axis=1))[0]
             r = rows[:5]
             raise InputError(f"{len(rows)} free grain(s) have fewer than d={d} supporters (e.g. rows "
                              f"{r.tolist()}, ids {network.ids[r].tolist()}): rattlers cannot pass force down; "
                              "remove them (network.filter) before propagating")
-        nfree = network.n_free
-        seq = np.empty(nfree, np.int64)
-        level = np.empty(N, np.int64)
-        done, deepest = _order_kernel(tgt, network.fixed, seq, level)
-        if done < nfree:
+        if status == -2:
             lev = support_levels(network, support)
             loop = _find_cycle(network, lev["targets"], lev["stuck"])
             ids = network.ids[loop].tolist() if loop else []
-            raise LoopError(f"the support graph has closed loops: {nfree - done} grains are on or rest on a "
+            raise LoopError(f"the support graph has closed loops: {len(lev['stuck'])} grains are on or rest on a "
                             f"loop, e.g. rows {loop} (ids {ids}); the unidirectional solve needs an acyclic graph "
                             "(paper §6.1). Use support_solve (rule 'lowest-exclusive') or solve_forces instead")
-        self.level, self.tgt, self.nout, self.seq = level, tgt, nout, seq
+        nfree = N - int(np.count_nonzero(network.fixed))
+        self.level, self.tgt, self.seq = level, tgt, seq[:nfree]
         self.levels = int(deepest)
         self.kind, self.index = kind, index
-        self.rows = np.nonzero(~network.fixed)[0] if nfree < N else np.arange(N)
-        self.redundant = _count_columns(network) - _count_support_columns(kind[seq]) if nfree else 0
-        self.anchor = np.nonzero(kind[seq] == SupportKind.ANCHOR)[0] if np.any(kind == SupportKind.ANCHOR) \
-            else np.zeros(0, np.int64)
+        self.rows = self.seq                  # the free rows (in processing order)
+        self.redundant = _count_columns(network) - int(used)
+        self.n_anchor = int(n_anchor)
+        self._network, self._support = network, support
+
+    def nout(self):
+        """(N, d, d) unit vectors from each grain towards its supports (for ``max_local_cond``)."""
+        return _support_edges(self._network, self._support)[1]
 
 
 def propagate(network: ContactNetwork, support: Support, load=None, method: str = "auto",
@@ -459,14 +489,13 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
     L = np.ascontiguousarray(_load(network, load), dtype=float)
     F = np.zeros((N, d))
     fsup = np.zeros((N, d))
-    _prop_kernel(plan.seq, plan.tgt, plan.nout, L, F, fsup)
     fn = np.zeros(network.n_contacts)
     fw = np.zeros(network.n_walls)
-    anchor = np.zeros(d)
-    _scatter_kernel(plan.seq, plan.kind, plan.index, fsup, fn, fw, anchor)
-    ar, ax, af = _anchor_slots(plan.kind, plan.index, plan.seq, fsup) if len(plan.anchor) else ((), (), ())
+    sums = _prop_kernel(plan.seq, plan.tgt, plan.kind, plan.index, network.pairs, network.normals,
+                        network.wall_normals, L, F, fsup, fn, fw, np.zeros(d))
+    ar, ax, af = _anchor_slots(plan.kind, plan.index, plan.seq, fsup) if plan.n_anchor else ((), (), ())
     return _finish(network, fn, fw, ar, ax, af, L, F=F, levels=plan.levels, method="numba",
-                   redundant=plan.redundant, residual=residual, nout=plan.nout, rows=plan.rows)
+                   redundant=plan.redundant, residual=residual, nout=plan.nout, rows=plan.rows, sums=sums)
 
 
 def _residual_normal(network, fn, fw, L, plan=None, fsup=None):
