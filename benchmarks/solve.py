@@ -83,13 +83,19 @@ def stacked_sequential_pack(n_grains, width=None, seed=0):
 LSQR_ITERS = 1000   # lsqr does not converge on these ill-conditioned packs; capped, its error is reported
 
 
-def _t(fn, repeat=1):
-    best = np.inf
+CPU = {}   # the best process CPU time of the last _t call, by label (on a shared machine wall time is noisy)
+
+
+def _t(fn, repeat=1, label=None):
+    best = cpu = np.inf
     out = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    if label:
+        CPU[label] = cpu
     return best, out
 
 
@@ -126,15 +132,17 @@ def bench_propagate(sizes, base=None):
         I.propagate(net, sup)                                        # compile / warm up
         tp, plan = _t(lambda: I._Plan(net, sup), 3)
         tk, _ = _t(lambda: I.propagate(net, sup, _plan=plan, residual=False), 5)
-        te, r = _t(lambda: I.propagate(net, sup), 5)
+        te, r = _t(lambda: I.propagate(net, sup), 7, "now")
         M = net.n_free
         row = {"what": "propagate", "grains": M, "levels": r.levels, "plan_s": tp, "solve_no_residual_s": tk,
-               "end_to_end_s": te, "end_to_end_grains_per_s": M / te, "status": r.status,
+               "end_to_end_s": te, "end_to_end_grains_per_s": M / te, "end_to_end_cpu_s": CPU["now"],
+               "end_to_end_cpu_grains_per_s": M / CPU["now"], "status": r.status,
                "amplification": r.amplification, "residual_mg": r.residual_mg}
         if base is not None:
             base.propagate(net, sup)
-            tb, rb = _t(lambda: base.propagate(net, sup), 3)
+            tb, rb = _t(lambda: base.propagate(net, sup), 3, "base")
             row.update({"baseline_end_to_end_s": tb, "baseline_grains_per_s": M / tb, "speedup": tb / te,
+                        "baseline_cpu_s": CPU["base"], "speedup_cpu": CPU["base"] / CPU["now"],
                         "max_rel_diff_vs_baseline": float(np.abs(r.normal_forces - rb.normal_forces).max()
                                                           / np.abs(rb.normal_forces).max())})
         rows.append(row)
@@ -146,18 +154,20 @@ def bench_solve(sizes, with_lsqr=True, base=None):
     rows = []
     for n in sizes:
         net, sup = stacked_sequential_pack(n)
-        ts, s = _t(lambda: I.solve_forces(net), 3)
+        ts, s = _t(lambda: I.solve_forces(net), 3, "now")
         E = I.equilibrium_matrix(net)
         A = E.A.tocsc()
         b = -net.body_forces[E.free_rows].ravel()
-        tsp, x = _t(lambda: spla.spsolve(A, b), 3)
+        tsp, x = _t(lambda: spla.spsolve(A, b), 3, "spsolve")
         row = {"what": "solve_forces", "grains": net.n_free, "solve_forces_s": ts, "status": s.status,
                "residual_mg": s.residual_mg, "spsolve_s": tsp, "ratio_solve_forces_over_spsolve": ts / tsp,
+               "ratio_cpu": CPU["now"] / CPU["spsolve"],
                "rel_diff_vs_spsolve": float(np.abs(x[:len(E.contacts)] - s.normal_forces[E.contacts]).max()
                                             / np.abs(x).max())}
         if base is not None:
-            tb, sb = _t(lambda: base.solve_forces(net), 3)
+            tb, sb = _t(lambda: base.solve_forces(net), 3, "base")
             row.update({"baseline_solve_forces_s": tb, "baseline_ratio_over_spsolve": tb / tsp,
+                        "baseline_ratio_cpu": CPU["base"] / CPU["spsolve"],
                         "speedup": tb / ts, "same_status": sb.status == s.status,
                         "max_rel_diff_vs_baseline": float(np.abs(sb.normal_forces - s.normal_forces).max()
                                                           / np.abs(sb.normal_forces).max())})
@@ -177,18 +187,21 @@ def bench_solve(sizes, with_lsqr=True, base=None):
 
 def table(pr, sr):
     """The side-by-side summary: today against the baseline, and against the targets."""
-    print(f"{'propagate N':>12} {'end-to-end s':>13} {'grains/s':>10} {'baseline s':>11} {'baseline g/s':>12} "
-          f"{'speedup':>8}  (target >= 2e7 grains/s on 1e6, linear in N)")
+    nan = float("nan")
+    print(f"{'propagate N':>12} {'wall s':>8} {'grains/s':>9} {'cpu s':>8} {'cpu g/s':>9} {'base wall s':>11} "
+          f"{'base cpu s':>10} {'speedup':>7} {'cpu speedup':>11}  (target >= 2e7 grains/s on 1e6, linear in N)")
     for r in pr:
-        print(f"{r['grains']:>12} {r['end_to_end_s']:>13.4f} {r['end_to_end_grains_per_s']:>10.3g} "
-              f"{r.get('baseline_end_to_end_s', float('nan')):>11.4f} {r.get('baseline_grains_per_s', float('nan')):>12.3g} "
-              f"{r.get('speedup', float('nan')):>8.1f}")
-    print(f"{'solve N':>12} {'solve_forces s':>14} {'spsolve s':>10} {'ratio':>6} {'baseline s':>11} "
-          f"{'base ratio':>10}  (target ratio <= 1.5)")
+        print(f"{r['grains']:>12} {r['end_to_end_s']:>8.4f} {r['end_to_end_grains_per_s']:>9.3g} "
+              f"{r['end_to_end_cpu_s']:>8.4f} {r['end_to_end_cpu_grains_per_s']:>9.3g} "
+              f"{r.get('baseline_end_to_end_s', nan):>11.4f} {r.get('baseline_cpu_s', nan):>10.4f} "
+              f"{r.get('speedup', nan):>7.1f} {r.get('speedup_cpu', nan):>11.1f}")
+    print(f"{'solve N':>12} {'solve_forces s':>14} {'spsolve s':>10} {'ratio':>6} {'cpu ratio':>9} {'baseline s':>11} "
+          f"{'base ratio':>10} {'base cpu ratio':>14}  (target ratio <= 1.5)")
     for r in sr:
         print(f"{r['grains']:>12} {r['solve_forces_s']:>14.4f} {r['spsolve_s']:>10.4f} "
-              f"{r['ratio_solve_forces_over_spsolve']:>6.2f} {r.get('baseline_solve_forces_s', float('nan')):>11.4f} "
-              f"{r.get('baseline_ratio_over_spsolve', float('nan')):>10.2f}")
+              f"{r['ratio_solve_forces_over_spsolve']:>6.2f} {r['ratio_cpu']:>9.2f} "
+              f"{r.get('baseline_solve_forces_s', nan):>11.4f} {r.get('baseline_ratio_over_spsolve', nan):>10.2f} "
+              f"{r.get('baseline_ratio_cpu', nan):>14.2f}")
 
 
 def growth(rows, key):
