@@ -1,7 +1,7 @@
 """``nullstress relax``: what LAMMPS dynamics does to a given (e.g. geometric sequential) pack."""
 from __future__ import annotations
 
-from ._common import add_json, add_out, check_outputs, emit, nonnegative, positive, positive_int, refuse_tensile
+from ._common import add_json, add_out, check_outputs, emit, finite, positive_int, refuse_tensile
 
 ORDER = 16
 
@@ -16,9 +16,9 @@ def register(sub):
                     "and made (matched by grain-id pair), the largest displacement / d and how the support "
                     "structure changed. The LAMMPS log goes to OUT.log.")
     p.add_argument("file", metavar="FILE.h5", help="network file to relax (its /support is compared if present)")
-    p.add_argument("--friction", type=nonnegative, default=0.0, metavar="MU",
+    p.add_argument("--friction", type=finite, default=0.0, metavar="MU",
                    help="Coulomb coefficient mu; 0 (default): frictionless")
-    p.add_argument("--stiffness", type=positive, default=1e4, metavar="KAPPA",
+    p.add_argument("--stiffness", type=finite, default=1e4, metavar="KAPPA",
                    help="kappa = k_n d / (m g); default 1e4")
     p.add_argument("--max-steps", type=positive_int, default=1_000_000, metavar="STEPS",
                    help="settle step budget; default 1000000")
