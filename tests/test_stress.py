@@ -100,7 +100,8 @@ def test_box_love_stress_fractions_and_total(rng):
     np.testing.assert_allclose(st.love_stress(net, a) * a.volume + st.love_stress(net, b) * b.volume,
                                st.contact_stresses(net)[2].sum(0), atol=1e-12)
     s, l, _ = st.contact_stresses(net)
-    fr = st._box_fraction(s, l, a.lo, a.hi)
+    from nullstress.regions import _box_fraction
+    fr = _box_fraction(s, l, a.lo, a.hi)
     cross = (s[:, 1] - y0) * (s[:, 1] + l[:, 1] - y0) < 0
     assert cross.any() and np.all((fr[cross] > 0) & (fr[cross] < 1))
     np.testing.assert_allclose(fr[cross], np.abs((y0 - s[cross, 1]) / l[cross, 1])
@@ -141,7 +142,7 @@ def test_meanfield_fields_on_the_triangular_lattice():
     net, sup = L.triangular_lattice(10, 8)
     n2 = propagate(net, sup)
     grid = st.make_grid(n2, 40, 1.0)
-    d = st.meanfield_fields(n2, sup, grid, 1.0)
+    d = mf.meanfield_fields(n2, sup, grid, 1.0)
     ok = d["support_density"] > 0.2 * d["support_density"].max()
     np.testing.assert_allclose(d["sigma_meanfield"][ok], d["sigma_support"][ok], atol=1e-12 * np.abs(d["sigma_support"]).max())
     tri = mf.geometric_tensor(n2, sup, "all").tau

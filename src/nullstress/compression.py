@@ -46,7 +46,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contacts import bulk_region, power_law_fit
+from .contacts import bulk_region
+from .regions import counting_box
+from .stats import power_law_fit
 from .errors import InputError
 from .network import ContactNetwork
 
@@ -65,18 +67,15 @@ def bulk_pressure(network: ContactNetwork, margin: float = 3.0) -> dict:
     """Love stress of the bulk counting box and its pressure ``tr σ / d``.
 
     ``σ^{ab} = V^{-1} Σ_c P_c^a l_c^b`` over contacts with their midpoint in the box of
-    :func:`nullstress.contacts.bulk_region`, ``P_c = f_c n_c - t_c`` the force of ``i`` on ``j``
+    :func:`nullstress.regions.counting_box` (a box average: its own box volume), ``P_c = f_c n_c - t_c`` the force of ``i`` on ``j``
     (``shared/PHYSICS.md``). Compression is positive.
     """
-    reg = bulk_region(network, margin)
+    cb = counting_box(network, margin)
     d = network.dim
-    if not np.isfinite(reg["volume"]):
+    if not np.isfinite(cb["box_volume"]):
         return {"sigma": np.full((d, d), np.nan), "pressure": float("nan")}
-    rbar = 0.5 * network.mean_diameter
-    b = reg["mask"]
+    lo, hi = cb["lo"], cb["hi"]
     per = np.asarray(network.periodic, bool)
-    lo = np.where(per, network.box_lo, network.positions[b].min(axis=0) + rbar)
-    hi = np.where(per, network.box_hi, network.positions[b].max(axis=0) - rbar)
     i = network.pairs[:, 0]
     mid = network.positions[i] + 0.5 * network.branch_vectors
     L = network.box_hi - network.box_lo
@@ -85,7 +84,7 @@ def bulk_pressure(network: ContactNetwork, margin: float = 3.0) -> dict:
     mid = np.where(per, network.box_lo + wrapped, mid)
     inside = np.all((mid >= lo) & (mid < hi), axis=1)
     P = network.normal_forces[:, None] * network.normals - network.tangential_forces
-    sigma = np.einsum("ca,cb->ab", P[inside], network.branch_vectors[inside]) / reg["volume"]
+    sigma = np.einsum("ca,cb->ab", P[inside], network.branch_vectors[inside]) / cb["box_volume"]
     return {"sigma": sigma, "pressure": float(np.trace(sigma) / d)}
 
 

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .network import ContactNetwork
+from .regions import counting_box
 from .stats import PowerLawFit, power_law_fit  # noqa: F401 - re-exported (the fit lives in stats)
 
 __all__ = ["GapPairs", "NearContacts", "gap_pairs", "near_contacts", "predicted_delta_z",
@@ -43,24 +44,19 @@ def _grain_volumes(network: ContactNetwork) -> np.ndarray:
 
 
 def bulk_region(network: ContactNetwork, margin: float = 3.0) -> dict:
-    """The bulk grains and a counting box around them: mask, box volume, number density, packing fraction.
-
-    The bulk grains are :meth:`ContactNetwork.bulk_mask`. The counting box spans the whole box in periodic
-    directions and, elsewhere, the extent of the bulk centres shrunk by one mean radius on each side; every
-    grain whose centre lies in it counts. A box whose faces do not pass through grain centres makes the
-    estimate unbiased: counting within the bounding box of the centres themselves (as
-    :meth:`ContactNetwork.bulk_stats` does) overestimates the density by about ``(k / (k - 1))^d`` for a
-    region ``k`` grains across. The residual error is of order ``|spacing - mean diameter| / box length``
-    for a lattice, and the counting noise for a disordered pack.
+    """The bulk grains and their number density and packing fraction (:func:`nullstress.regions.bulk_region`).
 
     Returns
     -------
-    dict with ``mask`` (N,) bool, ``n_bulk``, ``volume``, ``number_density`` (grains per unit volume) and
+    dict with ``mask`` (N,) bool, ``n_bulk``, ``volume`` (the bulk region's volume ``n_bulk / n``),
+    ``number_density`` ``n`` (grains per unit volume, counted in :func:`nullstress.regions.counting_box`) and
     ``packing_fraction``; the last three are NaN if fewer than 4 grains are in the bulk.
     """
-    st = network.bulk_stats(margin)  # the one place the bulk counting box is defined
-    return {"mask": network.bulk_mask(margin), "n_bulk": st["bulk_grains"], "volume": st["bulk_volume"],
-            "number_density": st["number_density"], "packing_fraction": st["packing_fraction"]}
+    cb = counting_box(network, margin)
+    n = cb["number_density"]
+    vol = cb["n_bulk"] / n if np.isfinite(n) and n > 0 else float("nan")
+    return {"mask": cb["mask"], "n_bulk": cb["n_bulk"], "volume": vol, "number_density": n,
+            "packing_fraction": cb["packing_fraction"]}
 
 
 # ---------------------------------------------------------------------------------------------- gaps
@@ -135,7 +131,7 @@ def gap_pairs(network: ContactNetwork, h_max: float = 0.5) -> GapPairs:
         return GapPairs(np.zeros((0, 2), np.int64), z, z, np.zeros(0, bool), float(h_max))
     pr.sort(axis=1)
     dv = x[pr[:, 1]] - x[pr[:, 0]]
-    dv = dv - per * L * np.round(dv / L)
+    dv = network.minimum_image(dv)
     sig = R[pr[:, 0]] + R[pr[:, 1]]
     h = np.linalg.norm(dv, axis=1) - sig
     keep = h <= h_max

@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 
 from .errors import FormatError, InputError
-from .network import ContactNetwork, Support
+from .network import ContactNetwork, Support, minimum_image
 
 __all__ = ["FORMAT", "VERSION", "write_network", "read_network", "read_support", "read_solution",
            "read_group", "add_groups", "atomic_output", "check_output_path", "write_h5", "read_h5"]
@@ -409,7 +409,7 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
             branch = -c[:, 8:11][:, :d]  # p10..p12 = x_i - x_j
         else:
             branch = x[jj] - x[ii]
-            branch = branch - per * L * np.round(branch / L)
+            branch = minimum_image(branch, L, per)
         r = np.linalg.norm(branch, axis=1)
         ok = r > 0
         n = np.zeros_like(branch)
@@ -442,7 +442,7 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
                 tree = cKDTree(xs)
             pr = tree.query_pairs(2 * radius.max(), output_type="ndarray")
             b = x[pr[:, 1]] - x[pr[:, 0]]
-            b = b - per * L * np.round(b / L)
+            b = minimum_image(b, L, per)
             ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(b, axis=1)
             pr = pr[ov > 0]
             pr = np.sort(pr, axis=1)

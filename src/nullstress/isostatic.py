@@ -1681,7 +1681,6 @@ def floor_profile(network: ContactNetwork, support: Support, sources, force=None
         H = (network.positions[:, v].max() - base) / d0
         bins = np.arange(-np.ceil(H) - 0.5, np.ceil(H) + 1.0, 1.0)
     bins = np.asarray(bins, float)
-    L = network.box_hi - network.box_lo
     profs = np.zeros((len(src), len(bins) - 1))
     dev = 0.0
     for s_i, s in enumerate(src):
@@ -1694,7 +1693,7 @@ def floor_profile(network: ContactNetwork, support: Support, sources, force=None
         pts, fb = boundary_forces(network, r.normal_forces, r.wall_normal_forces)
         dev = max(dev, float(np.linalg.norm(fb.sum(axis=0) - force) / np.linalg.norm(force)))
         off = pts[:, :v] - network.positions[s, :v]
-        off = off - network.periodic[:v] * L[:v] * np.round(off / L[:v])
+        off = network.minimum_image(off, slice(0, v))
         dist = off[:, 0] if d == 2 else np.linalg.norm(off, axis=1)
         down = -fb[:, v] / np.abs(force[v])
         profs[s_i] = np.histogram(dist / d0, bins=bins, weights=down)[0]
@@ -1733,7 +1732,6 @@ def subregion_counts(network: ContactNetwork, radii, n_regions: int = 200, seed:
     hi = network.positions[bulk].max(axis=0)
     free = ~network.fixed
     pi, pj = network.pairs[:, 0], network.pairs[:, 1]
-    Lb = network.box_hi - network.box_lo
     out = []
     for r in np.atleast_1d(radii):
         R = float(r) * d0
@@ -1744,7 +1742,7 @@ def subregion_counts(network: ContactNetwork, radii, n_regions: int = 200, seed:
         rows = []
         for cc in c:
             dx = network.positions - cc
-            dx = dx - network.periodic * Lb * np.round(dx / Lb)
+            dx = network.minimum_image(dx)
             ins = free & (np.einsum("ij,ij->i", dx, dx) <= R * R)
             ii, jj = ins[pi], ins[pj]
             Mp = int(ins.sum())

@@ -25,12 +25,14 @@ import numpy as np
 
 from .errors import InputError
 from .network import ContactNetwork, Support
-from .stress import Region, bulk_region, love_stress, slab_regions
+from .regions import Region, all_region, bulk_region, slab_regions
+from . import stress as _stress
+from .stress import Grid, coarse_grain, deposit, love_stress
 
 __all__ = ["DualBasis", "dual_basis", "GeometricTensor", "geometric_tensor", "MeanField", "mean_field",
            "NullStress", "null_stress", "violation", "Axial", "axial", "RayResponse", "predict_rays",
            "floor_profile_2d", "floor_profile_3d", "predicted_floor_bins", "ensure_forces", "analyse",
-           "resolve_region"]
+           "resolve_region", "meanfield_fields", "fields_tree"]
 
 
 # ---------------------------------------------------------------------------------------------- dual basis
@@ -145,7 +147,7 @@ def dual_basis(network: ContactNetwork, support: Support, cond_max: float = 1e8)
 
 # ---------------------------------------------------------------------------------------------- regions
 def resolve_region(network: ContactNetwork, region) -> Region:
-    """``"bulk"``, ``"all"`` or a :class:`Region` (from ``stress.box_region`` / ``slab_regions`` / ``kernel_region``)."""
+    """``"bulk"``, ``"all"`` or a :class:`Region` (from ``regions.box_region`` / ``slab_regions`` / ``kernel_region``)."""
     if isinstance(region, Region):
         if region.weights.shape != (network.n_grains,):
             raise InputError(f"region weights have shape {region.weights.shape}; expected ({network.n_grains},)")
@@ -153,9 +155,8 @@ def resolve_region(network: ContactNetwork, region) -> Region:
     if region == "bulk":
         return bulk_region(network)
     if region == "all":
-        free = ~network.fixed
-        return Region("all", free.astype(float), float(np.prod(network.box_hi - network.box_lo)))
-    raise InputError(f"region={region!r}; expected 'bulk', 'all' or a Region (stress.box_region, slab_regions, "
+        return all_region(network)
+    raise InputError(f"region={region!r}; expected 'bulk', 'all' or a Region (regions.box_region, slab_regions, "
                      f"kernel_region)")
 
 
@@ -580,3 +581,56 @@ def analyse(network: ContactNetwork, support: Support, n_slabs: int = 4, margin:
     out.update({k: v for k, v in bulk.items() if k != "region"})
     out["slabs"] = [one(r) for r in slab_regions(network, n_slabs)]
     return out
+
+
+# ---------------------------------------------------------------------------------------------- fields
+def meanfield_fields(network: ContactNetwork, support, grid: Grid, width: float, kernel: str = "gaussian"):
+    """Coarse-grained paper stress, τ, F̄ and ``ρ F̄^k τ^kij`` on ``grid`` (paper Eqs. (sigma.of.n), (constitutive)).
+
+    Each grain's ``Σ_γ <n|^k n n R`` and ``F_α`` are deposited at its centre (the paper's
+    ``δ(x_α - x)``), so ``ρτ`` and ``ρF̄`` are kernel averages and ``sigma_meanfield = (ρF̄)^k (ρτ)^kij / ρ``.
+    """
+    d = network.dim
+    b = dual_basis(network, support)
+    v = b.valid
+    F = b.passed_forces
+    vals = np.hstack([np.ones((v.sum(), 1)), F[v], b.grain_tau()[v].reshape(-1, d**3),
+                      b.grain_stress(F)[v].reshape(-1, d * d)])
+    dep = np.moveaxis(deposit(grid, network.positions[v], vals, width, kernel), 0, -1)
+    rho = dep[..., 0]
+    ok = rho > 1e-3 * rho.max()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(ok, 1.0 / rho, np.nan)
+    Fbar = dep[..., 1:1 + d] * inv[..., None]
+    rtau = dep[..., 1 + d:1 + d + d**3].reshape(grid.shape + (d, d, d))
+    tau = rtau * inv[..., None, None, None]
+    s_sup = dep[..., 1 + d + d**3:].reshape(grid.shape + (d, d))
+    s_mf = np.einsum("...k,...kij->...ij", Fbar, rtau)
+    return {"sigma_support": s_sup, "sigma_meanfield": s_mf, "tau": tau, "force_mean": Fbar,
+            "support_density": rho}
+
+
+def fields_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", support=None,
+                source=""):
+    """:func:`nullstress.stress.fields_tree` plus, with a ``support``, the mean-field fields of §4.
+
+    Adds ``sigma_support``, ``sigma_meanfield``, ``tau``, ``force_mean`` (:func:`meanfield_fields`) and, in
+    2D, ``violation`` = ``|sigma:u| / (|sigma| |u|)`` with ``u`` from the local ``τ`` (§4.1), NaN where the
+    support density is under half its maximum; the summary gains ``violation_median`` and ``support_rule``.
+    """
+    f = coarse_grain(network, width, cells, kernel=kernel, walls=walls)
+    tree, summary = _stress.fields_tree(network, width, cells, kernel=kernel, walls=walls, source=source, field=f)
+    if support is None:
+        return tree, summary
+    fields = tree["fields"]
+    mfd = meanfield_fields(network, support, f.grid, width, kernel)
+    fields.update({k: v for k, v in mfd.items() if k != "support_density"})
+    if network.dim == 2:
+        u = _u_tensor(mfd["tau"][..., 0, :, :], mfd["tau"][..., 1, :, :])
+        vio = violation(0.5 * (f.sigma + np.swapaxes(f.sigma, -1, -2)), u)
+        vio = np.where(mfd["support_density"] > 0.5 * np.nanmax(mfd["support_density"]), vio, np.nan)
+        fields["violation"] = vio
+        summary["violation_median"] = float(np.nanmedian(vio)) if np.isfinite(vio).any() else float("nan")
+    summary["support_rule"] = support.rule
+    tree["summary"]["attrs"].update({k: summary[k] for k in ("violation_median", "support_rule") if k in summary})
+    return tree, summary

@@ -30,6 +30,17 @@ def _ro(a):
     return a
 
 
+def minimum_image(dx, lengths, periodic):
+    """Minimum-image displacements: ``dx - L round(dx / L)`` along the periodic axes, ``dx`` elsewhere.
+
+    ``dx`` is ``(..., k)``; ``lengths`` and ``periodic`` are ``(k,)`` (box lengths, and which axes wrap).
+    The one place the package wraps displacements; :meth:`ContactNetwork.minimum_image` calls it.
+    """
+    dx = np.asarray(dx, float)
+    lengths = np.asarray(lengths, float)
+    return dx - np.asarray(periodic, bool) * lengths * np.round(dx / lengths)
+
+
 def _check(name, a, shape, dtype=float):
     """Coerce ``a`` to ``dtype`` and check its shape; ``None`` in ``shape`` matches any length."""
     try:
@@ -176,7 +187,7 @@ class ContactNetwork:
         L = box_hi - box_lo
         if branch_vectors is None:
             branch_vectors = positions[pairs[:, 1]] - positions[pairs[:, 0]]
-            branch_vectors = branch_vectors - periodic * L * np.round(branch_vectors / L)
+            branch_vectors = minimum_image(branch_vectors, L, periodic)
         else:
             branch_vectors = _check("branch_vectors", branch_vectors, (Nc, d)) * sgn
         branch_vectors = _check("branch_vectors", branch_vectors, (Nc, d))
@@ -298,6 +309,18 @@ class ContactNetwork:
         """(N,) int: contacts per grain, wall contacts and contacts with fixed grains included."""
         z = np.bincount(self.pairs.ravel(), minlength=self.n_grains)
         return z + np.bincount(self.wall_grains, minlength=self.n_grains)
+
+    def minimum_image(self, dx, axes=None) -> np.ndarray:
+        """Displacements ``dx`` (..., d) wrapped to the nearest periodic image of the box.
+
+        ``axes`` (an index, slice or list) selects the box axes that the last dimension of ``dx`` holds, e.g.
+        ``slice(0, d - 1)`` for horizontal offsets. Non-periodic axes are returned unchanged.
+        """
+        L = self.box_hi - self.box_lo
+        per = np.asarray(self.periodic, bool)
+        if axes is not None:
+            L, per = L[axes], per[axes]
+        return minimum_image(dx, L, per)
 
     # ------------------------------------------------------------------ bulk
     def bulk_mask(self, margin: float = 3.0) -> np.ndarray:

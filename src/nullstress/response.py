@@ -234,12 +234,6 @@ class SourceResponse:
         return float(np.abs(self.floor_loads).sum())
 
 
-def _min_image(dx, network, axes):
-    L = network.box_hi[axes] - network.box_lo[axes]
-    per = network.periodic[axes]
-    return dx - per * L * np.round(dx / L)
-
-
 def response_from_forces(network: ContactNetwork, source: int, push, contact_force_changes,
                          wall_force_changes, d_normal_forces, d_wall_normal_forces, *,
                          depth_fractions=(0.25, 0.5, 0.75), method="stiffness", residual=float("nan"),
@@ -278,7 +272,7 @@ def response_from_forces(network: ContactNetwork, source: int, push, contact_for
     loads_f = on_free @ e
     pts = np.concatenate([pts_w, pts_f])
     loads = np.concatenate([loads_w, loads_f]) / F
-    offs = _min_image(pts[:, hor] - xs[hor], net, hor)
+    offs = net.minimum_image(pts[:, hor] - xs[hor], hor)
     # cuts: contacts whose branch crosses y_c; the lower grain's force on the upper one
     cuts = {}
     yi = net.positions[net.pairs[:, 0], v]
@@ -292,7 +286,7 @@ def response_from_forces(network: ContactNetwork, source: int, push, contact_for
         # force on the upper grain: i is upper where ly < 0 (then the force on i is the lower grain's push)
         up_is_i = ly[cross] < 0
         f_on_upper = np.where(up_is_i[:, None], dFc[cross], -dFc[cross])
-        cuts[float(fr)] = (_min_image(xc - xs[hor], net, hor), (f_on_upper @ e) / F)
+        cuts[float(fr)] = (net.minimum_image(xc - xs[hor], hor), (f_on_upper @ e) / F)
     # response above the source
     above = (net.positions[net.pairs[:, 0], v] > xs[v]) & (net.positions[net.pairs[:, 1], v] > xs[v])
     tot = np.abs(d_normal_forces).sum()

@@ -55,46 +55,15 @@ import numpy as np
 from .errors import InputError
 from .network import ContactNetwork
 
+from .regions import (KERNELS, Region, _check_kernel, _quadrature,  # noqa: F401
+                      box_region, bulk_region, kernel_cutoff, kernel_region, kernel_value, region_contact_weights,
+                      slab_regions)
+
+# Regions and kernels live in nullstress.regions; they are re-exported here, where they were first defined.
 __all__ = ["KERNELS", "kernel_value", "kernel_cutoff", "Grid", "make_grid", "deposit", "contact_stresses",
            "contact_points", "coarse_grain", "StressField", "applied_forces", "Region", "box_region",
-           "slab_regions", "bulk_region", "kernel_region", "region_contact_weights", "love_stress", "divergence", "meanfield_fields",
+           "slab_regions", "bulk_region", "kernel_region", "region_contact_weights", "love_stress", "divergence",
            "fields_tree", "plot_fields"]
-
-KERNELS = ("gaussian", "lucy")
-
-
-# ---------------------------------------------------------------------------------------------- kernels
-def kernel_cutoff(width: float, kernel: str = "gaussian") -> float:
-    """Support radius of the kernel: ``4w`` for the (shifted) Gaussian, ``2w`` for Lucy."""
-    _check_kernel(kernel, width)
-    return 4.0 * width if kernel == "gaussian" else 2.0 * width
-
-
-def _check_kernel(kernel, width):
-    if kernel not in KERNELS:
-        raise InputError(f"kernel {kernel!r} not recognised; it must be one of {', '.join(KERNELS)}")
-    if not (np.isfinite(width) and width > 0):
-        raise InputError(f"coarse-graining width must be a positive number; got {width!r}")
-
-
-def kernel_value(r, width: float, dim: int, kernel: str = "gaussian"):
-    """The continuous kernel ``φ(r)`` (normalised to integrate to 1 over ``R^d``, zero beyond the cutoff).
-
-    The Gaussian is shifted down by its value at the cutoff ``4w`` so that it is continuous there (a
-    jump, as in a plain truncation at ``3w``, spoils finite-difference divergences as ``h -> 0``); the
-    shift and the truncation change its mass by ``~1e-3``, which the discrete kernels used for the fields
-    and :func:`kernel_region` remove by renormalising.
-    """
-    _check_kernel(kernel, width)
-    r = np.asarray(r, float)
-    c = kernel_cutoff(width, kernel)
-    if kernel == "gaussian":
-        out = (2 * np.pi * width**2) ** (-dim / 2) * (np.exp(-0.5 * (r / width) ** 2) - np.exp(-0.5 * (c / width) ** 2))
-    else:  # Lucy (1977), as in MercuryCG
-        q = r / c
-        norm = 5.0 / (np.pi * c**2) if dim == 2 else 105.0 / (16.0 * np.pi * c**3)
-        out = norm * (1 + 3 * q) * (1 - q) ** 3
-    return np.where(r < c, out, 0.0)
 
 
 # ---------------------------------------------------------------------------------------------- grid
@@ -286,11 +255,6 @@ def contact_stresses(network: ContactNetwork, walls: str = "point"):
     return starts, l, P[:, :, None] * l[:, None, :]
 
 
-def _quadrature(q):
-    x, w = np.polynomial.legendre.leggauss(int(q))
-    return 0.5 * (x + 1), 0.5 * w
-
-
 def contact_points(starts, branches, values, quadrature):
     """Gauss–Legendre points along each segment with the values weighted by the quadrature weights."""
     s, w = _quadrature(quadrature)
@@ -414,152 +378,6 @@ def coarse_grain(network: ContactNetwork, width: float, cells, *, kernel: str = 
                        S.sum(axis=0), {})
 
 
-# ---------------------------------------------------------------------------------------------- regions
-@dataclass(frozen=True)
-class Region:
-    """Where an average is taken: grain weights, a volume, and how contacts are weighted.
-
-    Attributes
-    ----------
-    name : str
-    weights : (N,) float
-        Weight of each grain (its centre) in the region: 0/1 for boxes and masks, ``φ(x_a - centre)`` for
-        kernels (then ``volume`` is 1 and averages are densities).
-    volume : float
-    lo, hi : (d,) or None
-        For box regions: each contact is weighted by the fraction of its branch inside the box.
-    centre, width, kernel : for kernel regions: contacts weighted by the line integral of the kernel.
-    """
-
-    name: str
-    weights: np.ndarray
-    volume: float
-    lo: np.ndarray | None = None
-    hi: np.ndarray | None = None
-    centre: np.ndarray | None = None
-    width: float | None = None
-    kernel: str = "gaussian"
-    kernel_norm: float = 1.0
-    period: np.ndarray | None = None
-
-    def contact_weights(self, starts, branches, quadrature=8):
-        """(K,) weight of each segment ``starts -> starts + branches`` in the region."""
-        if self.lo is not None:
-            return _box_fraction(starts, branches, self.lo, self.hi)
-        if self.centre is not None:
-            s, w = _quadrature(quadrature)
-            pts = starts[None] + s[:, None, None] * branches[None]
-            phi = kernel_value(np.linalg.norm(_min_image(pts - self.centre, self.period), axis=-1), self.width,
-                               starts.shape[1], self.kernel)
-            return (w[:, None] * phi).sum(axis=0) / self.kernel_norm
-        raise InputError(f"region {self.name!r} has grain weights only; use region_contact_weights")
-
-
-def _min_image(dx, period):
-    """Minimum-image displacements; ``period`` is the box length in periodic directions, ``inf`` elsewhere."""
-    if period is None:
-        return dx
-    p = np.where(np.isfinite(period), period, 1.0)
-    return np.where(np.isfinite(period), dx - p * np.round(dx / p), dx)
-
-
-def _box_fraction(a, l, lo, hi):
-    """Fraction of each segment ``a + s l`` (``0 <= s <= 1``) inside the box ``[lo, hi)`` (Liang–Barsky)."""
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        t0 = (lo - a) / l
-        t1 = (hi - a) / l
-    tmin = np.where(l == 0, np.where((a >= lo) & (a < hi), -np.inf, np.inf), np.minimum(t0, t1))
-    tmax = np.where(l == 0, np.where((a >= lo) & (a < hi), np.inf, -np.inf), np.maximum(t0, t1))
-    enter = np.clip(tmin.max(axis=1), 0, 1)
-    leave = np.clip(tmax.min(axis=1), 0, 1)
-    return np.maximum(leave - enter, 0.0)
-
-
-def box_region(network: ContactNetwork, lo, hi, name="box") -> Region:
-    """Grains with centres in ``[lo, hi)``, contacts by the fraction of their branch inside."""
-    lo = np.asarray(lo, float)
-    hi = np.asarray(hi, float)
-    if lo.shape != (network.dim,) or hi.shape != (network.dim,) or np.any(hi <= lo):
-        raise InputError(f"box region needs lo < hi, each of shape ({network.dim},); got lo={lo}, hi={hi}")
-    x = network.positions
-    w = (np.all((x >= lo) & (x < hi), axis=1) & ~network.fixed).astype(float)
-    vol = float(np.prod(hi - lo))
-    # a region spanning a periodic direction has no edge there: branches crossing the seam count in full
-    span = network.periodic & (lo <= network.box_lo) & (hi >= network.box_hi)
-    lo = np.where(span, -np.inf, lo)
-    hi = np.where(span, np.inf, hi)
-    return Region(name, w, vol, lo=lo, hi=hi)
-
-
-def slab_regions(network: ContactNetwork, n_slabs: int = 4, lo=None, hi=None) -> list:
-    """``n_slabs`` horizontal slabs of equal thickness spanning the box horizontally.
-
-    Vertically they span ``[lo, hi)``, by default from the lowest to the highest free-grain centre (the
-    top bound nudged up so that the top grains are included).
-    """
-    v = network.vertical
-    free = ~network.fixed
-    if int(n_slabs) < 1 or not free.any():
-        raise InputError(f"n_slabs={n_slabs}; expected >= 1 and a network with free grains")
-    z = network.positions[free, v]
-    lo = z.min() if lo is None else float(lo)
-    hi = z.max() + 1e-9 * max(1.0, abs(z.max())) if hi is None else float(hi)
-    edges = np.linspace(lo, hi, int(n_slabs) + 1)
-    out = []
-    for k in range(int(n_slabs)):
-        blo = np.array(network.box_lo, float)
-        bhi = np.array(network.box_hi, float)
-        blo[v], bhi[v] = edges[k], edges[k + 1]
-        out.append(box_region(network, blo, bhi, name=f"slab{k}"))
-    return out
-
-
-def bulk_region(network: ContactNetwork, margin: float = 3.0) -> Region:
-    """The bulk: free grains at least ``margin`` diameters from walls, floor and free surface.
-
-    Its volume is the bounding box of those centres widened by one mean grain spacing ``ρ^{-1/d}`` (a
-    centre-counting estimate, error of order one layer over the region size). Contacts count by the mean
-    of the weights of their two grains (Love–Weber half-and-half partition).
-    """
-    b = network.bulk_mask(margin)
-    if b.sum() < 2:
-        # small packs: fall back to all free grains
-        b = ~network.fixed
-    x = network.positions[b]
-    ext = x.max(axis=0) - x.min(axis=0)
-    ext = np.where(ext > 0, ext, network.mean_diameter)
-    a = (np.prod(ext) / b.sum()) ** (1.0 / network.dim)
-    return Region("bulk", b.astype(float), float(np.prod(ext + a)))
-
-
-def kernel_region(network: ContactNetwork, centre, width: float, kernel: str = "gaussian") -> Region:
-    """Grains weighted by ``φ(x_a - centre)``: averages become local densities (volume 1)."""
-    centre = np.asarray(centre, float)
-    _check_kernel(kernel, width)
-    # renormalise for the truncated tail so that a uniform medium gives the exact density
-    r = kernel_cutoff(width, kernel)
-    q = np.linspace(0, r, 4001)
-    shell = 2 * np.pi * q if network.dim == 2 else 4 * np.pi * q**2
-    norm = float(np.trapezoid(kernel_value(q, width, network.dim, kernel) * shell, q))
-    period = np.where(network.periodic, network.box_hi - network.box_lo, np.inf)
-    if np.any(network.periodic & (2 * r >= period)):
-        raise InputError(f"kernel cutoff {r:g} reaches round the periodic box {period}: use a smaller width")
-    dist = np.linalg.norm(_min_image(network.positions - centre, period), axis=1)
-    w = kernel_value(dist, width, network.dim, kernel) / norm
-    w = np.where(network.fixed, 0.0, w)
-    return Region("kernel", w, 1.0, centre=centre, width=float(width), kernel=kernel, kernel_norm=norm,
-                  period=period)
-
-
-def region_contact_weights(network: ContactNetwork, region: Region, starts, branches, grains=None):
-    """Contact weights: box fraction, kernel line integral, or the mean of the two grains' weights."""
-    if region.lo is not None or region.centre is not None:
-        return region.contact_weights(starts, branches)
-    i, j = grains
-    wj = np.where(j >= 0, region.weights[np.maximum(j, 0)], region.weights[i])
-    return 0.5 * (region.weights[i] + wj)
-
-
 def love_stress(network: ContactNetwork, region: Region, walls: str = "branch") -> np.ndarray:
     """Region-averaged Love/Christoffersen stress ``(1/V) Σ_c w_c P_c^i l_c^j`` (d, d), tangential included.
 
@@ -577,37 +395,15 @@ def love_stress(network: ContactNetwork, region: Region, walls: str = "branch") 
 
 
 # ---------------------------------------------------------------------------------------------- files
-def meanfield_fields(network: ContactNetwork, support, grid: Grid, width: float, kernel: str = "gaussian"):
-    """Coarse-grained paper stress, τ, F̄ and ``ρ F̄^k τ^kij`` on ``grid`` (paper Eqs. (sigma.of.n), (constitutive)).
+def fields_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", source="",
+                field: StressField | None = None):
+    """Everything ``nullstress stress`` writes, as an ``io.write_h5`` tree, and a one-screen summary.
 
-    Each grain's ``Σ_γ <n|^k n n R`` and ``F_α`` are deposited at its centre (the paper's
-    ``δ(x_α - x)``), so ``ρτ`` and ``ρF̄`` are kernel averages and ``sigma_meanfield = (ρF̄)^k (ρτ)^kij / ρ``.
+    ``field``: a :func:`coarse_grain` result already computed with these parameters (reused, not redone).
+    The mean-field fields (``sigma_support`` ... ``violation``) are added by
+    :func:`nullstress.meanfield.fields_tree`.
     """
-    from .meanfield import dual_basis
-    d = network.dim
-    b = dual_basis(network, support)
-    v = b.valid
-    F = b.passed_forces
-    vals = np.hstack([np.ones((v.sum(), 1)), F[v], b.grain_tau()[v].reshape(-1, d**3),
-                      b.grain_stress(F)[v].reshape(-1, d * d)])
-    dep = np.moveaxis(deposit(grid, network.positions[v], vals, width, kernel), 0, -1)
-    rho = dep[..., 0]
-    ok = rho > 1e-3 * rho.max()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(ok, 1.0 / rho, np.nan)
-    Fbar = dep[..., 1:1 + d] * inv[..., None]
-    rtau = dep[..., 1 + d:1 + d + d**3].reshape(grid.shape + (d, d, d))
-    tau = rtau * inv[..., None, None, None]
-    s_sup = dep[..., 1 + d + d**3:].reshape(grid.shape + (d, d))
-    s_mf = np.einsum("...k,...kij->...ij", Fbar, rtau)
-    return {"sigma_support": s_sup, "sigma_meanfield": s_mf, "tau": tau, "force_mean": Fbar,
-            "support_density": rho}
-
-
-def fields_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", support=None,
-                source=""):
-    """Everything ``nullstress stress`` writes, as an ``io.write_h5`` tree, and a one-screen summary."""
-    f = coarse_grain(network, width, cells, kernel=kernel, walls=walls)
+    f = coarse_grain(network, width, cells, kernel=kernel, walls=walls) if field is None else field
     g = f.grid
     d = network.dim
     div = f.divergence()
@@ -621,17 +417,6 @@ def fields_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussia
     summary = {"grid_shape": list(g.shape), "spacing": g.spacing.tolist(), "width": float(width), "kernel": kernel,
                "quadrature": f.quadrature, "walls": walls, "integral_rel_error": ierr,
                "divergence_rel_error": err, "contact_sum": csum}
-    if support is not None:
-        mfd = meanfield_fields(network, support, g, width, kernel)
-        fields.update({k: v for k, v in mfd.items() if k != "support_density"})
-        if d == 2:
-            from .meanfield import _u_tensor, violation
-            u = _u_tensor(mfd["tau"][..., 0, :, :], mfd["tau"][..., 1, :, :])
-            vio = violation(0.5 * (f.sigma + np.swapaxes(f.sigma, -1, -2)), u)
-            vio = np.where(mfd["support_density"] > 0.5 * np.nanmax(mfd["support_density"]), vio, np.nan)
-            fields["violation"] = vio
-            summary["violation_median"] = float(np.nanmedian(vio)) if np.isfinite(vio).any() else float("nan")
-        summary["support_rule"] = support.rule
     names = "xyz" if d == 3 else "xy"
     tree = {"attrs": {"source": source, "width": float(width), "kernel": kernel, "cutoff": kernel_cutoff(width, kernel),
                       "quadrature": f.quadrature, "walls": walls, "dim": d, "cells": list(g.cells)},

@@ -94,7 +94,7 @@ def _parse_grid(text):
 
 def run_stress(args):
     from .. import io
-    from ..stress import fields_tree
+    from ..meanfield import fields_tree
     cells = _parse_grid(args.grid)
     io.check_output_path(args.out, args.overwrite)
     net = io.read_network(args.file)

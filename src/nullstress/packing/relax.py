@@ -115,8 +115,7 @@ def displacements(before: ContactNetwork, after: ContactNetwork) -> np.ndarray:
     if not np.array_equal(before.ids[rows], after.ids):
         raise InputError("the two networks do not hold the same grains (atom ids differ)")
     u = after.positions - before.positions[rows]
-    L = after.box_hi - after.box_lo
-    return u - after.periodic * L * np.round(u / L)
+    return after.minimum_image(u)
 
 
 def _supporter_keys(net: ContactNetwork, sup: Support):

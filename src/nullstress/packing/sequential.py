@@ -771,7 +771,7 @@ def _top_down(order_rows, sup_rows, normals, d, out_F, out_f):
 import time  # noqa: E402
 
 from ..errors import InputError  # noqa: E402
-from ..network import ContactNetwork, Support  # noqa: E402
+from ..network import ContactNetwork, Support, minimum_image  # noqa: E402
 
 __all__ = ["sequential", "parse_radii", "floor_hole_radius", "self_weight_coefficients", "full_load_forces",
            "full_load_profile",
@@ -1080,7 +1080,7 @@ def _assemble(dim, pos, radall, n0, sup_t, sup_i, ext_t, ext_i, n_ext, Wx, Wy, p
     L = np.array([Wx, Wy, 1.0])
     bv = pos[pairs[:, 1]] - pos[pairs[:, 0]]
     if periodic:
-        bv[:, :2] -= L[:2] * np.round(bv[:, :2] / L[:2])
+        bv[:, :2] = minimum_image(bv[:, :2], L[:2], True)
     bv = bv[:, cols]
     normals = bv / np.linalg.norm(bv, axis=1)[:, None]
     wall_normals_all = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1]], float)[:, cols]
