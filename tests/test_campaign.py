@@ -23,15 +23,15 @@ NS = [sys.executable, "-m", "nullstress"]
 
 # Writes the pocket disk of angle THETA to OUT through io.write_network (atomic: a .part file, then rename).
 # While the file HOLD exists it sits inside the atomic write, so a test can kill it midway; it records its pid,
-# and appends "seed" to RUNS so a test can count executions.
+# and appends "seed pid runner" to RUNS so a test can count executions and tell which runner made each.
 MAKE = textwrap.dedent('''\
     import os, sys, time
+    out, theta, seed, hold, runs = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
+    with open(runs, "a") as fh:  # first, before the imports (seconds on a loaded machine)
+        fh.write(f"{seed} {os.getpid()} {os.environ.get('NULLSTRESS_CAMPAIGN_RUNNER', '-')}\\n")
     import numpy as np
     import nullstress as ns
     from nullstress import io
-    out, theta, seed, hold, runs = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
-    with open(runs, "a") as fh:
-        fh.write(f"{seed} {os.getpid()}\\n")
     th = np.deg2rad(theta)
     x = np.array([[-2 * np.sin(th), 0], [2 * np.sin(th), 0], [0, 2 * np.cos(th)]])
     net = ns.ContactNetwork.from_arrays(x, [1, 1, 1], fixed=[True, True, False], pairs=[[2, 0], [1, 2]],
@@ -296,6 +296,12 @@ def test_two_runners_never_run_the_same_job(tmp_path):
     while len(runs(tmp_path)) < 2 and time.time() - t0 < 30:
         time.sleep(0.05)
     time.sleep(0.3)
+    # Every make holds until its hold file goes, and each runner runs one job at a time: two makes alive at
+    # once, one started by each runner, is the overlap the lock has to survive.
+    started = [ln.split() for ln in (tmp_path / "runs.txt").read_text().splitlines() if ln]
+    assert len(started) == 2, started
+    assert {int(r[2]) for r in started} == {a.pid, b.pid}
+    assert all(pid_alive(int(r[1])) for r in started)
     for s in (1, 2, 3, 4):
         (tmp_path / f"hold.{s}").unlink()
     for p in (a, b):

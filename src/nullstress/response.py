@@ -1,4 +1,4 @@
-"""Perturbation-response experiments and their profile metrics (issue 6; paper §6.4, Fig. 1).
+"""Perturbation-response experiments and their profile metrics (paper §6.4, Fig. 1).
 
 Push one grain with a small force ``δF`` and measure where the extra force arrives: on the floor and on
 horizontal cuts between the source and the floor. A null-stress (isostatic, frictionless) pack sends it down a
@@ -27,17 +27,20 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from .errors import InputError
 from .network import ContactNetwork
+from .stats import Estimate, bootstrap, mean_sem
 
 __all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "choose_sources", "push_vector",
            "SourceResponse", "stiffness_responses", "lammps_responses", "lammps_session", "pour_session", "meanfield_lambda", "from_networks", "response_from_forces", "bin_profile",
            "profile_metrics", "Ensemble", "ensemble", "width_exponent", "meanfield_cone", "green_function_response",
            "plot_profiles", "FLAMANT_FWHM", "BOUSSINESQ_FWHM", "delta_network", "delta_stress", "cut_load",
-           "plot_delta_sigma", "reference_support"]
+           "plot_delta_sigma", "reference_support", "ProfileMetric", "PROFILE_METRICS", "profile_metric", "pool",
+           "SOURCE_METRICS", "draw_floor_profiles"]
 
 #: Full width at half maximum of the Flamant profile over h: (1+X²)^-2 = 1/2 at X² = √2 - 1.
 FLAMANT_FWHM = 2.0 * math.sqrt(math.sqrt(2.0) - 1.0)
@@ -666,35 +669,81 @@ def _symmetrise(X, p, dim):
     return X[half:], ps
 
 
+@dataclass(frozen=True)
+class ProfileMetric:
+    """One number measured on a floor (or cut) profile: the one place a response metric is defined.
+
+    ``function(X, p, k)`` gets the symmetrised profile (``X >= 0`` in units of ``h``, values ``p``) and the
+    index ``k`` of its maximum, and returns a float. ``label`` is the column header of the tables
+    (``nullstress compare``, ``respond``); ``table`` says whether the compare table shows it.
+    """
+
+    name: str
+    label: str
+    function: Callable
+    table: bool = True
+
+
+PROFILE_METRICS: dict = {}
+
+
+def profile_metric(name: str, label: str, *, table: bool = True):
+    """Register ``function(X, p, k) -> float`` as a profile metric (decorator).
+
+    A registered metric is measured by :func:`profile_metrics`, bootstrapped by :func:`ensemble`, reported by
+    :func:`respond`, aggregated and shown by :mod:`nullstress.compare`: adding one is this one change.
+    """
+    def deco(function):
+        if name in PROFILE_METRICS:
+            raise ValueError(f"profile metric {name!r} is already registered")
+        PROFILE_METRICS[name] = ProfileMetric(name, label, function, table)
+        return function
+    return deco
+
+
+@profile_metric("lambda_from_peaks", "λ from peaks")
+def _lambda_from_peaks(X, p, k):
+    """``(peak separation / 2h)² = peaks_over_h²``: the cone ``±√λ h`` (§4.2); 0 for a central peak."""
+    return float(X[k]) ** 2 if k > 0 else 0.0
+
+
+@profile_metric("fwhm_over_h", "FWHM/h")
+def _fwhm_over_h(X, p, k):
+    """Twice the outermost ``|X|`` where the profile falls to half its maximum (linear interpolation).
+    Flamant: ``2 √(√2 - 1) = 1.287``."""
+    half = p[k] / 2
+    beyond = np.nonzero(p[k:] < half)[0]
+    if not len(beyond):
+        return float("nan")
+    m = k + beyond[0]
+    return float(2 * (X[m - 1] + (p[m - 1] - half) * (X[m] - X[m - 1]) / (p[m - 1] - p[m])))
+
+
+@profile_metric("two_peak_index", "two-peak index")
+def _two_peak_index(X, p, k):
+    """Value at zero offset over the peak value (1 for a single central peak, < 1 for two peaks or a ring
+    with a dip between them); the first bin (``|X| = ΔX/2``) is the best estimate of the centre."""
+    return float(p[0] / p[k])
+
+
+@profile_metric("peaks_over_h", "peak |X|/h", table=False)
+def _peaks_over_h(X, p, k):
+    """``|X|`` of the maximum; the peaks sit at ``±`` it (2D), the ring at it (3D)."""
+    return float(X[k]) if k > 0 else 0.0
+
+
 def profile_metrics(centres, p, dim=2) -> dict:
-    """Peak offset, λ from the peaks, FWHM, two-peak index of a profile (binned at ``centres``, units of h).
+    """Every registered :data:`PROFILE_METRICS` of a profile (binned at ``centres``, units of h).
 
-    2D profiles are symmetrised first (``X -> |X|``; bins must be symmetric about 0, even in number).
-
-    * ``peaks_over_h``: ``|X|`` of the maximum; the peaks sit at ``±`` it (2D), the ring at it (3D).
-    * ``lambda_from_peaks``: ``(peak separation / 2h)² = peaks_over_h²`` (the cone ``±√λ h``, §4.2).
-    * ``fwhm_over_h``: twice the outermost ``|X|`` where the profile falls to half its maximum (linear
-      interpolation). Flamant: ``2 √(√2 - 1) = 1.287``.
-    * ``two_peak_index``: value at zero offset over the peak value (1 for a single central peak, < 1 for two
-      peaks or a ring with a dip between them).
+    2D profiles are symmetrised first (``X -> |X|``; bins must be symmetric about 0, even in number). A
+    profile with no positive value gives NaN for every metric. The metrics (see each function): 
+    ``lambda_from_peaks``, ``fwhm_over_h``, ``two_peak_index``, ``peaks_over_h``.
     """
     X, ps = _symmetrise(np.asarray(centres, float), np.asarray(p, float), dim)
     if not np.any(np.isfinite(ps)) or np.nanmax(ps) <= 0:
-        nan = float("nan")
-        return {"peaks_over_h": nan, "lambda_from_peaks": nan, "fwhm_over_h": nan, "two_peak_index": nan}
+        return {name: float("nan") for name in PROFILE_METRICS}
     k = int(np.nanargmax(ps))
-    pk = ps[k]
-    # value at zero: extrapolate the first bin (|X| = ΔX/2) is the best estimate of the centre
-    p0 = ps[0]
-    half = pk / 2
-    beyond = np.nonzero(ps[k:] < half)[0]
-    if len(beyond):
-        m = k + beyond[0]
-        x_half = X[m - 1] + (ps[m - 1] - half) * (X[m] - X[m - 1]) / (ps[m - 1] - ps[m])
-    else:
-        x_half = float("nan")
-    return {"peaks_over_h": float(X[k]) if k > 0 else 0.0, "lambda_from_peaks": float(X[k]) ** 2 if k > 0 else 0.0,
-            "fwhm_over_h": float(2 * x_half), "two_peak_index": float(p0 / pk)}
+    return {name: m.function(X, ps, k) for name, m in PROFILE_METRICS.items()}
 
 
 def width_exponent(depths, widths) -> float:
@@ -743,12 +792,12 @@ class Ensemble:
         return self.floor.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.full(self.floor.shape[1], np.nan)
 
 
-def _mean_sem(x):
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return {"value": float("nan"), "sem": float("nan")}
-    return {"value": float(x.mean()), "sem": float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")}
+SOURCE_METRICS = ("floor_abs_sum", "floor_sum", "above_fraction", "linearity", "contacts_changed", "h", "residual")
+"""Per-source numbers of a :class:`SourceResponse` that :func:`ensemble` averages (mean ± standard error)."""
+
+
+def _vs(e: Estimate) -> dict:
+    return {"value": e.value, "sem": e.sem}
 
 
 def ensemble(responses, *, bin_width=0.1, x_max=None, n_boot=200, seed=0) -> Ensemble:
@@ -774,30 +823,22 @@ def ensemble(responses, *, bin_width=0.1, x_max=None, n_boot=200, seed=0) -> Ens
     fracs = sorted(responses[0].cuts)
     cuts = {fr: np.array([bin_profile(r.cuts[fr][0], r.cuts[fr][1], fr * r.h, dim, edges) for r in responses])
             for fr in fracs}
-    mean = floor.mean(axis=0)
-    met = profile_metrics(centres, mean, dim)
-    rng = np.random.default_rng(seed)
-    n = len(floor)
-    boots = []
-    if n > 1:
-        for _ in range(n_boot):
-            pick = rng.integers(0, n, n)
-            boots.append(profile_metrics(centres, floor[pick].mean(axis=0), dim))
-    metrics = {}
-    for key, val in met.items():
-        b = np.array([bb[key] for bb in boots]) if boots else np.array([])
-        b = b[np.isfinite(b)]
-        metrics[key] = {"value": val, "sem": float(b.std(ddof=1)) if len(b) > 1 else float("nan")}
-    per = {"floor_abs_sum": [r.floor_abs_sum for r in responses], "floor_sum": [r.floor_sum for r in responses],
-           "above_fraction": [r.above_fraction for r in responses], "linearity": [r.linearity for r in responses],
-           "contacts_changed": [r.contacts_changed for r in responses], "h": [r.h for r in responses],
-           "residual": [r.residual for r in responses]}
+    per = {k: np.asarray([getattr(r, k) for r in responses], float) for k in SOURCE_METRICS}
+    return _measure(dim, edges, centres, floor, cuts, per, n_boot=n_boot, seed=seed)
+
+
+def _measure(dim, edges, centres, floor, cuts, per, *, n_boot=200, seed=0) -> Ensemble:
+    """The metrics of an ensemble of binned profiles: bootstrap over sources (:func:`nullstress.stats.bootstrap`)
+    for the profile metrics of the mean profile, mean ± sem of the per-source numbers, the width exponent."""
+    boot = bootstrap(floor, lambda f: profile_metrics(centres, f.mean(axis=0), dim), n_boot=n_boot, seed=seed)
+    met = {k: e.value for k, e in boot.items()}
+    metrics = {k: _vs(e) for k, e in boot.items()}
     for key, vals in per.items():
-        metrics[key] = _mean_sem(vals)
+        metrics[key] = _vs(mean_sem(vals))
     # width against depth: FWHM of the mean cut profiles (in units of each cut's depth) times the depth
-    hm = float(np.mean([r.h for r in responses]))
+    hm = float(np.mean(per["h"]))
     depths, widths = [], []
-    for fr in fracs:
+    for fr in sorted(cuts):
         w = profile_metrics(centres, cuts[fr].mean(axis=0), dim)["fwhm_over_h"]
         depths.append(fr * hm)
         widths.append(w * fr * hm)
@@ -805,11 +846,57 @@ def ensemble(responses, *, bin_width=0.1, x_max=None, n_boot=200, seed=0) -> Ens
     widths.append(met["fwhm_over_h"] * hm)
     metrics["width_exponent"] = {"value": width_exponent(depths, widths), "sem": float("nan")}
     metrics["cut_fwhm"] = {"depths": depths, "widths": widths}
-    return Ensemble(dim, edges, centres, floor, cuts, metrics,
-                    {k: np.asarray(v, float) for k, v in per.items()})
+    return Ensemble(dim, edges, centres, floor, cuts, metrics, per)
+
+
+def pool(ensembles, *, n_boot=200, seed=0) -> Ensemble:
+    """One :class:`Ensemble` of every source of several (e.g. the packs of one friction), measured anew.
+
+    The profiles must share their bins. The profile metrics are of the pooled mean profile, with bootstrap
+    errors over the pooled sources (as :func:`ensemble` measures one pack's).
+    """
+    ensembles = list(ensembles)
+    if not ensembles:
+        raise InputError("no ensembles to pool")
+    e0 = ensembles[0]
+    if any(e.dim != e0.dim or not np.array_equal(e.edges, e0.edges) for e in ensembles):
+        raise InputError("ensembles to pool must share their dimension and profile bins (same --bin and x_max)")
+    floor = np.concatenate([e.floor for e in ensembles])
+    cuts = {fr: np.concatenate([e.cuts[fr] for e in ensembles]) for fr in e0.cuts}
+    per = {k: np.concatenate([e.per_source[k] for e in ensembles]) for k in e0.per_source}
+    return _measure(e0.dim, e0.edges, e0.centres, floor, cuts, per, n_boot=n_boot, seed=seed)
 
 
 # ------------------------------------------------------------------------------------------- figure
+def draw_floor_profiles(ax, ensembles: dict, *, green=None, green_note=None, lam=None, reference_label=None,
+                        cone_legend=False):
+    """Floor profiles (mean ± sem) of ``ensembles`` (label -> :class:`Ensemble`) on ``ax``, with the
+    Flamant (2D) / Boussinesq (3D) reference, the isostatic Green function ``green`` (an Ensemble; or, with
+    ``green_note``, only a legend entry saying why it is not drawn) and the mean-field cone at ``±√λ``
+    (drawn for ``λ > 0`` only: a negative ``λ`` has no real cone)."""
+    first = next(iter(ensembles.values()))
+    X = first.centres
+    Xf = np.linspace(X.min(), X.max(), 400)
+    ref = flamant(Xf) if first.dim == 2 else boussinesq(Xf)
+    for lab, en in ensembles.items():
+        ax.errorbar(en.centres, en.floor_mean, yerr=en.floor_sem, fmt="o-", ms=2, lw=1, capsize=1, label=lab)
+    if green is not None:
+        ax.plot(green.centres, green.floor_mean, "k:", lw=1, label="isostatic Green function")
+    elif green_note:
+        ax.plot([], [], "k:", lw=1, label=green_note)
+    ax.plot(Xf, ref, "k--", lw=1, label=reference_label or ("Flamant" if first.dim == 2 else "Boussinesq"))
+    if lam is not None and np.isfinite(lam) and lam > 0:
+        for sg in (-1, 1) if first.dim == 2 else (1,):
+            ax.axvline(sg * np.sqrt(lam), color="tab:gray", lw=0.8, ls="-.")
+        if cone_legend:
+            ax.plot([], [], color="tab:gray", lw=0.8, ls="-.", label=f"mean-field cone ±√λ, λ={lam:.2f}")
+    ax.axhline(0, color="0.7", lw=0.5)
+    ax.set_xlabel("x / h" if first.dim == 2 else "r / h")
+    ax.set_ylabel("floor load  p h / F" if first.dim == 2 else "floor load  p h² / F")
+    ax.legend(fontsize=7)
+    return ax
+
+
 def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True, title=None):
     """Floor profiles (mean ± sem) of one or more ensembles with Flamant/Boussinesq, Green function, cone.
 
@@ -823,19 +910,7 @@ def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True
     X = first.centres
     Xf = np.linspace(X.min(), X.max(), 400)
     ref = flamant(Xf) if first.dim == 2 else boussinesq(Xf)
-    ax = axes[0]
-    for lab, en in ensembles.items():
-        ax.errorbar(en.centres, en.floor_mean, yerr=en.floor_sem, fmt="o-", ms=2, lw=1, capsize=1, label=lab)
-    if green is not None:
-        ax.plot(green.centres, green.floor_mean, "k:", lw=1, label="isostatic Green function")
-    ax.plot(Xf, ref, "k--", lw=1, label="Flamant" if first.dim == 2 else "Boussinesq")
-    if lam is not None and np.isfinite(lam):
-        for s in (-1, 1) if first.dim == 2 else (1,):
-            ax.axvline(s * np.sqrt(lam), color="tab:gray", lw=0.8, ls="-.")
-    ax.axhline(0, color="0.7", lw=0.5)
-    ax.set_xlabel("x / h" if first.dim == 2 else "r / h")
-    ax.set_ylabel("floor load  p h / F" if first.dim == 2 else "floor load  p h² / F")
-    ax.legend(fontsize=7)
+    draw_floor_profiles(axes[0], ensembles, green=green, lam=lam)
     ax = axes[1]
     for fr, prof in first.cuts.items():
         ax.plot(first.centres, prof.mean(axis=0), lw=1, label=f"cut at depth {fr:g} h")
@@ -908,17 +983,15 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
     summary = {"method": method, "direction": direction, "eps": eps, "sources": len(resp),
                "h_mean": m["h"]["value"], "friction": fric, "stiffness": base.metadata.get("stiffness"),
                "linearity": m["linearity"], "contacts_changed": m["contacts_changed"],
-               "fwhm_over_h": m["fwhm_over_h"], "two_peak_index": m["two_peak_index"],
-               "peaks_over_h": m["peaks_over_h"], "lambda_from_peaks": m["lambda_from_peaks"],
+               **{k: m[k] for k in PROFILE_METRICS},
                "floor_abs_sum": m["floor_abs_sum"], "floor_sum": m["floor_sum"],
                "above_fraction": m["above_fraction"], "width_exponent": m["width_exponent"],
                "flamant_fwhm_over_h": FLAMANT_FWHM if base.dim == 2 else float("nan"),
                "boussinesq_fwhm_over_h": BOUSSINESQ_FWHM if base.dim == 3 else float("nan"),
                "lambda_meanfield": lam, "wall_time_s": wall}
     if gens is not None:
-        summary["green_fwhm_over_h"] = gens.metrics["fwhm_over_h"]
-        summary["green_two_peak_index"] = gens.metrics["two_peak_index"]
-        summary["green_floor_abs_sum"] = gens.metrics["floor_abs_sum"]
+        for k in [k for k, pm in PROFILE_METRICS.items() if pm.table] + ["floor_abs_sum"]:
+            summary[f"green_{k}"] = gens.metrics[k]
     if timing:
         summary["resettle_steps_mean"] = float(np.mean(timing["steps"]))
         summary["pack_steps"] = base.metadata.get("lammps_steps")
