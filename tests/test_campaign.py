@@ -47,7 +47,8 @@ MAKE = textwrap.dedent('''\
 ''')
 
 
-def pocket_spec(tmp_path, seeds=(1, 2, 3), theta=30.0, extra="", timeout=30, attempts=2, probe_file=None):
+def pocket_spec(tmp_path, seeds=(1, 2, 3), theta=30.0, extra="", timeout=30, attempts=2, probe_file=None,
+                make_timeout=None):
     (tmp_path / "make.py").write_text(MAKE)
     probe = "{make}" if probe_file is None else "{file}"
     spec = textwrap.dedent(f'''\
@@ -66,6 +67,7 @@ def pocket_spec(tmp_path, seeds=(1, 2, 3), theta=30.0, extra="", timeout=30, att
         argv = ["{{python}}", "{tmp_path / 'make.py'}", "{{out}}", "{{theta}}", "{{seed}}",
                 "{tmp_path / 'hold'}", "{tmp_path / 'runs.txt'}"]
         output = "net.h5"
+        {"" if make_timeout is None else f"timeout = {make_timeout!r}"}
 
         [operation.probe]
         command = ["info", "{probe}", "--json"]
@@ -314,7 +316,8 @@ def test_two_runners_never_run_the_same_job(tmp_path):
 def test_timeout_kills_the_process_group(tmp_path):
     (tmp_path / "hold").touch()
     (tmp_path / "hold.1").touch()
-    cli("init", pocket_spec(tmp_path, seeds=[1, 2], timeout=1.5), tmp_path / "c")
+    # only the held make times out: the probe (`nullstress info`, seconds of imports on a loaded machine) has 30 s
+    cli("init", pocket_spec(tmp_path, seeds=[1, 2], make_timeout=1.5), tmp_path / "c")
     cli("run", tmp_path / "c", "--no-progress")
     jobs = jobs_by_seed(tmp_path / "c")
     f = jobs[1].doc["failures"]["make"]
