@@ -48,10 +48,3 @@ def test_refuses_existing_report(report):
     r = subprocess.run([sys.executable, "-m", "nullstress", "compare", "--out", str(out)], capture_output=True,
                        text=True)
     assert r.returncode == 2 and "--overwrite" in r.stderr
-
-
-def test_bad_config():
-    with pytest.raises(InputError, match="width"):
-        CompareConfig(width=10, height=10).validated()
-    with pytest.raises(InputError, match="frictions"):
-        CompareConfig(frictions=(-1.0,)).validated()

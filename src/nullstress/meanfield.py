@@ -553,12 +553,21 @@ def analyse(network: ContactNetwork, support: Support, n_slabs: int = 4, margin:
     """Everything ``nullstress meanfield`` prints: τ, ρ, λ, angles, Ansatz ratio, bulk and per slab.
 
     A network without forces (e.g. fresh from geometric deposition) gets its self-weight forces first
-    (:func:`ensure_forces`; ``"forces"`` in the result says how).
+    (:func:`ensure_forces`; ``"forces"`` in the result says how). The bulk is
+    :func:`nullstress.regions.bulk_region` with ``margin`` mean diameters. ``support_loop_grains`` counts the
+    grains on closed loops of the support graph; with any, ``lambda_defined`` is False: the paper's λ (§4)
+    presumes forces passed down a loop-free graph, and a report must not average it (the value is kept).
     """
+    from . import isostatic
     network, forces = ensure_forces(network, support)
     basis = dual_basis(network, support)
+    on_loops = int(isostatic.loop_statistics(network, support).get("on_loops", 0))
     out = {"dim": network.dim, "support_rule": support.rule, "forces": forces,
-           "supported_grains": int(basis.valid.sum()), "free_grains": network.n_free}
+           "supported_grains": int(basis.valid.sum()), "free_grains": network.n_free,
+           "support_loop_grains": on_loops,
+           # §4's λ is the mean field of forces passed down a loop-free support graph; on a graph with loops
+           # it is a number of the geometry only, and averaging it over packs means nothing
+           "lambda_defined": on_loops == 0}
 
     def one(region):
         mf = mean_field(network, support, region, basis)
@@ -577,7 +586,7 @@ def analyse(network: ContactNetwork, support: Support, n_slabs: int = 4, margin:
             s["angles_deg"] = np.array([-ax.cone_half_angle_deg, ax.cone_half_angle_deg])
         return s
 
-    bulk = one("bulk")
+    bulk = one(bulk_region(network, margin))
     out.update({k: v for k, v in bulk.items() if k != "region"})
     out["slabs"] = [one(r) for r in slab_regions(network, n_slabs)]
     return out

@@ -290,6 +290,23 @@ def _record_failure(job, op, reason, tail, rc, seconds, cmds):
     job.doc["failures"] = failures
 
 
+def doc_error(job):
+    """``None`` if the job's ``signac_job_document.json`` reads as JSON; else one line naming the job, what is
+    wrong (e.g. a file truncated by a full disk or a kill mid-write) and what to do."""
+    p = job.fn("signac_job_document.json")
+    if not os.path.exists(p):
+        return None
+    try:
+        with open(p, "rb") as fh:
+            json.loads(fh.read().decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:  # json.JSONDecodeError is a ValueError
+        return (f"job {job.id}: its job document {p} is not valid JSON ({exc}); restore it, or delete it to "
+                f"redo the job")
+    except OSError as exc:
+        return f"job {job.id}: its job document {p} cannot be read ({exc.strerror})"
+    return None
+
+
 def is_done(job, op):
     """Postcondition: the output exists and its summary is recorded (an output without record is stale)."""
     return os.path.exists(job.fn(op.output)) and op.name in job.doc.get("results", {})

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from . import slurm
-from .process import attempts_left, execute, is_done, is_locked
+from .process import attempts_left, doc_error, execute, is_done, is_locked
 from .spec import ENV_NP, ENV_RUNNER, GROUP, SPEC_NAME, _value_str, current_np, load_spec
 
 
@@ -86,6 +86,8 @@ def init_campaign(spec_path, directory) -> dict:
     """
     spec = load_spec(spec_path)
     d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise InputError(f"{d} is a file: the campaign directory must be a new or empty folder; choose another DIR")
     kept = d / SPEC_NAME
     if kept.exists() and kept.read_text() != spec.text:
         raise InputError(f"{d} already holds a campaign with a different spec ({kept}); use a new directory")
@@ -113,7 +115,11 @@ def init_campaign(spec_path, directory) -> dict:
 
 # ============================================================================================ status
 def job_state(job, spec):
-    """("done" | "failed" | "running" | "pending", detail) of one job."""
+    """("done" | "failed" | "running" | "pending", detail) of one job (failed, with the reason, if its job
+    document cannot be read)."""
+    err = doc_error(job)
+    if err:
+        return "failed", err
     results = job.doc.get("results", {})
     failures = job.doc.get("failures", {})
     done = [o.name for o in spec.operations if is_done(job, o)]
@@ -182,7 +188,12 @@ def run_campaign(directory, parallel=1, np=None, progress=True, retry_failed=Fal
     if parallel * ranks > cores:
         print(f"nullstress campaign run: warning: {parallel} jobs x {ranks} ranks > {cores} cores; runs "
               f"will be slow", file=sys.stderr)
-    jobs = list(project)
+    jobs, broken = [], []
+    for job in project:
+        err = doc_error(job)
+        (broken if err else jobs).append(job)
+        if err:
+            print(f"nullstress campaign run: skipping {err}", file=sys.stderr)
     if retry_failed:
         for job in jobs:
             if job.doc.get("failures"):
@@ -194,7 +205,8 @@ def run_campaign(directory, parallel=1, np=None, progress=True, retry_failed=Fal
         bar_thread = threading.Thread(target=_progress, args=(spec, project.path, jobs, t0, stop), daemon=True)
         bar_thread.start()
     try:
-        project.run(np=parallel if parallel > 1 else None, names=list(names) if names else None)
+        if jobs:
+            project.run(jobs=jobs, np=parallel if parallel > 1 else None, names=list(names) if names else None)
     finally:
         stop.set()
         if bar_thread:

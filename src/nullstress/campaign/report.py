@@ -7,10 +7,11 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
 
-from .spec import SEED_KEY
+from ..stats import Estimate, mean_sem
+from .process import doc_error
 from .project import _sp_key, job_state, open_campaign
+from .spec import SEED_KEY
 
 
 # ============================================================================================ report
@@ -21,9 +22,21 @@ def _metrics(spec, job):
         if not r:
             continue
         out[f"{o.name}.seconds"] = r.get("seconds")
-        for k, v in r.get("summary", {}).items():
+        summ = r.get("summary", {})
+        for k, v in summ.items():
+            if summ.get(f"{k}_defined") is False:
+                continue  # e.g. meanfield's λ on a support graph with loops: undefined, never averaged
             if isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None and math.isfinite(v):
                 out[f"{o.name}.{k}"] = float(v)
+    return out
+
+
+def _undefined(spec, job):
+    """Metrics a job's summaries declare undefined (``<name>_defined = false``), as ``op.name`` keys."""
+    out = []
+    for o in spec.operations:
+        summ = (job.doc.get("results", {}).get(o.name) or {}).get("summary", {})
+        out += [f"{o.name}.{k[:-len('_defined')]}" for k, v in summ.items() if k.endswith("_defined") and v is False]
     return out
 
 
@@ -43,8 +56,10 @@ def campaign_report(directory, out=None, figure=True) -> dict:
     for job in sorted(project, key=lambda j: _sp_key(spec, j.cached_statepoint)):
         sp = job.cached_statepoint
         st, detail = job_state(job, spec)
-        m = _metrics(spec, job)
-        rows.append({"sp": sp, "state": st, "detail": detail, "metrics": m, "id": job.id})
+        ok = doc_error(job) is None  # a job whose document cannot be read is reported failed, with why
+        m = _metrics(spec, job) if ok else {}
+        rows.append({"sp": sp, "state": st, "detail": detail, "metrics": m, "id": job.id,
+                     "undefined": _undefined(spec, job) if ok else []})
         if st == "failed":
             failed.append(rows[-1])
     metric_names = sorted({k for r in rows for k in r["metrics"]})
@@ -57,12 +72,11 @@ def campaign_report(directory, out=None, figure=True) -> dict:
         g.update(jobs=len(rs), done=sum(r["state"] == "done" for r in rs),
                  failed=sum(r["state"] == "failed" for r in rs))
         for name in metric_names:
-            x = np.array([r["metrics"][name] for r in rs if name in r["metrics"]], float)
-            g[f"{name}_mean"] = float(x.mean()) if x.size else math.nan
-            # standard error of the mean over seeds; undefined for one value
-            g[f"{name}_sem"] = float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else math.nan
-            g[f"{name}_n"] = int(x.size)
+            # mean and standard error over seeds (no error bar for one value)
+            e = mean_sem([r["metrics"][name] for r in rs if name in r["metrics"]])
+            g[f"{name}_mean"], g[f"{name}_sem"], g[f"{name}_n"] = e.value, e.sem, e.n
         table.append(g)
+    undefined = [(r, name) for r in rows for name in r["undefined"]]
 
     from ..io import atomic_output
     cols = swept + ["jobs", "done", "failed"] + [f"{n}_{s}" for n in metric_names for s in ("mean", "sem", "n")]
@@ -78,6 +92,11 @@ def campaign_report(directory, out=None, figure=True) -> dict:
                   f"(have: {', '.join(metric_names) or 'none'})", file=sys.stderr)
     shown = [m for m in shown if m in metric_names]
     md = _markdown(spec, const, swept, shown, table, failed, len(rows), len(metric_names))
+    if undefined:
+        md += ("\nUndefined, so not averaged (e.g. λ on a support graph with closed loops, paper §4):\n\n"
+               + "\n".join(f"- `{name}` of job `{r['id'][:8]}` ("
+                            + ", ".join(f"{k} = {v}" for k, v in r["sp"].items()) + ")" for r, name in undefined)
+               + "\n")
     with atomic_output(outdir / "summary.md", overwrite=True, suffix=".md.part") as tmp:
         Path(tmp).write_text(md)
     fig_path = None
@@ -88,7 +107,8 @@ def campaign_report(directory, out=None, figure=True) -> dict:
             "done": sum(r["state"] == "done" for r in rows), "failed": len(failed), "groups": len(table),
             "metrics": len(metric_names), "csv": str(outdir / "summary.csv"), "jobs_csv": str(outdir / "jobs.csv"),
             "markdown": str(outdir / "summary.md"), "figure": str(fig_path) if fig_path else None,
-            "failed_jobs": [{"id": r["id"], "reason": r["detail"], **r["sp"]} for r in failed]}
+            "failed_jobs": [{"id": r["id"], "reason": r["detail"], **r["sp"]} for r in failed],
+            "undefined": [{"id": r["id"], "metric": name} for r, name in undefined]}
 
 
 def _fmt(x):
@@ -109,9 +129,7 @@ def _write_csv(path, cols, rows):
 
 
 def _pm(mean, sem):
-    if not math.isfinite(mean):
-        return "–"
-    return f"{mean:.4g}" if not math.isfinite(sem) else f"{mean:.4g} ± {sem:.2g}"
+    return "–" if not math.isfinite(mean) else f"{Estimate(mean, sem):.4g}"
 
 
 def _markdown(spec, const, swept, shown, table, failed, njobs, nmetrics):

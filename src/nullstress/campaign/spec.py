@@ -29,33 +29,38 @@ SUMMARY_MAX_LIST = 16
 # ============================================================================================ parameters
 @dataclass(frozen=True)
 class Parameter:
-    """A state-point parameter: its type (``int``, ``float``, ``str`` or ``any``) and what it means."""
+    """A state-point parameter: its type (``int``, ``float``, ``str`` or ``any``), what it means, and (``ok``,
+    ``expect``) the values its command accepts, checked at ``campaign init`` so that no job fails for it later."""
     name: str
     kind: str
     help: str = ""
+    ok: object = None       # callable(value) -> bool, on the normalised value
+    expect: str = ""        # what ``ok`` wants, for the message
 
 
 # The parameters the built-in operations know, with the command-line flag each maps to.
 PARAMETERS = {p.name: p for p in (
-    Parameter("dim", "int", "dimension, 2 or 3"),
-    Parameter("grains", "int", "number of grains"),
-    Parameter("friction", "float", "Coulomb friction coefficient mu"),
-    Parameter("seed", "int", "random seed (averaged over in reports)"),
-    Parameter("width", "float", "box width, in grain diameters"),
-    Parameter("stiffness", "float", "contact stiffness kappa"),
+    Parameter("dim", "int", "dimension, 2 or 3", lambda v: v in (2, 3), "2 or 3"),
+    Parameter("grains", "int", "number of grains", lambda v: v >= 1, "a number of grains >= 1"),
+    Parameter("friction", "float", "Coulomb friction coefficient mu", lambda v: v >= 0, "mu >= 0"),
+    Parameter("seed", "int", "random seed (averaged over in reports)", lambda v: 0 <= v < 2**63,
+              "a seed in 0 .. 2^63 - 1"),
+    Parameter("width", "float", "box width, in grain diameters", lambda v: v > 0, "a width > 0"),
+    Parameter("stiffness", "float", "contact stiffness kappa", lambda v: v > 0, "kappa > 0"),
     Parameter("radii", "any", "grain size distribution: uniform:W, bidisperse:R or mono"),
     Parameter("sides", "str", "lateral boundaries: walls or periodic"),
-    Parameter("max_steps", "int", "settle step budget of a LAMMPS pour"),
+    Parameter("max_steps", "int", "settle step budget of a LAMMPS pour", lambda v: v >= 1, "a step budget >= 1"),
     Parameter("protocol", "str", "pour protocol (see `nullstress pack --help`)"),
     Parameter("floor", "any", "floor of a sequential pack (see `nullstress sequential --help`)"),
-    Parameter("sources", "int", "number of perturbation sources of `respond`"),
-    Parameter("force", "float", "perturbation force of `respond`, in units of mg"),
+    Parameter("sources", "int", "number of perturbation sources of `respond`", lambda v: v >= 1, "sources >= 1"),
+    Parameter("force", "float", "perturbation force of `respond`, in units of mg", lambda v: v > 0, "a force > 0"),
     Parameter("direction", "str", "push of `respond`: vertical or horizontal"),
-    Parameter("height", "float", "source height of `respond`, in mean diameters"),
+    Parameter("height", "float", "source height of `respond`, in mean diameters", lambda v: v > 0, "a height > 0"),
     Parameter("method", "str", "`respond` method: stiffness or lammps"),
     Parameter("strain_steps", "str", "`compress` target strains, 'S1,S2,...'"),
     Parameter("gravity_factors", "str", "`compress` gravity factors, 'G1,G2,...'"),
-    Parameter("margin", "float", "`compress` bulk margin, in mean diameters (small 3D packs need < 3)"),
+    Parameter("margin", "float", "`compress` bulk margin, in mean diameters (small 3D packs need < 3)",
+              lambda v: v >= 0, "a margin >= 0"),
     Parameter("support", "str", "support rule of `meanfield`: sequential or lowest"),
 )}
 
@@ -383,9 +388,19 @@ def parse_spec(data: dict, text: str = "", source: str = "spec") -> CampaignSpec
         if not vals:
             raise InputError(f"[parameters] {key}: empty sweep; give at least one value")
         vals = [_normalise(key, v, used[key]) for v in vals]
+        par = PARAMETERS.get(key)
+        if par is not None and par.ok is not None:
+            for v in vals:
+                if not par.ok(v):
+                    raise InputError(f"[parameters] {key} = {v!r}: expected {par.expect} ({par.help})")
         if len(set(map(repr, vals))) != len(vals):
             raise InputError(f"[parameters] {key}: a value appears twice after normalisation: {vals!r}")
         norm[key] = vals
+    if "pack" in names:  # LAMMPS random seeds are positive and below 900000000 (nullstress pack --seed)
+        for v in norm.get(SEED_KEY, []):
+            if not 0 < v < 900000000:
+                raise InputError(f"[parameters] {SEED_KEY} = {v!r}: expected 0 < seed < 900000000 for the "
+                                 f"LAMMPS pour of operation 'pack'")
 
     timeout = float(camp.get("timeout", 3600.0))
     if timeout <= 0:
@@ -426,10 +441,14 @@ def _order(spec, ops):
 def load_spec(path) -> CampaignSpec:
     """Read and validate a TOML campaign spec; see :func:`parse_spec`."""
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"campaign spec {p} is a folder: expected a TOML file (see docs/campaign.md)")
     try:
-        text = p.read_text()
+        text = p.read_bytes().decode("utf-8")
     except OSError as exc:
         raise InputError(f"campaign spec {p}: cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"campaign spec {p}: not UTF-8 text (byte {exc.start}); save it as UTF-8 TOML") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
