@@ -126,3 +126,19 @@ def test_undefined_lambda_is_listed_not_averaged(tmp_path):
     assert [u["metric"] for u in rep["undefined"]] == ["probe.lambda"]
     md = open(rep["markdown"]).read()
     assert "Undefined, so not averaged" in md and "`probe.lambda`" in md and "seed = 3" in md
+
+
+def test_to_toml_round_trips_a_spec_that_parse_spec_accepts():
+    import tomllib
+
+    from nullstress import campaign
+    d = {"campaign": {"name": "rt", "operations": ["pack", "solve"], "timeout": 5400.0, "attempts": 2},
+         "parameters": {"dim": 2, "grains": 60, "friction": [0.0, 0.5], "seed": [1, 2], "sides": "périodic"},
+         "operation": {"solve": {"timeout": 30.5}}}
+    text = campaign.to_toml(d)
+    assert tomllib.loads(text) == d
+    d["parameters"]["sides"] = "periodic"
+    assert campaign.parse_spec(tomllib.loads(campaign.to_toml(d))).name == "rt"
+    from nullstress import InputError
+    with pytest.raises(InputError, match="finite"):
+        campaign.to_toml({"parameters": {"width": float("nan")}})

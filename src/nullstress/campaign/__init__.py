@@ -52,6 +52,7 @@ from .spec import (
     current_np,
     load_spec,
     parse_spec,
+    to_toml,
 )
 from .process import (
     attempts_left,
@@ -105,6 +106,7 @@ __all__ = [
     "current_np",
     "load_spec",
     "parse_spec",
+    "to_toml",
     "attempts_left",
     "execute",
     "is_done",

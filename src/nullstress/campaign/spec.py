@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import string
@@ -436,6 +437,42 @@ def _order(spec, ops):
         else:
             raise InputError(f"[campaign] operations: circular inputs among {[o.name for o in pending]}")
     return order
+
+
+def to_toml(data: dict) -> str:
+    """A campaign spec (or any dict of tables) as TOML text: the one TOML writer of the package.
+
+    Values may be strings, booleans, finite numbers and flat lists of those; nested dicts become tables
+    (``[operation.make]``). ``tomllib.loads(to_toml(d)) == d`` for every dict it accepts.
+    """
+    def val(v, where):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v, ensure_ascii=False)
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                raise InputError(f"{where} = {v!r}: expected a finite number (TOML for a campaign spec)")
+            return repr(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x, where) for x in v) + "]"
+        raise InputError(f"{where}: {type(v).__name__} value {v!r}; expected a string, number, boolean or list")
+
+    def key(k):
+        k = str(k)
+        return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+    def table(d, path):
+        lines = [f"{key(k)} = {val(v, '.'.join(path + [str(k)]))}" for k, v in d.items() if not isinstance(v, dict)]
+        for k, v in d.items():
+            if isinstance(v, dict):
+                sub = path + [str(k)]
+                lines += ["", "[" + ".".join(key(p) for p in sub) + "]", *table(v, sub)]
+        return lines
+
+    return "\n".join(table(data, [])).lstrip("\n") + "\n"
 
 
 def load_spec(path) -> CampaignSpec:
