@@ -299,8 +299,9 @@ def render_markdown(cfg: CompareConfig, summary: dict) -> str:
     lines += ["Fraction of grains on closed loops of the §6.1 'lowest' support graph: " + "; ".join(loops) + ".", ""]
     if notes:
         lines += ["Notes:", ""] + [f"- {n}" for n in notes] + [""]
-    lines += ["Figures: `response_profiles.png`, " + ", ".join(f"`force_network_mu{mu:g}.png`" for mu in cfg.frictions)
-              + ".", "", f"Wall time {summary['wall_time_s']:.0f} s."]
+    lines += ["Figures: `response_profiles.png`, "
+              + ", ".join(f"`force_network_mu{mu:g}.png`" for mu in cfg.frictions) + ".", "",
+              f"Wall time {summary['wall_time_s']:.0f} s."]
     return "\n".join(lines) + "\n"
 
 

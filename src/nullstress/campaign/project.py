@@ -11,8 +11,8 @@ from pathlib import Path
 
 
 from ..errors import InputError
-from . import slurm
 from .process import attempts_left, doc_error, execute, is_done, is_locked
+from .slurm import _pretend_environment, install_template, submit
 from .spec import ENV_NP, ENV_RUNNER, GROUP, SPEC_NAME, _value_str, current_np, load_spec
 
 
@@ -100,7 +100,7 @@ def init_campaign(spec_path, directory) -> dict:
         from ..io import atomic_output
         with atomic_output(kept, suffix=".toml.part") as tmp:
             Path(tmp).write_text(spec.text)
-    slurm.install_template(d)
+    install_template(d)
     _, project = open_campaign(d)
     new = 0
     for sp in spec.state_points():
@@ -255,7 +255,7 @@ def submit_campaign(directory, pretend=True, template=None, np=None, partition=N
         if np < 1:
             raise InputError(f"--np: expected an integer >= 1, got {np}")
         os.environ[ENV_NP] = str(np)
-    env = slurm._pretend_environment() if pretend else DefaultSlurmEnvironment
+    env = _pretend_environment() if pretend else DefaultSlurmEnvironment
     spec, project = open_campaign(directory, environment=env)
-    return slurm.submit(spec, project, pretend=pretend, template=template, partition=partition, bundle=bundle, parallel=parallel,
-                        names=names, num=num)
+    return submit(spec, project, pretend=pretend, template=template, partition=partition, bundle=bundle,
+                  parallel=parallel, names=names, num=num)

@@ -74,7 +74,8 @@ def install_template(directory):
     (tdir / TEMPLATE_NAME).write_text(SLURM_TEMPLATE)
 
 
-def submit(spec, project, pretend=True, template=None, partition=None, bundle=1, parallel=False, names=None, num=None) -> str:
+def submit(spec, project, pretend=True, template=None, partition=None, bundle=1, parallel=False, names=None,
+           num=None) -> str:
     """Submit the eligible operations of an opened campaign (or, with a pretend environment, return the job
     scripts); see :func:`nullstress.campaign.submit_campaign`."""
     ranks = current_np(spec)

@@ -17,8 +17,10 @@ def register(sub):
     p.add_argument("--out", default="compare-report", metavar="DIR", help="report folder; default compare-report")
     p.add_argument("--overwrite", action="store_true", help="replace an existing report")
     p.add_argument("--dim", type=int, default=2, help="2 or 3; default 2")
-    p.add_argument("--grains", type=int, default=None, metavar="N", help="grains per pack; default 1000 (300 with --quick)")
-    p.add_argument("--width", type=float, default=None, metavar="W", help="periodic width; default 40 (30 with --quick)")
+    p.add_argument("--grains", type=int, default=None, metavar="N",
+                   help="grains per pack; default 1000 (300 with --quick)")
+    p.add_argument("--width", type=float, default=None, metavar="W",
+                   help="periodic width; default 40 (30 with --quick)")
     p.add_argument("--frictions", default="0,0.5", metavar="MU,MU", help="Coulomb coefficients; default 0,0.5")
     p.add_argument("--seeds", default=None, metavar="S,S", help="seeds; default 1,2,3 (1 with --quick)")
     p.add_argument("--stiffness", type=float, default=1e4, metavar="KAPPA", help="kappa = k_n d/(m g); default 1e4")
