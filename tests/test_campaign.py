@@ -316,12 +316,13 @@ def test_two_runners_never_run_the_same_job(tmp_path):
 def test_timeout_kills_the_process_group(tmp_path):
     (tmp_path / "hold").touch()
     (tmp_path / "hold.1").touch()
-    # only the held make times out: the probe (`nullstress info`, seconds of imports on a loaded machine) has 30 s
-    cli("init", pocket_spec(tmp_path, seeds=[1, 2], make_timeout=1.5), tmp_path / "c")
+    # only the make has the short timeout: the probe (`nullstress info`) has 30 s. The timeout leaves the
+    # unheld make of seed 2 (about 1 s of imports on an idle machine, several on a loaded one) time to finish.
+    cli("init", pocket_spec(tmp_path, seeds=[1, 2], make_timeout=6.0), tmp_path / "c")
     cli("run", tmp_path / "c", "--no-progress")
     jobs = jobs_by_seed(tmp_path / "c")
     f = jobs[1].doc["failures"]["make"]
-    assert f["error"] == "timed out after 1.5 s (process group killed)" and 1.4 < f["seconds"] < 10
+    assert f["error"] == "timed out after 6 s (process group killed)" and 5.9 < f["seconds"] < 20
     pid = int((tmp_path / "runs.txt").read_text().split("\n")[runs(tmp_path).index(1)].split()[1])
     assert not pid_alive(pid)
     assert "probe" in jobs[2].doc["results"] and not list((tmp_path / "c").rglob("*.part"))
