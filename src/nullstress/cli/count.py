@@ -8,6 +8,7 @@ ORDER = 31
 
 
 def register(sub):
+    from ..isostatic import support_rule_names   # the registry of support rules: one place to add one
     q = sub.add_parser(
         "count", help="count constraints: rank, soft modes, self-stress, Z, isostatic excess",
         description="The counting report of paper §2: free grains M, contacts N_c, wall and fixed-grain contacts "
@@ -16,7 +17,7 @@ def register(sub):
                     "support graph (§6.1).")
     q.add_argument("file", metavar="IN.h5")
     q.add_argument("--friction", action="store_true", help="count tangential forces as unknowns too")
-    q.add_argument("--support", choices=["lowest", "lowest-acyclic", "lowest-exclusive", "sequential"], default=None,
+    q.add_argument("--support", choices=support_rule_names(), default=None,
                    help="also report loops and rise statistics of this support graph (lowest-acyclic: also how "
                         "many grains deviate from the lowest rule, and how many it could place)")
     q.add_argument("--tol", type=float, default=1e-6,
