@@ -71,7 +71,6 @@ def test_gap_pairs_relabelling_invariant(rng):
     net = ContactNetwork.from_arrays(x, r, box_lo=[0, 0], box_hi=[10, 10], periodic=[True, False])
     perm = rng.permutation(300)
     a, b = gap_pairs(net, 0.3), gap_pairs(net.permuted(perm), 0.3)
-    inv = np.argsort(perm)
     ka = {tuple(p): h for p, h in zip(a.pairs.tolist(), a.gaps)}
     kb = {tuple(sorted((perm[i], perm[j]))): h for (i, j), h in zip(b.pairs.tolist(), b.gaps)}
     assert ka.keys() == kb.keys()
@@ -82,7 +81,6 @@ def test_gap_pairs_relabelling_invariant(rng):
     h = np.linalg.norm(d, axis=-1) - r[None] - r[:, None]
     iu = np.triu_indices(300, 1)
     assert (h[iu] <= 0.3).sum() == len(a.gaps)
-    assert inv.shape == perm.shape
 
 
 def test_ideal_gas_pair_correlation_is_one(rng):

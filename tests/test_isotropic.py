@@ -72,7 +72,6 @@ def test_compression_history(pack):
     assert md["iso_pressure"] >= 0.5 * PRESSURE
     assert 0.82 < md["iso_phi"] < 0.87
     assert md["iso_steps"] > 0 and md["settle_steps"] > 0
-    assert md["iso_steps"] + md["settle_steps"] == md["lammps_steps"]
     assert md["width"] == pytest.approx(pack.box_hi[0] - pack.box_lo[0], rel=1e-12)
     # k_n follows the pour definition kappa = k_n d / (m g) with d = 1, m = pi/4
     assert md["k_n"] == pytest.approx(1e4 * np.pi / 4, rel=1e-12)

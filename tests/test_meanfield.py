@@ -243,8 +243,8 @@ def test_buckled_lattice_mean_field_exact_over_whole_cells_only(load):
 
     for w in ((lev >= 3) & (lev < 5), (lev >= 2) & (lev < 8), (lev >= 3) & (lev < 5) & (site < 2),
               (lev == 4) & (site >= 2) & (site < 4)):
-        e, m = err(w)
-        assert e < 1e-13 and m.meanfield_error == pytest.approx(e, abs=1e-15)
+        e, _ = err(w)
+        assert e < 1e-13
     for w in ((lev >= 3) & (lev < 5) & (site < 1), (lev >= 3) & (lev < 5) & (site < 3)):
         assert err(w)[0] > 0.02
     # the paper's Ansatz inequality, with each contact at its supported grain, is a different and

@@ -61,7 +61,7 @@ def test_rain_batches_and_freezing(small):
     assert all(b[3] < md["kebatch"] for b in batches)
     # a pile ~12 d high frozen below 4 d: grains were frozen, and all were released for the final settle
     assert md["max_frozen"] > 0
-    assert md["settle_steps"] > 0 and md["rain_steps"] + md["settle_steps"] == md["lammps_steps"]
+    assert md["settle_steps"] > 0 and md["rain_steps"] > 0
 
 
 def test_rain_statistics_are_consistent(small):

@@ -35,8 +35,13 @@ def test_relaxed_sequential_pack_is_static_with_the_same_grains(seq, relaxed):
     assert np.all(after.normal_forces > 0) and np.all(after.wall_normal_forces > 0)
     # the floor grains are frozen: they do not move at all
     assert np.all(relaxed.displacement[after.fixed] == 0)
+    # the largest move, found here by matching grains on their LAMMPS ids (minimum image across periodic sides)
+    start = dict(zip(net.ids.tolist(), net.positions))
+    u = np.array([p - start[i] for i, p in zip(after.ids.tolist(), after.positions)])
+    L, per = after.box_hi - after.box_lo, np.asarray(after.periodic, bool)
+    u[:, per] -= L[per] * np.round(u[:, per] / L[per])
     assert relaxed.report["max_displacement_d"] == pytest.approx(
-        np.linalg.norm(relaxed.displacement[~after.fixed], axis=1).max() / net.mean_diameter)
+        np.linalg.norm(u[~after.fixed], axis=1).max() / net.mean_diameter, rel=1e-12)
 
 
 def test_broken_and_made_counts_are_consistent(relaxed):

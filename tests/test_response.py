@@ -34,7 +34,7 @@ def test_two_peak_metrics_find_the_cone():
 
 
 def test_from_networks_recovers_a_known_change():
-    from tests.test_stiffness import triangular
+    from helpers import triangular
     net = triangular(12, 8)
     K = st.build(net)
     src = int(np.argmax(net.positions[:, 1]))
@@ -132,7 +132,7 @@ def _cut_loads(net, r, width, cells_per_d=4):
 def test_delta_sigma_carries_the_push_across_every_cut():
     """Sum rule of the coarse-grained Δσ (∂_j Δσ^zj = Δb^z over a periodic plane): every horizontal plane
     between the source and the floor carries the push, the planes above the source carry nothing."""
-    from tests.test_stiffness import triangular
+    from helpers import triangular
     net = triangular(30, 20)
     top = np.nonzero(net.positions[:, 1] > net.positions[:, 1].max() - 0.1)[0]
     src = top[len(top) // 2]

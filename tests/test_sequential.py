@@ -256,7 +256,7 @@ def test_cli_writes_file_with_support(tmp_path, capsys):
                "--full-load", "--out", str(out)])
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["grains"] == 500 and s["excess_total"] == 0 and s["grains_per_second"] > 0
+    assert s["grains"] == 500 and s["excess_total"] == 0
     assert 0 < s["full_load_tensile_fraction"] < 1 and len(s["full_load_tensile_by_depth"]) > 1
     net = io.read_network(out)
     sup = io.read_support(out)

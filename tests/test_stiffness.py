@@ -7,6 +7,8 @@ import nullstress as ns
 from nullstress import response as rs
 from nullstress import stiffness as st
 
+from helpers import triangular
+
 
 def column(M=5, mu=0.0, kn=1e3, gap=1e-3):
     """M unit disks stacked on a floor wall, overlaps ``gap`` set so that f = k_n * overlap is the weight."""
@@ -18,17 +20,6 @@ def column(M=5, mu=0.0, kn=1e3, gap=1e-3):
         metadata={"k_n": kn, "k_t": 2 / 7 * kn, "friction": mu, "gravity": 1.0})
     W = net.masses[0]
     return net.with_forces(W * np.arange(M - 1, 0, -1), [W * M])
-
-
-def triangular(nx, ny, kn=100.0, mu=0.0, floor="fixed"):
-    """Close-packed spring lattice (spacing 1), periodic in x, on a row of fixed grains; zero prestress."""
-    r, c = np.divmod(np.arange(nx * ny), nx)
-    X = np.stack([c + 0.5 * (r % 2) + 0.25, 0.5 + r * np.sqrt(3) / 2], 1)
-    pairs = cKDTree(X, boxsize=[float(nx), 1e9]).query_pairs(1 + 1e-9, output_type="ndarray")
-    return ns.ContactNetwork.from_arrays(
-        X, np.full(len(X), 0.5), pairs=pairs, fixed=X[:, 1] < 0.6, box_lo=[0, 0], box_hi=[nx, X[:, 1].max() + 1],
-        periodic=[True, False], gravity=1.0,
-        metadata={"k_n": kn, "k_t": 2 / 7 * kn, "friction": mu, "gravity": 1.0})
 
 
 def overlapping_net(rng, M=30, d=2, kn=50.0):
@@ -72,6 +63,24 @@ def test_column_carries_the_push_exactly(mu):
 
 @pytest.mark.parametrize("theta", [np.pi / 6, np.pi / 4, 1.2])
 def test_pocket_disk(theta):
+    """A unit push down on the pocket disk, with and without the prestress term, against closed forms.
+
+    The free disk sits on two fixed disks at centre distance D, normals n_{1,2} = (∓sin θ, -cos θ) (from the
+    free disk to each supporter), each contact carrying the prestress f0 = W / (2 cos θ) and no overlap.
+    Moving the free disk by u changes, for each contact, the overlap by n·u and turns the normal by
+    δn = -(I - n nᵀ) u / D, so the contact force on the disk, -f n, changes by
+    -k_n n nᵀ u + (f0 / D)(I - n nᵀ) u. Summed over both contacts, the stiffness (external load = K u) is
+
+        K = 2 k_n diag(sin²θ, cos²θ) - 2 (f0 / D) diag(cos²θ, sin²θ).
+
+    For the load (0, -1): u_x = 0 and u_y = -1 / (2 k_n cos²θ - 2 (f0/D) sin²θ), so each normal force grows by
+    δf = k_n (n·u) = -k_n cos θ u_y = [1 / (2 cos θ)] / (1 - ε tan²θ),  with ε = f0 / (k_n D).
+    Without prestress δf = 1 / (2 cos θ) exactly; with it the relative correction is
+
+        δf · 2 cos θ - 1 = ε tan²θ / (1 - ε tan²θ)  > 0:
+
+    compressive prestress softens the disk's transverse motion, it sinks further and both contacts take more.
+    """
     from nullstress.packing.lattices import pocket_disk, pocket_disk_forces
     net, _ = pocket_disk(theta)
     kn = 1e4
@@ -82,11 +91,14 @@ def test_pocket_disk(theta):
     # without prestress: the statically determinate answer W / (2 cos θ), exactly
     r = st.build(net, prestress=False).solve(F)
     np.testing.assert_allclose(r.normal_forces, 1 / (2 * np.cos(theta)), rtol=1e-12)
-    # with prestress the normals turn by O(F / (k_n R)) under the load f0: a correction of order f0/(k_n R)
+    # with prestress: the closed form above, sign included
     rp = st.build(net).solve(F)
-    corr = abs(rp.normal_forces[0] * 2 * np.cos(theta) - 1)
-    scale = f0[0] / (kn * 1.0)
-    assert 1e-3 * scale < corr < 10 * scale
+    D = np.linalg.norm(net.positions[1] - net.positions[0])
+    et2 = f0[0] / (kn * D) * np.tan(theta) ** 2
+    corr = rp.normal_forces * 2 * np.cos(theta) - 1
+    np.testing.assert_allclose(corr, et2 / (1 - et2), rtol=1e-8)
+    np.testing.assert_allclose(rp.displacements[0], [0, -1 / (2 * kn * np.cos(theta) ** 2 - 2 * f0[0] / D * np.sin(theta) ** 2)],
+                               rtol=1e-10, atol=1e-15)
     # and still exact balance including the turned normals: the fixed grains receive the push
     assert abs(rp.contact_force_changes[:, 1].sum() - 1.0) < 1e-12   # on the free disk (row i = 0)
 
