@@ -1,7 +1,7 @@
 """nullstress: numerical experiments on how force travels through packed grains.
 
 Built around Tkachenko & Witten, Phys. Rev. E 60, 687 (1999). The core type is :class:`ContactNetwork`;
-conventions are fixed in ``shared/PHYSICS.md`` and the file format in ``docs/format.md``.
+conventions are fixed in ``docs/conventions.md`` and the file format in ``docs/format.md``.
 """
 from .errors import (FormatError, InputError, LammpsError, LoopError, NullstressError, SettleError,
                      UnderdeterminedError)

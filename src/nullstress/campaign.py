@@ -6,7 +6,7 @@ one signac job per state point, one flow operation per campaign operation. Every
 to ``job.doc`` and its result is the command's own HDF5 file, written atomically. Reruns skip what is done;
 a failing, crashing or hanging run fails that job only, with the reason recorded.
 
-Stock signac-flow behaviour that is wrong for this work, and what this module does instead (issue 8):
+Stock signac-flow behaviour that is wrong for this work, and what this module does instead (each verified against signac-flow 0.29):
 
 - one failing operation aborts ``FlowProject.run``: operations never raise, they record the failure in
   ``job.doc["failures"]`` (error, count, seconds) and a precondition caps the retries;
@@ -1180,7 +1180,7 @@ def _figure(path, spec, swept, shown, table):
 TEMPLATE_NAME = "nullstress-slurm.sh"
 # flow's slurm.sh, plus what each operation will run. A LAMMPS operation starts its own ranks (`nullstress pack
 # --np N` runs `mpirun -np N lmp ...`), so the np directive only reserves the cores (#SBATCH --ntasks=N); flow's
-# `nranks` would put mpiexec in front of the Python operation itself, which is wrong here (issue 8).
+# `nranks` would put mpiexec in front of the Python operation itself, which is wrong here.
 SLURM_TEMPLATE = """\
 {% extends "slurm.sh" %}
 {% block tasks %}

@@ -66,7 +66,7 @@ def bulk_pressure(network: ContactNetwork, margin: float = 3.0) -> dict:
 
     ``σ^{ab} = V^{-1} Σ_c P_c^a l_c^b`` over contacts with their midpoint in the box of
     :func:`nullstress.contacts.bulk_region`, ``P_c = f_c n_c - t_c`` the force of ``i`` on ``j``
-    (``shared/PHYSICS.md``). Compression is positive.
+    (``docs/conventions.md``). Compression is positive.
     """
     reg = bulk_region(network, margin)
     d = network.dim

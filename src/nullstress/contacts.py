@@ -8,7 +8,7 @@ of near contacts ``Z(h)``, the affine prediction of ``δZ(γ)`` they imply, and 
 §6.2 (sliding fraction, force distribution). Everything takes a :class:`~nullstress.network.ContactNetwork`
 and returns plain arrays or a result object; nothing here runs LAMMPS.
 
-Conventions are those of ``shared/PHYSICS.md``. Lengths are in LAMMPS ``lj`` units (mean diameter ~ 1).
+Conventions are those of ``docs/conventions.md``. Lengths are in LAMMPS ``lj`` units (mean diameter ~ 1).
 """
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ log goes to ``log`` (a file beside the output), never to the terminal. Every LAM
 >>> with Simulation(log="pack.log") as sim:                                   # doctest: +SKIP
 ...     sim.run_file(INPUTS / "pack_setup.lmp", {"dim": 2, "grains": 300, "python_driver": 1}, stage="setup")
 ...     report = sim.settle(progress=callback)        # loops settle_chunk.lmp until static, or SettleError
-...     net = sim.extract(metadata={...})              # ContactNetwork, forces in PHYSICS.md conventions
+...     net = sim.extract(metadata={...})              # ContactNetwork, forces in docs/conventions.md signs
 ...     sim.add_force(rows=[17], vector=[0, -0.5])     # fix addforce on one grain (rows of ``net``)
 ...     sim.restart_settle()                           # viscous + static phases again, from the current state
 ...     sim.clear_force()
@@ -368,7 +368,7 @@ class Simulation:
         return F
 
     def extract(self, metadata=None) -> ContactNetwork:
-        """The current state as a :class:`ContactNetwork` (PHYSICS.md sign conventions).
+        """The current state as a :class:`ContactNetwork` (sign conventions of docs/conventions.md).
 
         Notes
         -----

@@ -349,7 +349,7 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
     Returns
     -------
     ContactNetwork
-        Only touching, force-bearing contacts (when forces are given); PHYSICS.md sign conventions.
+        Only touching, force-bearing contacts (when forces are given); sign conventions of docs/conventions.md.
     """
     import warnings
     try:
@@ -414,7 +414,7 @@ def read_lammps_dumps(atoms, contacts=None, walls=None, *, gravity=1.0, dim=None
         ok = r > 0
         n = np.zeros_like(branch)
         n[ok] = branch[ok] / r[ok, None]
-        fn = -np.einsum("ij,ij->i", Fn, n)  # normal force on i is -f n (PHYSICS.md)
+        fn = -np.einsum("ij,ij->i", Fn, n)  # normal force on i is -f n (docs/conventions.md)
         ov = radius[ii] + radius[jj] - r
         keep = ok & (ov > 0) & (fn > 0)
         # canonical order (i < j, sorted by i then j), as nullstress.engine extracts them
@@ -527,7 +527,7 @@ def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite
     x3 = pad(net.positions)
     atoms = np.column_stack([net.ids, np.ones(M), x3, net.radii, net.masses, pad(net.body_forces)])
     fmt_a = ["%d", "%d"] + ["%.17g"] * 8
-    Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (PHYSICS.md)
+    Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (docs/conventions.md)
     cont = np.column_stack([net.ids[net.pairs[:, 0]], net.ids[net.pairs[:, 1]], Fn, pad(net.tangential_forces),
                             pad(-net.branch_vectors)]) if net.n_contacts else np.zeros((0, 11))
     fmt_c = ["%d", "%d"] + ["%.17g"] * 9

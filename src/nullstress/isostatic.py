@@ -1,6 +1,6 @@
 """Counting, forces from geometry, support graphs and Green functions (paper §2, §4, §6.1).
 
-Conventions are those of ``shared/PHYSICS.md``. The force of contact ``c`` on grain ``i`` is
+Conventions are those of ``docs/conventions.md``. The force of contact ``c`` on grain ``i`` is
 ``-f_c n_c + t_c`` and on ``j`` the opposite; a wall contact puts ``-f_w n_w + t_w`` on its grain. Balance of
 free grain ``a``: ``sum of contact forces + load_a = 0``. With the equilibrium matrix ``A`` (``d M`` rows,
 one column per normal contact with at least one free end, then one per wall contact) this reads
@@ -1359,7 +1359,7 @@ class PropagateResult:
                           "n_tensile": int((f < 0).sum()), "support_rule": support_rule}}
 
 
-try:  # a compiled serial loop is ~10x faster than numpy level by level (issue 4 benchmark)
+try:  # a compiled serial loop is ~10x faster than numpy level by level
     import numba
 
     @numba.njit(cache=True)
@@ -1559,7 +1559,7 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
     anchor = np.zeros(d)
     rows = plan.rows
     if HAVE_NUMBA:
-        # compiled scatter and residual: the numpy versions cost 3x the kernel at 1e6 grains (issue 4)
+        # compiled scatter and residual: the numpy versions cost 3x the kernel at 1e6 grains
         tot = _post_kernel(plan.seq64, plan.kind, plan.index, fsup, L, fn, fw, anchor) or 1.0
     else:  # pragma: no cover
         fs = fsup[rows].ravel()
@@ -1579,7 +1579,7 @@ def propagate(network: ContactNetwork, support: Support, load=None, method: str 
 
 
 def _residual_normal(network, fn, fw, L, plan=None, fsup=None):
-    """Largest per-grain ``|load + normal contact forces|`` over the mean weight (PHYSICS.md signs)."""
+    """Largest per-grain ``|load + normal contact forces|`` over the mean weight (signs of docs/conventions.md)."""
     N, d = network.n_grains, network.dim
     fc = fn[:, None] * network.normals
     F = np.array(L, float)

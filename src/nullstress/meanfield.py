@@ -1,6 +1,6 @@
 """Mean-field stress (paper §4): dual bases, the geometric tensor τ, the null-stress law, the wave speed.
 
-Notation of ``shared/PHYSICS.md``. Grain ``α`` rests on ``d`` supporting contacts (the :class:`Support`
+Notation and signs: ``docs/conventions.md``. Grain ``α`` rests on ``d`` supporting contacts (the :class:`Support`
 graph); ``n_αγ`` is the unit vector from ``α`` towards supporter ``γ`` (for a wall, towards the contact
 point), ``R_αγ`` the branch length (the grain radius for a wall). The force ``α`` passes down,
 ``F_α = Σ_γ f_αγ n_αγ``, decomposes on its supports through the dual basis,
@@ -10,7 +10,7 @@ point), ``R_αγ`` the branch length (the grain radius for a wall). The force ``
 * Constitutive law (Eq. (constitutive)): ``sigma^ij = ρ F̄^k τ^kij``.
 * Ansatz ratio (the validity inequality of §4): ``|Σ <F_α - F̄|n> n n R| / |Σ <F̄|n> n n R|`` (Frobenius).
 * 2D (§4.1): ``sigma_k = τ^k..`` span the allowed stresses; ``u`` from their 2×2 minors with
-  ``u^xy`` *half* the minor (the double sum counts it twice; PHYSICS.md), ``sigma:u = 0``. Characteristic
+  ``u^xy`` *half* the minor (the double sum counts it twice; docs/conventions.md), ``sigma:u = 0``. Characteristic
   directions ``e`` satisfy ``e·u·e = 0``; angles are measured from the downward vertical, positive towards
   ``+x``, so a ray from height ``h`` reaches the floor at offset ``h tan θ``.
 * Axial symmetry (§4.2): ``λ = τ^011 / τ^000`` (index 0 vertical), cone half-angle ``atan √λ``.
@@ -285,7 +285,7 @@ def _u_tensor(s1, s2):
     mxy = a1 * b2 - b1 * a2          # |s1xx s2xx; s1yy s2yy|: coefficient of sigma^xy in the determinant
     u = np.empty(s1.shape)
     u[..., 0, 0], u[..., 1, 1] = uxx, uyy
-    u[..., 0, 1] = u[..., 1, 0] = 0.5 * mxy  # sigma^ij u^ij counts u^xy twice (PHYSICS.md §4.1)
+    u[..., 0, 1] = u[..., 1, 0] = 0.5 * mxy  # sigma^ij u^ij counts u^xy twice (paper §4.1; docs/conventions.md)
     return u
 
 

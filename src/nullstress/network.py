@@ -1,6 +1,6 @@
 """The contact network: the one type every nullstress module passes around.
 
-Sign conventions are those of ``shared/PHYSICS.md`` (binding for the whole package):
+Sign conventions are those of ``docs/conventions.md`` (binding for the whole package):
 
 * ``d`` is the dimension; the vertical axis is the last coordinate; gravity points to ``-vertical``.
 * Contact ``c`` joins rows ``i < j``; ``normals[c]`` is the unit vector from the centre of ``i`` to that of
@@ -76,7 +76,7 @@ class ContactNetwork:
 
     Examples
     --------
-    The pocket disk of ``PHYSICS.md``: a disk of weight ``W`` on two fixed disks, contact normals at 30° from
+    The pocket disk (docs/conventions.md): a disk of weight ``W`` on two fixed disks, contact normals at 30° from
     the vertical, each contact carrying ``W / (2 cos 30°)``:
 
     >>> import numpy as np
@@ -373,7 +373,7 @@ class ContactNetwork:
         Rows of fixed grains include the reaction of their contacts but are not a balance condition.
         """
         F = np.array(self.body_forces, dtype=float)
-        fc = -self.normal_forces[:, None] * self.normals + self.tangential_forces  # on i (PHYSICS.md)
+        fc = -self.normal_forces[:, None] * self.normals + self.tangential_forces  # on i (docs/conventions.md)
         np.add.at(F, self.pairs[:, 0], fc)
         np.add.at(F, self.pairs[:, 1], -fc)
         fw = -self.wall_normal_forces[:, None] * self.wall_normals + self.wall_tangential_forces

@@ -1,4 +1,4 @@
-"""Perturbation-response experiments and their profile metrics (issue 6; paper §6.4, Fig. 1).
+"""Perturbation-response experiments and their profile metrics (paper §6.4, Fig. 1).
 
 Push one grain with a small force ``δF`` and measure where the extra force arrives: on the floor and on
 horizontal cuts between the source and the floor. A null-stress (isostatic, frictionless) pack sends it down a
@@ -49,7 +49,7 @@ BOUSSINESQ_FWHM = 2.0 * math.sqrt(2.0 ** 0.4 - 1.0)
 def flamant(X):
     """Flamant vertical stress under a point force on an elastic half-plane, ``σ_zz h / F`` at ``X = x/h``.
 
-    ``σ_zz(x) = (2F/π) h³ / (x² + h²)²`` (PHYSICS.md "Reference solutions"); ``∫ dX = 1``.
+    ``σ_zz(x) = (2F/π) h³ / (x² + h²)²`` (docs/conventions.md, "Reference solutions"); ``∫ dX = 1``.
     """
     X = np.asarray(X, float)
     return (2.0 / np.pi) / (1.0 + X**2) ** 2
@@ -111,7 +111,7 @@ def choose_sources(network: ContactNetwork, k: int, *, height=None, margin=5.0, 
     height : float, optional
         Target height of the source centre above :func:`floor_level`. Default: half the pile height.
     margin : float
-        Minimum distance to a non-periodic side wall, in mean diameters (issue: at least 5).
+        Minimum distance to a non-periodic side wall, in mean diameters (at least 5).
     tolerance : float
         Accepted ``|height - target|`` in mean diameters (widened until ``k`` grains qualify, up to 3x).
 
@@ -415,7 +415,7 @@ def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="ve
                      depth_fractions=(0.25, 0.5, 0.75), timing=None):
     """Ground truth: push each source in the settled LAMMPS state with ``fix addforce``, re-settle, subtract.
 
-    Protocol per source (issue 6): ``+δF`` -> re-settle (viscous then static phase, the same measured static
+    Protocol per source: ``+δF`` -> re-settle (viscous then static phase, the same measured static
     criterion as the pack) -> extract; ``-δF`` -> re-settle -> extract; force off -> re-settle -> extract, the
     baseline of the next source (so slow drift of the unperturbed state does not accumulate). The response is
     ``(Δ(+) - Δ(-)) / 2`` and ``linearity = |Δ(+) + Δ(-)| / |Δ(+)|`` (:func:`from_networks`). The same LAMMPS
@@ -538,7 +538,7 @@ def delta_network(network: ContactNetwork, response: SourceResponse) -> ContactN
 
     Each contact's change of force vector on grain ``i`` (``ΔF_i``, the normal's turn included) is split
     along the unperturbed normal into ``Δf = -ΔF_i·n`` and ``Δt = ΔF_i - (ΔF_i·n) n``, so that the
-    network's ``-Δf n + Δt`` (PHYSICS.md) is exactly ``ΔF_i``; walls likewise. The body force is the push on
+    network's ``-Δf n + Δt`` (docs/conventions.md) is exactly ``ΔF_i``; walls likewise. The body force is the push on
     the source, zero elsewhere. The grains of this network are in balance when the response is, so the
     coarse-grained stress of it obeys ``∂_j Δσ^ij = Δb^i`` (paper Eq. (balance)).
 

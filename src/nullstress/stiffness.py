@@ -1,4 +1,4 @@
-"""Linear response of a static pack from its stiffness matrix (issue 6; paper §6.2-§6.4).
+"""Linear response of a static pack from its stiffness matrix (paper §6.2-§6.4).
 
 A settled LAMMPS pack with the ``granular hooke`` normal law and the ``linear_history`` tangential law
 answers a small extra force ``δF`` on its grains by small displacements ``u`` and rotations ``φ`` solving
@@ -12,7 +12,7 @@ Derivation (the incremental force law that LAMMPS integrates, linearised about t
 ----------------------------------------------------------------------------------------------------
 Contact ``c`` joins grain ``i`` (radius ``a``) and ``j`` (radius ``b``); ``n`` is the unit vector ``i -> j``,
 ``R = |x_j - x_i|``, ``P = I - n n``; ``f >= 0`` the compressive normal force and ``t`` the tangential force
-on ``i`` (PHYSICS.md: the contact puts ``-f n + t`` on ``i`` and ``+f n - t`` on ``j``). Write
+on ``i`` (docs/conventions.md: the contact puts ``-f n + t`` on ``i`` and ``+f n - t`` on ``j``). Write
 ``du = u_j - u_i`` and ``w = a φ_i + b φ_j``.
 
 * Normal law ``f = k_n δ``, ``δ = a + b - R``:  ``df = -k_n n·du``.

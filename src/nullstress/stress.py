@@ -1,6 +1,6 @@
 """Measured stress: Love/Christoffersen region averages and MercuryCG-style coarse-grained fields.
 
-Conventions (``shared/PHYSICS.md``): compression is positive. Contact ``c`` joins rows ``i < j`` with
+Conventions (``docs/conventions.md``): compression is positive. Contact ``c`` joins rows ``i < j`` with
 branch vector ``l_c = x_j - x_i``; the force that grain ``i`` exerts on grain ``j`` is
 ``P_c = f_c n_c - t_c``, and the stress of the contact is ``P_c^i l_c^j`` (paper §4, the stress of
 Eq. (sigma.of.n) with tangential forces added, Christoffersen et al. 1981). Force balance reads

@@ -1,4 +1,4 @@
-"""The isotropic-compression control of issue 6: a frictionless pack with no gravity-deposition history.
+"""The isotropic-compression control: a frictionless pack with no gravity-deposition history.
 
 Grains are placed at random in a fully periodic box with no gravity, compressed isotropically by LAMMPS
 ``fix deform`` until a target pressure (or packing fraction) and relaxed; then the vertical is made
@@ -8,7 +8,7 @@ criterion of :func:`nullstress.packing.pour.pour`. The protocol lives in ``lammp
 (runnable by hand with ``lmp -in``); this module validates parameters, drives the script in process and
 returns the :class:`ContactNetwork` with the same metadata keys as a pour (``protocol = "isotropic"``).
 
-The question it answers (issue 6, paper §6.4): does the light cone of a point load need the anisotropic
+The question it answers (paper §6.4): does the light cone of a point load need the anisotropic
 contact fabric that gravity deposition builds, or does a jammed isotropic fabric, loaded the same way,
 respond the same?
 """

@@ -85,7 +85,7 @@ def _support(order, kind, index):
 
 # ---------------------------------------------------------------------------------------------- pocket
 def pocket_disk(theta=np.pi / 4, weight=None, gravity=1.0):
-    """A disk resting in the pocket between two fixed disks (the reference case of PHYSICS.md).
+    """A disk resting in the pocket between two fixed disks (a reference case of docs/conventions.md).
 
     Parameters
     ----------

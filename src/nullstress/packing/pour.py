@@ -5,7 +5,7 @@ this module validates parameters, turns them into the scripts' variables, drives
 process, through :class:`nullstress.engine.Simulation`; or P ranks through ``mpirun`` and dumps) and
 returns the :class:`ContactNetwork` with every protocol parameter in its metadata.
 
-Sign conventions and notation: ``shared/PHYSICS.md``. Static means: max |net force| < ``ftol`` m g and
+Sign conventions and notation: ``docs/conventions.md``. Static means: max |net force| < ``ftol`` m g and
 kinetic energy per grain < ``ketol`` m g d (measured in LAMMPS), and the residual recomputed in Python from
 the extracted contact forces below ``ftol`` (:meth:`ContactNetwork.max_residual`).
 """

@@ -1,4 +1,4 @@
-"""Rain: physical sequential deposition in LAMMPS (issue 3; paper §3, §6.1).
+"""Rain: physical sequential deposition in LAMMPS (paper §3, §6.1).
 
 Grains fall a few at a time, well apart, onto a pile that is nearly at rest and free to rearrange, as real
 frictionless grains do when a new arrival would otherwise pull on a contact (paper §3: "adding a grain can
@@ -16,7 +16,7 @@ violate positivity ... and rearrange the network"). The protocol lives in the LA
 * after the last batch every grain is released and the pack settles with the engine's measured static
   criterion (the viscous and static-test phases of ``settle_chunk.lmp``), exactly as ``pour``.
 
-Sign conventions: ``shared/PHYSICS.md``. Every contact force of a frictionless rain pack is a LAMMPS
+Sign conventions: ``docs/conventions.md``. Every contact force of a frictionless rain pack is a LAMMPS
 contact force, hence compressive; :func:`rain` checks it together with the static residual.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What real dynamics does to a geometric pack: LAMMPS relaxation of a given configuration (issue 3).
+"""What real dynamics does to a geometric pack: LAMMPS relaxation of a given configuration (paper §6.1).
 
 A geometric sequential pack (:mod:`nullstress.packing.sequential`) has every grain at exact contact with its
 ``d`` supporters and no forces. :func:`relax` loads exactly those positions and radii into LAMMPS
