@@ -6,16 +6,17 @@ Markers (declared in pyproject.toml):
   that does either). ``pytest -m "not lammps"`` therefore starts no LAMMPS.
 * ``mpi``: the test launches several MPI ranks (``mpirun -np N``, N > 1).
 
-The guard enforces both. While a test without ``lammps`` sets up and runs, ``nullstress.engine``'s LAMMPS
-loader and any launch of ``lmp`` / ``mpirun`` are refused, in this process and in its Python subprocesses
-(through ``tests/lammps_guard/sitecustomize.py``); a test marked ``lammps`` but not ``mpi`` may not launch
-more than one rank. A refused start fails the test with a message naming the missing marker, even if the code
-under test caught the error.
+The guard enforces both. While a test without ``lammps`` sets up and runs, constructing a LAMMPS instance
+(``lammps.lammps``, as ``nullstress.engine.Simulation`` does) and any launch of ``lmp`` / ``mpirun`` are
+refused, in this process and in its Python subprocesses (through ``tests/lammps_guard/sitecustomize.py``);
+a test marked ``lammps`` but not ``mpi`` may not launch more than one rank. A refused start fails the test
+with a message naming the missing marker, even if the code under test caught the error.
 
 Shared helper functions live in ``tests/helpers.py`` (``from helpers import ...``).
 """
 import importlib.util
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -66,9 +67,23 @@ class _Guard:
 
         mp, outer = self.mp, self
         if self.mode == "no-lammps":
-            def no_lammps():
-                raise LammpsError(outer.refuse("nullstress.engine loads LAMMPS"), stage="test guard")
-            mp.setattr(engine, "lammps_module", no_lammps)
+            real_module = engine.lammps_module
+
+            def refused_lammps(*args, **kwargs):
+                raise LammpsError(outer.refuse("nullstress.engine constructs a LAMMPS instance"), stage="test guard")
+
+            class RefusingModule:
+                """The lammps module with its ``lammps`` class (the LAMMPS instance) replaced by a refusal."""
+
+                def __init__(self, module):
+                    self._module = module
+
+                def __getattr__(self, name):
+                    return refused_lammps if name == "lammps" else getattr(self._module, name)
+
+            mp.setattr(engine, "lammps_module", lambda: RefusingModule(real_module()))
+            if "lammps" in sys.modules:  # a direct lammps.lammps(...) outside engine
+                mp.setattr(sys.modules["lammps"], "lammps", refused_lammps)
 
         class GuardedPopen(subprocess.Popen):
             def __init__(self, args, *a, **kw):

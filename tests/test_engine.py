@@ -17,6 +17,7 @@ def test_preload_uses_the_real_libmpi():
     assert engine.lammps_module().__name__ == "lammps"
 
 
+@pytest.mark.lammps
 def test_lammps_error_carries_message_script_and_stage(tmp_path):
     with engine.Simulation(log=tmp_path / "x.log") as sim:
         with pytest.raises(LammpsError) as ei:
@@ -45,6 +46,7 @@ def settled(tmp_path_factory):
     sim.close()
 
 
+@pytest.mark.lammps
 def test_extracted_forces_reproduce_lammps_net_forces(settled):
     """Contacts + walls + gravity summed in Python equal LAMMPS's per-atom force, grain by grain."""
     sim, net, p, rep, _ = settled
@@ -62,6 +64,7 @@ def test_extracted_forces_reproduce_lammps_net_forces(settled):
     assert np.all(np.linalg.norm(net.tangential_forces, axis=1) <= 0.5 * net.normal_forces * (1 + 1e-9))
 
 
+@pytest.mark.lammps
 def test_push_one_grain_and_resettle_obeys_the_sum_rule(settled):
     """A grain pushed down by F: re-settled, static again, and the walls carry the weight plus F (sum rule)."""
     sim, net, p, rep, _ = settled
@@ -81,6 +84,7 @@ def test_push_one_grain_and_resettle_obeys_the_sum_rule(settled):
     assert np.isclose(wall_total[1] + net.body_forces.sum(0)[1], -F[1], rtol=0, atol=tol)
 
 
+@pytest.mark.lammps
 def test_restart_keeps_positions_and_contact_history(settled, tmp_path):
     sim, _, p, _, _ = settled
     sim.restart_settle(phase=3)
@@ -97,6 +101,7 @@ def test_restart_keeps_positions_and_contact_history(settled, tmp_path):
     assert b.max_residual() < p.ftol
 
 
+@pytest.mark.lammps
 def test_load_network_is_exact_and_static_when_frictionless(tmp_path):
     from nullstress.packing.pour import pour
     p = PourParams(**PARAMS).validated()
@@ -113,6 +118,7 @@ def test_load_network_is_exact_and_static_when_frictionless(tmp_path):
     assert np.allclose(loaded.normal_forces, net.normal_forces, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.lammps
 def test_softer_contacts_resettle_with_larger_overlaps(tmp_path):
     """Hooke law f = k_n overlap: after kappa -> kappa/2 and a re-settle, the same load sits on about twice
     the overlap (force per contact from the same weight), and the pack is static again."""

@@ -19,6 +19,7 @@ def dumped(tmp_path_factory):
     return d, f
 
 
+@pytest.mark.lammps
 def test_round_trip_through_lammps_dumps(dumped, capsys):
     d, f = dumped
     for k in ("atoms", "contacts", "walls"):
@@ -38,6 +39,7 @@ def test_round_trip_through_lammps_dumps(dumped, capsys):
     assert b.max_residual() < 1e-6
 
 
+@pytest.mark.lammps
 def test_geometric_contacts_without_a_contact_dump(dumped, tmp_path):
     d, f = dumped
     net = io.read_lammps_dumps(d / "pack.atoms.dump")
@@ -47,6 +49,7 @@ def test_geometric_contacts_without_a_contact_dump(dumped, tmp_path):
     assert np.all(net.normal_forces == 0) and net.n_walls == 0
 
 
+@pytest.mark.lammps
 def test_hand_run_of_pour_lmp_imports(tmp_path):
     """`lmp -in lammps_inputs/pour.lmp` by hand (periodic sides) gives dumps that import into a static
     network, and the geometric contacts across the periodic boundary are the force-bearing ones."""
@@ -82,6 +85,7 @@ def test_bad_dumps(tmp_path, capsys):
     assert "radius" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
 
 
+@pytest.mark.lammps
 def test_write_lammps_dumps_round_trip(dumped, tmp_path):
     """A network written as LAMMPS dumps by nullstress reads back to the same numbers (17 digits)."""
     _, f = dumped

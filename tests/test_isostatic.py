@@ -432,7 +432,6 @@ def test_cli_solve_and_count(tmp_path, capsys):
 def test_solver_approaches_lammps_as_stiffness_grows():
     """2D frictionless LAMMPS packs: softer grains make more redundant contacts, and the geometric solve
     then differs more from LAMMPS's forces (the excess shrinks like the square root of the mean overlap)."""
-    pytest.importorskip("lammps")
     from nullstress.packing.pour import PourParams, pour
     rows = []
     for kappa in (1e3, 1e4):
@@ -452,7 +451,7 @@ def test_solver_approaches_lammps_as_stiffness_grows():
 # ----------------------------------------------------------------------------------------- sequential packs
 @pytest.mark.parametrize("dim,grains,width", [(2, 400, 15), (3, 200, 5)])
 def test_random_sequential_deposition_unidirectional_equals_sparse_solve(dim, grains, width):
-    seq = pytest.importorskip("nullstress.packing.sequential")
+    from nullstress.packing import sequential as seq
     net, sup = seq.sequential(dim, grains, width, seed=2)
     c = I.count(net)
     assert c["excess_total"] == 0 and c["unknowns"] == c["dM"]
@@ -522,7 +521,7 @@ def test_lowest_acyclic_breaks_side_by_side_loop_physically():
 
 @pytest.mark.parametrize("dim,grains,width", [(2, 400, 15), (3, 200, 5)])
 def test_lowest_acyclic_equals_sparse_solve_on_sequential_pack(dim, grains, width):
-    seq = pytest.importorskip("nullstress.packing.sequential")
+    from nullstress.packing import sequential as seq
     net, _ = seq.sequential(dim, grains, width, seed=2)
     sup, rep = I.lowest_acyclic(net)
     assert rep["fraction_placed"] == 1.0 and rep["deviated"] <= rep["on_loops_in_lowest"]
@@ -574,7 +573,7 @@ def test_lowest_exclusive_and_support_solve_on_side_by_side_loop():
 
 
 def test_lowest_basis_equals_exact_solve_on_sequential_pack():
-    seq = pytest.importorskip("nullstress.packing.sequential")
+    from nullstress.packing import sequential as seq
     net, sup = seq.sequential(2, 300, 12, seed=3)
     B = I.LowestBasis(net)
     assert B.report["redundant"] == 0 and B.report["swaps"] == 0
@@ -589,7 +588,6 @@ def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis(dim, wid
     """On a real frictionless LAMMPS pack the acyclic repair stalls: no grain left has d contacts with placed
     grains or walls, which (the search being complete) proves no acyclic support graph exists. The lowest
     basis still gives an isostatic reference whose Green function obeys the sum rule to round-off."""
-    pytest.importorskip("lammps")
     from nullstress.packing.pour import PourParams, pour
     net = pour(PourParams(dim=dim, grains=150, stiffness=1e4, seed=1, sides="periodic", width=width))
     with pytest.raises(LoopError, match="no acyclic"):

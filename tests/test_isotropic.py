@@ -33,6 +33,7 @@ def drop_rattlers(net):
     return net
 
 
+@pytest.mark.lammps
 def test_static_under_gravity(pack):
     md = pack.metadata
     assert md["protocol"] == "isotropic" and md["sides"] == "periodic" and md["gravity"] == 1.0
@@ -47,6 +48,7 @@ def test_static_under_gravity(pack):
     assert pack.periodic[0] and not pack.periodic[v]
 
 
+@pytest.mark.lammps
 def test_frictionless(pack):
     md = pack.metadata
     assert md["friction"] == 0 and md["k_t"] == 0 and md["tangential_law"] == "none"
@@ -54,6 +56,7 @@ def test_frictionless(pack):
     assert np.all(pack.normal_forces > 0)
 
 
+@pytest.mark.lammps
 def test_near_isostatic(pack):
     """Frictionless: N_c + N_w ≈ d M once rattlers are dropped (§2); soft grains give a small excess."""
     c = pack.counts()
@@ -66,8 +69,17 @@ def test_near_isostatic(pack):
     assert excess / core.n_grains < 0.1
 
 
+@pytest.mark.lammps
 def test_compression_history(pack):
-    """The compressed periodic state was jammed at the target pressure: phi near 2D random close packing."""
+    """The compressed periodic state was jammed at the target pressure: phi near 2D random close packing.
+
+    Windows: the pressure is the protocol's own acceptance criterion (``plo = 0.5`` of the target). The
+    packing fraction is jamming's: frictionless disks of a few-percent polydispersity jam at
+    phi_J ~ 0.84 (O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003): 0.842 for their bidisperse mix),
+    the pressure P = 10 m g / d against k_n = 1e4 m g / d adds overlaps of order P / k_n ~ 1e-3 d, i.e.
+    phi - phi_J ~ 1e-3, and the jamming point of a 200-disk system scatters by about 0.01 from sample to
+    sample (O'Hern et al.'s width ~ N^-0.55). 0.82-0.87 is phi_J within those.
+    """
     md = pack.metadata
     assert md["iso_pressure"] >= 0.5 * PRESSURE
     assert 0.82 < md["iso_phi"] < 0.87
@@ -77,6 +89,7 @@ def test_compression_history(pack):
     assert md["k_n"] == pytest.approx(1e4 * np.pi / 4, rel=1e-12)
 
 
+@pytest.mark.lammps
 def test_netcheck(pack, tmp_path):
     path = tmp_path / "iso.h5"
     io.write_network(path, pack)
@@ -94,12 +107,14 @@ def test_bad_input(bad):
         IsotropicParams(**bad).validated()
 
 
+@pytest.mark.lammps
 def test_unjammed_phi_is_refused(tmp_path):
     """Below jamming (phi = 0.6 in 2D) the relaxed periodic pack carries no pressure: no pack is made."""
     with pytest.raises(InputError, match="not jammed"):
         isotropic(grains=60, phi=0.6, log=tmp_path / "iso.log")
 
 
+@pytest.mark.lammps
 def test_pack_cli_isotropic_protocol(tmp_path):
     import json, subprocess, sys
     out = tmp_path / "iso.h5"

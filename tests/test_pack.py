@@ -44,6 +44,7 @@ def packs(tmp_path_factory):
     return out
 
 
+@pytest.mark.lammps
 @pytest.mark.parametrize("dim,mu", list(CASES))
 def test_pack_is_static_from_the_file(packs, dim, mu):
     f = packs[dim, mu]
@@ -69,14 +70,24 @@ def test_pack_is_static_from_the_file(packs, dim, mu):
     assert 0.4 <= net.radii.min() and net.radii.max() <= 0.6
 
 
+@pytest.mark.lammps
 @pytest.mark.parametrize("dim", [2, 3])
 def test_frictional_packs_are_hypostatic(packs, dim):
-    """With friction, Z is clearly below the isostatic 2d of frictionless grains (paper §6.2)."""
+    """With friction, Z is clearly below the isostatic 2d of frictionless grains (paper §6.2).
+
+    The lower bound is derived: a rigid frictional pack without soft modes needs at least as many force
+    unknowns (d per contact: one normal, d - 1 tangential) as balance equations (d forces and d(d-1)/2
+    torques per grain), so N_c + N_w >= M (d + 1) / 2 and the frictionless-count excess
+    (N_c + N_w - d M) / M >= -(d - 1) / 2. The upper windows are measured: the contact_statistics study
+    (quick, kappa = 1e4, mu = 0.5) gives excess -0.247 (2D, two 300-grain packs) and -0.547 (3D), and
+    bulk Z 3.56 +- 0.04 and 4.64 +- 0.15, against the windows -0.2 and 2d - 0.5.
+    """
     c = io.read_network(packs[dim, 0.5]).counts()
     assert c["Z_with_walls"] < 2 * dim - 0.5
-    assert c["excess_per_grain"] < -0.2
+    assert -(dim - 1) / 2 <= c["excess_per_grain"] < -0.2
 
 
+@pytest.mark.lammps
 def test_frictionless_excess_is_small_and_shrinks_with_kappa():
     """Paper §2: rigid frictionless grains are isostatic, N_c + N_w = d M; soft ones have extra contacts
     from overlaps, fewer as kappa grows."""
@@ -89,6 +100,7 @@ def test_frictionless_excess_is_small_and_shrinks_with_kappa():
     assert ex[1] < 0.05
 
 
+@pytest.mark.lammps
 def test_same_seed_same_file(tmp_path):
     files = []
     for k in range(2):
@@ -114,6 +126,7 @@ def test_same_seed_same_file(tmp_path):
     assert not np.array_equal(a["grains/position"], c["grains/position"])
 
 
+@pytest.mark.lammps
 def test_radii_options():
     assert parse_radii("uniform:0.2") == (0.8, 1.2, 0)
     lo, hi, bi = parse_radii("bidisperse:1.4")
@@ -156,6 +169,7 @@ def test_bad_output_paths(tmp_path, capsys):
         PourParams(grains=-3).validated()
 
 
+@pytest.mark.lammps
 def test_out_of_budget_says_how_far_it_got(tmp_path, capsys):
     with pytest.raises(SettleError, match=r"not static after \d+ steps .*phase .*max \|net force\|"):
         pour(dim=2, grains=40, width=8, max_steps=3000)
@@ -163,6 +177,8 @@ def test_out_of_budget_says_how_far_it_got(tmp_path, capsys):
     assert "not static" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
 
 
+@pytest.mark.mpi
+@pytest.mark.lammps
 def test_two_mpi_ranks_make_a_static_pack(tmp_path, capsys):
     f = tmp_path / "mpi.h5"
     assert main(["pack", "--np", "2", "--grains", "60", "--width", "8", "--seed", "7", "--friction", "0.5",

@@ -22,6 +22,7 @@ def small(tmp_path_factory):
     return net, path, batches
 
 
+@pytest.mark.lammps
 def test_rain_pack_is_static_from_the_file(small):
     net, path, _ = small
     back = io.read_network(path)
@@ -31,6 +32,7 @@ def test_rain_pack_is_static_from_the_file(small):
     assert back.metadata["protocol"] == "rain"
 
 
+@pytest.mark.lammps
 def test_rain_frictionless_forces_are_all_compressive(small):
     net, _, _ = small
     assert net.n_contacts > SMALL["grains"]        # a connected pile, not a gas
@@ -40,6 +42,7 @@ def test_rain_frictionless_forces_are_all_compressive(small):
     assert np.all(net.tangential_forces == 0)      # mu = 0: no tangential law at all
 
 
+@pytest.mark.lammps
 def test_rain_netcheck_passes(small):
     _, path, _ = small
     out = subprocess.run([sys.executable, str(netcheck_path()), str(path), "--solve"], capture_output=True, text=True,
@@ -51,6 +54,7 @@ def test_rain_netcheck_passes(small):
     assert r["indep_solve_residual_mg"] < 1e-8
 
 
+@pytest.mark.lammps
 def test_rain_batches_and_freezing(small):
     net, _, batches = small
     md = net.metadata
@@ -64,6 +68,7 @@ def test_rain_batches_and_freezing(small):
     assert md["settle_steps"] > 0 and md["rain_steps"] > 0
 
 
+@pytest.mark.lammps
 def test_rain_statistics_are_consistent(small):
     net, _, _ = small
     s = pack_statistics(net)
@@ -83,6 +88,7 @@ def test_rain_statistics_are_consistent(small):
     assert lo["on_loops"] == sum(k * v for k, v in lo["loop_sizes"].items())
 
 
+@pytest.mark.lammps
 def test_rain_is_reproducible():
     a = rain(dim=2, grains=24, width=8.0, batch=8, seed=9)
     b = rain(dim=2, grains=24, width=8.0, batch=8, seed=9)

@@ -25,6 +25,7 @@ def relaxed(seq):
     return relax(net, recorded=sup)
 
 
+@pytest.mark.lammps
 def test_relaxed_sequential_pack_is_static_with_the_same_grains(seq, relaxed):
     net, _ = seq
     after = relaxed.network
@@ -44,6 +45,7 @@ def test_relaxed_sequential_pack_is_static_with_the_same_grains(seq, relaxed):
         np.linalg.norm(u[~after.fixed], axis=1).max() / net.mean_diameter, rel=1e-12)
 
 
+@pytest.mark.lammps
 def test_broken_and_made_counts_are_consistent(relaxed):
     r = relaxed.report
     assert r["made"] - r["broken"] == r["contacts_after"] - r["contacts_before"]
@@ -71,6 +73,7 @@ def test_contact_changes_of_a_network_with_itself_and_with_a_subset(seq):
     assert c["broken"] == drop.sum() and c["made"] == 0
 
 
+@pytest.mark.lammps
 def test_relaxing_a_static_pack_changes_nothing():
     from nullstress.packing.rain import rain
     pack = rain(dim=2, grains=30, width=8.0, batch=10, seed=5)
@@ -82,6 +85,7 @@ def test_relaxing_a_static_pack_changes_nothing():
     assert r.report["support_changed"] == 0
 
 
+@pytest.mark.lammps
 def test_relax_cli_writes_a_checked_file(seq, tmp_path):
     net, sup = seq
     src = tmp_path / "seq.h5"

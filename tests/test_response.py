@@ -69,6 +69,7 @@ def _rel(a, b):
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
+@pytest.mark.lammps
 def test_lammps_response_is_linear(lammps_pack):
     mu, base, sources, lmp, rep, timing = lammps_pack
     for r in lmp:
@@ -81,6 +82,7 @@ def test_lammps_response_is_linear(lammps_pack):
     assert max(timing["steps"]) < rep.steps
 
 
+@pytest.mark.lammps
 def test_stiffness_matrix_matches_lammps(lammps_pack):
     """The prestressed stiffness matrix reproduces fix addforce (frictionless and frictional) to well under
     the O(ε) nonlinearity; without the prestress term the frictionless answer is far off."""
@@ -152,6 +154,7 @@ def test_delta_sigma_carries_the_push_across_every_cut():
                                lr.contact_force_changes, atol=1e-14)
 
 
+@pytest.mark.lammps
 def test_delta_sigma_sum_rule_on_lammps_pack(lammps_pack):
     """The same sum rule on the settled LAMMPS pack, for the stiffness response (exact balance) and for the
     fix addforce response (balanced to the static tolerance, as its floor sum)."""
@@ -176,6 +179,7 @@ def lammps_pack_3d(tmp_path_factory):
     return base, sources, lmp
 
 
+@pytest.mark.lammps
 def test_stiffness_matches_lammps_3d_frictional(lammps_pack_3d):
     """3D with tangential springs and rotations (3 per sphere): the stiffness matrix against fix addforce."""
     base, sources, lmp = lammps_pack_3d

@@ -129,18 +129,25 @@ def test_full_load_forces_balance_and_match_solver(pack):
     scale = max(np.abs(fn).max(), 1.0)
     res = net.with_forces(fn, fw).max_residual()
     assert res < 1e-10 * scale
-    pytest.importorskip("nullstress.isostatic")
     gn, gw = seq.full_load_forces(net, sup, method="isostatic")
     assert np.abs(gn - fn).max(initial=0) < 1e-10 * scale and np.abs(gw - fw).max(initial=0) < 1e-10 * scale
 
 
 def test_tensile_forces_under_full_load_2d():
-    """The issue's finding: frozen supports give tensile contacts growing with depth in a disordered pack."""
+    """Paper §3: positivity is not automatic. With frozen supports a disordered pack's full-weight forces
+    alternate in sign and grow exponentially with depth, so deep down a contact's sign is a coin flip.
+
+    Windows: deep bins tend to half tensile (the limit of sign-alternating forces whose amplitude grows
+    faster than the load added per layer). Seeds 1-8 of this configuration gave deep-bin fractions
+    0.43-0.48 (bin minimum), deep means 0.49-0.51, growth lengths 5.7-7.3 d and surface fractions
+    0.03-0.10; the windows below sit outside that spread.
+    """
     net, sup = seq.sequential(2, 6000, 60, seed=3, sides="periodic")
     prof = seq.full_load_profile(net, sup, bin_width=4.0, method="local")
     deep = (prof["depth"] > 30) & (prof["count"] > 50)
-    assert deep.any() and np.all(prof["tensile_fraction"][deep] > 0.25)
-    assert 2.0 < prof["growth_length"] < 15.0
+    assert deep.any() and np.all(prof["tensile_fraction"][deep] > 0.4)
+    assert abs(prof["tensile_fraction"][deep].mean() - 0.5) < 0.05
+    assert 4.0 < prof["growth_length"] < 10.0
     # near the surface the weight of a few layers is still carried compressively by most contacts
     assert prof["tensile_fraction"][0] < 0.2
 

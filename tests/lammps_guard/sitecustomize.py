@@ -1,8 +1,9 @@
 """The LAMMPS guard of the test suite (see tests/conftest.py), also loaded as ``sitecustomize`` by the Python
 subprocesses of a guarded test: conftest.py puts this folder first on their PYTHONPATH and sets
 
-* ``NULLSTRESS_TEST_GUARD``: ``no-lammps`` (the test carries no ``lammps`` marker: ``import lammps`` and
-  launching ``lmp`` / ``mpirun`` are refused) or ``one-rank`` (``lammps`` but no ``mpi`` marker: launching
+* ``NULLSTRESS_TEST_GUARD``: ``no-lammps`` (the test carries no ``lammps`` marker: constructing a LAMMPS
+  instance, ``lammps.lammps(...)``, and launching ``lmp`` / ``mpirun`` are refused; importing the module is
+  allowed) or ``one-rank`` (``lammps`` but no ``mpi`` marker: launching
   ``mpirun -np N`` with N > 1 is refused);
 * ``NULLSTRESS_TEST_GUARD_REPORT``: a file to which each refusal is appended. conftest.py reads it after the
   test and turns it into a failure naming the marker, even if the subprocess swallowed the error.
@@ -54,11 +55,34 @@ def _install(mode, report):
         return msg
 
     if mode == "no-lammps":
+        def refused_lammps(*args, **kwargs):
+            raise RuntimeError(refuse("constructing lammps.lammps in a subprocess"))
+
         class NoLammps(importlib.abc.MetaPathFinder):
+            """Lets ``import lammps`` succeed but replaces its ``lammps`` class by a refusal."""
+
             def find_spec(self, name, path=None, target=None):
-                if name == "lammps" or name.startswith("lammps."):
-                    raise ImportError(refuse("`import lammps` in a subprocess"))
-                return None
+                if name != "lammps":
+                    return None
+                for finder in sys.meta_path:
+                    if finder is not self and hasattr(finder, "find_spec"):
+                        spec = finder.find_spec(name, path, target)
+                        if spec is not None:
+                            break
+                else:
+                    return None
+                real = spec.loader
+
+                class Loader(importlib.abc.Loader):
+                    def create_module(self, spec):
+                        return real.create_module(spec)
+
+                    def exec_module(self, module):
+                        real.exec_module(module)
+                        module.lammps = refused_lammps
+
+                spec.loader = Loader()
+                return spec
 
         sys.meta_path.insert(0, NoLammps())
 
