@@ -23,8 +23,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import netcheck_path  # noqa: F401  (older test modules import it from here)
-
 _GUARD_DIR = Path(__file__).resolve().parent / "lammps_guard"
 _spec = importlib.util.spec_from_file_location("nullstress_test_guard", _GUARD_DIR / "sitecustomize.py")
 guard = importlib.util.module_from_spec(_spec)

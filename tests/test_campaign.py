@@ -93,6 +93,16 @@ def runs(tmp_path):
     return [int(ln.split()[0]) for ln in p.read_text().split("\n") if ln] if p.exists() else []
 
 
+def runner_of(pid, runners):
+    """The ancestor of a live process ``pid`` among ``runners`` (Linux /proc), or None."""
+    try:
+        while pid > 1 and pid not in runners:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return pid if pid in runners else None
+
+
 def pid_alive(pid):
     try:
         os.kill(pid, 0)
@@ -292,9 +302,14 @@ def test_two_runners_never_run_the_same_job(tmp_path):
     cli("init", pocket_spec(tmp_path, seeds=[1, 2, 3, 4]), tmp_path / "c")
     a, b = (subprocess.Popen(NS + ["campaign", "run", str(tmp_path / "c"), "--no-progress"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(2))
-    t0 = time.time()
-    while len(runs(tmp_path)) < 2 and time.time() - t0 < 30:
+    t0, holders = time.time(), set()
+    while holders != {a.pid, b.pid} and time.time() - t0 < 30:
+        # which runner each held (still running) make belongs to: its ancestor among the two runners
+        holders = {runner_of(int(ln.split()[1]), {a.pid, b.pid})
+                   for ln in (tmp_path / "runs.txt").read_text().splitlines() if ln} if runs(tmp_path) else set()
         time.sleep(0.05)
+    # the runners really overlapped: each held a job at the same moment (else the test proves nothing)
+    assert holders == {a.pid, b.pid}, f"the two runners never held a job at the same time ({holders})"
     time.sleep(0.3)
     for s in (1, 2, 3, 4):
         (tmp_path / f"hold.{s}").unlink()

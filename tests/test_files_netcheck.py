@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 from nullstress import io
 from nullstress.packing import lattices
 

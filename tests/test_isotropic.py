@@ -12,7 +12,7 @@ import pytest
 from nullstress import InputError, io
 from nullstress.packing.isotropic import IsotropicParams, isotropic
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 PRESSURE = 10.0
 

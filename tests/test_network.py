@@ -10,7 +10,7 @@ import pytest
 import nullstress as ns
 from nullstress import io
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 
 def pocket(theta_deg=30.0):

@@ -15,7 +15,7 @@ from nullstress import InputError, SettleError, io
 from nullstress.cli import main
 from nullstress.packing.pour import PourParams, parse_radii, pour
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 FTOL = 1e-6
 
 

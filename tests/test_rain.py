@@ -9,7 +9,7 @@ import pytest
 from nullstress import InputError, io
 from nullstress.packing.rain import RainParams, compare_packs, pack_statistics, rain, support_report
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 SMALL = dict(dim=2, grains=120, width=10.0, batch=10, seed=4, freeze=4.0)
 
 

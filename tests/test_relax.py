@@ -10,7 +10,7 @@ from nullstress import InputError, io
 from nullstress.cli import main
 from nullstress.packing.relax import contact_changes, relax
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from nullstress import InputError, io
 from nullstress.network import Support
 from nullstress.packing import sequential as seq
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 
 def _touching_pairs(net, tol=1e-10):
