@@ -65,7 +65,7 @@ def _install(mode, report):
                 if name != "lammps":
                     return None
                 for finder in sys.meta_path:
-                    if finder is not self and hasattr(finder, "find_spec"):
+                    if not isinstance(finder, NoLammps) and hasattr(finder, "find_spec"):
                         spec = finder.find_spec(name, path, target)
                         if spec is not None:
                             break
@@ -100,14 +100,15 @@ def _chain():
     """Run the environment's own sitecustomize (further down sys.path), if it has one."""
     import importlib.machinery
     import importlib.util
-    here = os.path.dirname(os.path.abspath(__file__))
-    rest = [p for p in sys.path if os.path.abspath(p or ".") != here]
+    here = os.path.basename(os.path.dirname(os.path.abspath(__file__)))
+    rest = [p for p in sys.path if os.path.basename(os.path.abspath(p or ".")) != here]   # skip guard copies
     spec = importlib.machinery.PathFinder.find_spec("sitecustomize", rest)
     if spec is not None and spec.loader is not None:
         spec.loader.exec_module(importlib.util.module_from_spec(spec))
 
 
-if __name__ == "sitecustomize":
+if __name__ == "sitecustomize" and not getattr(sys, "_nullstress_test_guard", False):
+    sys._nullstress_test_guard = True   # once per process, even if a nested suite put a second copy on the path
     if os.environ.get("NULLSTRESS_TEST_GUARD") and os.environ.get("NULLSTRESS_TEST_GUARD_REPORT"):
         _install(os.environ["NULLSTRESS_TEST_GUARD"], os.environ["NULLSTRESS_TEST_GUARD_REPORT"])
     _chain()
