@@ -17,7 +17,7 @@ from nullstress import InputError, io
 from nullstress.cli import main
 from nullstress.packing.pour import PourParams, pour, pour_session, stiffness_ladder
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 FTOL = 1e-6
 SMALL = dict(dim=2, grains=120, width=12, seed=4)
