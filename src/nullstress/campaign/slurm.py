@@ -14,7 +14,7 @@ from .process import is_done
 TEMPLATE_NAME = "nullstress-slurm.sh"
 # flow's slurm.sh, plus what each operation will run. A LAMMPS operation starts its own ranks (`nullstress pack
 # --np N` runs `mpirun -np N lmp ...`), so the np directive only reserves the cores (#SBATCH --ntasks=N); flow's
-# `nranks` would put mpiexec in front of the Python operation itself, which is wrong here (issue 8).
+# `nranks` would put mpiexec in front of the Python operation itself, which is wrong here.
 SLURM_TEMPLATE = """\
 {% extends "slurm.sh" %}
 {% block tasks %}
