@@ -5,9 +5,9 @@ by ``nullstress.engine`` alone; ``engine`` is imported only by ``nullstress.pack
 run) and by the command-line modules. Imports inside functions count; imports under ``if TYPE_CHECKING:``
 do not (they never run).
 
-Known violations, each its own strict xfail so that it flips to a failure (XPASS) the day it is removed and
-the mark must come off: the mutual import of ``meanfield`` and ``stress``, and ``response`` and
-``compression`` driving LAMMPS through ``engine`` instead of through ``packing``.
+The two violations found in the redesign (``meanfield`` and ``stress`` importing each other; ``response``
+and ``compression`` driving LAMMPS through ``engine``) are gone: ``regions`` sits under both, and LAMMPS
+sessions go through ``packing.pour``.
 """
 import ast
 import graphlib
@@ -66,16 +66,6 @@ def import_graph():
 GRAPH = import_graph()
 INTERNAL = {m: {d for d in deps if d in GRAPH} for m, deps in GRAPH.items()}
 
-#: edges of the known meanfield <-> stress cycle (stress reaches back for meanfield's private tensor)
-KNOWN_CYCLE = {("nullstress.meanfield", "nullstress.stress"), ("nullstress.stress", "nullstress.meanfield")}
-#: analysis modules that still import engine, with why they must not
-KNOWN_ENGINE_IMPORTERS = {
-    "nullstress.response": "response drives LAMMPS itself (fix addforce sessions); it should call packing's "
-                           "one in-process pour / session",
-    "nullstress.compression": "compression opens engine.Simulation itself; it should go through packing",
-}
-
-
 def _cycle(graph):
     """One import cycle of ``graph`` as a list of modules, or None."""
     try:
@@ -94,15 +84,11 @@ def test_the_graph_sees_the_package():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) and _cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_no_import_cycle_besides_the_known_one():
-    graph = {m: {d for d in deps if (m, d) not in KNOWN_CYCLE} for m, deps in INTERNAL.items()}
-    cycle = _cycle(graph)
+def test_no_import_cycle():
+    cycle = _cycle(INTERNAL)
     assert cycle is None, f"import cycle {' -> '.join(cycle)}: move the shared code to a module both can import"
 
 
-@pytest.mark.xfail(strict=True, reason="known: meanfield and stress import each other (stress uses meanfield's "
-                                       "private _u_tensor, meanfield stress's regions); a regions module "
-                                       "under both removes it")
 def test_meanfield_and_stress_do_not_import_each_other():
     a, b = "nullstress.meanfield", "nullstress.stress"
     assert not (b in INTERNAL.get(a, set()) and a in INTERNAL.get(b, set()))
@@ -121,11 +107,5 @@ def _may_import_engine(mod):
 
 def test_engine_is_imported_only_by_packing_and_the_cli():
     bad = sorted(m for m, deps in INTERNAL.items() if "nullstress.engine" in deps
-                 and not _may_import_engine(m) and m not in KNOWN_ENGINE_IMPORTERS)
+                 and not _may_import_engine(m))
     assert not bad, f"{bad} import nullstress.engine: run LAMMPS through nullstress.packing instead"
-
-
-@pytest.mark.parametrize("mod", [pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=f"known: {why}"))
-                                 for m, why in KNOWN_ENGINE_IMPORTERS.items()])
-def test_known_engine_importer_no_longer_imports_engine(mod):
-    assert "nullstress.engine" not in INTERNAL.get(mod, set())
