@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 
 from .errors import FormatError, InputError
-from .network import ContactNetwork, Support
+from .network import ContactNetwork, Support, minimum_image
 
 __all__ = ["FORMAT", "VERSION", "NETWORK_VERSIONS", "network_version", "write_network", "read_network", "read_support", "read_solution",
            "read_group", "add_groups", "atomic_output", "check_output_path", "write_h5", "read_h5", "sweep_stale_temp",
@@ -639,7 +639,7 @@ def build_network(atoms: DumpFrame, contacts: DumpFrame | None = None, walls: Du
         Fn = c[:, 2:5][:, :d]
         Ft = c[:, 5:8][:, :d] if c.shape[1] >= 8 else np.zeros((len(c), d))
         geo = x[jj] - x[ii]
-        geo = geo - per * L * np.round(geo / L)
+        geo = minimum_image(geo, L, per)
         branch = geo
         if c.shape[1] == 11:
             # p10..p12 = x_i - x_j; pair/local writes zeros for a listed pair that does not interact
@@ -693,7 +693,7 @@ def _geometric_pairs(x, radius, box_lo, per, L):
         tree = cKDTree(xs)
     pr = tree.query_pairs(2 * radius.max(), output_type="ndarray")
     b = x[pr[:, 1]] - x[pr[:, 0]]
-    b = b - per * L * np.round(b / L)
+    b = minimum_image(b, L, per)
     ov = radius[pr[:, 0]] + radius[pr[:, 1]] - np.linalg.norm(b, axis=1)
     pr = np.sort(pr[ov > 0], axis=1)
     return pr[np.lexsort((pr[:, 1], pr[:, 0]))]
@@ -841,7 +841,7 @@ def write_lammps_dumps(prefix, network: ContactNetwork, *, timestep=0, overwrite
     x3 = pad(net.positions)
     atoms = np.column_stack([net.ids, np.where(net.fixed, 2, 1), x3, net.radii, net.masses, pad(net.net_forces())])
     fmt_a = ["%d", "%d"] + ["%.17g"] * 8
-    Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (PHYSICS.md)
+    Fn = pad(-net.normal_forces[:, None] * net.normals)  # normal force on i (docs/conventions.md)
     cont = np.column_stack([net.ids[net.pairs[:, 0]], net.ids[net.pairs[:, 1]], Fn, pad(net.tangential_forces),
                             pad(-net.branch_vectors)]) if net.n_contacts else np.zeros((0, 11))
     fmt_c = ["%d", "%d"] + ["%.17g"] * 9

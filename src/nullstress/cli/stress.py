@@ -75,7 +75,7 @@ def check_memory(net, width, cells, kernel):
 
 def run_stress(args):
     from .. import io
-    from ..stress import fields_tree
+    from ..meanfield import fields_tree
     from pathlib import Path
     cells = _parse_grid(args.grid)
     stem = Path(args.out).with_suffix("")

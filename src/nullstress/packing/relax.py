@@ -1,4 +1,4 @@
-"""What real dynamics does to a geometric pack: LAMMPS relaxation of a given configuration (issue 3).
+"""What real dynamics does to a geometric pack: LAMMPS relaxation of a given configuration (paper §6.1).
 
 A geometric sequential pack (:mod:`nullstress.packing.sequential`) has every grain at exact contact with its
 ``d`` supporters and no forces. :func:`relax` loads exactly those positions and radii into LAMMPS
@@ -115,8 +115,7 @@ def displacements(before: ContactNetwork, after: ContactNetwork) -> np.ndarray:
     if not np.array_equal(before.ids[rows], after.ids):
         raise InputError("the two networks do not hold the same grains (atom ids differ)")
     u = after.positions - before.positions[rows]
-    L = after.box_hi - after.box_lo
-    return u - after.periodic * L * np.round(u / L)
+    return after.minimum_image(u)
 
 
 def _supporter_keys(net: ContactNetwork, sup: Support):
