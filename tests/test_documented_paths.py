@@ -13,7 +13,7 @@ import pytest
 from nullstress import io
 from nullstress.cli import main
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,7 +18,7 @@ import pytest
 from nullstress import engine, io
 from nullstress.cli import main
 
-from conftest import netcheck_path
+from helpers import netcheck_path
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "lammps.md"
 
