@@ -1,0 +1,55 @@
+"""The finite-layer elastic reference (nullstress.elastic) against closed forms: the sum rule, Flamant's
+half-plane for a shallow depth below a surface force on a deep layer, mesh convergence."""
+import numpy as np
+import pytest
+
+from nullstress import elastic as E
+from nullstress.errors import InputError
+
+
+def binned(r, h, edges):
+    x = r.floor_offsets[:, 0] / h
+    s, _ = np.histogram(x, bins=edges, weights=r.floor_loads)
+    return s / np.diff(edges)
+
+
+@pytest.mark.parametrize("floor", ["stick", "slip"])
+@pytest.mark.parametrize("moduli", [None, (3.0, 1.5, 0.4, 0.6)])
+def test_floor_receives_the_force(floor, moduli):
+    r = E.layer_response(8.0, 3.0, 20.0, poisson=0.25, moduli=moduli, floor=floor, cell=1.0)
+    assert abs(r.floor_sum - 1.0) < 1e-10
+    assert r.floor_loads.max() > 0
+
+
+def test_flamant_limit_below_a_surface_force_on_a_deep_layer():
+    # force on the free top of a layer 30 deep and 80 wide; 3 below it the floor and the sides are far
+    H, D = 30.0, 3.0
+    r = E.layer_response(H, H, 80.0, poisson=0.3, cell=2.0)
+    x = np.array([0.0, 1.5, 3.0, -3.0])
+    s = r.stress_at(np.array([x, np.full_like(x, H - D)]))
+    assert np.allclose(-s[1], E.flamant_stress(x, D), rtol=0.03)
+
+
+def test_mesh_convergence_of_the_floor_profile():
+    e = np.linspace(-2.5, 2.5, 21)
+    p1 = binned(E.layer_response(12.0, 4.0, 24.0, poisson=0.3, cell=1.0), 4.0, e)
+    p2 = binned(E.layer_response(12.0, 4.0, 24.0, poisson=0.3, cell=0.5), 4.0, e)
+    assert np.max(np.abs(p1 - p2)) < 0.01 * p2.max()
+
+
+def test_poisson_ratio_matters_and_the_profile_is_single_peaked():
+    e = np.linspace(-2.5, 2.5, 21)
+    lo = binned(E.layer_response(10.0, 4.0, 24.0, poisson=0.1), 4.0, e)
+    hi = binned(E.layer_response(10.0, 4.0, 24.0, poisson=0.45), 4.0, e)
+    for p in (lo, hi):
+        assert np.argmax(p) in (9, 10)           # one central peak
+    assert np.max(np.abs(lo - hi)) > 0.02 * lo.max()
+
+
+@pytest.mark.parametrize("kw", [dict(height=4.0, h=5.0, width=10.0), dict(height=4.0, h=2.0, width=-1.0),
+                                dict(height=4.0, h=2.0, width=10.0, poisson=0.5),
+                                dict(height=4.0, h=2.0, width=10.0, moduli=(1.0, 1.0, 2.0, 1.0)),
+                                dict(height=4.0, h=2.0, width=10.0, floor="glue")])
+def test_bad_input(kw):
+    with pytest.raises(InputError):
+        E.layer_response(**kw)
