@@ -1,0 +1,505 @@
+"""The light-cone study (paper §4.2, §6.3, §6.4): cone or elastic spreading, decided by depth scaling, with controls.
+
+``python studies/light_cone/run.py [--quick]``. See README.md: the verdict rules are stated there, with the
+controls' numbers, before the full run.
+
+Arms, all through the same pipeline (responses -> per-pack mean profiles smoothed at a fixed absolute width
+-> statistics of the mean over packs -> bootstrap over packs):
+
+* frictionless LAMMPS packs at each kappa (stiffness-matrix response, one LAMMPS ``fix addforce`` check per
+  kappa);
+* positive controls: the triangular crystal (isostatic Green function, two exact rays at ±tan 30° h) and
+  geometric sequential packs (isostatic Green function on their recorded supports);
+* negative controls: frictional LAMMPS packs (mu = 0.5, stiffness response) and the finite-layer elastic
+  continuum (:mod:`nullstress.elastic`, Poisson ratios 0.1-0.45 and one anisotropic case with the affine
+  moduli of a pack).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import claims as C  # noqa: E402
+
+import matplotlib  # noqa: E402
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from nullstress import elastic as EL, lightcone as LC, response as rs  # noqa: E402
+from nullstress.packing import lattices as LT, sequential as SQ  # noqa: E402
+
+#: thresholds of the verdict rules (README "Verdict rules"); changing one changes the README too
+DIP_TWO_PEAKS = 0.75          # two peaks: dip index + 3 sem below this
+CONE_WINDOW = 0.15            # |x_peak / (√λ h) - 1| window (the whole ±2 sem interval inside it)
+WIDTH_EXPONENT = -0.25        # hyperbolic: exponent of (peak width / h) against h below this by 3 sem
+HEIGHT_EXPONENT = -0.75       # ray-like: exponent of the peak height above this by 3 sem (elastic -1)
+LSTAR_WINDOW = (0.7, 1.3)     # slope of log ℓ* against log 1/δZ (the ±2 sem interval inside it)
+RATIO_WINDOW = (0.9, 1.1)     # σxx/σyy over λ (the ±2 sem interval inside it)
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+class Arm:
+    """One set of packs: per-pack responses at each height, √λ per pack, and extras."""
+
+    def __init__(self, name, kind):
+        self.name, self.kind = name, kind
+        self.resp = {}          # h -> list over packs of list of responses
+        self.lam = []           # per pack λ
+        self.extra = {}
+
+    def add(self, h, pack_responses):
+        self.resp.setdefault(h, []).append(pack_responses)
+
+
+class FloorOnly:
+    """A floor profile as a response-like object (the FEM reference)."""
+
+    def __init__(self, offsets, loads, h, above):
+        self.floor_offsets, self.floor_loads, self.h, self.above_fraction = offsets, loads, h, above
+        self.floor_abs_sum = float(np.abs(loads).sum())
+
+
+def pour_params(p, table):
+    par = dict(p[table])
+    if p.get("settle"):
+        par["settle"] = p["settle"]
+    return par
+
+
+def depth_fractions(h, depths):
+    return tuple(sorted({float(z / h) for z in depths if z < h} | {0.25, 0.5, 0.75}))
+
+
+def respond_lammps_arm(arm, nets, p, hs, lstar_store=None):
+    for net in nets:
+        for h in hs:
+            src = rs.choose_sources(net, p["sources"], height=h, seed=int(net.metadata.get("seed", 0) or 0))
+            fr = depth_fractions(h, p["lstar_depths"]) if h == max(hs) else (0.25, 0.5, 0.75)
+            R = rs.stiffness_responses(net, src, depth_fractions=fr)
+            arm.add(h, R)
+            if lstar_store is not None and h == max(hs):
+                lstar_store.append(R)
+
+
+def cut_profiles(per_pack, depths, smooth, X):
+    """``z -> [ (n_src, nX) per pack ]`` smoothed single-source cut profiles in units of the cut depth z."""
+    out = {}
+    for z in depths:
+        rows = []
+        for R in per_pack:
+            fr = float(z / R[0].h) if z < R[0].h else None
+            pr = []
+            for r in R:
+                key = min(r.cuts, key=lambda k: abs(k - z / r.h)) if fr is not None else None
+                if key is None or abs(key * r.h - z) > 0.25 * z + 0.3:
+                    continue
+                o, L = r.cuts[key]
+                pr.append(LC.smooth_profile(o, L, key * r.h, X, smooth))
+            if pr:
+                rows.append(np.array(pr))
+        if len(rows) == len(per_pack):
+            out[float(z)] = rows
+    return out
+
+
+def arm_statistics(arm, X, p):
+    out = {}
+    for h, packs in sorted(arm.resp.items()):
+        prof = LC.pack_mean_profiles(packs, X, p["smooth"])
+        hm = float(np.mean([r.h for R in packs for r in R]))
+        st = LC.statistics_with_errors(X, prof, hm, p["n_boot"])
+        above = LC.bootstrap_packs(lambda idx: {"a": float(np.mean([np.mean([r.above_fraction for r in packs[i]])
+                                                                     for i in idx]))}, len(packs), p["n_boot"])["a"]
+        absum = LC.bootstrap_packs(lambda idx: {"a": float(np.abs(prof[idx].mean(0)).sum() * (X[1] - X[0]))},
+                                   len(packs), p["n_boot"])["a"]
+        out[h] = {"profiles": prof, "h_mean": hm, "stats": st, "above": above, "abs_sum": absum,
+                  "n_packs": len(packs), "n_sources": sum(len(R) for R in packs)}
+    byh = {h: v["profiles"] for h, v in out.items()}
+    hs = sorted(byh)
+    if len(hs) >= 2:
+        # exponents use the actual mean heights (the statistic is per pack-set, so rescale the keys)
+        hm = {out[h]["h_mean"]: byh[h] for h in hs}
+        arm.extra["width_exp"] = LC.depth_exponent(X, hm, "peak_width", p["n_boot"])
+        arm.extra["height_exp"] = LC.depth_exponent(X, hm, "peak_height", p["n_boot"])
+    lam = np.asarray(arm.lam, float)
+    lam = lam[np.isfinite(lam)]
+    arm.extra["sqrt_lambda"] = (float(np.sqrt(lam).mean()) if len(lam) else float("nan"),
+                                float(np.sqrt(lam).std(ddof=1) / np.sqrt(len(lam))) if len(lam) > 1 else 0.0)
+    return out
+
+
+def cone_pass(s, sl):
+    """Rule R1 for one (arm, h): (two peaks, position in window, decided-against)."""
+    d = s["dip_index"]
+    ds = d.sem if np.isfinite(d.sem) else 0.0
+    two = d.value + 3 * ds < DIP_TWO_PEAKS
+    one = d.value - 3 * ds > DIP_TWO_PEAKS
+    xp = s["x_peak"]
+    xs = xp.sem if np.isfinite(xp.sem) else 0.0
+    if sl[0] and np.isfinite(sl[0]):
+        r, rs_ = xp.value / sl[0], np.hypot(xs / sl[0], xp.value * sl[1] / sl[0] ** 2)
+        inside = abs(r - 1) + 2 * rs_ < CONE_WINDOW
+        outside = abs(r - 1) - 2 * rs_ > CONE_WINDOW
+    else:
+        r, rs_, inside, outside = float("nan"), float("nan"), False, True
+    return two and inside, one or outside, r, rs_
+
+
+def verdict3(ok, bad):
+    return "supported" if ok else ("not supported" if bad else "inconclusive")
+
+
+def main():
+    args = C.options(__doc__)
+    p = C.load_spec(HERE, args.quick)
+    t0 = time.time()
+    hs = [float(h) for h in p["heights"]]
+    X = LC.profile_grid(p["x_max"], int(round(p["x_max"] * 100)) * 2 + 1)
+    Xcut = LC.profile_grid(3.0, 301)
+    arms = {}
+    # ---------------------------------------------------------------- packs (resumable campaigns)
+    fl = C.campaign_packs(HERE, f"packs_{p['size']}", pour_params(p, "packs"))
+    fr = C.campaign_packs(HERE, f"friction_{p['size']}", pour_params(p, "friction"))
+    log(f"packs: {len(fl)} frictionless, {len(fr)} frictional ({time.time() - t0:.0f} s)")
+    kappas = sorted({float(sp["stiffness"]) for sp, _ in fl})
+    lstar_resp, dz, ratios, fem_height = {}, {}, {}, []
+    for kap in kappas:
+        nets = [n for sp, n in sorted(fl, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap]
+        arm = Arm(f"mu=0 kappa={kap:g}", "pack")
+        lstar_resp[kap] = []
+        respond_lammps_arm(arm, nets, p, hs, lstar_resp[kap])
+        dz[kap] = [LC.excess_coordination_bulk(n) for n in nets]
+        sr = [LC.stress_ratio(n) for n in nets]
+        arm.lam = [s["lambda"] for s in sr]
+        ratios[kap] = sr
+        arms[arm.name] = arm
+        fem_height += [float(np.percentile(n.positions[~n.fixed, -1], 99) - rs.floor_level(n)) for n in nets]
+        log(f"kappa={kap:g}: responses done ({time.time() - t0:.0f} s)")
+    arm = Arm("mu=0.5 (negative control)", "control-")
+    frn = [n for sp, n in sorted(fr, key=lambda t: t[0]["seed"])]
+    lstar_resp["friction"] = []
+    respond_lammps_arm(arm, frn, p, hs, lstar_resp["friction"])
+    sr = [LC.stress_ratio(n) for n in frn]
+    arm.lam = [s["lambda"] for s in sr]
+    ratios["friction"] = sr
+    arms[arm.name] = arm
+    # ---------------------------------------------------------------- positive controls
+    lt = p["lattice"]
+    net, sup = LT.triangular_lattice(lt["nx"], lt["ny"])
+    arm = Arm("triangular crystal (positive control)", "control+")
+    for h in hs:
+        src = rs.choose_sources(net, p["sources"], height=h, margin=0)
+        arm.add(h, [rs.green_function_response(net, int(s), rs.push_vector(net, int(s), 1e-2), support=sup)
+                    for s in src])
+    arm.lam = [rs.meanfield_lambda(net, sup)]
+    try:
+        ratios["triangular crystal"] = [LC.stress_ratio(net)]
+    except Exception as exc:  # noqa: BLE001 -- a control value; say why it is missing
+        log(f"triangular stress ratio: {exc}")
+    arms[arm.name] = arm
+    sq = p["sequential"]
+    arm = Arm("sequential packs (positive control)", "control+")
+    for seed in sq["seeds"]:
+        snet, ssup = SQ.sequential(2, sq["grains"], sq["width"], sides="periodic", seed=seed)
+        for h in hs:
+            src = rs.choose_sources(snet, p["sources"], height=h, seed=seed)
+            arm.add(h, [rs.green_function_response(snet, int(s), rs.push_vector(snet, int(s), 1e-2), support=ssup)
+                        for s in src])
+        arm.lam.append(rs.meanfield_lambda(snet, ssup))
+    arms[arm.name] = arm
+    log(f"positive controls done ({time.time() - t0:.0f} s)")
+    # ---------------------------------------------------------------- elastic continuum (finite layer)
+    H = float(np.mean(fem_height))
+    W = float(p["packs"]["width"])
+    fem = {}
+    aniso = EL.affine_moduli(next(n for sp, n in fl if float(sp["stiffness"]) == kappas[0]))
+    cases = [(f"elastic ν={nu:g}", dict(poisson=nu)) for nu in p["poisson"]]
+    cases += [("elastic ν=0.3, slip floor", dict(poisson=0.3, floor="slip")),
+              ("elastic, pack's affine moduli", dict(moduli=aniso))]
+    for name, kw in cases:
+        arm = Arm(name, "control-")
+        for h in hs:
+            r = EL.layer_response(H, h, W, cell=p["fem_cells"], **kw)
+            arm.add(h, [FloorOnly(r.floor_offsets, r.floor_loads, h, r.above_fraction)])
+            fem.setdefault(name, {})[h] = r.floor_sum
+        arms[name] = arm
+    log(f"elastic references done ({time.time() - t0:.0f} s)")
+    # ---------------------------------------------------------------- statistics
+    stats = {name: arm_statistics(a, X, p) for name, a in arms.items()}
+    # ℓ*: single-source cut profiles below the deepest sources, bootstrap over packs
+    ls, lsD = {}, {}
+    for key, per_pack in lstar_resp.items():
+        cp = cut_profiles(per_pack, [z for z in p["lstar_depths"] if z < max(hs)] + [max(hs)], p["smooth"], Xcut) \
+            if per_pack else {}
+        # the floor (depth h) from the floor profile of the same sources
+        cp[float(np.mean([r.h for R in per_pack for r in R]))] = [
+            np.array([LC.smooth_profile(r.floor_offsets, r.floor_loads, r.h, Xcut, p["smooth"]) for r in R])
+            for R in per_pack]
+        cp = {z: v for z, v in cp.items() if len(v) == len(per_pack)}
+        est = LC.lstar_estimate(cp, p["n_boot"])
+        ls[key] = est["lstar"]
+        lsD[key] = {z: est[f"D_{z:g}"] for z in sorted(cp)}
+    # ---------------------------------------------------------------- LAMMPS check (one source per kappa)
+    checks = {}
+    if p.get("lammps_check"):
+        for kap in kappas:
+            net = next(n for sp, n in sorted(fl, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap)
+            s = rs.choose_sources(net, 1, height=hs[len(hs) // 2], seed=1)
+            t = time.time()
+            try:
+                sim, base = rs.lammps_session(net)
+                with sim:
+                    Rl = rs.lammps_responses(sim, base, s, 1e-2)
+                Rs = rs.stiffness_responses(base, s, 1e-2)
+                d = float(np.abs(Rs[0].floor_loads - Rl[0].floor_loads).sum() / np.abs(Rl[0].floor_loads).sum())
+            except Exception as exc:  # noqa: BLE001 -- a check; report why it did not run
+                d = float("nan")
+                log(f"LAMMPS check kappa={kap:g} failed: {str(exc).splitlines()[0][:200]}")
+            checks[kap] = d
+            log(f"LAMMPS check kappa={kap:g}: {d:.3g} ({time.time() - t:.0f} s)")
+    return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso)
+
+
+def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso):
+    # ℓ* slope over kappa: joint bootstrap is in lightcone.lstar_slope; here from the estimates
+    claims = []
+    figs = plots(p, hs, X, arms, stats, ls, lsD, dz, kappas)
+    rows = []
+    for name, st in stats.items():
+        a = arms[name]
+        sl = a.extra["sqrt_lambda"]
+        for h, v in st.items():
+            s = v["stats"]
+            ok, bad, r, rse = cone_pass(s, sl)
+            rows.append([name, f"{v['h_mean']:.2f}", v["n_packs"], v["n_sources"],
+                         C.fmt(s["x_peak"].value, s["x_peak"].sem), C.fmt(*sl),
+                         C.fmt(s["dip_index"].value, s["dip_index"].sem),
+                         C.fmt(s["peak_width"].value, s["peak_width"].sem),
+                         C.fmt(s["width_over_separation"].value, s["width_over_separation"].sem),
+                         C.fmt(s["peak_height"].value, s["peak_height"].sem),
+                         C.fmt(v["above"].value, v["above"].sem), C.fmt(v["abs_sum"].value, v["abs_sum"].sem),
+                         "two peaks on the cone" if ok else ("no" if bad else "undecided")])
+    exps = []
+    for name, a in arms.items():
+        we, he = a.extra.get("width_exp"), a.extra.get("height_exp")
+        exps.append([name, C.fmt(we.value, we.sem) if we else "n/a", C.fmt(he.value, he.sem) if he else "n/a"])
+    sec = ("### Mean-profile statistics (bootstrap over packs)\n\n" + C.md_table(
+        ["arm", "h (d)", "packs", "sources", "x_peak/h", "√λ", "dip index", "peak width/h", "width/separation",
+         "peak height (1/d)", "above fraction", "Σ|P| ΔX", "rule R1"], rows))
+    sec += "\n\n### Depth exponents (bootstrap over packs)\n\n" + C.md_table(
+        ["arm", "exponent of peak width/h (R2)", "exponent of peak height (R3)"], exps)
+    # --- claim rows: per kappa
+    for kap in kappas:
+        name = f"mu=0 kappa={kap:g}"
+        st, sl = stats[name], arms[name].extra["sqrt_lambda"]
+        res = [cone_pass(st[h]["stats"], sl) for h in hs]
+        dips = "; ".join(f"h={st[h]['h_mean']:.1f}: dip {C.fmt(st[h]['stats']['dip_index'].value, st[h]['stats']['dip_index'].sem)}, "
+                         f"x_peak/(√λ h) {C.fmt(r[2], r[3])}" for h, r in zip(hs, res))
+        v = "supported" if all(r[0] for r in res) else ("not supported" if all(r[1] for r in res) else
+                                                         ("partly" if any(r[0] for r in res) else "inconclusive"))
+        hd = hs[-1]
+        claims.append(C.claim(f"§4.2/§6.4: a frictionless pack carries a point force on the light cone: two floor "
+                              f"peaks at x = ±√λ h (2D, kappa = {kap:g})", f"dip index P(0)/P_peak of the mean floor "
+                              f"profile at h = {st[hd]['h_mean']:.1f} d ({st[hd]['n_packs']} packs)",
+                              st[hd]["stats"]["dip_index"].value, st[hd]["stats"]["dip_index"].sem,
+                              f"rule R1: dip + 3 sem < {DIP_TWO_PEAKS} and x_peak/(√λ h) ± 2 sem inside 1 ± {CONE_WINDOW} "
+                              "at every h (§4.2)", v, dips + f"; √λ = {C.fmt(*sl)} from the packs' own τ"))
+        we = arms[name].extra["width_exp"]
+        claims.append(C.claim(f"§4.2 vs elasticity: each peak narrows relative to the depth (hyperbolic), not a "
+                              f"profile scaling with h (elliptic) (kappa = {kap:g})",
+                              "exponent b of (peak width / h) ∝ h^b", we.value, we.sem,
+                              f"rule R2: b + 3 sem < {WIDTH_EXPONENT} (cone); b - 3 sem > {WIDTH_EXPONENT}: "
+                              "elastic (b = 0 for a profile that scales with h)",
+                              verdict3(we.value + 3 * _s(we) < WIDTH_EXPONENT, we.value - 3 * _s(we) > WIDTH_EXPONENT),
+                              f"{we.n} packs, h = {', '.join(f'{h:g}' for h in hs)} d"))
+        he = arms[name].extra["height_exp"]
+        claims.append(C.claim(f"§4.2 / Head et al. 2001: the ray amplitude decays as h^(-1/2), not as h^(-1) "
+                              f"(elastic) (kappa = {kap:g})", "exponent c of the mean profile's peak height ∝ h^c",
+                              he.value, he.sem, f"rule R3: c - 3 sem > {HEIGHT_EXPONENT} (rays: -1/2, sharp rays 0); "
+                              f"c + 3 sem < {HEIGHT_EXPONENT}: elastic (-1)",
+                              verdict3(he.value - 3 * _s(he) > HEIGHT_EXPONENT, he.value + 3 * _s(he) < HEIGHT_EXPONENT),
+                              f"{he.n} packs"))
+        rr = np.array([s["ratio"] for s in ratios[kap]])
+        m, e = float(rr.mean()), float(rr.std(ddof=1) / np.sqrt(len(rr))) if len(rr) > 1 else float("nan")
+        lo, hi = RATIO_WINDOW
+        claims.append(C.claim(f"§4.2: the null-stress law fixes the bulk stress ratio from geometry, σxx/σyy = λ "
+                              f"(kappa = {kap:g})", "(σxx/σyy of the bulk Love stress) / λ of the pack's own τ, mean "
+                              "over packs", m, e, f"rule R5: the ±2 sem interval inside [{lo}, {hi}]",
+                              verdict3(m - 2 * _s0(e) > lo and m + 2 * _s0(e) < hi, m + 2 * _s0(e) < lo or m - 2 * _s0(e) > hi),
+                              "per pack σxx/σyy, λ: " + ", ".join(f"{s['measured']:.3f}, {s['lambda']:.3f}"
+                                                                  for s in ratios[kap])))
+    # ℓ* against 1/δZ
+    inv = [1.0 / np.mean(dz[k]) for k in kappas]
+    lv = [ls[k].value for k in kappas]
+    sl_ = LC.slope_fit(inv, lv)
+    # error: the bootstrap sems of log ℓ* propagated through the two-or-more-point fit (independent packs per kappa)
+    lse = [ls[k].sem / ls[k].value if ls[k].value and np.isfinite(ls[k].value) and ls[k].value > 0 else np.nan
+           for k in kappas]
+    xl = np.log(inv)
+    if len(kappas) >= 2 and np.all(np.isfinite(lse)) and np.all(np.isfinite(lv)) and min(lv) > 0:
+        wts = xl - xl.mean()
+        sem_s = float(np.sqrt(np.sum((wts / np.sum(wts ** 2)) ** 2 * np.asarray(lse) ** 2)))
+    else:
+        sem_s = float("nan")
+    lo, hi = LSTAR_WINDOW
+    ok_l = np.isfinite(sl_) and np.isfinite(sem_s) and sl_ - 2 * sem_s > lo and sl_ + 2 * sem_s < hi
+    bad_l = np.isfinite(sl_) and np.isfinite(sem_s) and (sl_ + 2 * sem_s < lo or sl_ - 2 * sem_s > hi)
+    claims.append(C.claim("§6.3 / Ellenbroek et al. 2009: single packs are disorder-dominated up to ℓ* ∝ 1/δZ",
+                          "slope of log ℓ* against log(1/δZ_bulk) over kappa", sl_, sem_s,
+                          f"rule R4: slope ± 2 sem inside [{lo}, {hi}] (1: paper §6.3 and Ellenbroek et al.)",
+                          verdict3(ok_l, bad_l),
+                          "; ".join(f"kappa={k:g}: ℓ* = {C.fmt(ls[k].value, ls[k].sem)} d, 1/δZ = {i:.3g} d"
+                                    for k, i in zip(kappas, inv))
+                          + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d"))
+    claims.append(C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
+                          "ring index and radius of the mean radial floor profile (3D arm)", None, None,
+                          "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
+                          "inconclusive", "the 3D arm is in the full size only ([full.packs3d]); not run at the "
+                          "quick size" if p["size"] == "quick" else "3D arm not analysed by this run"))
+    # verification rows
+    fs = max(abs(r.floor_sum - 1) for a in arms.values() if a.kind != "control-" or "elastic" not in a.name
+             for R in a.resp.values() for P in R for r in P if hasattr(r, "floor_sum"))
+    fe = max(abs(v - 1) for d in fem.values() for v in d.values())
+    c = C.claim("sum rule: the floor receives exactly the applied force (every source, every arm, and the FEM layer)",
+                "max |Σ p - 1|", max(fs, fe), None, "< 1e-9", "supported" if max(fs, fe) < 1e-9 else "not supported",
+                f"packs and lattices {fs:.2g}, FEM {fe:.2g}")
+    c["kind"] = "verification"
+    claims.append(c)
+    if checks:
+        worst = max(checks.values()) if all(np.isfinite(list(checks.values()))) else float("nan")
+        c = C.claim("the stiffness-matrix response is LAMMPS's linear response (fix addforce, ±ε re-settles), 2D",
+                    "Σ|Δp_stiff − Δp_LAMMPS| / Σ|Δp_LAMMPS|, one source per kappa", worst, None, "≲ 1e-2",
+                    "supported" if worst < 1e-2 else ("inconclusive" if not np.isfinite(worst) else "not supported"),
+                    ", ".join(f"kappa={k:g}: {v:.3g}" for k, v in checks.items()))
+        c["kind"] = "verification"
+        claims.append(c)
+    sec += "\n\n### Controls under the same rules\n\n" + controls_table(arms, stats, hs)
+    sec += ("\n\n### ℓ*\n\n" + C.md_table(["set", "1/δZ_bulk (d)", "ℓ* (d)", "D(z) at the cut depths z (d)"],
+            [[k if isinstance(k, str) else f"kappa={k:g}",
+              f"{1 / np.mean(dz[k]):.3g}" if k in dz else "–", C.fmt(ls[k].value, ls[k].sem),
+              ", ".join(f"{z:g}: {e.value:.2f}" for z, e in lsD[k].items())] for k in ls]))
+    sec += (f"\n\nElastic layer: height H = {H:.1f} d (the packs' mean height), width W = {W:g} d, rigid floor "
+            f"(stick; one slip case), P2 finite elements; the pack's affine moduli (C11, C22, C12, C66) = "
+            f"{', '.join(f'{c:.4g}' for c in aniso)}.")
+    C.write_results(HERE, "light_cone", claims, sec, figs, p, time.time() - t0)
+    print(C.table([{"study": "light_cone", "claims": claims}]))
+    return 0
+
+
+def _s(e):
+    return e.sem if np.isfinite(e.sem) else 0.0
+
+
+def _s0(e):
+    return e if np.isfinite(e) else 0.0
+
+
+def controls_table(arms, stats, hs):
+    rows = []
+    for name, a in arms.items():
+        if not a.kind.startswith("control") and "kappa" not in name:
+            continue
+        sl = a.extra["sqrt_lambda"]
+        r1 = [cone_pass(stats[name][h]["stats"], sl) for h in hs]
+        we, he = a.extra.get("width_exp"), a.extra.get("height_exp")
+        rows.append([name, a.kind, " ".join("✓" if r[0] else ("✗" if r[1] else "?") for r in r1),
+                     C.fmt(we.value, we.sem), verdict3(we.value + 3 * _s(we) < WIDTH_EXPONENT,
+                                                       we.value - 3 * _s(we) > WIDTH_EXPONENT),
+                     C.fmt(he.value, he.sem), verdict3(he.value - 3 * _s(he) > HEIGHT_EXPONENT,
+                                                       he.value + 3 * _s(he) < HEIGHT_EXPONENT)])
+    return C.md_table(["arm", "role", "R1 at h = " + ", ".join(f"{h:g}" for h in hs), "R2 exponent b", "R2",
+                       "R3 exponent c", "R3"], rows)
+
+
+def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
+    figs = []
+    names = list(arms)
+    show = [n for n in names if "elastic ν=" not in n or n == "elastic ν=0.3"]
+    fig, ax = plt.subplots(len(hs), len(show), figsize=(2.6 * len(show), 2.2 * len(hs)), sharex=True, squeeze=False)
+    for i, h in enumerate(hs):
+        for j, n in enumerate(show):
+            v = stats[n][h]
+            P = v["profiles"]
+            m = P.mean(0)
+            e = P.std(0, ddof=1) / np.sqrt(len(P)) if len(P) > 1 else 0 * m
+            a = ax[i, j]
+            a.fill_between(X, m - e, m + e, color="tab:blue", alpha=0.3, lw=0)
+            a.plot(X, m, color="tab:blue", lw=1)
+            if n == "elastic ν=0.3":
+                for nn in names:
+                    if nn.startswith("elastic") and nn != n:
+                        a.plot(X, stats[nn][h]["profiles"][0], lw=0.6, alpha=0.7)
+            sl = arms[n].extra["sqrt_lambda"][0]
+            if np.isfinite(sl):
+                for s in (-1, 1):
+                    a.axvline(s * sl, color="r", lw=0.6, ls="--")
+            a.axhline(0, color="0.7", lw=0.5)
+            if i == 0:
+                a.set_title(n, fontsize=7)
+            if j == 0:
+                a.set_ylabel(f"h={h:g}: P = p h/F", fontsize=7)
+            a.tick_params(labelsize=6)
+    for a in ax[-1]:
+        a.set_xlabel("x / h", fontsize=7)
+    fig.suptitle("mean floor profiles (±1 sem over packs); red: ±√λ of each arm's own τ", fontsize=8)
+    figs.append(C.savefig(fig, HERE, "profiles.png"))
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    for n in names:
+        if "elastic ν=" in n and n != "elastic ν=0.3":
+            continue
+        hh = [stats[n][h]["h_mean"] for h in hs]
+        xp = [stats[n][h]["stats"]["x_peak"] for h in hs]
+        pk = [stats[n][h]["stats"]["peak_height"] for h in hs]
+        l0, = ax[0].plot(hh, [e.value for e in xp], "o-", ms=3, lw=1, label=n)
+        ax[0].errorbar(hh, [e.value for e in xp], yerr=[_s(e) for e in xp], fmt="none", color=l0.get_color())
+        sl = arms[n].extra["sqrt_lambda"][0]
+        if np.isfinite(sl):
+            ax[0].axhline(sl, color=l0.get_color(), lw=0.6, ls="--")
+        ax[1].errorbar(hh, [e.value for e in pk], yerr=[_s(e) for e in pk], fmt="o-", ms=3, lw=1,
+                       color=l0.get_color(), label=n)
+    h_ = np.array([min(hs), max(hs)])
+    ax[1].plot(h_, 0.3 * (h_ / h_[0]) ** -0.5, "k:", lw=1, label="∝ h^-1/2 (ray)")
+    ax[1].plot(h_, 0.3 * (h_ / h_[0]) ** -1.0, "k--", lw=1, label="∝ h^-1 (elastic)")
+    ax[1].set_xscale("log")
+    ax[1].set_yscale("log")
+    ax[0].set_xlabel("h (d)")
+    ax[0].set_ylabel("x_peak / h   (dashed: √λ)")
+    ax[1].set_xlabel("h (d)")
+    ax[1].set_ylabel("peak height of the mean profile (1/d)")
+    ax[0].legend(fontsize=6)
+    ax[1].legend(fontsize=6)
+    figs.append(C.savefig(fig, HERE, "xpeak_and_height.png"))
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
+    for k in ls:
+        zz = list(lsD[k])
+        ax[0].plot(zz, [lsD[k][z].value for z in zz], "o-", ms=3,
+                   label=k if isinstance(k, str) else f"kappa={k:g}")
+    ax[0].axhline(1, color="k", lw=0.6)
+    ax[0].set_xscale("log")
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("depth below the source z (d)")
+    ax[0].set_ylabel("D(z) = rms ‖p_single − p̄‖ / ‖p̄‖")
+    ax[0].legend(fontsize=7)
+    inv = [1 / np.mean(dz[k]) for k in kappas]
+    ax[1].errorbar(inv, [ls[k].value for k in kappas], yerr=[_s(ls[k]) for k in kappas], fmt="o")
+    xx = np.array([min(inv) * 0.8, max(inv) * 1.2])
+    ax[1].plot(xx, xx, "k--", lw=0.8, label="ℓ* = 1/δZ")
+    ax[1].set_xscale("log")
+    ax[1].set_yscale("log")
+    ax[1].set_xlabel("1/δZ_bulk (d)")
+    ax[1].set_ylabel("ℓ* (d)")
+    ax[1].legend(fontsize=7)
+    figs.append(C.savefig(fig, HERE, "lstar.png"))
+    return figs
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""Light-cone statistics (nullstress.lightcone) against closed forms, the triangular crystal's exact rays, and a
+seconds-long smoke test of the study's pipeline on a small LAMMPS pack (not a test of the verdicts)."""
+import numpy as np
+import pytest
+
+from nullstress import lightcone as LC, response as rs
+from nullstress.errors import InputError
+from nullstress.packing import lattices as LT
+
+
+def gauss(x, s):
+    return np.exp(-0.5 * (x / s) ** 2) / (np.sqrt(2 * np.pi) * s)
+
+
+def test_two_gaussian_peaks_closed_form():
+    X = LC.profile_grid(2.0, 4001)
+    a, s = 0.6, 0.08
+    P = 0.5 * (gauss(X - a, s) + gauss(X + a, s))
+    st = LC.profile_statistics(X, P, h=4.0)
+    assert st["x_peak"] == pytest.approx(a, abs=1e-4)
+    assert st["peak_width"] == pytest.approx(2 * np.sqrt(2 * np.log(2)) * s, rel=1e-3)
+    dip = 2 * np.exp(-a**2 / (2 * s**2)) / (1 + np.exp(-2 * a**2 / s**2))
+    assert st["dip_index"] == pytest.approx(dip, abs=1e-9)
+    assert st["width_over_separation"] == pytest.approx(st["peak_width"] / (2 * a))
+    assert st["peak_height"] == pytest.approx(0.5 * (gauss(0, s) + gauss(2 * a, s)) / 4.0, rel=1e-6)
+
+
+def test_flamant_profile_is_one_central_peak():
+    X = LC.profile_grid(3.0, 6001)
+    st = LC.profile_statistics(X, rs.flamant(X), h=2.0)
+    assert st["x_peak"] == 0.0 and st["dip_index"] == pytest.approx(1.0)
+    assert st["peak_width"] == pytest.approx(rs.FLAMANT_FWHM, rel=1e-4)
+    assert np.isnan(st["width_over_separation"])
+
+
+def test_smoothing_conserves_the_load_and_is_scale_free():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-3, 3, 40)
+    L = rng.normal(size=40)
+    X = LC.profile_grid(4.0, 8001)
+    for h in (2.0, 8.0):
+        P = LC.smooth_profile(x[:, None], L, h, X, smooth=0.5)
+        assert np.trapezoid(P, X) == pytest.approx(L.sum(), rel=1e-6)
+
+
+def test_elastic_scaling_gives_the_elastic_exponents():
+    # p(x) = F/h f(x/h) at every h: peak height ∝ h^-1, width/h constant
+    X = LC.profile_grid(3.0, 601)
+    prof = {h: np.tile(rs.flamant(X), (3, 1)) for h in (2.0, 4.0, 8.0, 16.0)}
+    assert LC.depth_exponent(X, prof, "peak_height", n_boot=20).value == pytest.approx(-1.0, abs=1e-12)
+    assert LC.depth_exponent(X, prof, "peak_width", n_boot=20).value == pytest.approx(0.0, abs=1e-12)
+
+
+def test_bootstrap_over_packs_matches_the_standard_error_of_a_mean():
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=60)
+    e = LC.bootstrap_packs(lambda idx: {"m": v[idx].mean()}, 60, n_boot=2000)["m"]
+    assert e.value == pytest.approx(v.mean())
+    assert e.sem == pytest.approx(v.std(ddof=1) / np.sqrt(60), rel=0.1)
+    same = LC.bootstrap_packs(lambda idx: {"m": 1.0}, 5, n_boot=50)["m"]
+    assert same.sem == 0.0
+
+
+def test_crossing_depth_closed_form():
+    z = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
+    assert LC.crossing_depth(z, 5.0 / z) == pytest.approx(5.0)        # D = z0 / z crosses 1 at z0
+    assert LC.crossing_depth(z, 0.5 / z) == 0.0
+    assert LC.crossing_depth(z, 50.0 / z) == np.inf
+
+
+def test_triangular_crystal_has_two_rays_at_tan30():
+    net, sup = LT.triangular_lattice(40, 20)
+    X = LC.profile_grid(2.0, 401)
+    for h in (4.0, 8.0):
+        src = rs.choose_sources(net, 4, height=h, margin=0)
+        R = [rs.green_function_response(net, int(s), rs.push_vector(net, int(s), 1e-2), support=sup) for s in src]
+        st = LC.profile_statistics(X, LC.pack_mean_profiles([R], X, 0.5)[0], R[0].h)
+        # rays from the source centre to the contact points on the fixed floor row (half a diameter lower)
+        assert st["x_peak"] == pytest.approx(np.tan(np.pi / 6) * (R[0].h - 0.5 * np.cos(np.pi / 6) + 0.5) / R[0].h,
+                                             abs=0.03)
+        assert st["dip_index"] < 1e-3
+        assert max(r.above_fraction for r in R) == 0.0
+
+
+def test_bad_input():
+    with pytest.raises(InputError):
+        LC.profile_grid(2.0, 100)
+    with pytest.raises(InputError):
+        LC.profile_statistics(np.linspace(0, 1, 5), np.ones(5), 1.0)
+    with pytest.raises(InputError):
+        LC.pack_mean_profiles([[]], LC.profile_grid(), 0.5)
+    with pytest.raises(InputError):
+        LC.smooth_profile([0.0], [1.0], 1.0, LC.profile_grid(), smooth=0.0)
+
+
+@pytest.mark.lammps
+def test_pipeline_smoke_on_a_small_pack():
+    from nullstress.packing.pour import PourParams, pour
+    net = pour(PourParams(dim=2, grains=160, width=12.0, sides="periodic", friction=0.0, stiffness=1e4, seed=1))
+    X = LC.profile_grid(2.0, 201)
+    per_h = {}
+    for h in (2.0, 4.0):
+        src = rs.choose_sources(net, 4, height=h)
+        R = rs.stiffness_responses(net, src, depth_fractions=(0.25, 0.5))
+        assert max(abs(r.floor_sum - 1) for r in R) < 1e-9
+        per_h[h] = np.repeat(LC.pack_mean_profiles([R], X, 0.5), 2, axis=0)
+    e = LC.depth_exponent(X, per_h, "peak_height", n_boot=10)
+    assert np.isfinite(e.value)
+    sr = LC.stress_ratio(net, margin=2.0)
+    assert sr["measured"] > 0 and sr["lambda"] > 0
+    assert np.isfinite(LC.excess_coordination_bulk(net, margin=2.0))
