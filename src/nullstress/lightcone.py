@@ -33,7 +33,8 @@ from .errors import InputError
 __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "profile_statistics",
            "bootstrap_packs", "statistics_with_errors", "depth_exponent", "relative_deviation",
            "crossing_depth", "lstar_estimate", "slope_fit", "stress_ratio", "excess_coordination_bulk",
-           "STATISTICS"]
+           "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
+           "WIDTH_EXPONENT", "HEIGHT_EXPONENT"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -289,3 +290,105 @@ def stress_ratio(network, margin=3.0) -> dict:
     mf = meanfield.mean_field(net, isostatic.support_graph(net, rule="lowest"))
     lam = float(meanfield.axial(mf.tau).lam)
     return {"measured": K, "lambda": lam, "ratio": K / lam if lam else float("nan")}
+
+
+# ------------------------------------------------------------------------------------------- verdict rules
+#: Thresholds of the verdict rules (studies/light_cone/README.md "Verdict rules", stated before the full run).
+DIP_TWO_PEAKS = 0.75          # R1: two peaks if dip index + 3 sem is below this (elastic layers: exactly 1)
+CONE_WINDOW = 0.15            # R1: |x_peak / (√λ h) - 1| window; the whole ±2 sem interval must lie inside
+WIDTH_EXPONENT = -0.25        # R2: hyperbolic if the exponent of (peak width / h) + 3 sem is below this
+HEIGHT_EXPONENT = -0.75       # R3: ray-like if the peak-height exponent - 3 sem is above this (elastic: -1)
+
+
+def _sem(e):
+    return e.sem if np.isfinite(e.sem) else 0.0
+
+
+def rule_cone(stats: dict, sqrt_lambda, sqrt_lambda_sem=0.0):
+    """Rule R1 at one height: ``(on_cone, against, ratio, ratio_sem)``.
+
+    ``stats`` is :func:`statistics_with_errors` output. On the cone: dip index + 3 sem < :data:`DIP_TWO_PEAKS`
+    and ``x_peak/(√λ h) ± 2 sem`` inside ``1 ± CONE_WINDOW``. Against: dip - 3 sem above the threshold, or
+    that interval wholly outside the window (or no √λ).
+    """
+    d, xp = stats["dip_index"], stats["x_peak"]
+    two = d.value + 3 * _sem(d) < DIP_TWO_PEAKS
+    one = d.value - 3 * _sem(d) > DIP_TWO_PEAKS
+    sl, ss = float(sqrt_lambda), float(sqrt_lambda_sem or 0.0)
+    if np.isfinite(sl) and sl > 0:
+        r = xp.value / sl
+        rse = float(np.hypot(_sem(xp) / sl, xp.value * ss / sl**2))
+        inside = abs(r - 1) + 2 * rse < CONE_WINDOW
+        outside = abs(r - 1) - 2 * rse > CONE_WINDOW
+    else:
+        r, rse, inside, outside = float("nan"), float("nan"), False, True
+    return bool(two and inside), bool(one or outside), float(r), rse
+
+
+def rule_exponent(est: Estimate, threshold: float, cone_below: bool) -> str:
+    """Rules R2/R3: ``"cone"`` if the 3-sem interval is on the cone side of ``threshold``, ``"elastic"`` if on
+    the other side, ``"undecided"`` otherwise. ``cone_below``: the cone side is below (R2) or above (R3)."""
+    lo, hi = est.value - 3 * _sem(est), est.value + 3 * _sem(est)
+    if not np.isfinite(est.value):
+        return "undecided"
+    if (hi < threshold) if cone_below else (lo > threshold):
+        return "cone"
+    if (lo > threshold) if cone_below else (hi < threshold):
+        return "elastic"
+    return "undecided"
+
+
+def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x_max=2.0, n_boot=200,
+                    seed=0) -> dict:
+    """The light-cone verdict (rules R1-R3) for a set of 2D packs, sized for ``nullstress compare``.
+
+    ``networks``: the packs of one kind (e.g. one friction), each a unit of the bootstrap. On every pack,
+    ``sources`` stiffness-matrix responses per height; mean profiles, :func:`statistics_with_errors`, depth
+    exponents of the peak width and height; √λ per pack from :func:`stress_ratio`. Returns a dict with
+    ``heights`` (per h: x_peak, dip index, R1), ``width_exponent``, ``height_exponent`` (Estimates as dicts),
+    ``sqrt_lambda``, the three rule outcomes, ``verdict`` (``"light cone"`` if R1 holds at every h and R2 and
+    R3 say cone, ``"elastic"`` if R1 is against at every h and R2 and R3 say elastic, else ``"undecided"``)
+    and a one-line ``summary``.
+    """
+    from . import response as rs
+    nets = list(networks)
+    if not nets:
+        raise InputError("compare_verdict: no packs")
+    if any(n.dim != 2 for n in nets):
+        raise InputError("compare_verdict: 2D packs only (the 3D ring uses radial profiles)")
+    X = profile_grid(x_max, int(round(x_max * 100)) * 2 + 1)
+    per_h = {}
+    for h in heights:
+        packs = [rs.stiffness_responses(n, rs.choose_sources(n, sources, height=h, seed=seed)) for n in nets]
+        hm = float(np.mean([r.h for R in packs for r in R]))
+        per_h[hm] = pack_mean_profiles(packs, X, smooth)
+    lam = np.array([stress_ratio(n)["lambda"] for n in nets])
+    sl = np.sqrt(lam[np.isfinite(lam)])
+    sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
+                float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
+    rows, r1 = [], []
+    for h, prof in sorted(per_h.items()):
+        st = statistics_with_errors(X, prof, h, n_boot, seed)
+        on, against, r, rse = rule_cone(st, *sqrt_lam)
+        r1.append((on, against))
+        rows.append({"h": h, "x_peak": st["x_peak"].as_dict(), "dip_index": st["dip_index"].as_dict(),
+                     "peak_height": st["peak_height"].as_dict(), "x_peak_over_sqrt_lambda": [_f(r), _f(rse)],
+                     "R1": "on the cone" if on else ("against" if against else "undecided")})
+    we = depth_exponent(X, per_h, "peak_width", n_boot, seed)
+    he = depth_exponent(X, per_h, "peak_height", n_boot, seed)
+    r2 = rule_exponent(we, WIDTH_EXPONENT, True)
+    r3 = rule_exponent(he, HEIGHT_EXPONENT, False)
+    if all(o for o, _ in r1) and r2 == "cone" and r3 == "cone":
+        verdict = "light cone"
+    elif all(a for _, a in r1) and r2 == "elastic" and r3 == "elastic":
+        verdict = "elastic"
+    else:
+        verdict = "undecided"
+    dips = ", ".join(f"{row['dip_index']['value']:.2f}" for row in rows)
+    summary = (f"light-cone rules over {len(nets)} packs, h = {', '.join(f'{h:.1f}' for h in sorted(per_h))}: "
+               f"dip index {dips}; width exponent "
+               f"{we.value:.2f} ± {_sem(we):.2f} ({r2}), height exponent {he.value:.2f} ± {_sem(he):.2f} ({r3}): "
+               f"{verdict}")
+    return {"heights": rows, "width_exponent": we.as_dict(), "height_exponent": he.as_dict(),
+            "sqrt_lambda": list(sqrt_lam), "R1": [row["R1"] for row in rows], "R2": r2, "R3": r3,
+            "verdict": verdict, "summary": summary, "n_packs": len(nets)}

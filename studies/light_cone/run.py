@@ -33,11 +33,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 from nullstress import elastic as EL, lightcone as LC, response as rs  # noqa: E402
 from nullstress.packing import lattices as LT, sequential as SQ  # noqa: E402
 
-#: thresholds of the verdict rules (README "Verdict rules"); changing one changes the README too
-DIP_TWO_PEAKS = 0.75          # two peaks: dip index + 3 sem below this
-CONE_WINDOW = 0.15            # |x_peak / (√λ h) - 1| window (the whole ±2 sem interval inside it)
-WIDTH_EXPONENT = -0.25        # hyperbolic: exponent of (peak width / h) against h below this by 3 sem
-HEIGHT_EXPONENT = -0.75       # ray-like: exponent of the peak height above this by 3 sem (elastic -1)
+#: thresholds of the verdict rules (README "Verdict rules"); R1-R3 live in nullstress.lightcone (shared with
+#: nullstress compare), R4-R5 here; changing one changes the README too
+DIP_TWO_PEAKS, CONE_WINDOW = LC.DIP_TWO_PEAKS, LC.CONE_WINDOW
+WIDTH_EXPONENT, HEIGHT_EXPONENT = LC.WIDTH_EXPONENT, LC.HEIGHT_EXPONENT
 LSTAR_WINDOW = (0.7, 1.3)     # slope of log ℓ* against log 1/δZ (the ±2 sem interval inside it)
 RATIO_WINDOW = (0.9, 1.1)     # σxx/σyy over λ (the ±2 sem interval inside it)
 
@@ -137,20 +136,8 @@ def arm_statistics(arm, X, p):
 
 
 def cone_pass(s, sl):
-    """Rule R1 for one (arm, h): (two peaks, position in window, decided-against)."""
-    d = s["dip_index"]
-    ds = d.sem if np.isfinite(d.sem) else 0.0
-    two = d.value + 3 * ds < DIP_TWO_PEAKS
-    one = d.value - 3 * ds > DIP_TWO_PEAKS
-    xp = s["x_peak"]
-    xs = xp.sem if np.isfinite(xp.sem) else 0.0
-    if sl[0] and np.isfinite(sl[0]):
-        r, rs_ = xp.value / sl[0], np.hypot(xs / sl[0], xp.value * sl[1] / sl[0] ** 2)
-        inside = abs(r - 1) + 2 * rs_ < CONE_WINDOW
-        outside = abs(r - 1) - 2 * rs_ > CONE_WINDOW
-    else:
-        r, rs_, inside, outside = float("nan"), float("nan"), False, True
-    return two and inside, one or outside, r, rs_
+    """Rule R1 for one (arm, h): ``(on the cone, against, x_peak/(√λ h), its sem)``."""
+    return LC.rule_cone(s, sl[0], sl[1])
 
 
 def verdict3(ok, bad):
@@ -237,7 +224,7 @@ def main():
     # ℓ*: single-source cut profiles below the deepest sources, bootstrap over packs
     ls, lsD = {}, {}
     for key, per_pack in lstar_resp.items():
-        cp = cut_profiles(per_pack, [z for z in p["lstar_depths"] if z < max(hs)] + [max(hs)], p["smooth"], Xcut) \
+        cp = cut_profiles(per_pack, [z for z in p["lstar_depths"] if z < max(hs)], p["smooth"], Xcut) \
             if per_pack else {}
         # the floor (depth h) from the floor profile of the same sources
         cp[float(np.mean([r.h for R in per_pack for r in R]))] = [
@@ -386,12 +373,22 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
             [[k if isinstance(k, str) else f"kappa={k:g}",
               f"{1 / np.mean(dz[k]):.3g}" if k in dz else "–", C.fmt(ls[k].value, ls[k].sem),
               ", ".join(f"{z:g}: {e.value:.2f}" for z, e in lsD[k].items())] for k in ls]))
+    sec += "\n\n### Constitutive law (R5): bulk σxx/σyy against λ of the pack's own τ\n\n" + C.md_table(
+        ["set", "packs", "σxx/σyy", "λ", "(σxx/σyy)/λ"],
+        [[k if isinstance(k, str) else f"mu=0 kappa={k:g}", len(v),
+          C.fmt(*_ms([s["measured"] for s in v])), C.fmt(*_ms([s["lambda"] for s in v])),
+          C.fmt(*_ms([s["ratio"] for s in v]))] for k, v in ratios.items()])
     sec += (f"\n\nElastic layer: height H = {H:.1f} d (the packs' mean height), width W = {W:g} d, rigid floor "
             f"(stick; one slip case), P2 finite elements; the pack's affine moduli (C11, C22, C12, C66) = "
             f"{', '.join(f'{c:.4g}' for c in aniso)}.")
     C.write_results(HERE, "light_cone", claims, sec, figs, p, time.time() - t0)
     print(C.table([{"study": "light_cone", "claims": claims}]))
     return 0
+
+
+def _ms(v):
+    v = np.asarray(v, float)
+    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
 
 
 def _s(e):
