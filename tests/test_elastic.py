@@ -31,10 +31,13 @@ def test_flamant_limit_below_a_surface_force_on_a_deep_layer():
 
 
 def test_mesh_convergence_of_the_floor_profile():
-    e = np.linspace(-2.5, 2.5, 21)
-    p1 = binned(E.layer_response(12.0, 4.0, 24.0, poisson=0.3, cell=1.0), 4.0, e)
-    p2 = binned(E.layer_response(12.0, 4.0, 24.0, poisson=0.3, cell=0.5), 4.0, e)
-    assert np.max(np.abs(p1 - p2)) < 0.01 * p2.max()
+    # element size away from the source 1 d against 0.5 d (both below the cap h/4), profiles smoothed at
+    # 0.5 d as in the light-cone study (nodal reactions binned directly alias the P2 vertex/midside weights)
+    from nullstress import lightcone as LC
+    X = LC.profile_grid(2.0, 201)
+    p1, p2 = (LC.smooth_profile(r.floor_offsets, r.floor_loads, 6.0, X, 0.5)
+              for r in (E.layer_response(12.0, 6.0, 24.0, poisson=0.3, cell=c) for c in (1.0, 0.5)))
+    assert 0 < np.max(np.abs(p1 - p2)) < 0.01 * p2.max()
 
 
 def test_poisson_ratio_matters_and_the_profile_is_single_peaked():

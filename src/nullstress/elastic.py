@@ -177,7 +177,7 @@ def layer_response(height, h, width, *, poisson=0.3, moduli=None, floor="stick",
     moduli : (4,) float, optional
         ``(C11, C22, C12, C66)``, e.g. from :func:`affine_moduli`; must be positive definite.
     cell : float
-        Element size far from the source (also capped at ``h/8`` so the floor profile is resolved).
+        Element size far from the source (also capped at ``h/4`` so the floor profile is resolved).
     fine : float, optional
         Element size at the source (default ``cell/20``); the mesh grows geometrically by ``growth``.
 
@@ -194,7 +194,7 @@ def layer_response(height, h, width, *, poisson=0.3, moduli=None, floor="stick",
     if C.shape != (4,) or not (C[0] > 0 and C[1] > 0 and C[3] > 0 and C[0] * C[1] > C[2] ** 2):
         raise InputError(f"moduli={moduli!r}: expected (C11, C22, C12, C66) with C11, C22, C66 > 0 and "
                          "C11 C22 > C12² (positive definite)")
-    coarse = min(cell, h / 8.0)
+    coarse = min(cell, h / 4.0)
     fine = coarse / 20.0 if fine is None else float(fine)
     # the half layer 0 <= x <= W/2 with u_x = 0 on x = 0 (the mirror plane) carries half the force
     xs = _graded(0.0, width / 2, 0.0, fine, coarse, growth)

@@ -280,13 +280,15 @@ def stress_ratio(network, margin=3.0) -> dict:
 
     The null-stress law with axial symmetry fixes ``σ^ab = λ δ^ab σ^00`` (§4.2) from the geometry alone:
     the pack's own ``τ`` (:mod:`nullstress.meanfield`, the §6.1 ``lowest`` support rule on the pack without
-    rattlers) predicts the ratio; the Love stress (:func:`nullstress.stress.love_stress` over
+    rattlers; grains with fewer than ``d`` contacts in a frictional pack) predicts the ratio; the Love stress (:func:`nullstress.stress.love_stress` over
     :func:`nullstress.stress.bulk_region`) measures it. Returns ``{"measured", "lambda", "ratio"}``.
     """
     from . import isostatic, meanfield, stress
     s = stress.love_stress(network, stress.bulk_region(network, margin))
     K = float(s[0, 0] / s[-1, -1])
-    net, _ = network.without_rattlers()
+    # frictional grains can rest on d contacts; removing those as rattlers would empty the pack
+    mu = float(network.metadata.get("friction", 0.0) or 0.0)
+    net, _ = network.without_rattlers(None if mu == 0 else network.dim)
     mf = meanfield.mean_field(net, isostatic.support_graph(net, rule="lowest"))
     lam = float(meanfield.axial(mf.tau).lam)
     return {"measured": K, "lambda": lam, "ratio": K / lam if lam else float("nan")}

@@ -187,10 +187,14 @@ def main():
         arm.add(h, [rs.green_function_response(net, int(s), rs.push_vector(net, int(s), 1e-2), support=sup)
                     for s in src])
     arm.lam = [rs.meanfield_lambda(net, sup)]
-    try:
-        ratios["triangular crystal"] = [LC.stress_ratio(net)]
-    except Exception as exc:  # noqa: BLE001 -- a control value; say why it is missing
-        log(f"triangular stress ratio: {exc}")
+    # R5's positive control: the crystal under its own weight (exact forces), λ of its own supports
+    from nullstress import stress as ST
+    f, fw = LT.triangular_lattice_forces(net)
+    netf = net.with_forces(f, fw, np.zeros((net.n_contacts, 2)), np.zeros((net.n_walls, 2)))
+    sg = ST.love_stress(netf, ST.bulk_region(netf))
+    lam_t = rs.meanfield_lambda(net, sup)
+    ratios["triangular crystal"] = [{"measured": float(sg[0, 0] / sg[1, 1]), "lambda": lam_t,
+                                     "ratio": float(sg[0, 0] / sg[1, 1]) / lam_t}]
     arms[arm.name] = arm
     sq = p["sequential"]
     arm = Arm("sequential packs (positive control)", "control+")
