@@ -24,11 +24,10 @@ applied the same way at every kappa.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .errors import InputError
+from .stats import Estimate, bootstrap
 
 __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "profile_statistics",
            "bootstrap_packs", "statistics_with_errors", "depth_exponent", "relative_deviation",
@@ -40,20 +39,14 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """A value with its standard error (bootstrap over packs); ``n`` the number of packs."""
-    value: float
-    sem: float
-    n: int
-
-    def as_dict(self):
-        return {"value": _f(self.value), "sem": _f(self.sem), "n": int(self.n)}
-
-
 def _f(x):
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+def _jd(e: Estimate) -> dict:
+    """An Estimate as JSON-safe numbers (nan -> None)."""
+    return {"value": _f(e.value), "sem": _f(e.sem), "n": int(e.n)}
 
 
 # ------------------------------------------------------------------------------------------- profiles
@@ -158,27 +151,11 @@ def profile_statistics(X, P, h) -> dict:
 
 # ------------------------------------------------------------------------------------------- errors
 def bootstrap_packs(fn, n_packs, n_boot=400, seed=0):
-    """Bootstrap over packs: ``fn(indices) -> dict of floats`` on the full set and on ``n_boot`` resamples.
-
-    Returns ``{key: Estimate}`` with the value on the full set and the standard deviation of the resampled
-    values (finite ones) as the standard error; nan with a single pack.
-    """
+    """Bootstrap over packs (:func:`nullstress.stats.bootstrap` over the pack indices): ``fn(indices) -> dict
+    of floats`` on the full set and on ``n_boot`` resamples; ``{key: Estimate}`` (sem nan with one pack)."""
     if n_packs < 1:
         raise InputError("bootstrap over packs: no packs")
-    full = fn(np.arange(n_packs))
-    reps = {k: [] for k in full}
-    if n_packs > 1:
-        rng = np.random.default_rng(seed)
-        for _ in range(n_boot):
-            r = fn(rng.integers(0, n_packs, n_packs))
-            for k in full:
-                reps[k].append(r[k])
-    out = {}
-    for k, v in full.items():
-        b = np.asarray(reps[k], float)
-        b = b[np.isfinite(b)]
-        out[k] = Estimate(float(v), float(b.std(ddof=1)) if len(b) > 1 else float("nan"), n_packs)
-    return out
+    return bootstrap(np.arange(n_packs), fn, n_boot, seed)
 
 
 def statistics_with_errors(X, profiles, h, n_boot=400, seed=0) -> dict:
@@ -373,8 +350,8 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
         st = statistics_with_errors(X, prof, h, n_boot, seed)
         on, against, r, rse = rule_cone(st, *sqrt_lam)
         r1.append((on, against))
-        rows.append({"h": h, "x_peak": st["x_peak"].as_dict(), "dip_index": st["dip_index"].as_dict(),
-                     "peak_height": st["peak_height"].as_dict(), "x_peak_over_sqrt_lambda": [_f(r), _f(rse)],
+        rows.append({"h": h, "x_peak": _jd(st["x_peak"]), "dip_index": _jd(st["dip_index"]),
+                     "peak_height": _jd(st["peak_height"]), "x_peak_over_sqrt_lambda": [_f(r), _f(rse)],
                      "R1": "on the cone" if on else ("against" if against else "undecided")})
     we = depth_exponent(X, per_h, "peak_width", n_boot, seed)
     he = depth_exponent(X, per_h, "peak_height", n_boot, seed)
@@ -391,6 +368,6 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
                f"dip index {dips}; width exponent "
                f"{we.value:.2f} ± {_sem(we):.2f} ({r2}), height exponent {he.value:.2f} ± {_sem(he):.2f} ({r3}): "
                f"{verdict}")
-    return {"heights": rows, "width_exponent": we.as_dict(), "height_exponent": he.as_dict(),
+    return {"heights": rows, "width_exponent": _jd(we), "height_exponent": _jd(he),
             "sqrt_lambda": list(sqrt_lam), "R1": [row["R1"] for row in rows], "R2": r2, "R3": r3,
             "verdict": verdict, "summary": summary, "n_packs": len(nets)}

@@ -88,7 +88,7 @@ def respond_lammps_arm(arm, nets, p, hs, lstar_store=None):
                 lstar_store.append(R)
 
 
-def cut_profiles(per_pack, depths, smooth, X):
+def cut_profiles(per_pack, depths, smooth, X, frac=0.1):
     """``z -> [ (n_src, nX) per pack ]`` smoothed single-source cut profiles in units of the cut depth z."""
     out = {}
     for z in depths:
@@ -101,7 +101,9 @@ def cut_profiles(per_pack, depths, smooth, X):
                 if key is None or abs(key * r.h - z) > 0.25 * z + 0.3:
                     continue
                 o, L = r.cuts[key]
-                pr.append(LC.smooth_profile(o, L, key * r.h, X, smooth))
+                # coarse-grained at a fixed fraction of the depth (at least `smooth`): at a fixed absolute width
+                # the norm of uncorrelated grain-scale noise grows like √z against a smooth mean by construction
+                pr.append(LC.smooth_profile(o, L, key * r.h, X, max(smooth, frac * z)))
             if pr:
                 rows.append(np.array(pr))
         if len(rows) == len(per_pack):
@@ -228,12 +230,13 @@ def main():
     # ℓ*: single-source cut profiles below the deepest sources, bootstrap over packs
     ls, lsD = {}, {}
     for key, per_pack in lstar_resp.items():
-        cp = cut_profiles(per_pack, [z for z in p["lstar_depths"] if z < max(hs)], p["smooth"], Xcut) \
+        fz = p["lstar_smooth"]
+        cp = cut_profiles(per_pack, [z for z in p["lstar_depths"] if z < max(hs)], p["smooth"], Xcut, fz) \
             if per_pack else {}
         # the floor (depth h) from the floor profile of the same sources
         cp[float(np.mean([r.h for R in per_pack for r in R]))] = [
-            np.array([LC.smooth_profile(r.floor_offsets, r.floor_loads, r.h, Xcut, p["smooth"]) for r in R])
-            for R in per_pack]
+            np.array([LC.smooth_profile(r.floor_offsets, r.floor_loads, r.h, Xcut, max(p["smooth"], fz * r.h))
+                      for r in R]) for R in per_pack]
         cp = {z: v for z, v in cp.items() if len(v) == len(per_pack)}
         est = LC.lstar_estimate(cp, p["n_boot"])
         ls[key] = est["lstar"]
@@ -437,7 +440,9 @@ def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
             if n == "elastic ν=0.3":
                 for nn in names:
                     if nn.startswith("elastic") and nn != n:
-                        a.plot(X, stats[nn][h]["profiles"][0], lw=0.6, alpha=0.7)
+                        a.plot(X, stats[nn][h]["profiles"][0], lw=0.6, alpha=0.7, label=nn[8:])
+                if i == 0:
+                    a.legend(fontsize=5)
             sl = arms[n].extra["sqrt_lambda"][0]
             if np.isfinite(sl):
                 for s in (-1, 1):
@@ -490,7 +495,13 @@ def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
     ax[0].set_ylabel("D(z) = rms ‖p_single − p̄‖ / ‖p̄‖")
     ax[0].legend(fontsize=7)
     inv = [1 / np.mean(dz[k]) for k in kappas]
-    ax[1].errorbar(inv, [ls[k].value for k in kappas], yerr=[_s(ls[k]) for k in kappas], fmt="o")
+    ax[1].errorbar(inv, [ls[k].value for k in kappas], yerr=[_s(ls[k]) for k in kappas], fmt="o", label="ℓ*")
+    for k, i in zip(kappas, inv):      # ℓ* not bracketed by the cut depths: bounds at the deepest/shallowest cut
+        zz = list(lsD[k])
+        if ls[k].value == np.inf:
+            ax[1].plot([i], [max(zz)], "^", color="tab:red", label=f"ℓ* > {max(zz):.1f} d (kappa={k:g})")
+        elif ls[k].value == 0:
+            ax[1].plot([i], [min(zz)], "v", color="tab:red", label=f"ℓ* < {min(zz):.1f} d (kappa={k:g})")
     xx = np.array([min(inv) * 0.8, max(inv) * 1.2])
     ax[1].plot(xx, xx, "k--", lw=0.8, label="ℓ* = 1/δZ")
     ax[1].set_xscale("log")
