@@ -109,3 +109,8 @@ def test_pipeline_smoke_on_a_small_pack():
     sr = LC.stress_ratio(net, margin=2.0)
     assert sr["measured"] > 0 and sr["lambda"] > 0
     assert np.isfinite(LC.excess_coordination_bulk(net, margin=2.0))
+    # the verdict `nullstress compare` can carry: JSON-safe, one of its three outcomes
+    import json
+    v = LC.compare_verdict([net, net], heights=(2.0, 4.0), sources=4, n_boot=10)
+    assert v["verdict"] in ("light cone", "elastic", "undecided") and v["n_packs"] == 2
+    json.dumps(v, allow_nan=False)

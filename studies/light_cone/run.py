@@ -142,6 +142,84 @@ def cone_pass(s, sl):
     return LC.rule_cone(s, sl[0], sl[1])
 
 
+def arm_3d(p, t0):
+    """The 3D arm ([*.packs3d], full size): radial floor profiles, ring index and radius, rule R6.
+
+    Packs from a campaign on ``np`` MPI ranks each (one job at a time); stiffness responses of ``sources``
+    grains per height; per pack the mean radial profile (``response.bin_profile``, annuli of 0.1 h); ring
+    index (first annulus over the maximum) and ring radius of the mean over packs, bootstrap over packs.
+    """
+    import os
+    from nullstress import campaign as camp
+    t3 = dict(p["packs3d"])
+    ranks = int(t3.pop("np", 2))
+    hs3 = [float(h) for h in t3.pop("heights3d")]
+    if p.get("settle"):
+        t3["settle"] = p["settle"]
+    old = os.environ.get(camp.ENV_NP)
+    os.environ[camp.ENV_NP] = str(ranks)
+    try:
+        packs = C.campaign_packs(HERE, f"packs3d_{p['size']}", t3, parallel=1, timeout=14400)
+    finally:
+        if old is None:
+            os.environ.pop(camp.ENV_NP, None)
+        else:
+            os.environ[camp.ENV_NP] = old
+    log(f"3D packs: {len(packs)} ({time.time() - t0:.0f} s)")
+    edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / 0.1)) + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    out = {}
+    for kap in sorted({float(sp["stiffness"]) for sp, _ in packs}):
+        nets = [n for sp, n in sorted(packs, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap]
+        lam = np.array([rs.meanfield_lambda(n.without_rattlers()[0]) for n in nets])
+        sl = np.sqrt(lam[np.isfinite(lam)])
+        sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
+                    float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
+        rows = {}
+        for h in hs3:
+            prof = []
+            for n in nets:
+                R = rs.stiffness_responses(n, rs.choose_sources(n, p["sources"], height=h, seed=1))
+                prof.append(np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0))
+            prof = np.array(prof)
+
+            def fn(idx, prof=prof):
+                m = rs.profile_metrics(centres, prof[idx].mean(0), dim=3)
+                return {"ring_index": m["two_peak_index"], "r_peak": m["peaks_over_h"]}
+            rows[h] = LC.bootstrap_packs(fn, len(prof), p["n_boot"])
+        out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(nets)}
+        log(f"3D kappa={kap:g} done ({time.time() - t0:.0f} s)")
+    return out
+
+
+def ring_claim(res3d):
+    """Rule R6 on the 3D arm: one claim row (all kappas)."""
+    if not res3d:
+        return None
+    notes, on_all, against_all = [], True, True
+    for kap, v in res3d.items():
+        sl, ss = v["sqrt_lambda"]
+        for h, e in v["rows"].items():
+            ri, rp = e["ring_index"], e["r_peak"]
+            ring = ri.value + 3 * _s(ri) < DIP_TWO_PEAKS
+            r = rp.value / sl if sl else float("nan")
+            rse = float(np.hypot(_s(rp) / sl, rp.value * ss / sl ** 2)) if sl else float("nan")
+            inside = np.isfinite(r) and abs(r - 1) + 2 * rse < CONE_WINDOW
+            against = ri.value - 3 * _s(ri) > DIP_TWO_PEAKS or not (np.isfinite(r) and abs(r - 1) - 2 * rse <= CONE_WINDOW)
+            on_all &= bool(ring and inside)
+            against_all &= bool(against)
+            notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}, r_peak/(√λ h) {C.fmt(r, rse)}")
+    kap = max(res3d)
+    hd = max(res3d[kap]["rows"])
+    e = res3d[kap]["rows"][hd]["ring_index"]
+    return C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
+                   f"ring index of the mean radial floor profile, kappa = {kap:g}, h = {hd:g} d "
+                   f"({res3d[kap]['n_packs']} packs)", e.value, e.sem,
+                   f"rule R6: ring index + 3 sem < {DIP_TWO_PEAKS} and r_peak/(√λ h) ± 2 sem inside 1 ± {CONE_WINDOW} "
+                   "at every h and kappa", "supported" if on_all else ("not supported" if against_all else "inconclusive"),
+                   "; ".join(notes))
+
+
 def verdict3(ok, bad):
     return "supported" if ok else ("not supported" if bad else "inconclusive")
 
@@ -259,10 +337,11 @@ def main():
                 log(f"LAMMPS check kappa={kap:g} failed: {str(exc).splitlines()[0][:200]}")
             checks[kap] = d
             log(f"LAMMPS check kappa={kap:g}: {d:.3g} ({time.time() - t:.0f} s)")
-    return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso)
+    res3d = arm_3d(p, t0) if p.get("packs3d") else {}
+    return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d)
 
 
-def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso):
+def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d=None):
     # ℓ* slope over kappa: joint bootstrap is in lightcone.lstar_slope; here from the estimates
     claims = []
     figs = plots(p, hs, X, arms, stats, ls, lsD, dz, kappas)
@@ -353,11 +432,12 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                           "; ".join(f"kappa={k:g}: ℓ* = {C.fmt(ls[k].value, ls[k].sem)} d, 1/δZ = {i:.3g} d"
                                     for k, i in zip(kappas, inv))
                           + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d"))
-    claims.append(C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
-                          "ring index and radius of the mean radial floor profile (3D arm)", None, None,
-                          "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
-                          "inconclusive", "the 3D arm is in the full size only ([full.packs3d]); not run at the "
-                          "quick size" if p["size"] == "quick" else "3D arm not analysed by this run"))
+    ring = ring_claim(res3d)
+    claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
+                                  "ring index and radius of the mean radial floor profile (3D arm)", None, None,
+                                  "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
+                                  "inconclusive", "the 3D arm is in the full size only ([full.packs3d]); not run "
+                                  "at the quick size"))
     # verification rows
     fs = max(abs(r.floor_sum - 1) for a in arms.values() if a.kind != "control-" or "elastic" not in a.name
              for R in a.resp.values() for P in R for r in P if hasattr(r, "floor_sum"))
