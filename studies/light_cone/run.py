@@ -233,8 +233,9 @@ def main():
     Xcut = LC.profile_grid(3.0, 301)
     arms = {}
     # ---------------------------------------------------------------- packs (resumable campaigns)
-    fl = C.campaign_packs(HERE, f"packs_{p['size']}", pour_params(p, "packs"))
-    fr = C.campaign_packs(HERE, f"friction_{p['size']}", pour_params(p, "friction"))
+    tmo = int(p.get("pack_timeout", 900))   # seconds per pour (the campaign's per-operation limit)
+    fl = C.campaign_packs(HERE, f"packs_{p['size']}", pour_params(p, "packs"), timeout=tmo)
+    fr = C.campaign_packs(HERE, f"friction_{p['size']}", pour_params(p, "friction"), timeout=tmo)
     log(f"packs: {len(fl)} frictionless, {len(fr)} frictional ({time.time() - t0:.0f} s)")
     kappas = sorted({float(sp["stiffness"]) for sp, _ in fl})
     lstar_resp, dz, ratios, fem_height = {}, {}, {}, []
