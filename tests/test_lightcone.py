@@ -114,3 +114,12 @@ def test_pipeline_smoke_on_a_small_pack():
     v = LC.compare_verdict([net, net], heights=(2.0, 4.0), sources=4, n_boot=10)
     assert v["verdict"] in ("light cone", "elastic", "undecided") and v["n_packs"] == 2
     json.dumps(v, allow_nan=False)
+
+
+def test_above_share_on_the_crystal_closed_form():
+    nx, ny = 10, 8
+    net, _ = LT.triangular_lattice(nx, ny)
+    for k in (1, 4, 7):
+        src = k * nx + 3                        # grain 3 of layer k (layer 0: the fixed floor)
+        # contacts join layers m and m - 1; both above the source when m - 1 > k
+        assert LC.above_share(net, src) == pytest.approx((ny - k - 1) / ny)

@@ -31,7 +31,7 @@ from .stats import Estimate, bootstrap
 
 __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "profile_statistics",
            "bootstrap_packs", "statistics_with_errors", "depth_exponent", "relative_deviation",
-           "crossing_depth", "lstar_estimate", "slope_fit", "stress_ratio", "excess_coordination_bulk",
+           "crossing_depth", "lstar_estimate", "above_share", "slope_fit", "stress_ratio", "excess_coordination_bulk",
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
            "WIDTH_EXPONENT", "HEIGHT_EXPONENT"]
 
@@ -147,6 +147,18 @@ def profile_statistics(X, P, h) -> dict:
     wos = width / (2 * xk) if xk > 0 and np.isfinite(width) else nan
     return {"x_peak": float(xk) if k > 0 else 0.0, "dip_index": float(Ps[0] / pk), "peak_width": float(width),
             "width_over_separation": float(wos), "peak_height": float(pk / h)}
+
+
+def above_share(network, source) -> float:
+    """Share of the contacts with both grains above the centre of ``source``: what
+    :attr:`SourceResponse.above_fraction` would be if ``|Δf|`` were the same on every contact. The normalised
+    fraction above the source is ``above_fraction / above_share`` (0 on a light cone, §4.2: nothing above the
+    source changes; 1 if the response ignored the source's position)."""
+    v = network.vertical
+    y = network.positions[network.pairs, v]
+    ys = network.positions[int(source), v]
+    n = network.n_contacts
+    return float(np.count_nonzero((y[:, 0] > ys) & (y[:, 1] > ys)) / n) if n else float("nan")
 
 
 # ------------------------------------------------------------------------------------------- errors

@@ -61,8 +61,9 @@ class Arm:
 class FloorOnly:
     """A floor profile as a response-like object (the FEM reference)."""
 
-    def __init__(self, offsets, loads, h, above):
+    def __init__(self, offsets, loads, h, above, height):
         self.floor_offsets, self.floor_loads, self.h, self.above_fraction = offsets, loads, h, above
+        self.above_norm = above / ((height - h) / height)       # over the share of the layer's area above
         self.floor_abs_sum = float(np.abs(loads).sum())
 
 
@@ -83,9 +84,21 @@ def respond_lammps_arm(arm, nets, p, hs, lstar_store=None):
             src = rs.choose_sources(net, p["sources"], height=h, seed=int(net.metadata.get("seed", 0) or 0))
             fr = depth_fractions(h, p["lstar_depths"]) if h == max(hs) else (0.25, 0.5, 0.75)
             R = rs.stiffness_responses(net, src, depth_fractions=fr)
+            for r in R:
+                r.above_norm = r.above_fraction / LC.above_share(net, r.source)
             arm.add(h, R)
             if lstar_store is not None and h == max(hs):
                 lstar_store.append(R)
+
+
+def green(net, sources, support):
+    """Isostatic Green-function responses (the positive controls), with the normalised fraction above."""
+    out = []
+    for s in sources:
+        r = rs.green_function_response(net, int(s), rs.push_vector(net, int(s), 1e-2), support=support)
+        r.above_norm = r.above_fraction / LC.above_share(net, r.source)
+        out.append(r)
+    return out
 
 
 def cut_profiles(per_pack, depths, smooth, X, frac=0.1):
@@ -119,9 +132,11 @@ def arm_statistics(arm, X, p):
         st = LC.statistics_with_errors(X, prof, hm, p["n_boot"])
         above = LC.bootstrap_packs(lambda idx: {"a": float(np.mean([np.mean([r.above_fraction for r in packs[i]])
                                                                      for i in idx]))}, len(packs), p["n_boot"])["a"]
+        above_n = LC.bootstrap_packs(lambda idx: {"a": float(np.mean([np.mean([r.above_norm for r in packs[i]])
+                                                                       for i in idx]))}, len(packs), p["n_boot"])["a"]
         absum = LC.bootstrap_packs(lambda idx: {"a": float(np.abs(prof[idx].mean(0)).sum() * (X[1] - X[0]))},
                                    len(packs), p["n_boot"])["a"]
-        out[h] = {"profiles": prof, "h_mean": hm, "stats": st, "above": above, "abs_sum": absum,
+        out[h] = {"profiles": prof, "h_mean": hm, "stats": st, "above": above, "above_norm": above_n, "abs_sum": absum,
                   "n_packs": len(packs), "n_sources": sum(len(R) for R in packs)}
     byh = {h: v["profiles"] for h, v in out.items()}
     hs = sorted(byh)
@@ -265,8 +280,7 @@ def main():
     arm = Arm("triangular crystal (positive control)", "control+")
     for h in hs:
         src = rs.choose_sources(net, p["sources"], height=h, margin=0)
-        arm.add(h, [rs.green_function_response(net, int(s), rs.push_vector(net, int(s), 1e-2), support=sup)
-                    for s in src])
+        arm.add(h, green(net, src, sup))
     arm.lam = [rs.meanfield_lambda(net, sup)]
     # R5's positive control: the crystal under its own weight (exact forces), λ of its own supports
     from nullstress import stress as ST
@@ -283,8 +297,7 @@ def main():
         snet, ssup = SQ.sequential(2, sq["grains"], sq["width"], sides="periodic", seed=seed)
         for h in hs:
             src = rs.choose_sources(snet, p["sources"], height=h, seed=seed)
-            arm.add(h, [rs.green_function_response(snet, int(s), rs.push_vector(snet, int(s), 1e-2), support=ssup)
-                        for s in src])
+            arm.add(h, green(snet, src, ssup))
         arm.lam.append(rs.meanfield_lambda(snet, ssup))
     arms[arm.name] = arm
     log(f"positive controls done ({time.time() - t0:.0f} s)")
@@ -300,7 +313,7 @@ def main():
         arm = Arm(name, "control-")
         for h in hs:
             r = EL.layer_response(H, h, W, cell=p["fem_cells"], **kw)
-            arm.add(h, [FloorOnly(r.floor_offsets, r.floor_loads, h, r.above_fraction)])
+            arm.add(h, [FloorOnly(r.floor_offsets, r.floor_loads, h, r.above_fraction, H)])
             fem.setdefault(name, {})[h] = r.floor_sum
         arms[name] = arm
     log(f"elastic references done ({time.time() - t0:.0f} s)")
@@ -359,7 +372,8 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                          C.fmt(s["peak_width"].value, s["peak_width"].sem),
                          C.fmt(s["width_over_separation"].value, s["width_over_separation"].sem),
                          C.fmt(s["peak_height"].value, s["peak_height"].sem),
-                         C.fmt(v["above"].value, v["above"].sem), C.fmt(v["abs_sum"].value, v["abs_sum"].sem),
+                         C.fmt(v["above"].value, v["above"].sem), C.fmt(v["above_norm"].value, v["above_norm"].sem),
+                         C.fmt(v["abs_sum"].value, v["abs_sum"].sem),
                          "two peaks on the cone" if ok else ("no" if bad else "undecided")])
     exps = []
     for name, a in arms.items():
@@ -367,7 +381,7 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
         exps.append([name, C.fmt(we.value, we.sem) if we else "n/a", C.fmt(he.value, he.sem) if he else "n/a"])
     sec = ("### Mean-profile statistics (bootstrap over packs)\n\n" + C.md_table(
         ["arm", "h (d)", "packs", "sources", "x_peak/h", "√λ", "dip index", "peak width/h", "width/separation",
-         "peak height (1/d)", "above fraction", "Σ|P| ΔX", "rule R1"], rows))
+         "peak height (1/d)", "above fraction", "above fraction / share above", "Σ|P| ΔX", "rule R1"], rows))
     sec += "\n\n### Depth exponents (bootstrap over packs)\n\n" + C.md_table(
         ["arm", "exponent of peak width/h (R2)", "exponent of peak height (R3)"], exps)
     # --- claim rows: per kappa
