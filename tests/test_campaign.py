@@ -23,15 +23,15 @@ NS = [sys.executable, "-m", "nullstress"]
 
 # Writes the pocket disk of angle THETA to OUT through io.write_network (atomic: a .part file, then rename).
 # While the file HOLD exists it sits inside the atomic write, so a test can kill it midway; it records its pid,
-# and appends "seed" to RUNS so a test can count executions.
+# and appends "seed pid runner" to RUNS so a test can count executions and tell which runner made each.
 MAKE = textwrap.dedent('''\
     import os, sys, time
+    out, theta, seed, hold, runs = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
+    with open(runs, "a") as fh:  # first, before the imports (seconds on a loaded machine)
+        fh.write(f"{seed} {os.getpid()} {os.environ.get('NULLSTRESS_CAMPAIGN_RUNNER', '-')}\\n")
     import numpy as np
     import nullstress as ns
     from nullstress import io
-    out, theta, seed, hold, runs = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
-    with open(runs, "a") as fh:
-        fh.write(f"{seed} {os.getpid()}\\n")
     th = np.deg2rad(theta)
     x = np.array([[-2 * np.sin(th), 0], [2 * np.sin(th), 0], [0, 2 * np.cos(th)]])
     net = ns.ContactNetwork.from_arrays(x, [1, 1, 1], fixed=[True, True, False], pairs=[[2, 0], [1, 2]],
@@ -47,7 +47,8 @@ MAKE = textwrap.dedent('''\
 ''')
 
 
-def pocket_spec(tmp_path, seeds=(1, 2, 3), theta=30.0, extra="", timeout=30, attempts=2, probe_file=None):
+def pocket_spec(tmp_path, seeds=(1, 2, 3), theta=30.0, extra="", timeout=30, attempts=2, probe_file=None,
+                make_timeout=None):
     (tmp_path / "make.py").write_text(MAKE)
     probe = "{make}" if probe_file is None else "{file}"
     spec = textwrap.dedent(f'''\
@@ -66,6 +67,7 @@ def pocket_spec(tmp_path, seeds=(1, 2, 3), theta=30.0, extra="", timeout=30, att
         argv = ["{{python}}", "{tmp_path / 'make.py'}", "{{out}}", "{{theta}}", "{{seed}}",
                 "{tmp_path / 'hold'}", "{tmp_path / 'runs.txt'}"]
         output = "net.h5"
+        {"" if make_timeout is None else f"timeout = {make_timeout!r}"}
 
         [operation.probe]
         command = ["info", "{probe}", "--json"]
@@ -91,6 +93,16 @@ def jobs_by_seed(directory):
 def runs(tmp_path):
     p = tmp_path / "runs.txt"
     return [int(ln.split()[0]) for ln in p.read_text().split("\n") if ln] if p.exists() else []
+
+
+def runner_of(pid, runners):
+    """The ancestor of a live process ``pid`` among ``runners`` (Linux /proc), or None."""
+    try:
+        while pid > 1 and pid not in runners:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return pid if pid in runners else None
 
 
 def pid_alive(pid):
@@ -292,10 +304,21 @@ def test_two_runners_never_run_the_same_job(tmp_path):
     cli("init", pocket_spec(tmp_path, seeds=[1, 2, 3, 4]), tmp_path / "c")
     a, b = (subprocess.Popen(NS + ["campaign", "run", str(tmp_path / "c"), "--no-progress"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(2))
-    t0 = time.time()
-    while len(runs(tmp_path)) < 2 and time.time() - t0 < 30:
+    t0, holders = time.time(), set()
+    while holders != {a.pid, b.pid} and time.time() - t0 < 30:
+        # which runner each held (still running) make belongs to: its ancestor among the two runners
+        holders = {runner_of(int(ln.split()[1]), {a.pid, b.pid})
+                   for ln in (tmp_path / "runs.txt").read_text().splitlines() if ln} if runs(tmp_path) else set()
         time.sleep(0.05)
+    # the runners really overlapped: each held a job at the same moment (else the test proves nothing)
+    assert holders == {a.pid, b.pid}, f"the two runners never held a job at the same time ({holders})"
     time.sleep(0.3)
+    # Every make holds until its hold file goes, and each runner runs one job at a time: two makes alive at
+    # once, one started by each runner, is the overlap the lock has to survive.
+    started = [ln.split() for ln in (tmp_path / "runs.txt").read_text().splitlines() if ln]
+    assert len(started) == 2, started
+    assert {int(r[2]) for r in started} == {a.pid, b.pid}
+    assert all(pid_alive(int(r[1])) for r in started)
     for s in (1, 2, 3, 4):
         (tmp_path / f"hold.{s}").unlink()
     for p in (a, b):
@@ -308,11 +331,13 @@ def test_two_runners_never_run_the_same_job(tmp_path):
 def test_timeout_kills_the_process_group(tmp_path):
     (tmp_path / "hold").touch()
     (tmp_path / "hold.1").touch()
-    cli("init", pocket_spec(tmp_path, seeds=[1, 2], timeout=1.5), tmp_path / "c")
+    # only the make has the short timeout: the probe (`nullstress info`) has 30 s. The timeout leaves the
+    # unheld make of seed 2 (about 1 s of imports on an idle machine, several on a loaded one) time to finish.
+    cli("init", pocket_spec(tmp_path, seeds=[1, 2], make_timeout=6.0), tmp_path / "c")
     cli("run", tmp_path / "c", "--no-progress")
     jobs = jobs_by_seed(tmp_path / "c")
     f = jobs[1].doc["failures"]["make"]
-    assert f["error"] == "timed out after 1.5 s (process group killed)" and 1.4 < f["seconds"] < 10
+    assert f["error"] == "timed out after 6 s (process group killed)" and 5.9 < f["seconds"] < 20
     pid = int((tmp_path / "runs.txt").read_text().split("\n")[runs(tmp_path).index(1)].split()[1])
     assert not pid_alive(pid)
     assert "probe" in jobs[2].doc["results"] and not list((tmp_path / "c").rglob("*.part"))

@@ -37,7 +37,6 @@ def subregion_counts(network: ContactNetwork, radii, n_regions: int = 200, seed:
     hi = network.positions[bulk].max(axis=0)
     free = ~network.fixed
     pi, pj = network.pairs[:, 0], network.pairs[:, 1]
-    Lb = network.box_hi - network.box_lo
     out = []
     for r in np.atleast_1d(radii):
         R = float(r) * d0
@@ -48,7 +47,7 @@ def subregion_counts(network: ContactNetwork, radii, n_regions: int = 200, seed:
         rows = []
         for cc in c:
             dx = network.positions - cc
-            dx = dx - network.periodic * Lb * np.round(dx / Lb)
+            dx = network.minimum_image(dx)
             ins = free & (np.einsum("ij,ij->i", dx, dx) <= R * R)
             ii, jj = ins[pi], ins[pj]
             Mp = int(ins.sum())
