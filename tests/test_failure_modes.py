@@ -67,7 +67,7 @@ def test_killed_pack_leaves_no_mpi_process_and_no_temp_folder(tmp_path, sig):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     out = tmp_path / "p.h5"
-    proc = _cli(["pack", "--np", "2", "--grains", "300", "--max-steps", "5000000", "--out", str(out)],
+    proc = _cli(["pack", "--np", "2", "--grains", "300", "--stiffness", "1e6", "--out", str(out)],
                 env=_env(tmp))
     t0 = time.monotonic()
     kids = []
@@ -313,8 +313,8 @@ def test_campaign_timeout_on_a_two_rank_pour_leaves_no_rank(tmp_path):
     hydra_pmi_proxy or lmp of it survives (the campaign kills the command's group; the pour's MPI children
     die with it)."""
     spec = tmp_path / "spec.toml"
-    spec.write_text('[campaign]\nname = "t"\noperations = ["pack"]\ntimeout = 20\nattempts = 1\nnp = 2\n\n'
-                    '[parameters]\ndim = 2\ngrains = 300\nseed = 1\n')
+    spec.write_text('[campaign]\nname = "t"\noperations = ["pack"]\ntimeout = 15\nattempts = 1\nnp = 2\n\n'
+                    '[parameters]\ndim = 2\ngrains = 300\nseed = 1\nstiffness = 1e6\n')  # a pour of minutes
     runs = tmp_path / "runs"
     env = _env(tmp_path)
     r = subprocess.run([sys.executable, "-m", "nullstress", "campaign", "init", str(spec), str(runs)], env=env,
