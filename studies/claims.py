@@ -1,9 +1,18 @@
-"""The claims table of the studies, and the small helpers every ``studies/<name>/run.py`` shares.
+"""The claims tables of the studies, and the small helpers every ``studies/<name>/run.py`` shares.
 
-Run as a script, it collects ``studies/*/results/results.json`` and prints one Markdown table
-(claim | study | measured value ± error | expected | verdict) to stdout::
+Run as a script, it collects ``studies/*/results/results.json`` and prints two Markdown tables to stdout::
 
-    python studies/claims.py
+    python studies/claims.py                    # print
+    python studies/claims.py --readme README.md # also write them into the top README
+
+*Verification*: identities and code checks (a sum rule, an exact lattice, stiffness response = LAMMPS, a
+count that holds by construction). *Claims*: statements of the paper that could come out either way, each
+with the number of independent packs, an error over packs, the expected value and where it comes from (a
+section of the paper, the jamming literature cited, or this project's own earlier trial), and a verdict
+taken by a rule stated in the study's README before the run (:func:`window_verdict`).
+
+Rows that a later study decides (the light cone: ``studies/light_cone``) are listed in ``superseded.toml``
+next to this file: their numbers stay, their verdict cell points to the study that decides them.
 
 Imported by the run scripts (``sys.path`` gets ``studies/``), it gives them the uniform layout:
 :func:`options` (``--quick``), :func:`load_spec` (the ``[quick]`` or ``[full]`` table of ``spec.toml``),
@@ -25,7 +34,9 @@ import numpy as np
 from pathlib import Path
 
 STUDIES = Path(__file__).resolve().parent
-VERDICTS = ("supported", "not supported", "partly", "inconclusive")
+VERDICTS = ("supported", "not supported", "partly", "inconclusive", "superseded")
+KINDS = ("claim", "verification")
+SUPERSEDED = STUDIES / "superseded.toml"
 START, END = "<!-- results -->", "<!-- /results -->"
 
 
@@ -52,12 +63,52 @@ def _finite(x):
     return x if math.isfinite(x) else None
 
 
-def claim(claim: str, measured: str, value, error, expected: str, verdict: str, note: str = "") -> dict:
-    """One row of ``results.json``; ``verdict`` must be one of :data:`VERDICTS`."""
+def claim(claim: str, measured: str, value, error, expected: str, verdict: str, note: str = "", *,
+          kind: str = "claim", packs: int | None = None, source: str = "", rule: str = "",
+          superseded_by: str | None = None) -> dict:
+    """One row of ``results.json``.
+
+    ``verdict`` is one of :data:`VERDICTS`, ``kind`` one of :data:`KINDS`. A ``claim`` row says over how
+    many independent ``packs`` its ``error`` was taken (standard error or bootstrap over packs, never over
+    the sources or contacts of one pack), where its ``expected`` value comes from (``source``) and the
+    verdict ``rule`` that was applied (stated in the study's README before the run).
+    """
     if verdict not in VERDICTS:
         raise ValueError(f"verdict {verdict!r}: expected one of {VERDICTS}")
+    if kind not in KINDS:
+        raise ValueError(f"kind {kind!r}: expected one of {KINDS}")
     return {"claim": claim, "measured": measured, "value": _finite(value), "error": _finite(error),
-            "expected": expected, "verdict": verdict, "note": note}
+            "expected": expected, "verdict": verdict, "note": note, "kind": kind,
+            "packs": None if packs is None else int(packs), "source": source, "rule": rule,
+            "superseded_by": superseded_by}
+
+
+def window_verdict(value, error, lo=-math.inf, hi=math.inf, k: float = 3.0) -> str:
+    """The verdict of a measured ``value ± error`` against the expected window ``[lo, hi]``.
+
+    ``supported`` if the whole interval ``value ± k·error`` lies inside the window, ``not supported`` if it
+    lies wholly outside, ``inconclusive`` otherwise (and when there is no error, i.e. fewer than two packs).
+    A value outside the window is never supported, whatever its error. ``k = 3``: with a handful of packs
+    the standard error is itself uncertain by ~40 %, and three of them keep a false verdict rare.
+    """
+    if value is None or not math.isfinite(value):
+        return "inconclusive"
+    if error is None or not math.isfinite(error):
+        return "inconclusive"
+    a, b = value - k * error, value + k * error
+    if lo <= a and b <= hi:
+        return "supported"
+    if b < lo or a > hi:
+        return "not supported"
+    return "inconclusive"
+
+
+def mean_sem(values):
+    """Mean and standard error of the mean over independent units (packs); sem None for fewer than 2."""
+    v = np.asarray([x for x in np.ravel(np.asarray(values, float)) if np.isfinite(x)], float)
+    if len(v) == 0:
+        return float("nan"), None
+    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
 
 
 def fit_power(x, y):
@@ -100,10 +151,14 @@ def write_results(study_dir: Path, name: str, claims: list, sections: str, figur
     res.mkdir(exist_ok=True)
     doc = {"study": name, "size": (params or {}).get("size"), "params": params or {},
            "seconds": None if seconds is None else round(seconds, 1), "claims": claims}
-    summary = md_table(["claim", "measured", "value ± error", "expected", "verdict"],
-                       [[c["claim"], c["measured"], fmt(c["value"], c["error"]), c["expected"],
+    summary = md_table(["claim", "kind", "packs", "measured", "value ± error", "expected (source)", "verdict"],
+                       [[c["claim"], c.get("kind", "claim"), "" if c.get("packs") is None else c["packs"],
+                         c["measured"], fmt(c["value"], c["error"]),
+                         c["expected"] + (f" ({c['source']})" if c.get("source") else ""),
                          f"**{c['verdict']}**"] for c in claims])
-    notes = "\n".join(f"- *{c['claim']}*: {c['note']}" for c in claims if c["note"])
+    notes = "\n".join(f"- *{c['claim']}*: " + " ".join(x for x in (
+        f"Rule: {c['rule']}." if c.get("rule") else "", c["note"]) if x) for c in claims
+        if c["note"] or c.get("rule"))
     figs = "\n".join(f"![{f}](results/{f})" for f in figures)
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     size = doc["size"] or "?"
@@ -139,26 +194,92 @@ def savefig(fig, study_dir: Path, name: str) -> str:
 
 
 def collect(root: Path = STUDIES) -> list:
-    """Every study's results.json (``studies/*/results/results.json``), sorted by study name."""
+    """Every study's results.json (``studies/*/results/results.json``), sorted by study name, with the
+    entries of ``superseded.toml`` applied (:func:`apply_superseded`)."""
     docs = []
     for p in sorted(root.glob("*/results/results.json")):
         try:
             docs.append(json.loads(p.read_text()))
         except (OSError, json.JSONDecodeError) as e:
             print(f"warning: {p}: {e}", file=sys.stderr)
+    return apply_superseded(docs, root / SUPERSEDED.name)
+
+
+def apply_superseded(docs, path: Path = SUPERSEDED) -> list:
+    """Re-file rows as ``superseded.toml`` says (a list of ``[[row]]`` tables).
+
+    Each entry names a ``study`` and the start of a ``claim``; it may set ``kind`` (verification / claim),
+    ``packs`` (for rows written before the field existed), ``verdict``, ``superseded_by`` (a study folder)
+    and ``why``. The measured numbers are never changed. An entry that matches no row is an error, so a
+    stale entry cannot hide.
+    """
+    path = Path(path)
+    if not path.exists():
+        return docs
+    entries = tomllib.loads(path.read_text()).get("row", [])
+    for e in entries:
+        hits = [c for d in docs if d.get("study") == e["study"] for c in d.get("claims", [])
+                if c["claim"].startswith(e["claim"])]
+        if not hits:
+            raise SystemExit(f"{path}: entry {e['study']!r} / {e['claim'][:60]!r} matches no row of the committed "
+                             "results; remove it or correct its claim text")
+        for c in hits:
+            for key in ("kind", "packs", "verdict", "superseded_by"):
+                if key in e:
+                    c[key] = e[key]
+            if "superseded_by" in e and "verdict" not in e:
+                c["verdict"] = "superseded"
+            if e.get("why"):
+                c["note"] = (c.get("note") or "") + ("; " if c.get("note") else "") + e["why"]
     return docs
 
 
-def table(docs) -> str:
-    """The claims table: claim | study | measured value ± error | expected | verdict."""
+def rows_of(docs, kind: str) -> list:
+    """``[(doc, row)]`` of one kind; rows without a ``kind`` field are claims."""
+    return [(d, c) for d in docs for c in d.get("claims", []) if c.get("kind", "claim") == kind]
+
+
+def _verdict_cell(c) -> str:
+    v = f"**{c['verdict']}**"
+    if c.get("superseded_by"):
+        v += f" by [{c['superseded_by']}](studies/{c['superseded_by']}/)"
+    return v
+
+
+def _study_cell(d) -> str:
+    return f"[{d['study']}](studies/{d['study']}/) ({d.get('size') or '?'})"
+
+
+def table(docs, kind: str = "claim") -> str:
+    """One of the two tables: ``kind="claim"`` (with packs and the source of the expected value) or
+    ``kind="verification"``."""
+    if kind == "verification":
+        rows = [[c["claim"], _study_cell(d), f"{c['measured']}: {fmt(c.get('value'), c.get('error'))}",
+                 c["expected"], _verdict_cell(c)] for d, c in rows_of(docs, "verification")]
+        return md_table(["check", "study (size)", "measured", "target", "verdict"], rows)
     rows = []
-    for d in docs:
-        for c in d.get("claims", []):
-            size = d.get("size")
-            study = f"[{d['study']}](studies/{d['study']}/)" + (f" ({size})" if size else "")
-            rows.append([c["claim"], study, f"{c['measured']}: {fmt(c.get('value'), c.get('error'))}",
-                         c["expected"], f"**{c['verdict']}**"])
-    return md_table(["claim", "study", "measured value ± error", "expected", "verdict"], rows)
+    for d, c in rows_of(docs, "claim"):
+        packs = c.get("packs")
+        exp = c["expected"] + (f" ({c['source']})" if c.get("source") else "")
+        rows.append([c["claim"], _study_cell(d), "?" if packs is None else str(packs),
+                     f"{c['measured']}: {fmt(c.get('value'), c.get('error'))}", exp, _verdict_cell(c)])
+    return md_table(["claim", "study (size)", "packs", "measured value ± error over packs",
+                     "expected (source)", "verdict"], rows)
+
+
+def tables(docs) -> str:
+    """Both tables, as the README carries them."""
+    n = {k: len(rows_of(docs, k)) for k in KINDS}
+    count = {v: sum(c["verdict"] == v for _, c in rows_of(docs, "claim")) for v in VERDICTS}
+    tally = ", ".join(f"{count[v]} {v}" for v in VERDICTS if count[v])
+    return (f"### Claims ({n['claim']} rows: {tally})\n\n"
+            "Errors are standard errors (or bootstrap) over independent packs; `packs` says how many. A verdict is "
+            "taken by the rule stated in the study's README (`claims.window_verdict`: supported only if the whole "
+            "value ± 3 errors lies inside the expected window). *superseded* rows keep their numbers; the study "
+            "named decides the statement.\n\n"
+            + table(docs, "claim")
+            + f"\n\n### Verification ({n['verification']} rows: identities and code checks)\n\n"
+            + table(docs, "verification"))
 
 
 # ------------------------------------------------------------------ LAMMPS packs through a campaign
@@ -241,7 +362,7 @@ if __name__ == "__main__":
     ap.add_argument("--readme", metavar="README.md", help="also write the table into this file between "
                     "<!-- claims --> and <!-- /claims --> (the top README)")
     a = ap.parse_args()
-    t = table(collect())
+    t = tables(collect())
     print(t)
     if a.readme:
-        update_readme(Path(a.readme), t.replace("](studies/", "](studies/"))
+        update_readme(Path(a.readme), t)

@@ -88,7 +88,7 @@ def main():
         ["seed", "δ_max", "ε/δ (smallest δ)", "f^x/f^y solver", "relative difference", "solver",
          "ε/δ at δ/δ_max = " + ", ".join(f"{f:g}" for f in p["delta_fractions"])], rows)
     C.write_results(HERE, "channel_softmode", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "channel_softmode", "claims": claims}]))
+    print(C.tables([{"study": "channel_softmode", "claims": claims}]))
 
 
 if __name__ == "__main__":

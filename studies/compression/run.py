@@ -233,7 +233,7 @@ def main():
                            C.fmt(m["fwhm"], m["fwhm_sem"]), C.fmt(m["tpi"], m["tpi_sem"]), C.fmt(m["abs"], m["abs_sem"]),
                            f"{m['lin']:.2g}"] for m in resp]))
     C.write_results(HERE, "compression", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "compression", "claims": claims}]))
+    print(C.tables([{"study": "compression", "claims": claims}]))
 
 
 if __name__ == "__main__":

@@ -242,7 +242,7 @@ def main():
                           "last chunk ≥ 1 %", "fall ends at", "followed", "still touching", "median f_end/f",
                           "median |t|_end/|t|", "median |t|/(μ f) at end"], hrows))
     C.write_results(HERE, "contact_statistics", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "contact_statistics", "claims": claims}]))
+    print(C.tables([{"study": "contact_statistics", "claims": claims}]))
     print(sec)
 
 

@@ -166,7 +166,7 @@ def main():
         sec += "\n\n### Subregion counting (mu = 0)\n\n" + C.md_table(
             ["r", "regions", *(k for k in sub[0] if k not in ("r", "regions"))], sub_rows)
     C.write_results(HERE, "isostaticity", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "isostaticity", "claims": claims}]))
+    print(C.tables([{"study": "isostaticity", "claims": claims}]))
 
 
 if __name__ == "__main__":

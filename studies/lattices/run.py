@@ -158,7 +158,7 @@ def main():
     sec += (f"\n\nFig. 3 lattice, |sigma_Love - rho Fbar tau|/|rho Fbar tau|: whole cells {whole_v:.1e} (vertical load), "
             f"{whole_h:.1e} (horizontal); partial cells {partial_v:.3g} (vertical), {partial_h:.3g} (horizontal).")
     C.write_results(HERE, "lattices", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "lattices", "claims": claims}]))
+    print(C.tables([{"study": "lattices", "claims": claims}]))
 
 
 if __name__ == "__main__":

@@ -163,7 +163,7 @@ def main():
         [[h, len(green[h]["m2"]), C.fmt(*mean_err(green[h]["m2"])), C.fmt(*mean_err(green[h]["m2_pred"])),
           C.fmt(*mean_err(green[h]["m1"])), C.fmt(*mean_err(green[h]["abs"]))] for h in hs])
     C.write_results(HERE, "meanfield", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "meanfield", "claims": claims}]))
+    print(C.tables([{"study": "meanfield", "claims": claims}]))
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ from nullstress import response as rs
 from nullstress.packing.pour import PourParams, pour
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import claims as C  # noqa: E402
 
 
 def log(*a):
@@ -96,11 +98,13 @@ def run(cfg, outdir):
     for (mu, kap, tag), nets in store.items():
         allR = {h: [] for h in cfg["heights"]}
         allG = {h: [] for h in cfg["heights"]}
+        perpack = {h: [] for h in cfg["heights"]}
         notes, lams, dz = set(), [], []
         for net in nets:
             R, G, lam, note = measure(net, cfg["heights"], cfg["sources"], cfg, f"mu={mu}")
             for h in cfg["heights"]:
                 allR[h] += R[h]
+                perpack[h].append(R[h])
                 allG[h] += G.get(h, [])
             lams.append(lam)
             if note:
@@ -117,6 +121,11 @@ def run(cfg, outdir):
             for key in ("fwhm_over_h", "two_peak_index", "floor_abs_sum", "peaks_over_h", "above_fraction",
                         "floor_sum", "width_exponent"):
                 row[key], row[key + "_sem"] = mv(m, key)
+            # errors over packs: the metrics of each pack's own mean profile, then mean and s.e.m. over packs
+            for key in ("fwhm_over_h", "two_peak_index", "floor_abs_sum"):
+                per = [ens(R, cfg).metrics[key]["value"] for R in perpack[h]]
+                row[key + "_packs"] = per
+                row[key + "_pack_mean"], row[key + "_pack_sem"] = C.mean_sem(per)
             row["dZ"] = float(np.mean(dz)) if dz else None
             row["one_over_dZ"] = 1.0 / row["dZ"] if dz and row["dZ"] > 0 else None
             row["lambda_meanfield"] = float(np.nanmean(lams)) if np.any(np.isfinite(lams)) else None
@@ -148,6 +157,47 @@ def run(cfg, outdir):
     return rows, time.perf_counter() - t0
 
 
+def sliding_push(q, log_prefix="push"):
+    """A finite-amplitude LAMMPS push (``fix addforce``, ±ε re-settles) at small mu, where contacts may slide.
+
+    The stiffness matrix treats every frictional contact as stuck (tangential spring k_t, independent of
+    mu), so any mu > 0 gives the stuck-elastic response by construction. Here the push ε (in m g) is of
+    order mu f at the contacts near the source, so Coulomb sliding can happen during the re-settle (§6.2).
+    Per pack (seed) and mu: the mean over sources of Σ|p| of the LAMMPS push and of the stuck stiffness
+    response of the same sources, and the mean normal force ``f̄`` of the contacts within 2 d of the sources.
+    """
+    out = []
+    for mu in q["frictions"]:
+        for seed in q["seeds"]:
+            t = time.perf_counter()
+            pp = PourParams(dim=2, grains=q["grains"], friction=mu, width=q["width"], sides="periodic",
+                            stiffness=q["kappa"], seed=seed, radii=q.get("radii", "uniform:0.2"))
+            sim, net, _ = rs.pour_session(pp)
+            try:
+                src = rs.choose_sources(net, q["sources"], height=q["height"], seed=0)
+                stuck = rs.stiffness_responses(net, src)
+                push = rs.lammps_responses(sim, net, src, eps=q["eps"])
+            finally:
+                sim.close()
+            x = net.positions
+            near = np.zeros(net.n_contacts, bool)
+            for s_ in src:
+                mid = 0.5 * (x[net.pairs[:, 0]] + x[net.pairs[:, 1]])
+                d = mid - x[s_]
+                d[:, 0] -= np.round(d[:, 0] / (net.box_hi[0] - net.box_lo[0])) * (net.box_hi[0] - net.box_lo[0])
+                near |= np.linalg.norm(d, axis=1) < 2.0
+            fbar = float(net.normal_forces[near].mean()) if near.any() else float("nan")
+            out.append({"mu": mu, "seed": seed, "sources": len(src), "eps": q["eps"], "f_near": fbar,
+                        "eps_over_mu_f": q["eps"] / (mu * fbar) if mu > 0 else None,
+                        "abs_push": float(np.mean([r.floor_abs_sum for r in push])),
+                        "abs_stuck": float(np.mean([r.floor_abs_sum for r in stuck])),
+                        "linearity": float(np.mean([r.linearity for r in push])),
+                        "contacts_changed": float(np.mean([r.contacts_changed for r in push]))})
+            log(f"{log_prefix} mu={mu} seed={seed}: {time.perf_counter() - t:.0f} s, Σ|p| push "
+                f"{out[-1]['abs_push']:.3f}, stuck {out[-1]['abs_stuck']:.3f}")
+    return out
+
+
 def fmt(v, e=None, nd=3):
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
@@ -157,80 +207,112 @@ def fmt(v, e=None, nd=3):
     return s
 
 
-def claims(rows, cfg):
+FLAMANT_WINDOW = (0.7 * rs.FLAMANT_FWHM, 1.3 * rs.FLAMANT_FWHM)
+STUCK = ("The stiffness matrix treats every frictional contact as stuck (tangential spring k_t, independent of "
+         "mu), so any mu > 0 gives the stuck-elastic response by construction")
+
+
+def pm(r, key):
+    """Mean and s.e.m. over packs of one metric of a table row."""
+    return r[key + "_pack_mean"], r[key + "_pack_sem"]
+
+
+def claims(rows, cfg, push=None):
+    """The study's rows; each rule is stated in README.md ("Verdict rules") before the run."""
     kap0 = cfg["kappa"]
     hs = sorted(cfg["heights"])
+    npk = len(cfg["seeds"])
     get = {(r["set"], r["mu"], r["kappa"], min(hs, key=lambda h: abs(h - r["h"]))): r for r in rows}
     out = []
-    # 1. frictionless packs: two peaks (light cone) -- §6.4 null-stress prediction
+    # 1. frictionless light cone: decided by studies/light_cone (issue-13 statistics); numbers stay here
     fr = [get[("mu", 0.0, kap0, h)] for h in hs] + [get[("kappa", 0.0, k, h)] for k in cfg["kappa_sweep"] for h in hs]
-    two = [r for r in fr if r["two_peak_index"] + 2 * (r["two_peak_index_sem"] or 0) < 0.7
-           and r["floor_abs_sum"] < 1.5]
-    meas = "; ".join(f"kappa={r['kappa']:g} h={r['h']:.1f}: index {fmt(r['two_peak_index'], r['two_peak_index_sem'])},"
-                     f" Σ|p| {fmt(r['floor_abs_sum'], r['floor_abs_sum_sem'])}" for r in fr)
-    worst = max(fr, key=lambda r: r["floor_abs_sum"])
-    out.append({"claim": "§6.4: a frictionless (null-stress) pack carries a point load along a light cone: two "
-                         "floor peaks at ±√λ h in 2D, all-positive",
-                "measured": "two-peak index (value at 0 / peak) and Σ|p| of the mean floor profile, mu = 0",
-                "value": worst["floor_abs_sum"], "error": worst["floor_abs_sum_sem"],
-                "expected": "index < 1 well outside its error, peaks at √λ, Σ|p| = 1",
-                "verdict": "supported" if len(two) == len(fr) else ("partly" if two else "not supported"),
-                "note": meas + ". Σ|p| > 1 means the response alternates in sign: not a cone of positive force."})
-    # 2. Σ|p| as the excess contacts vanish
+    r0 = get[("mu", 0.0, kap0, hs[0])]
+    v, e = pm(r0, "floor_abs_sum")
+    out.append(C.claim(
+        "§6.4: a frictionless (null-stress) pack carries a point load along a light cone: two floor peaks at ±√λ h in 2D",
+        f"mean over packs of the mean over sources of each source's Σ|p| (not of the mean profile), mu = 0, "
+        f"kappa = {kap0:g}, h = {hs[0]:g} d", v, e,
+        "two peaks at ±√λ h; Σ|p| is not the test (negative floor loads are allowed)", "superseded",
+        "two-peak index of the mean profile per (kappa, h), over packs: " + "; ".join(
+            f"kappa={r['kappa']:g} h={r['h']:.1f}: {fmt(*pm(r, 'two_peak_index'))}" for r in fr),
+        packs=npk, source="paper §4.2, §6.4", superseded_by="light_cone",
+        rule="decided in studies/light_cone with controls (h ≪ ℓ*, wide periodic boxes)"))
     sw = [get[("kappa", 0.0, k, hs[0])] for k in cfg["kappa_sweep"]]
-    grows = sw[-1]["floor_abs_sum"] > sw[0]["floor_abs_sum"] + 2 * math.hypot(sw[-1]["floor_abs_sum_sem"] or 0,
-                                                                              sw[0]["floor_abs_sum_sem"] or 0)
-    out.append({"claim": "§6.2: as kappa → ∞ a frictionless pack tends to isostatic and its response to the "
-                         "null-stress one (propagating, positive)",
-                "measured": f"Σ|p| at h={hs[0]:g} d against kappa " + ", ".join(
-                    f"{r['kappa']:g}: {fmt(r['floor_abs_sum'], r['floor_abs_sum_sem'])} (δZ={fmt(r['dZ'])})"
-                    for r in sw),
-                "value": sw[-1]["floor_abs_sum"], "error": sw[-1]["floor_abs_sum_sem"],
-                "expected": "Σ|p| falls towards 1 and the two-peak index drops as δZ → 0",
-                "verdict": "not supported" if grows else "inconclusive",
-                "note": "Σ|p| grows with kappa: the linear response becomes wilder (near-soft modes of the "
-                        "nearly isostatic pack), not a cleaner cone" if grows else
-                        "no significant trend over this kappa range"})
-    # 3. frictional: one broad Flamant-like peak
+    out.append(C.claim(
+        "§6.2: as kappa → ∞ a frictionless pack tends to isostatic and its response to the null-stress one",
+        f"mean over sources of Σ|p| at h={hs[0]:g} d against kappa " + ", ".join(
+            f"{r['kappa']:g}: {fmt(*pm(r, 'floor_abs_sum'))} (δZ={fmt(r['dZ'])})" for r in sw),
+        *pm(sw[-1], "floor_abs_sum"), "the light-cone statistics approach the null-stress ones as δZ → 0",
+        "superseded", "", packs=npk, source="paper §6.2", superseded_by="light_cone",
+        rule="decided in studies/light_cone (kappa 1e4-1e6, ℓ* against 1/δZ)"))
+    # 3. frictional: one broad peak; Flamant's half-plane is the stand-in reference
     mu_hi = max(cfg["friction"])
     fh = [get[("mu", mu_hi, kap0, h)] for h in hs]
-    single = all(r["two_peak_index"] > 0.8 and r["floor_abs_sum"] < 1.3 for r in fh)
-    close = all(abs(r["fwhm_over_h"] - rs.FLAMANT_FWHM) < max(0.3 * rs.FLAMANT_FWHM, 2 * (r["fwhm_over_h_sem"] or 0))
-                for r in fh)
-    out.append({"claim": "§6.4: a frictional (elastic) pack spreads the load into one broad peak under the "
-                         "source (Flamant, FWHM/h = 1.287)",
-                "measured": f"FWHM/h, mu={mu_hi:g}: " + ", ".join(
-                    f"h={r['h']:.1f}: {fmt(r['fwhm_over_h'], r['fwhm_over_h_sem'])} (index "
-                    f"{fmt(r['two_peak_index'], r['two_peak_index_sem'])}, Σ|p| {fmt(r['floor_abs_sum'])})"
-                    for r in fh),
-                "value": fh[0]["fwhm_over_h"], "error": fh[0]["fwhm_over_h_sem"],
-                "expected": "single peak (index ≈ 1), Σ|p| ≈ 1, FWHM/h within 30% of 1.287",
-                "verdict": "supported" if single and close else ("partly" if single or close else "not supported"),
-                "note": ""})
-    # 4. friction sweep
-    ms = [get[("mu", mu, kap0, hs[-1])] for mu in cfg["friction"]]
-    out.append({"claim": "friction sweep: the response crosses from the frictionless to the elastic shape as mu grows",
-                "measured": f"h={hs[-1]:g} d: " + ", ".join(
-                    f"mu={r['mu']:g}: FWHM/h {fmt(r['fwhm_over_h'], r['fwhm_over_h_sem'])}, Σ|p| "
-                    f"{fmt(r['floor_abs_sum'], r['floor_abs_sum_sem'])}" for r in ms),
-                "value": ms[-1]["floor_abs_sum"] - ms[0]["floor_abs_sum"], "error": None,
-                "expected": "Σ|p| falls to ≈ 1 and the two-peak index rises to ≈ 1 with mu",
-                "verdict": "supported" if ms[-1]["floor_abs_sum"] < ms[0]["floor_abs_sum"] else "not supported",
-                "note": "value: Σ|p|(mu max) - Σ|p|(mu = 0)"})
-    # 5. sum rule (sanity of the measurement)
+    verd = []
+    for r in fh:
+        verd.append(C.window_verdict(*pm(r, "fwhm_over_h"), *FLAMANT_WINDOW))
+        verd.append(C.window_verdict(*pm(r, "two_peak_index"), 0.8, 1.0 + 1e-12))
+    verdict = ("not supported" if "not supported" in verd else "supported" if all(x == "supported" for x in verd)
+               else "inconclusive")
+    out.append(C.claim(
+        "§6.4: a frictional (elastic) pack spreads the load into one broad peak under the source",
+        f"FWHM/h of each pack's mean profile, mu={mu_hi:g}, over packs: " + ", ".join(
+            f"h={r['h']:.1f}: {fmt(*pm(r, 'fwhm_over_h'))} (index {fmt(*pm(r, 'two_peak_index'))})" for r in fh),
+        *pm(fh[0], "fwhm_over_h"),
+        f"FWHM/h in [{FLAMANT_WINDOW[0]:.3f}, {FLAMANT_WINDOW[1]:.3f}] (Flamant 1.287 ± 30 %) and index in [0.8, 1] "
+        "at every height", verdict,
+        "Flamant is a surface load on an elastic half-plane; the source here sits inside a finite layer above a "
+        "rigid floor, so the finite-layer elastic reference (nullstress.elastic of studies/light_cone, when it "
+        "lands) replaces it there",
+        packs=npk, source="Flamant half-plane (elastic theory), a stand-in; paper §6.4 for one peak",
+        rule="claims.window_verdict (value ± 3 s.e.m. over packs inside the window) for FWHM/h and the index at "
+             "each height; not supported if any is wholly outside, supported only if all are inside"))
+    # 4. friction sweep at the lower height (the upper one is closer to the periodic image)
+    ms = [get[("mu", mu, kap0, hs[0])] for mu in cfg["friction"]]
+    a0, a1 = pm(ms[0], "floor_abs_sum"), pm(ms[-1], "floor_abs_sum")
+    i0, i1 = pm(ms[0], "two_peak_index"), pm(ms[-1], "two_peak_index")
+    hyp = lambda x, y: math.hypot(x or 0, y or 0) if (x is not None and y is not None) else None  # noqa: E731
+    dA, eA = a1[0] - a0[0], hyp(a1[1], a0[1])
+    dI, eI = i1[0] - i0[0], hyp(i1[1], i0[1])
+    vA = C.window_verdict(dA, eA, hi=0.0)
+    vI = C.window_verdict(dI, eI, lo=0.0)
+    verdict = ("supported" if vA == vI == "supported" else "not supported" if "not supported" in (vA, vI)
+               else "inconclusive")
+    out.append(C.claim(
+        "friction sweep: the response crosses from the frictionless shape (two peaks) to the elastic one (one peak) as mu grows",
+        f"h={hs[0]:g} d, Σ|p|(mu={mu_hi:g}) − Σ|p|(mu=0) over packs (two-peak index difference {fmt(dI, eI)}); "
+        + ", ".join(f"mu={r['mu']:g}: index {fmt(*pm(r, 'two_peak_index'))}, Σ|p| {fmt(*pm(r, 'floor_abs_sum'))}"
+                    for r in ms), dA, eA,
+        "Σ|p| difference < 0 and index difference > 0", verdict, STUCK + "; the finite push row tests sliding",
+        packs=npk, source="paper §6.2, §6.4",
+        rule="window_verdict on both differences (3 s.e.m. over packs); supported only if both are"))
+    # 5. finite push at small mu (contacts may slide)
+    if push:
+        ref = {r["seed"]: r for r in push if r["mu"] == 0.0}
+        for mu in sorted({r["mu"] for r in push if r["mu"] > 0}):
+            per = [r for r in push if r["mu"] == mu and r["seed"] in ref]
+            sfrac = [(r["abs_push"] - r["abs_stuck"]) / (ref[r["seed"]]["abs_push"] - r["abs_stuck"]) for r in per]
+            v, e = C.mean_sem(sfrac)
+            out.append(C.claim(
+                f"§6.2: at small mu a push of order mu f lets contacts slide, and the pack responds as a frictionless one (mu = {mu:g})",
+                "s = (Σ|p|_push − Σ|p|_stuck) / (Σ|p|_push(mu=0) − Σ|p|_stuck), LAMMPS fix addforce ±ε, same seed",
+                v, e, "s ≥ 0.5 (1: frictionless response, 0: stuck elastic)", C.window_verdict(v, e, lo=0.5),
+                "per seed: " + ", ".join(f"seed {r['seed']}: push {r['abs_push']:.3f}, stuck {r['abs_stuck']:.3f}, "
+                                         f"mu=0 push {ref[r['seed']]['abs_push']:.3f}, ε/(mu f̄) "
+                                         f"{r['eps_over_mu_f']:.2g}, linearity {r['linearity']:.2g}" for r in per),
+                packs=len(per), source="paper §6.2 (small mu: contacts slip, frictionless behaviour)",
+                rule="window_verdict(s, lo=0.5)"))
     fs = max(abs(r["floor_sum"] - 1) for r in rows)
-    out.append({"claim": "sum rule: the floor receives exactly the applied force",
-                "measured": "max |Σ p - 1| over all ensembles", "value": fs, "error": None,
-                "expected": "< 1e-9 (stiffness response is balanced to round-off)",
-                "verdict": "supported" if fs < 1e-9 else "not supported", "note": ""})
+    out.append(C.claim("sum rule: the floor receives exactly the applied force", "max |Σ p - 1| over all ensembles",
+                       fs, None, "< 1e-9 (stiffness response is balanced to round-off)",
+                       "supported" if fs < 1e-9 else "not supported", kind="verification"))
     g = [r for r in rows if r.get("green_fwhm_over_h") is not None]
     notes = sorted({r["note"] for r in rows if r["note"]})
-    out.append({"claim": "reference: isostatic Green function on the same frictionless packs (rattlers dropped)",
-                "measured": ("Green FWHM/h " + ", ".join(f"kappa={r['kappa']:g} h={r['h']:.1f}: "
-                                                          f"{fmt(r['green_fwhm_over_h'])}" for r in g))
-                if g else "not available", "value": None, "error": None,
-                "expected": "a two-peaked cone (exact for rigid frictionless grains)",
-                "verdict": "inconclusive", "note": "; ".join(notes)[:400]})
+    out.append(C.claim("reference: isostatic Green function on the same frictionless packs (rattlers dropped)",
+                       ("Green FWHM/h " + ", ".join(f"kappa={r['kappa']:g} h={r['h']:.1f}: {fmt(r['green_fwhm_over_h'])}"
+                                                    for r in g)) if g else "not available", None, None,
+                       "a two-peaked cone (exact for rigid frictionless grains)", "inconclusive",
+                       "; ".join(notes)[:400], kind="verification"))
     return out
 
 
@@ -247,16 +329,18 @@ def table(rows):
     return head + body
 
 
-def write_outputs(rows, cl, cfg, size, wall, outdir):
-    res = {"study": "response_friction", "size": size, "config": cfg, "wall_time_s": wall, "claims": cl,
-           "table": rows}
+def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
+    res = {"study": "response_friction", "size": size, "params": cfg, "seconds": round(wall, 1), "claims": cl,
+           "table": rows, "push": push}
     (outdir / "results.json").write_text(json.dumps(res, indent=1, default=float))
     md = [f"Size `{size}` ({wall:.0f} s here). Stiffness-matrix linear response (LAMMPS-validated) of "
           f"{cfg['sources']} sources per height and pack, {len(cfg['seeds'])} seed(s), {cfg['grains']} disks, "
           f"periodic width {cfg['width']:g} d. Errors: standard errors over sources (bootstrap for the profile "
-          "metrics).", "", "| claim | measured | verdict |", "|---|---|---|"]
+          "metrics) in the table below; the claims use the standard error over packs.", "",
+          "| claim | packs | measured | value ± error | verdict |", "|---|---|---|---|---|"]
     for c in cl:
-        md.append(f"| {c['claim']} | {c['measured']} | **{c['verdict']}** {c['note']} |")
+        md.append(f"| {c['claim']} | {c.get('packs') or ''} | {c['measured']} | {C.fmt(c['value'], c['error'])} | "
+                  f"**{c['verdict']}** {('Rule: ' + c['rule'] + '. ') if c.get('rule') else ''}{c['note']} |")
     md += ["", table(rows), "", "Figures: " + ", ".join(f"`figures/{p.name}`" for p in
                                                        sorted((outdir / "figures").glob("*.png")))]
     text = "\n".join(md) + "\n"
@@ -299,7 +383,7 @@ def main(argv=None):
     if a.write_campaign:
         from nullstress import campaign
         for key in ("full", "full3d"):
-            sub = {k: v for k, v in spec[key].items() if k != "analysis"}
+            sub = {k: v for k, v in spec[key].items() if k not in ("analysis", "push")}
             campaign.parse_spec(sub, source=f"spec.toml [{key}]")
             (outdir / f"campaign_{key}.toml").write_text(toml_dump(sub) + "\n")
             log(f"wrote {outdir / f'campaign_{key}.toml'}")
@@ -308,9 +392,12 @@ def main(argv=None):
     cfg = dict(spec["quick"]) if a.quick else {**spec["quick"], **spec["full"]["analysis"]}
     cfg.setdefault("radii", "uniform:0.2")
     cfg.setdefault("sides", "periodic")
-    rows, wall = run(cfg, outdir)
-    cl = claims(rows, cfg)
-    write_outputs(rows, cl, cfg, size, wall, outdir)
+    t0 = time.perf_counter()
+    rows, _ = run(cfg, outdir)
+    push = sliding_push(spec[size if size == "quick" else "full"]["push"]) if "push" in spec[size] else None
+    wall = time.perf_counter() - t0
+    cl = claims(rows, cfg, push)
+    write_outputs(rows, cl, cfg, size, wall, outdir, push)
     print(table(rows))
     for c in cl:
         print(f"- {c['verdict']}: {c['claim']}\n    {c['measured']}")

@@ -147,7 +147,7 @@ def main():
         ["kappa", "seed", "grains", "on loops", "loops", "loop sizes", "resting on loops", "max rise (d)",
          "rise >= 1 d", "mean step (d)", "rms step (d)"], rows_l)
     C.write_results(HERE, "sequential_support", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "sequential_support", "claims": claims}]))
+    print(C.tables([{"study": "sequential_support", "claims": claims}]))
 
 
 if __name__ == "__main__":

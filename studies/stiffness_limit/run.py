@@ -265,7 +265,7 @@ def main():
     C.write_results(HERE, "stiffness_limit", claims, sec + f"\n\nPours reused from results/packs/: {cached_s:.0f} s "
                     "of their recorded LAMMPS time is included in the run time above.", figs, p,
                     time.time() - t0 + cached_s)
-    print(C.table([{"study": "stiffness_limit", "claims": claims}]))
+    print(C.tables([{"study": "stiffness_limit", "claims": claims}]))
     print(sec)
 
 
