@@ -78,11 +78,12 @@ def main():
                 "nonlinear), see the figure; topology kept at every δ listed: "
                 f"{all(s[5] for s in per_seed)}. Seeds with ε/δ < 0 ({int(np.sum(geo < 0))} of {len(geo)}): the "
                 "top rises as the channel widens, so holding the lid down needs a wall that pulls (f^x < 0): "
-                "the solver finds the same sign, a tensile equilibrium a real pack could not hold"),
+                "the solver finds the same sign, a tensile equilibrium a real pack could not hold",
+                kind="verification"),
         C.claim("§2: the channel pack's forces are fixed by geometry alone (isostatic)",
                 "solver status on every seed", float(np.mean([s[6] == "isostatic" for s in per_seed])), None,
                 "1 (all isostatic)", "supported" if all(s[6] == "isostatic" for s in per_seed) else "not supported",
-                "fraction of seeds whose equilibrium matrix is square and of full rank"),
+                "fraction of seeds whose equilibrium matrix is square and of full rank", kind="verification"),
     ]
     sec = "### Per seed\n\n" + C.md_table(
         ["seed", "δ_max", "ε/δ (smallest δ)", "f^x/f^y solver", "relative difference", "solver",

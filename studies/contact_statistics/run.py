@@ -38,7 +38,7 @@ def mean_sem(v):
 def packs(q, p):
     """``[(state point, network)]``: the pours of one dimension, through a nullstress campaign (``pack``)."""
     params = {"dim": q["dim"], "grains": q["grains"], "width": q["width"], "stiffness": q["stiffness"],
-              "friction": list(p["frictions"]), "seed": list(q["seeds"])}
+              "friction": list(q.get("frictions", p["frictions"])), "seed": list(q["seeds"])}
     return C.campaign_packs(HERE, f"contacts_{q['dim']}d_{p['size']}", params)
 
 

@@ -54,7 +54,7 @@ def main():
                           "max |f - f_exact| / mg", err_sq, None, "0 (round-off); angles 0 and 90 deg",
                           "supported" if ok else "not supported",
                           f"excess N_c+N_w-dM = {cnt['excess_total']}, angles {ang[0]:.3g} and {ang[1]:.3g} deg, "
-                          f"|sigma^xy/sigma^yy| = {sxy:.1e}"))
+                          f"|sigma^xy/sigma^yy| = {sxy:.1e}", kind="verification"))
 
     # ---- sheared square lattice (§2 end): characteristics at any angle, here asin(shear) from the vertical
     net, sup = L.sheared_square_lattice(*p["sheared"], shear=p["shear"], sides="left")
@@ -69,7 +69,7 @@ def main():
                           "characteristic angle - asin(shear) (deg)", d_ang, None,
                           f"0: angles {exp_angle:.4g} and 90 deg",
                           "supported" if d_ang < 1e-6 and abs(ang[1] - 90) < 1e-6 else "not supported",
-                          f"measured {ang[0]:.6g} and {ang[1]:.6g} deg at shear {p['shear']}"))
+                          f"measured {ang[0]:.6g} and {ang[1]:.6g} deg at shear {p['shear']}", kind="verification"))
 
     # ---- triangular lattice at ±30° (§4): lambda = tan^2 30° = 1/3, forces linear in depth
     th = np.radians(p["triangular_angle_deg"])
@@ -84,7 +84,7 @@ def main():
                           "lambda = tau^011/tau^000", lam, None, f"{np.tan(th) ** 2:.6g}",
                           "supported" if abs(lam - np.tan(th) ** 2) < 1e-9 and err_tr < 1e-9 else "not supported",
                           f"max |f - f_exact|/mg = {err_tr:.1e}, cone half-angle {a['cone_half_angle_deg']:.6g} deg, "
-                          f"Ansatz ratio {a['ansatz_ratio']:.1e} (one grain per cell: exact)"))
+                          f"Ansatz ratio {a['ansatz_ratio']:.1e} (one grain per cell: exact)", kind="verification"))
 
     # ---- buckled square lattice, Fig. 3 (§4): bottom forces oscillate; mean field exact over whole cells
     ncx, ncy = p["buckled_cells"]
@@ -131,7 +131,7 @@ def main():
                           f"signs alternate: {alternates}; vertical part equal on every site to "
                           f"{np.ptp(Fb[:, 1]) / np.abs(Fb[:, 1]).mean():.1e} (relative spread). The oscillation grows linearly "
                           f"with the depth of the lattice: {osc_half:.4g} with {max(1, ncy // 2)} cells in height, "
-                          f"{osc:.4g} with {ncy} (the paper does not say how large it is)"))
+                          f"{osc:.4g} with {ncy} (the paper does not say how large it is)", kind="verification"))
     worst_whole, best_partial = max(whole_v, whole_h), min(partial_v, partial_h)
     claims.append(C.claim("§4 (Fig. 3): the mean field rho Fbar tau is exact over whole cells, not over partial ones",
                           "|sigma_Love - rho Fbar tau| / |rho Fbar tau|, whole cells (worst of vertical, horizontal load)",
@@ -139,7 +139,7 @@ def main():
                           "supported" if worst_whole < 1e-9 and best_partial > 1e-3 else "not supported",
                           f"partial cells (1 or 3 sites across): smallest error {best_partial:.3g}; the paper's "
                           f"Ansatz inequality (each contact at its supported grain) gives {a['ansatz_ratio']:.3g} "
-                          "over the bulk, a stricter test that is not zero even over whole cells"))
+                          "over the bulk, a stricter test that is not zero even over whole cells", kind="verification"))
 
     # ---- figure: the Fig. 3 lattice's force network and its bottom forces
     fig, ax = plt.subplots(1, 2, figsize=(10, 4.5))
