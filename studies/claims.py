@@ -230,7 +230,7 @@ def apply_superseded(docs, path: Path = SUPERSEDED) -> list:
             if "superseded_by" in e and "verdict" not in e:
                 c["verdict"] = "superseded"
             if e.get("why"):
-                c["note"] = (c.get("note") or "") + ("; " if c.get("note") else "") + e["why"]
+                c["why"] = e["why"]
     return docs
 
 
@@ -243,6 +243,8 @@ def _verdict_cell(c) -> str:
     v = f"**{c['verdict']}**"
     if c.get("superseded_by"):
         v += f" by [{c['superseded_by']}](studies/{c['superseded_by']}/)"
+    if c.get("why"):
+        v += f" ({c['why']}; superseded.toml)"
     return v
 
 

@@ -45,6 +45,11 @@ def loop_geometry(net, sup):
     return np.array(out)
 
 
+D61 = ("The paper's 1 % is for a 3D model with 12 neighbour sites; this 2D number answers a different question "
+       "(the 2D `lowest` rule on LAMMPS packs), so it neither supports nor refutes §6.1; a 3D arm would")
+RULE61 = "inconclusive by design until measured in 3D: the 2D value is reported, not judged"
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -72,7 +77,8 @@ def main():
                           float(np.abs(excess).max()), None, "0 exactly",
                           "supported" if np.abs(excess).max() == 0 and min(exact_d) == 1.0 else "not supported",
                           f"{len(excess)} packs of {sq['grains']} grains; fraction of grains with exactly 2 "
-                          f"supporters: {min(exact_d):.3f}; no soft modes or self-stress"))
+                          f"supporters: {min(exact_d):.3f}; no soft modes or self-stress (true by construction of "
+                          "the deposition)", kind="verification"))
     m, e = mean_err(tens)
     mx, ex = mean_err(xi)
     # below 10 diameters of depth (where the exponential growth is fitted)
@@ -81,13 +87,17 @@ def main():
     md, mde = mean_err(deep)
     claims.append(C.claim("§3: with the supports frozen, a disordered 2D sequential pack under its full weight "
                           "has many tensile contacts, forces alternating and growing exponentially with depth",
-                          "tensile fraction (all contacts)", m, e, "about 0.45 (PHYSICS.md §3, an earlier trial)",
-                          "supported" if m > 0.2 and np.isfinite(mx) and mx < 20 else "not supported",
+                          "tensile fraction (all contacts), over packs", m, e,
+                          "≥ 0.2 (many), with a finite growth length; about 0.45 in an earlier trial",
+                          C.window_verdict(m, e, lo=0.2) if np.isfinite(mx) and 0 < mx < 20 else "not supported",
                           f"deeper than 10 diameters the tensile fraction is {md:.3f} ± {mde or 0:.2g}; growth length xi = {mx:.3g} ± {ex if ex is None else round(ex, 2)} diameters "
                           f"(fit of log rms|f| over depth > 10); the tensile fraction rises with depth (see "
                           f"the figure), so the pack-wide value depends on the pack height "
                           f"({sq['grains']} grains, width {sq['width']:g}); the 45% of the earlier trial is "
-                          f"reached at depth, not as a pack-wide mean here"))
+                          f"reached at depth, not as a pack-wide mean here",
+                          packs=len(tens), source="paper §3 (tensile, alternating, growing); the 0.45 is this "
+                          "project's own earlier trial (PHYSICS.md §3), not the paper",
+                          rule="window_verdict(lo=0.2) on the tensile fraction, and 0 < growth length < 20 d"))
 
     # ---- LAMMPS packs: the `lowest` rule's loops (§6.1)
     packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"])
@@ -113,19 +123,20 @@ def main():
     rr, rre = mean_err(rms)
     claims.append(C.claim("§6.1: support paths of the `lowest` rule rarely rise by a diameter (the paper's ~1%)",
                           "fraction of grains whose support path rises >= 1 diameter (LAMMPS, mu = 0)",
-                          fr, fre, "about 0.01", "supported" if fr <= 0.02 else "not supported",
+                          fr, fre, "about 0.01 (for the paper's 3D 12-site model)", "inconclusive",
                           f"{len(packs)} packs; largest rise over all packs {max(float(r[7]) for r in rows_l):.3g} d; "
                           f"mean drop per support step {st:.3f} ± {ste or 0:.2g} d (paper 0.51), rms {rr:.3f} d "
-                          f"= {rr / st:.2f} × mean (paper 1.2 ×)"))
+                          f"= {rr / st:.2f} × mean (paper 1.2 ×). " + D61, packs=len(packs),
+                          source="paper §6.1 (a 3D 12-site random-walk estimate)", rule=RULE61))
     claims.append(C.claim("§6.1: closed loops in the `lowest` support graph are rare",
                           "fraction of grains on loops (LAMMPS, mu = 0)", fl_, fle,
-                          "rare (the paper's 1% estimate is for a rise of one diameter)",
-                          "not supported" if fl_ > 0.02 else "supported",
+                          "rare (the paper's 1% estimate is for a rise of one diameter, in 3D)", "inconclusive",
                           f"loop sizes {dict(sorted(sizes.items()))}: almost all are 2-loops, two grains at nearly "
                           f"the same height each taking the other as one of its two lowest contacts "
                           f"(median |Δz|/|l| = {np.median(vert) if len(vert) else float('nan'):.3f}, i.e. side by side). "
                           "They rise by less than a diameter, so the paper's random-walk estimate does not see them, "
-                          "but they do break the unidirectional solve for the grains resting on them"))
+                          "but they do break the unidirectional solve for the grains resting on them. " + D61,
+                          packs=len(packs), source="paper §6.1 (3D 12-site model)", rule=RULE61))
 
     # ---- figures
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
