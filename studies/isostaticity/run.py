@@ -74,24 +74,38 @@ def main():
     fr = [r for r in recs if r["mu"] == 0.0]
     g0 = group(0.0, "excess")
     b, be = C.fit_power([r["overlap"] for r in fr], [r["excess"] for r in fr])
+    npk = len({r["seed"] for r in fr})
+    # the exponent per pack series (one seed across kappa), then mean and s.e.m. over seeds
+    bper = [C.fit_power([r["overlap"] for r in fr if r["seed"] == sd], [r["excess"] for r in fr if r["seed"] == sd])[0]
+            for sd in sorted({r["seed"] for r in fr})]
+    bm, bme = C.mean_sem(bper)
     bb, bbe = C.fit_power([r["overlap"] for r in fr], [r["dZ_bulk"] for r in fr])
     ex_hi, ex_hi_e = g0[-1][1], g0[-1][2]
     n_stiff = float(np.mean([r["excess"] * r["M"] for r in fr if r["kappa"] == g0[-1][0]]))
     claims.append(C.claim("§2: a frictionless pack of rigid grains is isostatic, N_c + N_w = dM",
                           f"(N_c+N_w-dM)/M at kappa = {g0[-1][0]:g}, mu = 0 (rattlers removed)", ex_hi, ex_hi_e,
-                          "→ 0 as kappa → ∞ (rigid limit)",
-                          "supported" if ex_hi < 0.02 and g0[0][1] > ex_hi else "partly",
-                          "excess by kappa: " + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g0)))
+                          "≤ 0.02 at the stiffest kappa, and falling with kappa",
+                          C.window_verdict(ex_hi, ex_hi_e, hi=0.02) if g0[0][1] > ex_hi else "not supported",
+                          "excess by kappa: " + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g0),
+                          packs=npk, source="paper §2",
+                          rule="window_verdict(hi=0.02): two redundant contacts per hundred grains"))
     claims.append(C.claim("§2 (with soft contacts): the frictionless excess vanishes like sqrt(overlap)",
-                          "exponent b of excess ∝ overlap^b (mu = 0, all packs)", b, be, "0.5",
-                          "supported" if np.isfinite(b) and abs(b - 0.5) < 2 * be + 0.1 else
-                          ("inconclusive" if not np.isfinite(b) or n_stiff <= 2 else "not supported"),
+                          "exponent b of excess ∝ overlap^b (mu = 0), fitted per seed across kappa", bm, bme,
+                          "b in [0.4, 0.6]",
+                          "inconclusive" if n_stiff <= 2 else C.window_verdict(bm, bme, 0.4, 0.6),
+                          "per seed b = " + ", ".join(f"{x:.3g}" for x in bper) + f"; pooled fit {b:.3g} ± {be:.2g}; "
                           f"fit over {sum(r['excess'] > 0 for r in fr)} packs with positive excess; at the stiffest "
                           f"kappa the excess is {n_stiff:.3g} contacts per pack, integer-limited, so the exponent of "
                           "these small packs is not a measurement of the asymptotic law (the full size decides). The bulk "
                           f"coordination excess Z - 2d (grains >= 2 d from the boundaries) gives b = {bb:.3g} ± {bbe:.2g}, "
                           f"but only over the {sum(r['dZ_bulk'] > 0 for r in fr)} packs where it is positive (at the "
-                          "stiffest kappa it is 0 within its noise), so that agreement is suggestive, not a test"))
+                          "stiffest kappa it is 0 within its noise), so that agreement is suggestive, not a test. "
+                          "Gravity packs mix pressures over depth; the isotropic calibration without gravity is "
+                          "not in this run",
+                          packs=npk, source="the jamming literature, not the paper: O'Hern, Silbert, Liu & Nagel, "
+                          "PRE 68, 011306 (2003), z − z_c ∝ Δφ^(1/2) with overlap ∝ Δφ",
+                          rule="window_verdict(0.4, 0.6) over per-seed exponents; inconclusive if the stiffest packs "
+                               "have ≤ 2 excess contacts (integer-limited)"))
     g5 = group(0.5, "excess")
     if g5:
         z5 = group(0.5, "Z")
@@ -99,21 +113,22 @@ def main():
                               "count, with Z between d+1 and 2d",
                               f"(N_c+N_w-dM)/M at kappa = {g5[-1][0]:g}, mu = 0.5", g5[-1][1], g5[-1][2],
                               "< 0 (Z < 2d = 4, >= d+1 = 3)",
-                              "supported" if g5[-1][1] < 0 and z5[-1][1] >= 3 - 3 * (z5[-1][2] or 0) else "not supported",
+                              C.window_verdict(g5[-1][1], g5[-1][2], hi=0.0) if z5[-1][1] >= 3 else "not supported",
                               f"Z (walls included) = {z5[-1][1]:.3f}; excess by kappa: "
-                              + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g5)))
+                              + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g5),
+                              packs=npk, source="paper §6.2", rule="window_verdict(hi=0) on the excess, and Z ≥ d+1"))
     gd = group(0.0, "diff")
     claims.append(C.claim("§2: the forces follow from the geometry alone (solver = LAMMPS in the rigid limit)",
                           f"sum |f_solver - f_LAMMPS| / sum f_LAMMPS at kappa = {gd[-1][0]:g}, mu = 0", gd[-1][1], gd[-1][2],
-                          "→ 0 as kappa → ∞",
-                          "supported" if np.isfinite(gd[-1][1]) and gd[-1][1] < 0.05 and gd[-1][1] <= gd[0][1] else
-                          ("inconclusive" if not np.isfinite(gd[-1][1]) else "partly"),
+                          "≤ 0.05 at the stiffest kappa",
+                          C.window_verdict(gd[-1][1], gd[-1][2], hi=0.05),
                           "by kappa: " + ", ".join(f"{k:g}: {d:.3g}" for k, d, _ in gd) + " (median relative "
                           "difference: " + ", ".join(f"{k:g}: {d:.3g}" for k, d, _ in group(0.0, "diff_median"))
                           + "). The difference falls with kappa but slowly: a pack hyperstatic by even one contact "
                           "has a one-parameter family of balanced forces, and the solver's min-norm member is not "
                           "LAMMPS's elastic one; solver status: "
-                          + ", ".join(sorted({str(r.get('solver')) for r in fr}))))
+                          + ", ".join(sorted({str(r.get('solver')) for r in fr})),
+                          packs=npk, source="paper §2", rule="window_verdict(hi=0.05): forces within 5 % of LAMMPS's"))
     sub = next((r["subregions"] for r in recs if "subregions" in r), None)
     figs = []
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
@@ -157,7 +172,8 @@ def main():
                               f"radii {rs} d; N_ext/2 = " + ", ".join(f"{x:.3g}" for x in nex / 2)
                               + "; the fluctuation of N_0 - N_ext/2 grows with the region (sd "
                               + ", ".join(f"{x:.2g}" for x in sd) + "); the regions overlap in a small pack, so the "
-                              "error (sd/sqrt(regions)) understates the true uncertainty"))
+                              "error (sd/sqrt(regions)) understates the true uncertainty. It restates Z = 2d for the "
+                              "subregion (a count, not a separate prediction)", kind="verification"))
     figs.append(C.savefig(fig, HERE, "isostaticity.png"))
 
     sec = "### Excess and solver difference (means ± s.e. over seeds; rattlers removed)\n\n" + C.md_table(
