@@ -106,6 +106,7 @@ def main():
                 g["W_pred"].append(pred[inner].sum() / pred.sum())
                 fl = flamant_bins(bins, fp["depth"])
                 g["W_flamant"].append(fl[inner].sum() / fl.sum())
+                g.setdefault("m2_flamant", []).append(moments(c, fl)[1] / fp["depth"] ** 2)
             green[h]["centers"] = bins[:-1] + 0.5
 
     # ---- LAMMPS packs: `lowest` support, LAMMPS forces
@@ -162,8 +163,8 @@ def main():
             C.window_verdict(v, e, 0.5, 1.5),
             f"per pack W = {', '.join(f'{w:.3f}' for w in W)}; predicted cone {np.mean(Wp):.3f}, Flamant "
             f"{np.mean(Wf):.3f}; {len(g['W'])} sources. <x²>/h² measured/predicted: "
-            f"{C.fmt(*mean_err(g['m2']))} / {C.fmt(*mean_err(g['m2_pred']))} (a second moment cannot tell a cone "
-            "from elastic spreading: a truncated Flamant profile gives ~0.8 of the cone's)",
+            f"{C.fmt(*mean_err(g['m2']))} / {C.fmt(*mean_err(g['m2_pred']))}; Flamant truncated to the same bins "
+            f"{np.mean(g['m2_flamant']):.3g}: a second moment cannot tell a cone from elastic spreading",
             packs=len(W), source="paper §4.2 (cone); Flamant half-plane as the elastic stand-in",
             rule="window_verdict(s, 0.5, 1.5): closer to the cone than to Flamant by 3 s.e.m. over packs"))
     ab = [mean_err(green[h]["abs"]) for h in hs]
