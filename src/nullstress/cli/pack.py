@@ -1,4 +1,4 @@
-"""``nullstress pack`` (pour a static pack in LAMMPS) and ``nullstress import-lammps`` (a user's own dumps)."""
+"""``nullstress pack``: pour a static pack in LAMMPS."""
 from __future__ import annotations
 
 import sys
@@ -41,6 +41,12 @@ def register(sub):
     p.add_argument("--max-steps", type=int, default=None, metavar="STEPS",
                    help="settle step budget; default 1e6 x max(1, sqrt(kappa / 1e4)) (the time step shrinks "
                         "as 1/sqrt(kappa))")
+    p.add_argument("--settle", choices=["md", "fire"], default="md",
+                   help="md (default): damped dynamics to rest; fire: the same fall for half its length, then "
+                        "FIRE energy minimisation (frictionless packs only), checked with the full force field")
+    p.add_argument("--from-stiffness", type=float, default=None, metavar="KAPPA0",
+                   help="stiffness continuation: pour at KAPPA0, then raise kappa x10 per step to --stiffness, "
+                        "settling again after each step (e.g. --stiffness 1e6 --from-stiffness 1e4)")
     p.add_argument("--np", type=int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
@@ -48,24 +54,6 @@ def register(sub):
     add_out(p)
     add_json(p)
     p.set_defaults(handler=run_pack)
-
-    q = sub.add_parser(
-        "import-lammps", help="turn dumps of your own LAMMPS run into a network file",
-        description="Read a per-atom custom dump (id, x, y, z, radius[, mass]) with MDAnalysis, and optionally "
-                    "a local dump of property/local patom1 patom2 + pair/local fx fy fz p1 p2 p3 [p10 p11 p12] and "
-                    "a per-atom dump of fix wall/gran ... contacts arrays; see docs/lammps.md for the lines to "
-                    "add to your script. Without --contacts, contacts are found geometrically (overlap > 0) "
-                    "and carry no forces.")
-    q.add_argument("--dump", required=True, metavar="ATOMS", help="per-atom custom dump (last frame is used)")
-    q.add_argument("--contacts", metavar="PAIRS", help="local dump of contacts with forces")
-    q.add_argument("--walls", metavar="WALLS", help="per-atom dump of wall/gran contacts arrays")
-    q.add_argument("--gravity", type=float, default=1.0, metavar="G",
-                   help="gravity g of the run (body force -m g along the vertical); default 1")
-    q.add_argument("--dim", type=int, choices=[2, 3], default=None,
-                   help="dimension; default: 2 if every z is 0, else 3")
-    add_out(q)
-    add_json(q)
-    q.set_defaults(handler=run_import)
 
 
 def _progress_bar(max_steps):
@@ -88,11 +76,16 @@ def run_pack(args):
     params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
                         width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
                         protocol="bulk" if args.protocol == "isotropic" else args.protocol,
-                        max_steps=args.max_steps).validated()
+                        max_steps=args.max_steps, settle=args.settle,
+                        from_stiffness=args.from_stiffness).validated()
     if args.protocol == "isotropic" and (args.friction != 0 or args.nprocs != 1):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
                          "drop --friction and --np")
+    if args.protocol != "bulk" and (args.settle != "md" or args.from_stiffness is not None):
+        from ..errors import InputError
+        raise InputError(f"--settle fire and --from-stiffness apply to --protocol bulk; --protocol "
+                         f"{args.protocol} settles by damped dynamics: drop --settle / --from-stiffness")
     stem = out.with_suffix("")
     bar, update = _progress_bar(params.max_steps)
     try:
@@ -117,14 +110,4 @@ def run_pack(args):
     if args.dump:
         s["dumps"] = [f"{stem}.atoms.dump", f"{stem}.contacts.dump", f"{stem}.walls.dump"]
     emit(s, args.json, title=f"nullstress pack -> {out}")
-    return 0
-
-
-def run_import(args):
-    from .. import io
-    from .info import network_summary
-    out = io.check_output_path(args.out, args.overwrite)
-    net = io.read_lammps_dumps(args.dump, args.contacts, args.walls, gravity=args.gravity, dim=args.dim)
-    io.write_network(out, net, overwrite=args.overwrite)
-    emit(network_summary(out), args.json, title=f"nullstress import-lammps -> {out}")
     return 0
