@@ -104,17 +104,17 @@ def window_verdict(value, error, lo=-math.inf, hi=math.inf, k: float = 3.0) -> s
 
 
 def mean_sem(values):
-    """Mean and standard error of the mean over independent units (packs); sem None for fewer than 2."""
-    v = np.asarray([x for x in np.ravel(np.asarray(values, float)) if np.isfinite(x)], float)
-    if len(v) == 0:
-        return float("nan"), None
-    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
+    """Mean and standard error over independent units (packs), :func:`nullstress.stats.mean_sem`, as
+    ``(value, sem)`` with ``sem = None`` for fewer than two units (no error over packs)."""
+    from nullstress.stats import mean_sem as _ms
+    e = _ms(list(np.ravel(np.asarray(values, float))))
+    return e.value, (e.sem if math.isfinite(e.sem) else None)
 
 
 def fit_power(x, y):
-    """``y = A x^b`` over the points with ``y > 0`` (:func:`nullstress.contacts.power_law_fit`, unweighted,
+    """``y = A x^b`` over the points with ``x, y > 0`` (:func:`nullstress.stats.power_law_fit`, unweighted,
     covariance scaled by the residuals): ``(b, stderr of b)``, or ``(nan, nan)`` with fewer than 3 points."""
-    from nullstress.contacts import power_law_fit
+    from nullstress.stats import power_law_fit
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = (x > 0) & (y > 0)
     if ok.sum() < 3:

@@ -22,16 +22,15 @@ from nullstress.packing.pour import PourParams  # noqa: E402
 
 
 def loglog_slope(x, y):
-    """Slope of log y against log x and its standard error (nan if fewer than 3 usable points)."""
+    """Slope of log y against log x, its standard error and the number of usable points
+    (:func:`nullstress.stats.power_law_fit`; nan with fewer than 3 usable points)."""
+    from nullstress.stats import power_law_fit
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
     if ok.sum() < 3:
         return float("nan"), float("nan"), int(ok.sum())
-    X = np.vstack([np.ones(ok.sum()), np.log(x[ok])]).T
-    coef, *_ = np.linalg.lstsq(X, np.log(y[ok]), rcond=None)
-    r = np.log(y[ok]) - X @ coef
-    cov = np.linalg.inv(X.T @ X) * (r @ r) / max(1, ok.sum() - 2)
-    return float(coef[1]), float(np.sqrt(cov[1, 1])), int(ok.sum())
+    f = power_law_fit(x[ok], y[ok])
+    return f.beta, f.beta_err, int(ok.sum())
 
 
 def compressions(q, p):

@@ -27,12 +27,7 @@ RESPONSE_MU = (0.0, 0.001)
 X_EDGES = np.linspace(0.0, 5.0, 26)  # common P(f/<f>) bins, so seeds pool and frictions compare
 
 
-def mean_sem(v):
-    """Mean and standard error over seeds (error None for one seed)."""
-    v = np.asarray([x for x in v if np.isfinite(x)], float)
-    if len(v) == 0:
-        return float("nan"), None
-    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
+mean_sem = C.mean_sem  # over seeds (nullstress.stats), error None for one seed
 
 
 def packs(q, p):

@@ -21,12 +21,7 @@ from nullstress import isostatic as I, meanfield as MF  # noqa: E402
 from nullstress.packing import sequential as S  # noqa: E402
 
 
-def mean_err(x):
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if not len(x):
-        return float("nan"), None
-    return float(x.mean()), (float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else None)
+mean_err = C.mean_sem  # mean and s.e.m. over packs (nullstress.stats), error None for one pack
 
 
 def moments(c, p):

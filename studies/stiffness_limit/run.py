@@ -94,11 +94,7 @@ def measure(raw, p):
     return rec
 
 
-def mean_sem(v):
-    v = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
-    if not len(v):
-        return float("nan"), float("nan")
-    return float(v.mean()), (float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None)
+mean_sem = C.mean_sem  # nullstress.stats.mean_sem as (value, sem or None)
 
 
 def main():
