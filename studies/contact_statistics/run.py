@@ -196,8 +196,9 @@ def main():
     for seed in h["seeds"]:
         for mu in h["frictions"]:
             hist.append({**settle_history({**h, "seed": seed}, mu), "seed": seed})
-    hist.append({**settle_history({**h, "seed": h["seeds"][0]}, max(h["frictions"]), xgammat=0.0),
-                 "seed": h["seeds"][0]})
+    if h.get("xgammat_control", True):
+        hist.append({**settle_history({**h, "seed": h["seeds"][0]}, max(h["frictions"]), xgammat=0.0),
+                     "seed": h["seeds"][0]})
 
     claims = []
     for key, lab in (("d2", "2D"), ("d3", "3D")):
@@ -237,7 +238,7 @@ def main():
                               C.window_verdict(v, e, lo=0.0),
                               f"normal-force count excess at μ = 0.5: {agg[0.5]['excess_per_grain'][0]:+.3f} (< 0: "
                               "the normal forces alone are underdetermined, the tangential forces hold the pack); "
-                              f"Z - (d+1) at μ = 1: {agg[1.0]['Z_frictional_excess'][0]:.3f}",
+                              + (f"Z - (d+1) at μ = 1: {agg[1.0]['Z_frictional_excess'][0]:.3f}" if 1.0 in agg else ""),
                               packs=agg[0.5]["seeds"], source="paper §6.2", rule="window_verdict(lo=0)"))
     # §6.2 on slipping: judged during formation (the fall), where the paper's argument applies
     by_mu = {}
