@@ -84,15 +84,17 @@ def run(cfg, outdir):
     # settle costs ~ kappa^1/2 more steps); keys (mu, kappa, set)
     todo = [(mu, cfg["kappa"], "mu", cfg["grains"], cfg["width"]) for mu in cfg["friction"]]
     todo += [(0.0, kap, "kappa", cfg["sweep_grains"], cfg["sweep_width"]) for kap in cfg["kappa_sweep"]]
-    store = {}
+    store, done = {}, {}
     for mu, kap, tag, n, w in todo:
         for seed in cfg["seeds"]:
-            t = time.perf_counter()
-            net = pour(PourParams(dim=cfg["dim"], grains=n, friction=mu, width=w,
-                                  sides=cfg["sides"], stiffness=kap, seed=seed, radii=cfg["radii"]))
-            log(f"pour mu={mu} kappa={kap:g} N={n} seed={seed}: {time.perf_counter() - t:.0f} s, "
-                f"{net.n_contacts} contacts")
-            store.setdefault((mu, kap, tag), []).append(net)
+            key = (mu, kap, n, w, seed)
+            if key not in done:   # the kappa sweep's point at kappa0 is the friction sweep's mu = 0 pack when sizes agree
+                t = time.perf_counter()
+                done[key] = pour(PourParams(dim=cfg["dim"], grains=n, friction=mu, width=w,
+                                            sides=cfg["sides"], stiffness=kap, seed=seed, radii=cfg["radii"]))
+                log(f"pour mu={mu} kappa={kap:g} N={n} seed={seed}: {time.perf_counter() - t:.0f} s, "
+                    f"{done[key].n_contacts} contacts")
+            store.setdefault((mu, kap, tag), []).append(done[key])
     rows = []
     results = {}
     for (mu, kap, tag), nets in store.items():
@@ -245,6 +247,8 @@ def claims(rows, cfg, push=None):
         *pm(sw[-1], "floor_abs_sum"), "the light-cone statistics approach the null-stress ones as δZ → 0",
         "superseded", "", packs=npk, source="paper §6.2", superseded_by="light_cone",
         rule="decided in studies/light_cone (kappa 1e4-1e6, ℓ* against 1/δZ)"))
+    if len(sw) < 2:   # a sweep of one kappa says nothing about the limit
+        out.pop()
     # 3. frictional: one broad peak; Flamant's half-plane is the stand-in reference
     mu_hi = max(cfg["friction"])
     fh = [get[("mu", mu_hi, kap0, h)] for h in hs]
@@ -376,6 +380,9 @@ def main(argv=None):
     ap.add_argument("--write-campaign", action="store_true",
                     help="only write results/campaign_full.toml and campaign_full3d.toml (validated) and exit")
     ap.add_argument("--out", default=str(HERE / "results"))
+    ap.add_argument("--push-only", action="store_true",
+                    help="only the finite-amplitude LAMMPS push at small mu (results/push_<size>.json), which the "
+                         "main run then uses")
     a = ap.parse_args(argv)
     spec = tomllib.loads((HERE / "spec.toml").read_text())
     outdir = Path(a.out)
@@ -393,8 +400,35 @@ def main(argv=None):
     cfg.setdefault("radii", "uniform:0.2")
     cfg.setdefault("sides", "periodic")
     t0 = time.perf_counter()
+    pq = spec[size].get("push")
+    push_file = outdir / f"push_{size}.json"
+    if a.push_only:
+        # the finite push alone (it can run beside the main run: `run.py --quick --push-only &`)
+        lock = outdir / f"push_{size}.running"
+        lock.write_text(str(time.time()))
+        try:
+            res = {"config": pq, "rows": sliding_push(pq), "seconds": round(time.perf_counter() - t0, 1)}
+            push_file.write_text(json.dumps(res, indent=1) + "\n")
+        finally:
+            lock.unlink()
+        log(f"wrote {push_file} ({res['seconds']} s)")
+        return 0
     rows, _ = run(cfg, outdir)
-    push = sliding_push(spec[size if size == "quick" else "full"]["push"]) if "push" in spec[size] else None
+    push = None
+    if pq:
+        # a push file written by --push-only for this very config is used (waiting for it while its process
+        # runs); otherwise the push is computed here
+        lock = outdir / f"push_{size}.running"
+        while lock.exists():
+            time.sleep(10)
+        old = json.loads(push_file.read_text()) if push_file.exists() else None
+        if old and old.get("config") == pq:
+            push, push_seconds = old["rows"], old["seconds"]
+        else:
+            tp = time.perf_counter()
+            push = sliding_push(pq)
+            push_seconds = round(time.perf_counter() - tp, 1)
+        cfg["push_seconds"] = push_seconds
     wall = time.perf_counter() - t0
     cl = claims(rows, cfg, push)
     write_outputs(rows, cl, cfg, size, wall, outdir, push)
