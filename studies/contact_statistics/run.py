@@ -64,8 +64,10 @@ def measure(q, p):
         if mu in RESPONSE_MU and "response" in p:
             # stiffness-matrix response (stuck contacts) at h: mean over sources of Σ|p|, per pack
             r = p["response"]
+            # sources at least min(5 d, width/4) from the side walls (the 3D quick box is 6 d wide)
             a["abs_p"] = C.mean_sem([float(np.mean([x.floor_abs_sum for x in RS.stiffness_responses(
-                n, RS.choose_sources(n, r["sources"], height=r["height"], seed=0))])) for n in nets[mu]])
+                n, RS.choose_sources(n, r["sources"], height=r["height"], seed=0,
+                                     margin=min(5.0, 0.25 * q["width"])))])) for n in nets[mu]])
         a.update({"tail_rate": fd["tail_rate"] if fd else np.nan, "tail_rate_err": fd["tail_rate_err"] if fd else np.nan,
                   "n_forces": len(forces), "P": hist, "seeds": len(items),
                   # frictional counting (§6.2): d force components per contact, d(d+1)/2 equations per grain
