@@ -25,6 +25,23 @@ from nullstress.errors import NullstressError  # noqa: E402
 
 
 
+def fixed_depth(raw, slab):
+    """δZ = Z − 2d of the non-rattler grains (≥ d+1 contacts, as O'Hern et al. 2003 count) in a slab at a fixed
+    depth below the top of the pile (``slab = [from, to]`` mean diameters, ≥ 2 d from the walls and floor),
+    and the mean overlap strain of their contacts: at a fixed depth the pressure is fixed, as in the
+    jamming literature's isotropic packs, instead of growing through the pack."""
+    nr = raw.without_rattlers()[0]
+    z = nr.positions[:, -1]
+    depth = (z[~nr.fixed].max() - z) / nr.mean_diameter
+    m = nr.bulk_mask(2.0) & (depth >= slab[0]) & (depth < slab[1])
+    if not m.any():
+        return {"dZ_slab": float("nan"), "overlap_slab": float("nan"), "slab_grains": 0}
+    cm = m[nr.pairs[:, 0]] | m[nr.pairs[:, 1]]
+    gam = nr.overlaps[cm] / (nr.radii[nr.pairs[cm, 0]] + nr.radii[nr.pairs[cm, 1]])
+    return {"dZ_slab": float(nr.coordination()[m].mean() - 2 * nr.dim), "overlap_slab": float(np.mean(gam)),
+            "slab_grains": int(m.sum())}
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -39,7 +56,7 @@ def main():
                "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
                "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma,
                # bulk coordination excess (grains >= 2 d from walls and top): no surface grains, not integer-limited
-               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim}
+               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim, **fixed_depth(raw, p["slab_depth"])}
         if sp["friction"] == 0.0:
             try:
                 sol = I.solve_forces(net)
@@ -106,6 +123,23 @@ def main():
                           "PRE 68, 011306 (2003), z − z_c ∝ Δφ^(1/2) with overlap ∝ Δφ",
                           rule="window_verdict(0.4, 0.6) over per-seed exponents; inconclusive if the stiffest packs "
                                "have ≤ 2 excess contacts (integer-limited)"))
+    # the same exponent at a fixed depth (fixed pressure), per seed across kappa
+    bs = []
+    for sd in sorted({r["seed"] for r in fr}):
+        rr = [r for r in fr if r["seed"] == sd and r["dZ_slab"] > 0]
+        if len(rr) >= 3:
+            bs.append(C.fit_power([r["overlap_slab"] for r in rr], [r["dZ_slab"] for r in rr])[0])
+    bsm, bse = C.mean_sem(bs)
+    claims.append(C.claim("§2 (with soft contacts) at a fixed depth: the excess coordination vanishes like sqrt(overlap)",
+                          f"exponent b of δZ ∝ overlap^b of the non-rattlers {p['slab_depth'][0]:g}-{p['slab_depth'][1]:g} d "
+                          "below the top, fitted per seed across kappa", bsm, bse, "b in [0.4, 0.6]",
+                          C.window_verdict(bsm, bse, 0.4, 0.6),
+                          f"{len(bs)} of {npk} seeds with δZ_slab > 0 at every kappa; per seed b = "
+                          + ", ".join(f"{x:.3g}" for x in bs) + "; slab grains per pack: "
+                          + ", ".join(str(r["slab_grains"]) for r in fr),
+                          packs=len(bs), source="the jamming literature: O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 "
+                          "(2003), z − z_c ∝ Δφ^(1/2) in isotropic packs (a fixed depth fixes the pressure)",
+                          rule="window_verdict(0.4, 0.6) over per-seed exponents"))
     g5 = group(0.5, "excess")
     if g5:
         z5 = group(0.5, "Z")
