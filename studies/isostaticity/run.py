@@ -31,6 +31,8 @@ def fixed_depth(raw, slab):
     and the mean overlap strain of their contacts: at a fixed depth the pressure is fixed, as in the
     jamming literature's isotropic packs, instead of growing through the pack."""
     nr = raw.without_rattlers()[0]
+    if not (~nr.fixed).any():   # frictional packs (Z < d+1 for many grains) lose every grain to the d+1 rule
+        return {"dZ_slab": float("nan"), "overlap_slab": float("nan"), "slab_grains": 0}
     z = nr.positions[:, -1]
     depth = (z[~nr.fixed].max() - z) / nr.mean_diameter
     m = nr.bulk_mask(2.0) & (depth >= slab[0]) & (depth < slab[1])
@@ -56,7 +58,7 @@ def main():
                "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
                "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma,
                # bulk coordination excess (grains >= 2 d from walls and top): no surface grains, not integer-limited
-               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim, **fixed_depth(raw, p["slab_depth"])}
+               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim, **(fixed_depth(raw, p["slab_depth"]) if sp["friction"] == 0.0 else {})}
         if sp["friction"] == 0.0:
             try:
                 sol = I.solve_forces(net)
