@@ -137,8 +137,9 @@ def main():
                           "below the top, fitted per seed across kappa", bsm, bse, "b in [0.4, 0.6]",
                           C.window_verdict(bsm, bse, 0.4, 0.6),
                           f"{len(bs)} of {npk} seeds with δZ_slab > 0 at every kappa; per seed b = "
-                          + ", ".join(f"{x:.3g}" for x in bs) + "; slab grains per pack: "
-                          + ", ".join(str(r["slab_grains"]) for r in fr),
+                          + ", ".join(f"{x:.3g}" for x in bs) + "; δZ_slab (kappa, seed): "
+                          + ", ".join(f"{r['kappa']:g}/{r['seed']}: {r['dZ_slab']:+.3f}" for r in fr)
+                          + "; slab grains per pack: " + ", ".join(str(r["slab_grains"]) for r in fr),
                           packs=len(bs), source="the jamming literature: O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 "
                           "(2003), z − z_c ∝ Δφ^(1/2) in isotropic packs (a fixed depth fixes the pressure)",
                           rule="window_verdict(0.4, 0.6) over per-seed exponents"))
