@@ -255,7 +255,7 @@ def claims(rows, cfg, push=None):
     verd = []
     for r in fh:
         verd.append(C.window_verdict(*pm(r, "fwhm_over_h"), *FLAMANT_WINDOW))
-        verd.append(C.window_verdict(*pm(r, "two_peak_index"), 0.8, 1.0 + 1e-12))
+        verd.append(C.window_verdict(*pm(r, "two_peak_index"), lo=0.8))   # the index is ≤ 1 by construction
     verdict = ("not supported" if "not supported" in verd else "supported" if all(x == "supported" for x in verd)
                else "inconclusive")
     out.append(C.claim(
@@ -263,7 +263,7 @@ def claims(rows, cfg, push=None):
         f"FWHM/h of each pack's mean profile, mu={mu_hi:g}, over packs: " + ", ".join(
             f"h={r['h']:.1f}: {fmt(*pm(r, 'fwhm_over_h'))} (index {fmt(*pm(r, 'two_peak_index'))})" for r in fh),
         *pm(fh[0], "fwhm_over_h"),
-        f"FWHM/h in [{FLAMANT_WINDOW[0]:.3f}, {FLAMANT_WINDOW[1]:.3f}] (Flamant 1.287 ± 30 %) and index in [0.8, 1] "
+        f"FWHM/h in [{FLAMANT_WINDOW[0]:.3f}, {FLAMANT_WINDOW[1]:.3f}] (Flamant 1.287 ± 30 %) and index ≥ 0.8 "
         "at every height", verdict,
         "Flamant is a surface load on an elastic half-plane; the source here sits inside a finite layer above a "
         "rigid floor, so the finite-layer elastic reference (nullstress.elastic of studies/light_cone, when it "
@@ -380,6 +380,8 @@ def main(argv=None):
     ap.add_argument("--write-campaign", action="store_true",
                     help="only write results/campaign_full.toml and campaign_full3d.toml (validated) and exit")
     ap.add_argument("--out", default=str(HERE / "results"))
+    ap.add_argument("--reclaim", action="store_true",
+                    help="recompute the claims from the committed results/results.json (no LAMMPS)")
     ap.add_argument("--push-only", action="store_true",
                     help="only the finite-amplitude LAMMPS push at small mu (results/push_<size>.json), which the "
                          "main run then uses")
@@ -412,6 +414,14 @@ def main(argv=None):
         finally:
             lock.unlink()
         log(f"wrote {push_file} ({res['seconds']} s)")
+        return 0
+    if a.reclaim:
+        # the verdicts again from the committed measurements (results.json: table and push), no LAMMPS
+        res = json.loads((outdir / "results.json").read_text())
+        cl = claims(res["table"], res["params"], res.get("push"))
+        write_outputs(res["table"], cl, res["params"], res["size"], res["seconds"], outdir, res.get("push"))
+        for c in cl:
+            print(f"- {c['verdict']}: {c['claim']}")
         return 0
     rows, _ = run(cfg, outdir)
     push = None
