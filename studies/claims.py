@@ -77,10 +77,25 @@ def claim(claim: str, measured: str, value, error, expected: str, verdict: str, 
         raise ValueError(f"verdict {verdict!r}: expected one of {VERDICTS}")
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: expected one of {KINDS}")
+    verdict, why = min_packs(kind, packs, verdict)
+    if why:
+        note = why + ("; " + note if note else "")
     return {"claim": claim, "measured": measured, "value": _finite(value), "error": _finite(error),
             "expected": expected, "verdict": verdict, "note": note, "kind": kind,
             "packs": None if packs is None else int(packs), "source": source, "rule": rule,
             "superseded_by": superseded_by}
+
+
+MIN_PACKS = 3
+
+
+def min_packs(kind, packs, verdict):
+    """A claim decided on fewer than :data:`MIN_PACKS` independent packs is shown ``inconclusive``: its
+    standard error over packs is too uncertain to decide. Returns ``(verdict, why)``."""
+    if kind == "claim" and packs is not None and packs < MIN_PACKS and verdict in ("supported", "not supported",
+                                                                                   "partly"):
+        return "inconclusive", f"{verdict} on {packs} pack(s), fewer than {MIN_PACKS}: shown inconclusive"
+    return verdict, ""
 
 
 def window_verdict(value, error, lo=-math.inf, hi=math.inf, k: float = 3.0) -> str:
@@ -213,6 +228,11 @@ def apply_superseded(docs, path: Path = SUPERSEDED) -> list:
     and ``why``. The measured numbers are never changed. An entry that matches no row is an error, so a
     stale entry cannot hide.
     """
+    for d in docs:   # the minimum-pack rule, also on rows written before claim() applied it
+        for c in d.get("claims", []):
+            v, why = min_packs(c.get("kind", "claim"), c.get("packs"), c["verdict"])
+            if why:
+                c["verdict"], c["why"] = v, why
     path = Path(path)
     if not path.exists():
         return docs
