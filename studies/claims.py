@@ -297,8 +297,8 @@ def tables(docs) -> str:
     return (f"### Claims ({n['claim']} rows: {tally})\n\n"
             "Errors are standard errors (or bootstrap) over independent packs; `packs` says how many. A verdict is "
             "taken by the rule stated in the study's README (`claims.window_verdict`: supported only if the whole "
-            "value ± 3 errors lies inside the expected window). *superseded* rows keep their numbers; the study "
-            "named decides the statement.\n\n"
+            "value ± 3 errors lies inside the expected window; a claim decided on fewer than 3 packs is shown "
+            "inconclusive). *superseded* rows keep their numbers; the study named decides the statement.\n\n"
             + table(docs, "claim")
             + f"\n\n### Verification ({n['verification']} rows: identities and code checks)\n\n"
             + table(docs, "verification"))
