@@ -1,6 +1,6 @@
 """The contact network: the one type every nullstress module passes around.
 
-Sign conventions are those of ``shared/PHYSICS.md`` (binding for the whole package):
+Sign conventions are those of ``docs/conventions.md`` (binding for the whole package):
 
 * ``d`` is the dimension; the vertical axis is the last coordinate; gravity points to ``-vertical``.
 * Contact ``c`` joins rows ``i < j``; ``normals[c]`` is the unit vector from the centre of ``i`` to that of
@@ -29,6 +29,17 @@ def _ro(a):
     a = np.ascontiguousarray(a)
     a.setflags(write=False)
     return a
+
+
+def minimum_image(dx, lengths, periodic):
+    """Minimum-image displacements: ``dx - L round(dx / L)`` along the periodic axes, ``dx`` elsewhere.
+
+    ``dx`` is ``(..., k)``; ``lengths`` and ``periodic`` are ``(k,)`` (box lengths, and which axes wrap).
+    The one place the package wraps displacements; :meth:`ContactNetwork.minimum_image` calls it.
+    """
+    dx = np.asarray(dx, float)
+    lengths = np.asarray(lengths, float)
+    return dx - np.asarray(periodic, bool) * lengths * np.round(dx / lengths)
 
 
 def _check(name, a, shape, dtype=float):
@@ -77,7 +88,7 @@ class ContactNetwork:
 
     Examples
     --------
-    The pocket disk of ``PHYSICS.md``: a disk of weight ``W`` on two fixed disks, contact normals at 30° from
+    The pocket disk (docs/conventions.md): a disk of weight ``W`` on two fixed disks, contact normals at 30° from
     the vertical, each contact carrying ``W / (2 cos 30°)``:
 
     >>> import numpy as np
@@ -177,7 +188,7 @@ class ContactNetwork:
         L = box_hi - box_lo
         if branch_vectors is None:
             branch_vectors = positions[pairs[:, 1]] - positions[pairs[:, 0]]
-            branch_vectors = branch_vectors - periodic * L * np.round(branch_vectors / L)
+            branch_vectors = minimum_image(branch_vectors, L, periodic)
         else:
             branch_vectors = _check("branch_vectors", branch_vectors, (Nc, d)) * sgn
         branch_vectors = _check("branch_vectors", branch_vectors, (Nc, d))
@@ -300,6 +311,18 @@ class ContactNetwork:
         z = np.bincount(self.pairs.ravel(), minlength=self.n_grains)
         return z + np.bincount(self.wall_grains, minlength=self.n_grains)
 
+    def minimum_image(self, dx, axes=None) -> np.ndarray:
+        """Displacements ``dx`` (..., d) wrapped to the nearest periodic image of the box.
+
+        ``axes`` (an index, slice or list) selects the box axes that the last dimension of ``dx`` holds, e.g.
+        ``slice(0, d - 1)`` for horizontal offsets. Non-periodic axes are returned unchanged.
+        """
+        L = self.box_hi - self.box_lo
+        per = np.asarray(self.periodic, bool)
+        if axes is not None:
+            L, per = L[axes], per[axes]
+        return minimum_image(dx, L, per)
+
     # ------------------------------------------------------------------ bulk
     def bulk_mask(self, margin: float = 3.0) -> np.ndarray:
         """(N,) bool: free grains at least ``margin`` mean diameters from every wall, the floor (or the top
@@ -374,7 +397,7 @@ class ContactNetwork:
         Rows of fixed grains include the reaction of their contacts but are not a balance condition.
         """
         F = np.array(self.body_forces, dtype=float)
-        fc = -self.normal_forces[:, None] * self.normals + self.tangential_forces  # on i (PHYSICS.md)
+        fc = -self.normal_forces[:, None] * self.normals + self.tangential_forces  # on i (docs/conventions.md)
         np.add.at(F, self.pairs[:, 0], fc)
         np.add.at(F, self.pairs[:, 1], -fc)
         fw = -self.wall_normal_forces[:, None] * self.wall_normals + self.wall_tangential_forces

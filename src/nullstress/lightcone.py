@@ -1,0 +1,385 @@
+"""Statistics that tell a light cone from elastic spreading (paper §4.2, §6.3, §6.4).
+
+The paper's decisive experiment (§6.4) pushes one grain and looks at the floor: a null-stress medium
+carries the push along the light cone of §4.2 (two peaks at ``x = ±√λ h`` in 2D, nothing above the
+source), an elastic one spreads it into one broad peak. Two peaks alone do not decide (anisotropic
+elasticity can make two, Otto, Bouchaud, Claudin & Socolar, PRE 67, 031302 (2003)); the scaling with depth
+does: along a cone the peak separation grows like ``h`` while each peak broadens more slowly (a ray's
+amplitude decays like ``h^(-1/2)``, Head, Tkachenko & Witten, EPJE 6, 99 (2001)), whereas an elastic
+profile scales as a whole (``p(x) = F/h f(x/h)``, peak height ``∝ h^(-1)``).
+
+Every statistic here is computed on the **mean profile of a set of packs**, and its error is a bootstrap
+**over packs** (each pack's responses, from all its sources, form one unit; the sources of one pack are not
+independent). Profiles are smoothed with a Gaussian of fixed absolute width (``smooth``, mean diameters), so
+that a sharp ray keeps a fixed width and the peak-height exponent is ``0`` for exact rays, ``-1/2`` for
+diffusively broadening rays and ``-1`` for elastic spreading.
+
+Units (as in :mod:`nullstress.response`): ``P(X) = p(x) h / F`` against ``X = x / h``; ``∫ P dX = 1``.
+
+The length ``ℓ*`` (§6.3; Ellenbroek, van Hecke & van Saarloos, PRL 97, 258001 (2006) and PRE 80, 061307
+(2009)): a single pack's response is dominated by disorder up to ``ℓ* ∝ 1/Δz``. Here it is the depth below
+the source at which a single source's profile on a horizontal cut stops differing from the ensemble-mean
+profile on that cut by more than the mean itself (:func:`relative_deviation`, :func:`crossing_depth`),
+applied the same way at every kappa.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+from .stats import Estimate, bootstrap
+
+__all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "profile_statistics",
+           "bootstrap_packs", "statistics_with_errors", "depth_exponent", "relative_deviation",
+           "crossing_depth", "lstar_estimate", "above_share", "slope_fit", "stress_ratio", "excess_coordination_bulk",
+           "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
+           "WIDTH_EXPONENT", "HEIGHT_EXPONENT"]
+
+#: The statistics of :func:`profile_statistics`, in order.
+STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
+
+
+def _f(x):
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def _jd(e: Estimate) -> dict:
+    """An Estimate as JSON-safe numbers (nan -> None)."""
+    return {"value": _f(e.value), "sem": _f(e.sem), "n": int(e.n)}
+
+
+# ------------------------------------------------------------------------------------------- profiles
+def profile_grid(x_max=2.0, n=201) -> np.ndarray:
+    """Symmetric grid of ``X = x/h`` on ``[-x_max, x_max]`` with ``n`` (odd) points, 0 included."""
+    if n % 2 == 0 or n < 5:
+        raise InputError(f"profile grid: n={n}; expected an odd number >= 5 (X = 0 on the grid)")
+    return np.linspace(-x_max, x_max, n)
+
+
+def smooth_profile(offsets, loads, h, X, smooth=0.5, period=None) -> np.ndarray:
+    """``P(X) = h Σ_k L_k g(h X - x_k)`` with ``g`` a normalised Gaussian of width ``smooth`` (absolute).
+
+    ``offsets`` (n,) or (n, 1): horizontal positions of the floor (or cut) loads relative to the source;
+    ``loads`` (n,) over ``F``. With ``period`` (the box width), periodic images within three widths are added.
+    """
+    x = np.asarray(offsets, float).reshape(len(loads), -1)[:, 0]
+    L = np.asarray(loads, float)
+    if not smooth > 0:
+        raise InputError(f"smooth={smooth!r}; expected a positive smoothing width (mean diameters)")
+    xs = h * np.asarray(X, float)
+    shifts = [0.0] if not period else [k * period for k in (-1, 0, 1)]
+    out = np.zeros_like(xs)
+    for s in shifts:
+        dx = xs[:, None] - (x[None, :] + s)
+        out += (np.exp(-0.5 * (dx / smooth) ** 2) @ L) / (np.sqrt(2 * np.pi) * smooth)
+    return h * out
+
+
+def pack_mean_profiles(per_pack, X, smooth=0.5, cut=None):
+    """``(n_packs, len(X))``: each pack's mean smoothed profile over its responses.
+
+    ``per_pack`` is a list (one entry per pack) of lists of :class:`~nullstress.response.SourceResponse`
+    (or any object with ``floor_offsets``, ``floor_loads``, ``h``); with ``cut`` a depth fraction, the
+    profile on that cut (depth ``cut h``, in units of that depth) instead of the floor.
+    """
+    out = []
+    for resp in per_pack:
+        if not len(resp):
+            raise InputError("a pack without responses: every pack needs at least one source")
+        rows = []
+        for r in resp:
+            if cut is None:
+                rows.append(smooth_profile(r.floor_offsets, r.floor_loads, r.h, X, smooth))
+            else:
+                o, L = r.cuts[cut]
+                rows.append(smooth_profile(o, L, cut * r.h, X, smooth))
+        out.append(np.mean(rows, axis=0))
+    return np.array(out)
+
+
+def _half_crossing(X, P, k, half, step):
+    """Position where ``P`` first falls below ``half`` walking from index ``k`` by ``step`` (linear interp)."""
+    m = k
+    while 0 <= m + step < len(P):
+        if P[m + step] < half:
+            a, b = m, m + step
+            return float(X[a] + (P[a] - half) * (X[b] - X[a]) / (P[a] - P[b]))
+        m += step
+    return float("nan")
+
+
+def profile_statistics(X, P, h) -> dict:
+    """Light-cone statistics of one mean profile ``P(X)`` (symmetrised ``X -> |X|`` first).
+
+    * ``x_peak``: ``|X|`` of the maximum (parabolic refinement): the cone predicts ``√λ`` (§4.2).
+    * ``dip_index``: ``P(0) / P(x_peak)``: 1 for one central peak, 0 for two clean rays.
+    * ``peak_width``: full width at half maximum of the peak, in units of ``h`` (for two peaks, between the
+      half-maximum points on either side of ``x_peak``; if the dip never falls to half, the peaks merge and
+      this is the width of the whole central part).
+    * ``width_over_separation``: ``peak_width / (2 x_peak)`` (nan for a central peak).
+    * ``peak_height``: ``P(x_peak) / h``, the peak load per unit length per unit force (units 1/d).
+    """
+    X = np.asarray(X, float)
+    P = np.asarray(P, float)
+    n0 = len(X) // 2
+    if len(X) % 2 == 0 or abs(X[n0]) > 1e-12 * max(1.0, abs(X).max()):
+        raise InputError("profile_statistics: expected a symmetric grid with X = 0 at its centre")
+    Xs, Ps = X[n0:], 0.5 * (P[n0:] + P[:n0 + 1][::-1])
+    nan = float("nan")
+    if not np.all(np.isfinite(Ps)) or Ps.max() <= 0:
+        return dict.fromkeys(STATISTICS, nan)
+    k = int(np.argmax(Ps))
+    xk = Xs[k]
+    if 0 < k < len(Xs) - 1:
+        y0, y1, y2 = Ps[k - 1], Ps[k], Ps[k + 1]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            xk = Xs[k] + 0.5 * (y0 - y2) / den * (Xs[1] - Xs[0])
+    pk = Ps[k]
+    half = 0.5 * pk
+    outer = _half_crossing(Xs, Ps, k, half, +1)
+    inner = _half_crossing(Xs, Ps, k, half, -1) if k > 0 else nan
+    if k == 0 or not np.isfinite(inner):
+        width = 2 * outer                          # one central peak (or merged peaks)
+    else:
+        width = outer - inner
+    wos = width / (2 * xk) if xk > 0 and np.isfinite(width) else nan
+    return {"x_peak": float(xk) if k > 0 else 0.0, "dip_index": float(Ps[0] / pk), "peak_width": float(width),
+            "width_over_separation": float(wos), "peak_height": float(pk / h)}
+
+
+def above_share(network, source) -> float:
+    """Share of the contacts with both grains above the centre of ``source``: what
+    :attr:`SourceResponse.above_fraction` would be if ``|Δf|`` were the same on every contact. The normalised
+    fraction above the source is ``above_fraction / above_share`` (0 on a light cone, §4.2: nothing above the
+    source changes; 1 if the response ignored the source's position)."""
+    v = network.vertical
+    y = network.positions[network.pairs, v]
+    ys = network.positions[int(source), v]
+    n = network.n_contacts
+    return float(np.count_nonzero((y[:, 0] > ys) & (y[:, 1] > ys)) / n) if n else float("nan")
+
+
+# ------------------------------------------------------------------------------------------- errors
+def bootstrap_packs(fn, n_packs, n_boot=400, seed=0):
+    """Bootstrap over packs (:func:`nullstress.stats.bootstrap` over the pack indices): ``fn(indices) -> dict
+    of floats`` on the full set and on ``n_boot`` resamples; ``{key: Estimate}`` (sem nan with one pack)."""
+    if n_packs < 1:
+        raise InputError("bootstrap over packs: no packs")
+    return bootstrap(np.arange(n_packs), fn, n_boot, seed)
+
+
+def statistics_with_errors(X, profiles, h, n_boot=400, seed=0) -> dict:
+    """:func:`profile_statistics` of the mean of ``profiles`` (n_packs, nX), bootstrap over packs."""
+    profiles = np.asarray(profiles, float)
+    return bootstrap_packs(lambda idx: profile_statistics(X, profiles[idx].mean(axis=0), h),
+                           len(profiles), n_boot, seed)
+
+
+def slope_fit(x, y):
+    """Least-squares slope of ``log y`` against ``log x`` (finite positive points; nan with fewer than 2)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+def depth_exponent(X, profiles_by_h: dict, key: str, n_boot=400, seed=0) -> Estimate:
+    """Exponent ``a`` of ``statistic ∝ h^a`` across depths, error by bootstrap over packs.
+
+    ``profiles_by_h`` maps ``h -> (n_packs, nX)``; the packs (rows) must be the same at every ``h`` (sources
+    at several heights of the same packs), so one resample of packs is used at every depth.
+    """
+    hs = sorted(profiles_by_h)
+    n = {len(profiles_by_h[h]) for h in hs}
+    if len(n) != 1:
+        raise InputError(f"depth_exponent: the same packs are needed at every depth; got pack counts {sorted(n)}")
+
+    def fn(idx):
+        vals = [profile_statistics(X, profiles_by_h[h][idx].mean(axis=0), h)[key] for h in hs]
+        return {"a": slope_fit(hs, vals)}
+    return bootstrap_packs(fn, n.pop(), n_boot, seed)["a"]
+
+
+# ------------------------------------------------------------------------------------------- ℓ*
+def relative_deviation(single, mean) -> np.ndarray:
+    """``‖p_s − p̄‖₂ / ‖p̄‖₂`` for each row of ``single`` (n, nX) against ``mean`` (nX,)."""
+    single = np.asarray(single, float)
+    mean = np.asarray(mean, float)
+    nm = np.linalg.norm(mean)
+    if nm == 0:
+        return np.full(len(single), np.inf)
+    return np.linalg.norm(single - mean[None, :], axis=1) / nm
+
+
+def crossing_depth(depths, D, level=1.0) -> float:
+    """Depth at which ``D(z)`` first falls below ``level`` going down (log-linear interpolation).
+
+    ``0`` if ``D < level`` already at the shallowest depth (ℓ* below the resolution), ``inf`` if never.
+    """
+    z, D = np.asarray(depths, float), np.asarray(D, float)
+    if D[0] < level:
+        return 0.0
+    for a in range(len(z) - 1):
+        if D[a] >= level > D[a + 1]:
+            la, lb = np.log(D[a]), np.log(D[a + 1])
+            t = (la - np.log(level)) / (la - lb)
+            return float(np.exp(np.log(z[a]) + t * (np.log(z[a + 1]) - np.log(z[a]))))
+    return float("inf")
+
+
+def lstar_estimate(cut_profiles: dict, n_boot=400, seed=0) -> Estimate:
+    """ℓ* from single-source cut profiles, bootstrap over packs.
+
+    ``cut_profiles`` maps a depth ``z`` (below the source, mean diameters) to a list over packs of
+    ``(n_sources, nX)`` smoothed single-source profiles on that cut (absolute offsets, the same grid at every
+    depth is not needed). For a resample of packs: the ensemble mean at each depth, then the root-mean-square
+    over sources of :func:`relative_deviation`, then :func:`crossing_depth` of ``D(z) = 1``.
+    """
+    zs = sorted(cut_profiles)
+    n_packs = {len(cut_profiles[z]) for z in zs}
+    if len(n_packs) != 1:
+        raise InputError("lstar_estimate: the same packs are needed at every depth")
+
+    def fn(idx):
+        D = []
+        for z in zs:
+            rows = np.concatenate([cut_profiles[z][i] for i in idx])
+            D.append(float(np.sqrt(np.mean(relative_deviation(rows, rows.mean(axis=0)) ** 2))))
+        return {"lstar": crossing_depth(zs, D), **{f"D_{z:g}": d for z, d in zip(zs, D)}}
+    est = bootstrap_packs(fn, n_packs.pop(), n_boot, seed)
+    return est
+
+
+# ------------------------------------------------------------------------------------------- bulk
+def excess_coordination_bulk(network, margin=3.0) -> float:
+    """``δZ = Z_bulk − 2d``: mean contacts (walls included) of the bulk grains after removing rattlers
+    (grains with fewer than ``d + 1`` contacts, repeatedly; :meth:`ContactNetwork.without_rattlers`)."""
+    net, _ = network.without_rattlers()
+    b = net.bulk_mask(margin)
+    if b.sum() < 4:
+        raise InputError(f"excess coordination: fewer than 4 bulk grains at margin {margin:g} d")
+    return float(net.coordination()[b].mean() - 2 * net.dim)
+
+
+def stress_ratio(network, margin=3.0) -> dict:
+    """The constitutive test of §4.2 on one pack: ``σxx/σyy`` of the bulk Love stress against ``λ = τ^011/τ^000``.
+
+    The null-stress law with axial symmetry fixes ``σ^ab = λ δ^ab σ^00`` (§4.2) from the geometry alone:
+    the pack's own ``τ`` (:mod:`nullstress.meanfield`, the §6.1 ``lowest`` support rule on the pack without
+    rattlers; grains with fewer than ``d`` contacts in a frictional pack) predicts the ratio; the Love stress (:func:`nullstress.stress.love_stress` over
+    :func:`nullstress.stress.bulk_region`) measures it. Returns ``{"measured", "lambda", "ratio"}``.
+    """
+    from . import isostatic, meanfield, stress
+    s = stress.love_stress(network, stress.bulk_region(network, margin))
+    K = float(s[0, 0] / s[-1, -1])
+    # frictional grains can rest on d contacts; removing those as rattlers would empty the pack
+    mu = float(network.metadata.get("friction", 0.0) or 0.0)
+    net, _ = network.without_rattlers(None if mu == 0 else network.dim)
+    mf = meanfield.mean_field(net, isostatic.support_graph(net, rule="lowest"))
+    lam = float(meanfield.axial(mf.tau).lam)
+    return {"measured": K, "lambda": lam, "ratio": K / lam if lam else float("nan")}
+
+
+# ------------------------------------------------------------------------------------------- verdict rules
+#: Thresholds of the verdict rules (studies/light_cone/README.md "Verdict rules", stated before the full run).
+DIP_TWO_PEAKS = 0.75          # R1: two peaks if dip index + 3 sem is below this (elastic layers: exactly 1)
+CONE_WINDOW = 0.15            # R1: |x_peak / (√λ h) - 1| window; the whole ±2 sem interval must lie inside
+WIDTH_EXPONENT = -0.25        # R2: hyperbolic if the exponent of (peak width / h) + 3 sem is below this
+HEIGHT_EXPONENT = -0.75       # R3: ray-like if the peak-height exponent - 3 sem is above this (elastic: -1)
+
+
+def _sem(e):
+    return e.sem if np.isfinite(e.sem) else 0.0
+
+
+def rule_cone(stats: dict, sqrt_lambda, sqrt_lambda_sem=0.0):
+    """Rule R1 at one height: ``(on_cone, against, ratio, ratio_sem)``.
+
+    ``stats`` is :func:`statistics_with_errors` output. On the cone: dip index + 3 sem < :data:`DIP_TWO_PEAKS`
+    and ``x_peak/(√λ h) ± 2 sem`` inside ``1 ± CONE_WINDOW``. Against: dip - 3 sem above the threshold, or
+    that interval wholly outside the window (or no √λ).
+    """
+    d, xp = stats["dip_index"], stats["x_peak"]
+    two = d.value + 3 * _sem(d) < DIP_TWO_PEAKS
+    one = d.value - 3 * _sem(d) > DIP_TWO_PEAKS
+    sl, ss = float(sqrt_lambda), float(sqrt_lambda_sem or 0.0)
+    if np.isfinite(sl) and sl > 0:
+        r = xp.value / sl
+        rse = float(np.hypot(_sem(xp) / sl, xp.value * ss / sl**2))
+        inside = abs(r - 1) + 2 * rse < CONE_WINDOW
+        outside = abs(r - 1) - 2 * rse > CONE_WINDOW
+    else:
+        r, rse, inside, outside = float("nan"), float("nan"), False, True
+    return bool(two and inside), bool(one or outside), float(r), rse
+
+
+def rule_exponent(est: Estimate, threshold: float, cone_below: bool) -> str:
+    """Rules R2/R3: ``"cone"`` if the 3-sem interval is on the cone side of ``threshold``, ``"elastic"`` if on
+    the other side, ``"undecided"`` otherwise. ``cone_below``: the cone side is below (R2) or above (R3)."""
+    lo, hi = est.value - 3 * _sem(est), est.value + 3 * _sem(est)
+    if not np.isfinite(est.value):
+        return "undecided"
+    if (hi < threshold) if cone_below else (lo > threshold):
+        return "cone"
+    if (lo > threshold) if cone_below else (hi < threshold):
+        return "elastic"
+    return "undecided"
+
+
+def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x_max=2.0, n_boot=200,
+                    seed=0) -> dict:
+    """The light-cone verdict (rules R1-R3) for a set of 2D packs, sized for ``nullstress compare``.
+
+    ``networks``: the packs of one kind (e.g. one friction), each a unit of the bootstrap. On every pack,
+    ``sources`` stiffness-matrix responses per height; mean profiles, :func:`statistics_with_errors`, depth
+    exponents of the peak width and height; √λ per pack from :func:`stress_ratio`. Returns a dict with
+    ``heights`` (per h: x_peak, dip index, R1), ``width_exponent``, ``height_exponent`` (Estimates as dicts),
+    ``sqrt_lambda``, the three rule outcomes, ``verdict`` (``"light cone"`` if R1 holds at every h and R2 and
+    R3 say cone, ``"elastic"`` if R1 is against at every h and R2 and R3 say elastic, else ``"undecided"``)
+    and a one-line ``summary``.
+    """
+    from . import response as rs
+    nets = list(networks)
+    if not nets:
+        raise InputError("compare_verdict: no packs")
+    if any(n.dim != 2 for n in nets):
+        raise InputError("compare_verdict: 2D packs only (the 3D ring uses radial profiles)")
+    X = profile_grid(x_max, int(round(x_max * 100)) * 2 + 1)
+    per_h = {}
+    for h in heights:
+        packs = [rs.stiffness_responses(n, rs.choose_sources(n, sources, height=h, seed=seed)) for n in nets]
+        hm = float(np.mean([r.h for R in packs for r in R]))
+        per_h[hm] = pack_mean_profiles(packs, X, smooth)
+    lam = np.array([stress_ratio(n)["lambda"] for n in nets])
+    sl = np.sqrt(lam[np.isfinite(lam)])
+    sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
+                float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
+    rows, r1 = [], []
+    for h, prof in sorted(per_h.items()):
+        st = statistics_with_errors(X, prof, h, n_boot, seed)
+        on, against, r, rse = rule_cone(st, *sqrt_lam)
+        r1.append((on, against))
+        rows.append({"h": h, "x_peak": _jd(st["x_peak"]), "dip_index": _jd(st["dip_index"]),
+                     "peak_height": _jd(st["peak_height"]), "x_peak_over_sqrt_lambda": [_f(r), _f(rse)],
+                     "R1": "on the cone" if on else ("against" if against else "undecided")})
+    we = depth_exponent(X, per_h, "peak_width", n_boot, seed)
+    he = depth_exponent(X, per_h, "peak_height", n_boot, seed)
+    r2 = rule_exponent(we, WIDTH_EXPONENT, True)
+    r3 = rule_exponent(he, HEIGHT_EXPONENT, False)
+    if all(o for o, _ in r1) and r2 == "cone" and r3 == "cone":
+        verdict = "light cone"
+    elif all(a for _, a in r1) and r2 == "elastic" and r3 == "elastic":
+        verdict = "elastic"
+    else:
+        verdict = "undecided"
+    dips = ", ".join(f"{row['dip_index']['value']:.2f}" for row in rows)
+    summary = (f"light-cone rules over {len(nets)} packs, h = {', '.join(f'{h:.1f}' for h in sorted(per_h))}: "
+               f"dip index {dips}; width exponent "
+               f"{we.value:.2f} ± {_sem(we):.2f} ({r2}), height exponent {he.value:.2f} ± {_sem(he):.2f} ({r3}): "
+               f"{verdict}")
+    return {"heights": rows, "width_exponent": _jd(we), "height_exponent": _jd(he),
+            "sqrt_lambda": list(sqrt_lam), "R1": [row["R1"] for row in rows], "R2": r2, "R3": r3,
+            "verdict": verdict, "summary": summary, "n_packs": len(nets)}
