@@ -244,7 +244,7 @@ def apply_superseded(docs, path: Path = SUPERSEDED) -> list:
             raise SystemExit(f"{path}: entry {e['study']!r} / {e['claim'][:60]!r} matches no row of the committed "
                              "results; remove it or correct its claim text")
         for c in hits:
-            for key in ("kind", "packs", "verdict", "superseded_by"):
+            for key in ("kind", "packs", "verdict", "superseded_by", "source"):
                 if key in e:
                     c[key] = e[key]
             if "superseded_by" in e and "verdict" not in e:
