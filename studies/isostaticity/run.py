@@ -25,6 +25,25 @@ from nullstress.errors import NullstressError  # noqa: E402
 
 
 
+def fixed_depth(raw, slab):
+    """δZ = Z − 2d of the non-rattler grains (≥ d+1 contacts, as O'Hern et al. 2003 count) in a slab at a fixed
+    depth below the top of the pile (``slab = [from, to]`` mean diameters, ≥ 2 d from the walls and floor),
+    and the mean overlap strain of their contacts: at a fixed depth the pressure is fixed, as in the
+    jamming literature's isotropic packs, instead of growing through the pack."""
+    nr = raw.without_rattlers()[0]
+    if not (~nr.fixed).any():   # frictional packs (Z < d+1 for many grains) lose every grain to the d+1 rule
+        return {"dZ_slab": float("nan"), "overlap_slab": float("nan"), "slab_grains": 0}
+    z = nr.positions[:, -1]
+    depth = (z[~nr.fixed].max() - z) / nr.mean_diameter
+    m = nr.bulk_mask(2.0) & (depth >= slab[0]) & (depth < slab[1])
+    if not m.any():
+        return {"dZ_slab": float("nan"), "overlap_slab": float("nan"), "slab_grains": 0}
+    cm = m[nr.pairs[:, 0]] | m[nr.pairs[:, 1]]
+    gam = nr.overlaps[cm] / (nr.radii[nr.pairs[cm, 0]] + nr.radii[nr.pairs[cm, 1]])
+    return {"dZ_slab": float(nr.coordination()[m].mean() - 2 * nr.dim), "overlap_slab": float(np.mean(gam)),
+            "slab_grains": int(m.sum())}
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -39,7 +58,7 @@ def main():
                "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
                "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma,
                # bulk coordination excess (grains >= 2 d from walls and top): no surface grains, not integer-limited
-               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim}
+               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim, **(fixed_depth(raw, p["slab_depth"]) if sp["friction"] == 0.0 else {})}
         if sp["friction"] == 0.0:
             try:
                 sol = I.solve_forces(net)
@@ -74,24 +93,56 @@ def main():
     fr = [r for r in recs if r["mu"] == 0.0]
     g0 = group(0.0, "excess")
     b, be = C.fit_power([r["overlap"] for r in fr], [r["excess"] for r in fr])
+    npk = len({r["seed"] for r in fr})
+    # the exponent per pack series (one seed across kappa), then mean and s.e.m. over seeds
+    bper = [C.fit_power([r["overlap"] for r in fr if r["seed"] == sd], [r["excess"] for r in fr if r["seed"] == sd])[0]
+            for sd in sorted({r["seed"] for r in fr})]
+    bm, bme = C.mean_sem(bper)
     bb, bbe = C.fit_power([r["overlap"] for r in fr], [r["dZ_bulk"] for r in fr])
     ex_hi, ex_hi_e = g0[-1][1], g0[-1][2]
     n_stiff = float(np.mean([r["excess"] * r["M"] for r in fr if r["kappa"] == g0[-1][0]]))
     claims.append(C.claim("§2: a frictionless pack of rigid grains is isostatic, N_c + N_w = dM",
                           f"(N_c+N_w-dM)/M at kappa = {g0[-1][0]:g}, mu = 0 (rattlers removed)", ex_hi, ex_hi_e,
-                          "→ 0 as kappa → ∞ (rigid limit)",
-                          "supported" if ex_hi < 0.02 and g0[0][1] > ex_hi else "partly",
-                          "excess by kappa: " + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g0)))
+                          "≤ 0.02 at the stiffest kappa, and falling with kappa",
+                          C.window_verdict(ex_hi, ex_hi_e, hi=0.02) if g0[0][1] > ex_hi else "not supported",
+                          "excess by kappa: " + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g0),
+                          packs=npk, source="paper §2",
+                          rule="window_verdict(hi=0.02): two redundant contacts per hundred grains"))
     claims.append(C.claim("§2 (with soft contacts): the frictionless excess vanishes like sqrt(overlap)",
-                          "exponent b of excess ∝ overlap^b (mu = 0, all packs)", b, be, "0.5",
-                          "supported" if np.isfinite(b) and abs(b - 0.5) < 2 * be + 0.1 else
-                          ("inconclusive" if not np.isfinite(b) or n_stiff <= 2 else "not supported"),
+                          "exponent b of excess ∝ overlap^b (mu = 0), fitted per seed across kappa", bm, bme,
+                          "b in [0.4, 0.6]",
+                          "inconclusive" if n_stiff <= 2 else C.window_verdict(bm, bme, 0.4, 0.6),
+                          "per seed b = " + ", ".join(f"{x:.3g}" for x in bper) + f"; pooled fit {b:.3g} ± {be:.2g}; "
                           f"fit over {sum(r['excess'] > 0 for r in fr)} packs with positive excess; at the stiffest "
                           f"kappa the excess is {n_stiff:.3g} contacts per pack, integer-limited, so the exponent of "
                           "these small packs is not a measurement of the asymptotic law (the full size decides). The bulk "
                           f"coordination excess Z - 2d (grains >= 2 d from the boundaries) gives b = {bb:.3g} ± {bbe:.2g}, "
                           f"but only over the {sum(r['dZ_bulk'] > 0 for r in fr)} packs where it is positive (at the "
-                          "stiffest kappa it is 0 within its noise), so that agreement is suggestive, not a test"))
+                          "stiffest kappa it is 0 within its noise), so that agreement is suggestive, not a test. "
+                          "Gravity packs mix pressures over depth; the isotropic calibration without gravity is "
+                          "not in this run",
+                          packs=npk, source="the jamming literature, not the paper: O'Hern, Silbert, Liu & Nagel, "
+                          "PRE 68, 011306 (2003), z − z_c ∝ Δφ^(1/2) with overlap ∝ Δφ",
+                          rule="window_verdict(0.4, 0.6) over per-seed exponents; inconclusive if the stiffest packs "
+                               "have ≤ 2 excess contacts (integer-limited)"))
+    # the same exponent at a fixed depth (fixed pressure), per seed across kappa
+    bs = []
+    for sd in sorted({r["seed"] for r in fr}):
+        rr = [r for r in fr if r["seed"] == sd and r["dZ_slab"] > 0]
+        if len(rr) >= 3:
+            bs.append(C.fit_power([r["overlap_slab"] for r in rr], [r["dZ_slab"] for r in rr])[0])
+    bsm, bse = C.mean_sem(bs)
+    claims.append(C.claim("§2 (with soft contacts) at a fixed depth: the excess coordination vanishes like sqrt(overlap)",
+                          f"exponent b of δZ ∝ overlap^b of the non-rattlers {p['slab_depth'][0]:g}-{p['slab_depth'][1]:g} d "
+                          "below the top, fitted per seed across kappa", bsm, bse, "b in [0.4, 0.6]",
+                          C.window_verdict(bsm, bse, 0.4, 0.6),
+                          f"{len(bs)} of {npk} seeds with δZ_slab > 0 at every kappa; per seed b = "
+                          + ", ".join(f"{x:.3g}" for x in bs) + "; δZ_slab (kappa, seed): "
+                          + ", ".join(f"{r['kappa']:g}/{r['seed']}: {r['dZ_slab']:+.3f}" for r in fr)
+                          + "; slab grains per pack: " + ", ".join(str(r["slab_grains"]) for r in fr),
+                          packs=len(bs), source="the jamming literature: O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 "
+                          "(2003), z − z_c ∝ Δφ^(1/2) in isotropic packs (a fixed depth fixes the pressure)",
+                          rule="window_verdict(0.4, 0.6) over per-seed exponents"))
     g5 = group(0.5, "excess")
     if g5:
         z5 = group(0.5, "Z")
@@ -99,21 +150,22 @@ def main():
                               "count, with Z between d+1 and 2d",
                               f"(N_c+N_w-dM)/M at kappa = {g5[-1][0]:g}, mu = 0.5", g5[-1][1], g5[-1][2],
                               "< 0 (Z < 2d = 4, >= d+1 = 3)",
-                              "supported" if g5[-1][1] < 0 and z5[-1][1] >= 3 - 3 * (z5[-1][2] or 0) else "not supported",
+                              C.window_verdict(g5[-1][1], g5[-1][2], hi=0.0) if z5[-1][1] >= 3 else "not supported",
                               f"Z (walls included) = {z5[-1][1]:.3f}; excess by kappa: "
-                              + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g5)))
+                              + ", ".join(f"{k:g}: {e:.4f}" for k, e, _ in g5),
+                              packs=npk, source="paper §6.2", rule="window_verdict(hi=0) on the excess, and Z ≥ d+1"))
     gd = group(0.0, "diff")
     claims.append(C.claim("§2: the forces follow from the geometry alone (solver = LAMMPS in the rigid limit)",
                           f"sum |f_solver - f_LAMMPS| / sum f_LAMMPS at kappa = {gd[-1][0]:g}, mu = 0", gd[-1][1], gd[-1][2],
-                          "→ 0 as kappa → ∞",
-                          "supported" if np.isfinite(gd[-1][1]) and gd[-1][1] < 0.05 and gd[-1][1] <= gd[0][1] else
-                          ("inconclusive" if not np.isfinite(gd[-1][1]) else "partly"),
+                          "≤ 0.05 at the stiffest kappa",
+                          C.window_verdict(gd[-1][1], gd[-1][2], hi=0.05),
                           "by kappa: " + ", ".join(f"{k:g}: {d:.3g}" for k, d, _ in gd) + " (median relative "
                           "difference: " + ", ".join(f"{k:g}: {d:.3g}" for k, d, _ in group(0.0, "diff_median"))
                           + "). The difference falls with kappa but slowly: a pack hyperstatic by even one contact "
                           "has a one-parameter family of balanced forces, and the solver's min-norm member is not "
                           "LAMMPS's elastic one; solver status: "
-                          + ", ".join(sorted({str(r.get('solver')) for r in fr}))))
+                          + ", ".join(sorted({str(r.get('solver')) for r in fr})),
+                          packs=npk, source="paper §2", rule="window_verdict(hi=0.05): forces within 5 % of LAMMPS's"))
     sub = next((r["subregions"] for r in recs if "subregions" in r), None)
     figs = []
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
@@ -157,7 +209,8 @@ def main():
                               f"radii {rs} d; N_ext/2 = " + ", ".join(f"{x:.3g}" for x in nex / 2)
                               + "; the fluctuation of N_0 - N_ext/2 grows with the region (sd "
                               + ", ".join(f"{x:.2g}" for x in sd) + "); the regions overlap in a small pack, so the "
-                              "error (sd/sqrt(regions)) understates the true uncertainty"))
+                              "error (sd/sqrt(regions)) understates the true uncertainty. It restates Z = 2d for the "
+                              "subregion (a count, not a separate prediction)", kind="verification"))
     figs.append(C.savefig(fig, HERE, "isostaticity.png"))
 
     sec = "### Excess and solver difference (means ± s.e. over seeds; rattlers removed)\n\n" + C.md_table(
@@ -166,7 +219,7 @@ def main():
         sec += "\n\n### Subregion counting (mu = 0)\n\n" + C.md_table(
             ["r", "regions", *(k for k in sub[0] if k not in ("r", "regions"))], sub_rows)
     C.write_results(HERE, "isostaticity", claims, sec, figs, p, time.time() - t0)
-    print(C.table([{"study": "isostaticity", "claims": claims}]))
+    print(C.tables([{"study": "isostaticity", "claims": claims}]))
 
 
 if __name__ == "__main__":
