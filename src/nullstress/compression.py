@@ -419,33 +419,12 @@ def _pour_params(network: ContactNetwork):
     return PourParams(**{k: md[k] for k in names if k in md})
 
 
-def _load(sim, network: ContactNetwork, max_steps=None) -> ContactNetwork:
-    """Put ``network`` into ``sim`` and return the settled reference state.
-
-    With ``lammps_inputs/load.lmp`` available the stored configuration is loaded as is and re-settled.
-    Otherwise the pour is replayed from the recorded parameters (LAMMPS in one process is deterministic)
-    and the replay is accepted only if every grain lands within ``1e-6`` diameters of the stored pack.
-    """
-    from . import engine
-    from .packing import pour as _pour
-    p = _pour_params(network).validated()
-    lvars = _pour.lammps_variables(p)
-    if (engine.INPUTS / "load.lmp").exists() and hasattr(sim, "load_network"):
-        sim.load_network(network, lvars)
-        sim.restart_settle(phase=3, extra_steps=max_steps)
-        sim.settle()
-        return sim.extract(metadata=dict(network.metadata))
-    sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup (replay)")
-    sim.settle()
-    ref = sim.extract(metadata=dict(network.metadata))
-    if ref.n_grains != network.n_grains:
-        raise InputError(f"replaying the pour gave {ref.n_grains} grains, the file has {network.n_grains}")
-    dev = float(np.abs(ref.positions - network.positions).max())
-    if not dev < 1e-6 * network.mean_diameter:
-        raise InputError(f"replaying the pour from its parameters moved grains by up to {dev:.3g} diameters "
-                         f"(another LAMMPS build or an MPI pack?): this pack cannot be compressed until "
-                         f"lammps_inputs/load.lmp exists")
-    return ref
+def _load(network: ContactNetwork, log=None, max_steps=None):
+    """A LAMMPS simulation holding ``network`` as stored, re-settled (static test only), and that reference
+    state: ``(Simulation, ContactNetwork)`` (:func:`nullstress.packing.pour.load_session`)."""
+    from .packing.pour import load_session
+    _pour_params(network).validated()  # a pack with LAMMPS pour parameters, or a one-line error
+    return load_session(network, log=log, phase=3, max_steps=max_steps)
 
 
 def compress(network: ContactNetwork, *, gravity_factors=None, strain_steps=None, margin: float = 3.0,
@@ -480,13 +459,11 @@ def compress(network: ContactNetwork, *, gravity_factors=None, strain_steps=None
         For bad steps or a pack without protocol metadata; :class:`~nullstress.errors.SettleError` if a step
         does not reach the static criterion.
     """
-    from . import engine  # the only module that imports lammps
-
     ref0 = compression_state(network, margin)
     factors = _factors(ref0["gamma_overlap_all"], gravity_factors, strain_steps)
     _pour_params(network)
-    with engine.Simulation(log=log) as sim:
-        ref = _load(sim, network, max_steps)
+    sim, ref = _load(network, log, max_steps)
+    with sim:
         return compress_simulation(sim, ref, factors, margin=margin, rigidity=rigidity, progress=progress,
                                    max_steps=max_steps)
 
@@ -498,24 +475,15 @@ def pour_and_compress(params=None, *, gravity_factors=None, strain_steps=None, m
     Returns ``(reference_network, CompressionResult)``. Contact history (friction) is kept throughout.
     """
     import tempfile
-    import time
     from pathlib import Path
 
-    from . import engine
     from .packing import pour as _pour
 
     p = (params or _pour.PourParams(**kw)).validated()
-    lvars = _pour.lammps_variables(p)
     with tempfile.TemporaryDirectory(prefix="nullstress-compress-") as tmp:
         logp = Path(log) if log else Path(tmp) / "log.lammps"
-        t0 = time.perf_counter()
-        with engine.Simulation(log=logp) as sim:
-            sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup")
-            _pour._check_inserted(int(sim.lmp.get_natoms()), p)
-            rep = sim.settle()
-            md = _pour._metadata(p, lvars, sim._num("kn"), sim._num("kt"), sim._num("dt"), rep.steps,
-                                 time.perf_counter() - t0, sim.version, 1)
-            ref = sim.extract(metadata=md)
+        with _pour.pour_session(p, log=logp) as session:
+            sim, ref = session.sim, session.network
             ref0 = compression_state(ref, margin)
             factors = _factors(ref0["gamma_overlap_all"], gravity_factors, strain_steps)
             res = compress_simulation(sim, ref, factors, margin=margin, rigidity=rigidity, progress=progress)

@@ -459,24 +459,12 @@ def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="ve
 
 
 def lammps_session(network: ContactNetwork, restart=None, log=None):
-    """A :class:`~nullstress.engine.Simulation` holding ``network``'s pack, settled, and its baseline network.
-
-    With ``restart`` (a restart file written by the pack step) the contact history is exact; otherwise the
-    configuration is loaded with :meth:`Simulation.load_network` and re-settled (frictionless packs: the same
-    state; frictional packs: the tangential history is rebuilt, so the returned baseline, not ``network``, is
-    the state the responses are measured about).
-    """
-    from . import engine
-    md = dict(network.metadata)
-    lv = {k[6:]: v for k, v in md.items() if k.startswith("param_")}
-    if restart is not None:
-        sim = engine.Simulation.from_restart(restart, log=log, variables=lv)
-    else:
-        sim = engine.Simulation(log=log)
-        sim.load_network(network, variables=lv)
-    sim.restart_settle()
-    sim.settle()
-    return sim, sim.extract(metadata=md)
+    """A LAMMPS simulation holding ``network``'s pack, settled, and its baseline network:
+    :func:`nullstress.packing.pour.load_session` (the restart's contact history when given, else the stored
+    configuration re-settled: for frictional packs the returned baseline, not ``network``, is the state the
+    responses are measured about)."""
+    from .packing.pour import load_session
+    return load_session(network, restart=restart, log=log)
 
 
 def green_function_response(network: ContactNetwork, source: int, push, *, support=None,
@@ -513,23 +501,13 @@ def meanfield_lambda(network: ContactNetwork, support=None) -> float:
 def pour_session(params, log=None):
     """Pour and settle a pack in LAMMPS and keep the instance: ``(Simulation, network, SettleReport)``.
 
-    The same steps as :func:`nullstress.packing.pour.pour` (one rank, in process), but the caller owns the
-    simulation, so responses can be measured in exactly the settled state with its contact history.
+    :func:`nullstress.packing.pour.pour_session` (the one in-process pour: insertion check, settle route,
+    metadata record); the caller owns the simulation, so responses are measured in exactly the settled state
+    with its contact history.
     """
-    from . import engine
-    from .packing import pour as _pour
-    p = params.validated()
-    lv = _pour.lammps_variables(p)
-    sim = engine.Simulation(log=log)
-    try:
-        sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lv, "python_driver": 1}, stage="setup")
-        rep = sim.settle()
-        md = _pour._metadata(p, lv, sim._num("kn"), sim._num("kt"), sim._num("dt"), rep.steps,
-                             rep.wall_time_s, sim.version, 1)
-        return sim, sim.extract(metadata=md), rep
-    except BaseException:
-        sim.close()
-        raise
+    from .packing.pour import pour_session as _session
+    sim, net, rep = _session(params, log=log)
+    return sim, net, rep
 
 
 # ------------------------------------------------------------------------------------------- Δσ maps

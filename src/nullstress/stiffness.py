@@ -178,14 +178,15 @@ class StiffnessMatrix:
     def n_dof(self) -> int:
         return self.matrix.shape[0]
 
-    def factorize(self):
-        """LU of ``K + η I`` (done once; :meth:`solve` calls it)."""
+    def factorize(self, solver=None):
+        """LU of ``K + η I`` (done once; :meth:`solve` calls it) with ``solver`` (default :data:`SOLVER`):
+        an object whose ``solve(b)`` takes (n_dof,) or (n_dof, k) right-hand sides."""
         if self._lu is None:
             K = self.matrix
             diag = np.abs(K.diagonal())
             eta = self.regularisation * (diag[diag > 0].mean() if np.any(diag > 0) else 1.0)
             self._eta = eta
-            self._lu = spla.splu((K + eta * sp.identity(K.shape[0], format="csc")).tocsc())
+            self._lu = factorise(K + eta * sp.identity(K.shape[0], format="csc"), solver)
         return self._lu
 
     def load_vector(self, forces, torques=None) -> np.ndarray:
@@ -279,6 +280,55 @@ class StiffnessMatrix:
         dFw = -dwn[:, None] * _pad3(net.wall_normals) + dwt
         return LinearResponse(disp[:, :d], rot[:, 2:3] if d == 2 else rot, dfn, dft[:, :d], dwn, dwt[:, :d],
                               dFi[:, :d], dFw[:, :d], residual)
+
+
+#: sparse LU back ends of :meth:`StiffnessMatrix.factorize`, fastest first (benchmarks/results/solvers.txt):
+#: ``pardiso`` (Intel MKL through the optional ``pypardiso`` wheel), ``superlu`` (scipy, always there)
+SOLVERS = ("pardiso", "superlu")
+
+
+def _pardiso_available():
+    try:
+        import pypardiso  # noqa: F401
+        return True
+    except ImportError:
+        return False
+
+
+#: the default back end: ``pardiso`` where ``pypardiso`` is installed, else ``superlu``
+SOLVER = "pardiso" if _pardiso_available() else "superlu"
+
+
+class _Pardiso:
+    """MKL Pardiso LU of a real general matrix (mtype 11), factorised once, solved many times."""
+
+    def __init__(self, A):
+        import pypardiso
+        self.A = sp.csr_matrix(A)
+        self.A.sort_indices()
+        self.ps = pypardiso.PyPardisoSolver(mtype=11)
+        self.ps.set_statistical_info_off()
+        self.ps.factorize(self.A)
+
+    def solve(self, b):
+        return self.ps.solve(self.A, np.asarray(b, float))  # the stored factors (pypardiso checks A's hash)
+
+
+def factorise(A, solver=None):
+    """Sparse LU of ``A`` with ``solver`` (one of :data:`SOLVERS`; None: :data:`SOLVER`); ``.solve(b)`` on it.
+
+    ``superlu`` is :func:`scipy.sparse.linalg.splu`; ``pardiso`` needs the ``pypardiso`` wheel (an
+    :class:`InputError` says how to install it when asked for by name and absent).
+    """
+    solver = SOLVER if solver is None else solver
+    if solver not in SOLVERS:
+        raise InputError(f"solver={solver!r}: expected one of {', '.join(SOLVERS)}")
+    if solver == "pardiso":
+        if not _pardiso_available():
+            raise InputError("solver='pardiso' needs the pypardiso wheel: `pip install pypardiso`, or use "
+                             "solver='superlu'")
+        return _Pardiso(A)
+    return spla.splu(sp.csc_matrix(A))
 
 
 def build(network: ContactNetwork, *, k_n=None, k_t=None, friction=None, prestress=True,

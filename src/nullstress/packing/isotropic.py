@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..errors import InputError, SettleError
 from ..network import ContactNetwork
-from .pour import PourParams, _metadata, lammps_variables
+from .pour import PourParams, PourRecord, lammps_variables
 
 __all__ = ["IsotropicParams", "isotropic", "isotropic_variables"]
 
@@ -154,7 +154,7 @@ def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None,
             rep = sim.settle(progress=progress)
             kn, kt, dt = sim.number("kn"), sim.number("kt"), sim.number("dt")
             pp = IsotropicParams._pour(p, width=width)
-            md = _metadata(pp, lv, kn, kt, dt, rep.steps, time.perf_counter() - t0, sim.version, 1)
+            md = PourRecord(kn, kt, dt, rep.steps, time.perf_counter() - t0, sim.version, 1).metadata(pp, lv)
             md.update({"protocol": "isotropic", "k_t": 0.0, "lammps_script": "lammps_inputs/isotropic.lmp",
                        "iso_target": "phi" if p.phi is not None else "pressure",
                        "iso_target_value": float(p.phi if p.phi is not None else p.pressure),

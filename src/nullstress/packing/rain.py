@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import InputError, SettleError
 from ..network import ContactNetwork
-from .pour import PourParams, lammps_variables, parse_radii
+from .pour import PourParams, PourRecord, lammps_variables, parse_radii
 
 __all__ = ["RainParams", "from_pour_params", "rain", "rain_variables", "pack_statistics", "contact_angles", "compare_packs",
            "support_report", "freezing_check"]
@@ -122,17 +122,12 @@ def rain_variables(p: RainParams) -> dict:
 
 
 def _metadata(p, lvars, kn, kt, dt, steps, version, nprocs):
-    md = {f"param_{k}": v for k, v in lvars.items()}
-    md.update({"protocol": "rain", "dim": p.dim, "grains": p.grains, "friction": float(p.friction),
-               "stiffness": float(p.stiffness), "k_n": float(kn), "k_t": float(kt) if p.friction > 0 else 0.0,
-               "gravity": float(p.gravity), "density": float(p.density), "dt": float(dt), "seed": p.seed,
-               "radii": p.radii, "sides": p.sides, "width": float(p.width), "restitution": float(p.restitution),
-               "ftol": float(p.ftol), "ketol": float(p.ketol), "max_steps": int(p.max_steps),
-               "batch": p.batch, "drop": float(p.drop), "slotgap": float(p.slotgap), "kebatch": float(p.kebatch),
-               "freeze": float(p.freeze), "fallfac": float(p.fallfac), "batch_steps": int(p.batch_steps),
-               "tangential_law": "linear_history" if p.friction > 0 else "none",
-               "normal_law": "hooke", "damping": "mass_velocity", "lammps_steps": int(steps),
-               "lammps_version": str(version), "nprocs": int(nprocs), "lammps_script": "lammps_inputs/rain.lmp"})
+    """The pour's metadata record (:class:`~nullstress.packing.pour.PourRecord`) plus the rain parameters."""
+    md = PourRecord(kn, kt, dt, steps, 0.0, version, nprocs).metadata(p, lvars)
+    del md["wall_time_s"]  # set by the caller once the pack is out
+    md.update({"protocol": "rain", "batch": p.batch, "drop": float(p.drop), "slotgap": float(p.slotgap),
+               "kebatch": float(p.kebatch), "freeze": float(p.freeze), "fallfac": float(p.fallfac),
+               "batch_steps": int(p.batch_steps), "lammps_script": "lammps_inputs/rain.lmp"})
     return md
 
 
