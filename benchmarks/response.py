@@ -6,6 +6,14 @@ Reports (1) LAMMPS steps and wall time to re-settle after a push against the ori
 should cost a small fraction of it), (2) the LAMMPS response of the sources against the stiffness matrix
 (relative floor difference) and, for frictionless packs whose support graph is acyclic, against the isostatic
 solver's Green function (ratio of the floor profiles' Σ|p| and FWHM), and (3) the stiffness-matrix cost.
+
+    python benchmarks/response.py --solvers --sizes 10000 100000 --dims 2 3 --rhs 100
+
+times the stiffness-matrix back ends instead (stiffness.SOLVERS: SuperLU, MKL Pardiso where pypardiso is
+installed) on the same matrix: factorisation, then 100 sources in one multi-right-hand-side solve, and the
+largest relative difference of their solutions (must be <= 1e-10). The matrices are those of geometric
+sequential packs (paper §3; no LAMMPS), frictional (k_t > 0: d + rotations dofs per grain, prestress off,
+which only changes values, not the sparsity the solvers see).
 """
 from __future__ import annotations
 
@@ -20,8 +28,50 @@ from nullstress import stiffness as st
 from nullstress.packing.pour import PourParams
 
 
+def solvers(a):
+    import scipy.sparse as sp
+    from nullstress.packing.sequential import sequential
+    rng = np.random.default_rng(1)
+    print(f"{'dim':>3} {'grains':>7} {'n_dof':>8} {'nnz':>9} {'solver':>8} {'factor s':>9} {'solve s':>8} "
+          f"{'total s':>8} {'max rel diff':>12}")
+    for d in a.dims:
+        for n in a.sizes:
+            width = np.sqrt(n / 4) if d == 2 else (n / 4) ** (1 / 3)  # a pile about 4 (2D) or 4 (3D) widths high
+            net = sequential(d, n, float(np.ceil(width)), seed=1, sides="periodic")[0]
+            K = st.build(net, k_n=1.0, k_t=2 / 7, friction=0.5, prestress=False)
+            A = (K.matrix + 1e-8 * sp.identity(K.n_dof, format="csc")).tocsc()  # as factorize() shifts K
+            B = rng.standard_normal((K.n_dof, a.rhs))
+            xs = {}
+            for name in sorted(st.SOLVERS, key=lambda s: s != "superlu"):  # the reference first
+                try:
+                    t0 = time.perf_counter()
+                    lu = st.factorise(A, name)
+                    t1 = time.perf_counter()
+                    xs[name] = lu.solve(B)
+                    t2 = time.perf_counter()
+                except Exception as exc:  # noqa: BLE001 -- a missing optional back end
+                    print(f"{d:>3} {n:>7} {K.n_dof:>8} {A.nnz:>9} {name:>8}  unavailable: {str(exc)[:60]}")
+                    continue
+                ref = xs.get("superlu", next(iter(xs.values())))
+                diff = float(np.max(np.linalg.norm(xs[name] - ref, axis=0) / np.linalg.norm(ref, axis=0)))
+                print(f"{d:>3} {n:>7} {K.n_dof:>8} {A.nnz:>9} {name:>8} {t1 - t0:>9.2f} {t2 - t1:>8.2f} "
+                      f"{t2 - t0:>8.2f} {diff:>12.1e}", flush=True)
+            if len(xs) > 1:  # agreement both ways (the reference of the first printed row is itself)
+                x = list(xs.values())
+                diff = float(np.max(np.linalg.norm(x[0] - x[1], axis=0) / np.linalg.norm(x[1], axis=0)))
+                res = {k: float(np.max(np.linalg.norm(A @ v - B, axis=0) / np.linalg.norm(B, axis=0)))
+                       for k, v in xs.items()}
+                print(f"    agreement {list(xs)}: max relative difference {diff:.1e}; relative residuals "
+                      + ", ".join(f"{k} {v:.1e}" for k, v in res.items()))
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--solvers", action="store_true", help="time the stiffness-matrix back ends (see above)")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10000, 100000])
+    ap.add_argument("--dims", type=int, nargs="+", default=[2, 3])
+    ap.add_argument("--rhs", type=int, default=100)
     ap.add_argument("--grains", type=int, default=200)
     ap.add_argument("--width", type=float, default=16)
     ap.add_argument("--friction", type=float, default=0.0)
@@ -31,6 +81,8 @@ def main(argv=None):
     ap.add_argument("--eps", type=float, default=1e-2)
     ap.add_argument("--seed", type=int, default=3)
     a = ap.parse_args(argv)
+    if a.solvers:
+        return solvers(a)
     p = PourParams(dim=2, grains=a.grains, friction=a.friction, width=a.width, sides="periodic",
                    stiffness=a.stiffness, seed=a.seed)
     t0 = time.perf_counter()
