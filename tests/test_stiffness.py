@@ -1,6 +1,7 @@
 """The stiffness matrix against closed-form cases and exact invariants (pure numpy, fast)."""
 import numpy as np
 import pytest
+import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 import nullstress as ns
@@ -187,3 +188,44 @@ def test_missing_parameters_and_soft_modes():
     F[-1] = [0.0, -1.0]
     r = K.solve(F)   # vertical is fine: the translation mode carries no force
     assert abs(r.wall_normal_forces.sum() - 1) < 1e-9
+
+
+@pytest.mark.parametrize("d,mu", [(2, 0.0), (2, 0.5), (3, 0.5)])
+def test_solvers_agree_on_the_same_matrix(d, mu):
+    """Every sparse LU back end solves the same K (a geometric sequential pack, paper §3) stably, and they
+    agree to 1e-10; the SuperLU fallback is always there.
+
+    Forward agreement is bounded by cond(A) x machine epsilon, and K of an isostatic pack has soft directions
+    (cond ~ 1/regularisation), so the 1e-10 agreement is asserted on K with a unit elastic foundation
+    (``K + mean(diag K) I / 10``, cond ~ 1e2) and, on the nearly singular ``K + 1e-8 I`` the solvers really
+    get, the normwise backward error |A x - b| / (|A| |x| + |b|), which a stable LU keeps near 1e-16.
+    """
+    import scipy.sparse as sp
+    from nullstress.packing.sequential import sequential
+    net = sequential(d, 400 if d == 2 else 300, 10.0 if d == 2 else 5.0, seed=3, sides="periodic")[0]
+    K = st.build(net, k_n=1.0, k_t=2 / 7, friction=mu, prestress=False).matrix
+    eye = sp.identity(K.shape[0], format="csc")
+    B = np.random.default_rng(7).standard_normal((K.shape[0], 5))
+    assert "superlu" in st.SOLVERS
+    names = [n for n in st.SOLVERS if n != "pardiso" or _has("pypardiso")]
+    A = (K + 1e-8 * eye).tocsc()
+    nA = spla.norm(A, 1)
+    for name in names:
+        x = st.factorise(A, name).solve(B)
+        back = np.linalg.norm(A @ x - B, 1, axis=0) / (nA * np.linalg.norm(x, 1, axis=0) + np.linalg.norm(B, 1, axis=0))
+        assert back.max() < 1e-14, name
+    A = (K + 0.1 * K.diagonal().mean() * eye).tocsc()
+    ref = spla.spsolve(A, B)  # scipy's default path (another ordering)
+    for name in names:
+        x = st.factorise(A, name).solve(B)
+        assert np.max(np.linalg.norm(x - ref, axis=0) / np.linalg.norm(ref, axis=0)) < 1e-10, name
+    with pytest.raises(ns.InputError, match="expected one of"):
+        st.factorise(A, "cholmod")
+
+
+def _has(module):
+    try:
+        __import__(module)
+        return True
+    except ImportError:
+        return False

@@ -328,7 +328,11 @@ def factorise(A, solver=None):
             raise InputError("solver='pardiso' needs the pypardiso wheel: `pip install pypardiso`, or use "
                              "solver='superlu'")
         return _Pardiso(A)
-    return spla.splu(sp.csc_matrix(A))
+    # K has a symmetric pattern (and is symmetric when frictionless): minimum degree on A^T + A and a
+    # preference for diagonal pivots halve SuperLU's fill against its default COLAMD order
+    # (benchmarks/results/solvers_2d.txt); partial pivoting still steps in below a 0.1 diagonal ratio
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": True})
 
 
 def build(network: ContactNetwork, *, k_n=None, k_t=None, friction=None, prestress=True,
