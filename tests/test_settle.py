@@ -137,3 +137,24 @@ def test_fire_continuation_on_two_ranks(tmp_path, capsys):
     np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=1e-8)
     log = (tmp_path / "mpi.log").read_text()
     assert "nullstress-fire kappa 100000 iterations" in log and "MPI processor grid" in log
+
+
+@pytest.mark.lammps
+def test_fire_on_a_rough_floor_of_fixed_grains_keeps_them_fixed():
+    """Polydisperse grains on fixed floor grains (a geometric sequential pack, paper §3, loaded as is):
+    FIRE with the weight as fix addforce must not move the floor (fix freeze re-issued after it)."""
+    from nullstress import engine
+    from nullstress.packing.sequential import sequential
+    net = sequential(2, 150, 10.0, seed=2, sides="walls", floor="rough")[0]
+    with engine.Simulation() as sim:
+        sim.load_network(net, variables={"kappa": 1e4, "mu": 0.0, "dmin": 0.8, "dmax": 1.2, "python_driver": 1})
+        sim.run_file(engine.INPUTS / "settle_fire.lmp", stage="fire")
+        assert sim.number("fire_iter") > 0 and sim.number("fire_fmax") < FTOL
+        sim.restart_settle(phase=3, extra_steps=20000)
+        rep = sim.settle()
+        out = sim.extract()
+    assert rep.residual_mg < FTOL and rep.ke_mgd < 1e-10
+    assert np.array_equal(out.positions[net.fixed], net.positions[net.fixed])
+    free = ~out.fixed
+    np.testing.assert_allclose(out.normal_forces, _mref(1e4) * out.overlaps, rtol=1e-6, atol=1e-8)
+    assert out.n_grains == net.n_grains and free.sum() == 150
