@@ -3,6 +3,8 @@ import numpy as np
 import pytest
 
 from nullstress import ContactNetwork, InputError, LoopError, Support, UnderdeterminedError
+from nullstress.network import SupportKind
+from topdown_oracle import topdown
 from nullstress import isostatic as I
 from nullstress.packing import lattices as L
 
@@ -91,11 +93,11 @@ def stacked_pack(n_floor=12, layers=8, seed=1, periodic=True):
     fixed = np.zeros(N, bool)
     fixed[:n_floor] = True
     pairs = []
-    kind = -np.ones((N, 2), np.int8)
+    kind = np.full((N, 2), SupportKind.NONE, np.int8)
     index = -np.ones((N, 2), np.int64)
     for q in range(n_floor, N):
         for k, s in enumerate(sups[q]):
-            kind[q, k] = 0
+            kind[q, k] = SupportKind.CONTACT
             index[q, k] = len(pairs)
             pairs.append((s, q))
     order = np.where(fixed, -1, np.arange(N) - n_floor)
@@ -234,8 +236,8 @@ def test_propagate_equals_solve_forces_on_sequential_pack():
     assert s.status == "isostatic" and s.residual_mg < 1e-10
     p = I.propagate(net, sup)
     assert rel(p.normal_forces, s.normal_forces) < 1e-10
-    q = I.propagate(net, sup, method="numpy")
-    assert rel(q.normal_forces, p.normal_forces) < 1e-13
+    qn, qw = topdown(net, sup)               # the slow independent oracle
+    assert rel(qn, p.normal_forces) < 1e-13 and len(qw) == len(p.wall_normal_forces) == 0   # a fixed floor
     assert p.levels >= 10
 
 
@@ -277,7 +279,7 @@ def test_green_function_linear_sum_rule_and_causal():
                 stack.append(int(q))
     reach = np.array(sorted(reach))
     used = np.zeros(net.n_contacts, bool)
-    used[sup.index[reach][sup.kind[reach] == 0]] = True
+    used[sup.index[reach][sup.kind[reach] == SupportKind.CONTACT]] = True
     assert np.all(ga.normal_forces[~used] == 0.0)
     assert np.count_nonzero(ga.normal_forces[used]) > 0
 
@@ -432,7 +434,6 @@ def test_cli_solve_and_count(tmp_path, capsys):
 def test_solver_approaches_lammps_as_stiffness_grows():
     """2D frictionless LAMMPS packs: softer grains make more redundant contacts, and the geometric solve
     then differs more from LAMMPS's forces (the excess shrinks like the square root of the mean overlap)."""
-    pytest.importorskip("lammps")
     from nullstress.packing.pour import PourParams, pour
     rows = []
     for kappa in (1e3, 1e4):
@@ -452,7 +453,7 @@ def test_solver_approaches_lammps_as_stiffness_grows():
 # ----------------------------------------------------------------------------------------- sequential packs
 @pytest.mark.parametrize("dim,grains,width", [(2, 400, 15), (3, 200, 5)])
 def test_random_sequential_deposition_unidirectional_equals_sparse_solve(dim, grains, width):
-    seq = pytest.importorskip("nullstress.packing.sequential")
+    from nullstress.packing import sequential as seq
     net, sup = seq.sequential(dim, grains, width, seed=2)
     c = I.count(net)
     assert c["excess_total"] == 0 and c["unknowns"] == c["dM"]
@@ -522,7 +523,7 @@ def test_lowest_acyclic_breaks_side_by_side_loop_physically():
 
 @pytest.mark.parametrize("dim,grains,width", [(2, 400, 15), (3, 200, 5)])
 def test_lowest_acyclic_equals_sparse_solve_on_sequential_pack(dim, grains, width):
-    seq = pytest.importorskip("nullstress.packing.sequential")
+    from nullstress.packing import sequential as seq
     net, _ = seq.sequential(dim, grains, width, seed=2)
     sup, rep = I.lowest_acyclic(net)
     assert rep["fraction_placed"] == 1.0 and rep["deviated"] <= rep["on_loops_in_lowest"]
@@ -574,7 +575,7 @@ def test_lowest_exclusive_and_support_solve_on_side_by_side_loop():
 
 
 def test_lowest_basis_equals_exact_solve_on_sequential_pack():
-    seq = pytest.importorskip("nullstress.packing.sequential")
+    from nullstress.packing import sequential as seq
     net, sup = seq.sequential(2, 300, 12, seed=3)
     B = I.LowestBasis(net)
     assert B.report["redundant"] == 0 and B.report["swaps"] == 0
@@ -589,7 +590,6 @@ def test_lammps_pack_admits_no_acyclic_support_graph_but_a_lowest_basis(dim, wid
     """On a real frictionless LAMMPS pack the acyclic repair stalls: no grain left has d contacts with placed
     grains or walls, which (the search being complete) proves no acyclic support graph exists. The lowest
     basis still gives an isostatic reference whose Green function obeys the sum rule to round-off."""
-    pytest.importorskip("lammps")
     from nullstress.packing.pour import PourParams, pour
     net = pour(PourParams(dim=dim, grains=150, stiffness=1e4, seed=1, sides="periodic", width=width))
     with pytest.raises(LoopError, match="no acyclic"):

@@ -1,6 +1,6 @@
 """The contact network: the one type every nullstress module passes around.
 
-Sign conventions are those of ``shared/PHYSICS.md`` (binding for the whole package):
+Sign conventions are those of ``docs/conventions.md`` (binding for the whole package):
 
 * ``d`` is the dimension; the vertical axis is the last coordinate; gravity points to ``-vertical``.
 * Contact ``c`` joins rows ``i < j``; ``normals[c]`` is the unit vector from the centre of ``i`` to that of
@@ -15,19 +15,31 @@ Sign conventions are those of ``shared/PHYSICS.md`` (binding for the whole packa
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Mapping
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["ContactNetwork", "Support"]
+__all__ = ["ContactNetwork", "Support", "SupportKind"]
 
 
 def _ro(a):
     a = np.ascontiguousarray(a)
     a.setflags(write=False)
     return a
+
+
+def minimum_image(dx, lengths, periodic):
+    """Minimum-image displacements: ``dx - L round(dx / L)`` along the periodic axes, ``dx`` elsewhere.
+
+    ``dx`` is ``(..., k)``; ``lengths`` and ``periodic`` are ``(k,)`` (box lengths, and which axes wrap).
+    The one place the package wraps displacements; :meth:`ContactNetwork.minimum_image` calls it.
+    """
+    dx = np.asarray(dx, float)
+    lengths = np.asarray(lengths, float)
+    return dx - np.asarray(periodic, bool) * lengths * np.round(dx / lengths)
 
 
 def _check(name, a, shape, dtype=float):
@@ -76,7 +88,7 @@ class ContactNetwork:
 
     Examples
     --------
-    The pocket disk of ``PHYSICS.md``: a disk of weight ``W`` on two fixed disks, contact normals at 30° from
+    The pocket disk (docs/conventions.md): a disk of weight ``W`` on two fixed disks, contact normals at 30° from
     the vertical, each contact carrying ``W / (2 cos 30°)``:
 
     >>> import numpy as np
@@ -176,7 +188,7 @@ class ContactNetwork:
         L = box_hi - box_lo
         if branch_vectors is None:
             branch_vectors = positions[pairs[:, 1]] - positions[pairs[:, 0]]
-            branch_vectors = branch_vectors - periodic * L * np.round(branch_vectors / L)
+            branch_vectors = minimum_image(branch_vectors, L, periodic)
         else:
             branch_vectors = _check("branch_vectors", branch_vectors, (Nc, d)) * sgn
         branch_vectors = _check("branch_vectors", branch_vectors, (Nc, d))
@@ -299,6 +311,18 @@ class ContactNetwork:
         z = np.bincount(self.pairs.ravel(), minlength=self.n_grains)
         return z + np.bincount(self.wall_grains, minlength=self.n_grains)
 
+    def minimum_image(self, dx, axes=None) -> np.ndarray:
+        """Displacements ``dx`` (..., d) wrapped to the nearest periodic image of the box.
+
+        ``axes`` (an index, slice or list) selects the box axes that the last dimension of ``dx`` holds, e.g.
+        ``slice(0, d - 1)`` for horizontal offsets. Non-periodic axes are returned unchanged.
+        """
+        L = self.box_hi - self.box_lo
+        per = np.asarray(self.periodic, bool)
+        if axes is not None:
+            L, per = L[axes], per[axes]
+        return minimum_image(dx, L, per)
+
     # ------------------------------------------------------------------ bulk
     def bulk_mask(self, margin: float = 3.0) -> np.ndarray:
         """(N,) bool: free grains at least ``margin`` mean diameters from every wall, the floor (or the top
@@ -373,7 +397,7 @@ class ContactNetwork:
         Rows of fixed grains include the reaction of their contacts but are not a balance condition.
         """
         F = np.array(self.body_forces, dtype=float)
-        fc = -self.normal_forces[:, None] * self.normals + self.tangential_forces  # on i (PHYSICS.md)
+        fc = -self.normal_forces[:, None] * self.normals + self.tangential_forces  # on i (docs/conventions.md)
         np.add.at(F, self.pairs[:, 0], fc)
         np.add.at(F, self.pairs[:, 1], -fc)
         fw = -self.wall_normal_forces[:, None] * self.wall_normals + self.wall_tangential_forces
@@ -477,6 +501,22 @@ _FIELDS = ["positions", "radii", "masses", "ids", "body_forces", "fixed", "box_l
            "wall_names", "metadata"]
 
 
+class SupportKind(IntEnum):
+    """What a slot of :attr:`Support.kind` names (stored as ``int8`` in arrays and in ``/support/kind``).
+
+    ``CONTACT``: the grain-grain contact ``index`` into ``network.pairs`` (its other end may be a fixed
+    grain, which ends a support path like a wall); ``WALL``: the wall contact ``index`` into
+    ``network.wall_grains``; ``ANCHOR``: a virtual horizontal support along axis ``index``, for packs that
+    can slide as a whole (``isostatic.lowest_acyclic``, ``isostatic.lowest_exclusive``); ``NONE``: no
+    supporter (fixed grains, rattlers).
+    """
+
+    NONE = -1
+    CONTACT = 0
+    WALL = 1
+    ANCHOR = 2
+
+
 @dataclass(frozen=True, eq=False)
 class Support:
     """Which contacts hold each grain up (paper §3, §6.1): the support graph of a pack.
@@ -487,18 +527,18 @@ class Support:
         Deposition (or processing) rank of each grain; ``-1`` for fixed grains. A valid support graph has
         every supporter of a grain earlier in this order.
     kind : (N, d) int8
-        ``0``: supporter is the grain-grain contact ``index`` into ``network.pairs``; ``1``: the wall contact
-        ``index`` into ``network.wall_grains``; ``2``: an anchor, a virtual horizontal support along axis
-        ``index`` (``isostatic.lowest_acyclic``); ``-1``: none (fixed grains).
+        A :class:`SupportKind` per slot: ``CONTACT`` (``index`` into ``network.pairs``), ``WALL`` (``index``
+        into ``network.wall_grains``), ``ANCHOR`` (a virtual horizontal support along axis ``index``) or
+        ``NONE`` (fixed grains).
     index : (N, d) int64
-        Contact or wall-contact index, as ``kind`` says; ``-1`` where ``kind == -1``.
+        Contact or wall-contact index, as ``kind`` says; ``-1`` where ``kind == SupportKind.NONE``.
     rule : str
-        ``"sequential"`` (recorded by deposition), ``"lowest"`` (paper §6.1), ``"lowest-acyclic"`` or
-        ``"lowest-exclusive"`` (see :func:`nullstress.isostatic.support_graph`).
+        The rule that chose the supporters: a name in ``nullstress.isostatic.SUPPORT_RULES`` (``"sequential"``:
+        recorded by deposition; ``"lowest"``: paper §6.1; see :func:`nullstress.isostatic.support_graph`).
 
     Notes
     -----
-    A contact between a free grain and a fixed (floor) grain is a grain-grain contact (``kind == 0``) whose
+    A contact between a free grain and a fixed (floor) grain is a grain-grain contact (``SupportKind.CONTACT``) whose
     other end is fixed: it ends a support path like a wall does.
     """
 
@@ -520,7 +560,7 @@ class Support:
     def supporters(self, network: ContactNetwork):
         """(N, d) int64: the row of the supporting grain, or ``-1`` for a wall or none."""
         out = -np.ones(self.index.shape, np.int64)
-        g = self.kind == 0
+        g = self.kind == SupportKind.CONTACT
         c = self.index[g]
         rows = np.nonzero(g)[0]
         i, j = network.pairs[c, 0], network.pairs[c, 1]

@@ -9,6 +9,7 @@ ORDER = 51
 
 
 def register(sub):
+    from ..isostatic import support_rule_names   # the registry of support rules: one place to add one
     q = sub.add_parser("stress", help="coarse-grained stress fields (MercuryCG kernel) to an HDF5 file",
                        description="Coarse-grain the Love stress (all contacts, tangential forces included, each "
                                    "spread along its branch), number density and applied force density on a grid "
@@ -21,7 +22,7 @@ def register(sub):
     q.add_argument("--kernel", choices=("gaussian", "lucy"), default="gaussian")
     q.add_argument("--walls", choices=("point", "branch"), default="point",
                    help="wall forces as point forces at grain centres (default) or spread to the contact point")
-    q.add_argument("--support", choices=("sequential", "lowest", "none"), default=None,
+    q.add_argument("--support", choices=support_rule_names() + ["none"], default=None,
                    help="support rule for the mean-field fields (default: the file's /support if any; 'none' skips)")
     q.add_argument("--png", action="store_true", help="also write OUT_szz.png and OUT_sxz.png maps")
     add_out(q)
@@ -41,7 +42,7 @@ def _parse_grid(text):
 
 def run_stress(args):
     from .. import io
-    from ..stress import fields_tree
+    from ..meanfield import fields_tree
     cells = _parse_grid(args.grid)
     io.check_output_path(args.out, args.overwrite)
     net = io.read_network(args.file)

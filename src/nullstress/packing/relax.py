@@ -1,4 +1,4 @@
-"""What real dynamics does to a geometric pack: LAMMPS relaxation of a given configuration (issue 3).
+"""What real dynamics does to a geometric pack: LAMMPS relaxation of a given configuration (paper §6.1).
 
 A geometric sequential pack (:mod:`nullstress.packing.sequential`) has every grain at exact contact with its
 ``d`` supporters and no forces. :func:`relax` loads exactly those positions and radii into LAMMPS
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SettleError
-from ..network import ContactNetwork, Support
+from ..network import ContactNetwork, Support, SupportKind
 
 __all__ = ["RelaxResult", "relax", "contact_changes", "support_changes", "displacements"]
 
@@ -115,8 +115,7 @@ def displacements(before: ContactNetwork, after: ContactNetwork) -> np.ndarray:
     if not np.array_equal(before.ids[rows], after.ids):
         raise InputError("the two networks do not hold the same grains (atom ids differ)")
     u = after.positions - before.positions[rows]
-    L = after.box_hi - after.box_lo
-    return u - after.periodic * L * np.round(u / L)
+    return after.minimum_image(u)
 
 
 def _supporter_keys(net: ContactNetwork, sup: Support):
@@ -127,9 +126,9 @@ def _supporter_keys(net: ContactNetwork, sup: Support):
         keys = []
         for s in range(net.dim):
             k = sup.kind[r, s]
-            if k == 0:
+            if k == SupportKind.CONTACT:
                 keys.append(int(net.ids[other[r, s]]))
-            elif k == 1:
+            elif k == SupportKind.WALL:
                 keys.append(net.wall_names[int(net.wall_labels[sup.index[r, s]])])
         out[int(net.ids[r])] = frozenset(keys)
     return out
