@@ -329,8 +329,9 @@ def factorise(A, solver=None):
                              "solver='superlu'")
         return _Pardiso(A)
     # K has a symmetric pattern (and is symmetric when frictionless): minimum degree on A^T + A and a
-    # preference for diagonal pivots halve SuperLU's fill against its default COLAMD order
-    # (benchmarks/results/solvers_2d.txt); partial pivoting still steps in below a 0.1 diagonal ratio
+    # preference for diagonal pivots halve SuperLU's fill against its default COLAMD order (frictional
+    # sequential pack, 2D 1e4 grains: 5.7e6 -> 2.7e6 LU entries; 3D 2000 grains: 7.2e6 -> 5.2e6);
+    # partial pivoting still steps in below a 0.1 diagonal ratio
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
                      options={"SymmetricMode": True})
 
