@@ -257,6 +257,30 @@ def aggregate(cfg: CompareConfig, measurements) -> list:
     return table
 
 
+def light_cone_heights(cfg: CompareConfig, networks) -> tuple:
+    """The source heights of the light-cone rules that fit these packs: 2, 4, 8, ... d with the periodic
+    width at least 5 h (studies/light_cone's rule) and at least 3 d of pack above the source."""
+    top = min(float(n.positions[:, -1].max() - n.positions[:, -1].min()) / n.mean_diameter for n in networks)
+    hs, h = [], 2.0
+    while 5 * h <= cfg.width and h + 3.0 <= top:
+        hs.append(h)
+        h *= 2
+    return tuple(hs)
+
+
+def light_cone_verdict(cfg: CompareConfig, networks) -> dict:
+    """The light-cone verdict of ``studies/light_cone`` (rules R1-R3 of :mod:`nullstress.lightcone`: cone
+    position, width and peak-height exponents with depth; bootstrap over packs) on these packs, or why not."""
+    from . import lightcone
+    if cfg.dim != 2:
+        return {"verdict": "n/a", "summary": "light-cone rules: 2D packs only (the 3D ring is in studies/light_cone)"}
+    hs = light_cone_heights(cfg, networks)
+    if len(hs) < 3 or len(networks) < 2:
+        return {"verdict": "n/a", "summary": f"light-cone rules need >= 3 source heights (here {list(hs)}: "
+                                             f"width >= 5 h) and >= 2 packs (here {len(networks)})"}
+    return lightcone.compare_verdict(networks, heights=hs, sources=min(cfg.sources, 16), n_boot=200)
+
+
 # ---------------------------------------------------------------------------------------------- render
 def _fmt(v, sem=None):
     return Estimate(v, sem).format(3)
@@ -286,6 +310,13 @@ def render_markdown(cfg: CompareConfig, summary: dict) -> str:
               "reference is the rigid-grain Green function of the same frictionless pack (rattlers dropped): "
               "top-down on an acyclic support graph where one exists, else the lowest isostatic basis "
               "(`isostatic.LowestBasis`).", ""]
+    lines += ["Light-cone rules of `studies/light_cone` (R1: two peaks at ±√λ h with a central dip; R2: peak "
+              "width / h falls with depth; R3: peak height decays as h^-1/2, not h^-1; errors by bootstrap over "
+              "packs):", ""]
+    for a in summary["table"]:
+        lc = a.get("light_cone") or {}
+        lines.append(f"- mu = {a['friction']:g}: {lc.get('summary', 'not computed')}")
+    lines.append("")
     checks = summary["lammps_checks"]
     if checks:
         lines += ["LAMMPS `fix addforce` ground truth against the stiffness-matrix response (floor loads):", "",
@@ -366,6 +397,9 @@ def compare(out, config: CompareConfig | None = None, *, overwrite=False, progre
         measurements.append(p)
 
     table = aggregate(cfg, measurements)
+    for agg in table:
+        agg["light_cone"] = light_cone_verdict(cfg, [p.network for p in measurements
+                                                     if p.friction == agg["friction"]])
     render_figures(out, cfg, measurements)
     summary = {"config": asdict(cfg), "table": table, "packs": [p.row for p in measurements],
                "lammps_checks": [c for p in measurements for c in p.lammps_checks],

@@ -99,6 +99,9 @@ def run(args):
             v = row[c]
             vals.append(f"{v:>14.4g}" if isinstance(v, float) else f"{str(v):>14}")
         print("  " + "  ".join(vals[:-1]) + "  " + str(row["verdict"]))
+    for row in s["table"]:
+        lc = row.get("light_cone") or {}
+        print(f"  light cone mu={row['friction']:g}: {lc.get('summary', 'not computed')}")
     for c in s["lammps_checks"]:
         print(f"  LAMMPS check mu={c['friction']:g} source {c['source']}: stiffness vs LAMMPS floor loads "
               f"differ by {c['stiffness_vs_lammps_rel']:.3g} (relative)")
