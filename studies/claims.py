@@ -322,7 +322,7 @@ def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pac
     res.mkdir(exist_ok=True)
     spec = {"campaign": {"name": name, "operations": list(operations), "timeout": timeout, "attempts": 2, "np": 1},
             "parameters": parameters}
-    text = _toml(spec)
+    text = camp.to_toml(spec)
     # one workspace per spec: campaign init refuses a changed spec in an existing workspace, and a
     # changed spec must not reuse results made with other parameters
     directory = res / f"campaign_{name}_{hashlib.sha1(text.encode()).hexdigest()[:8]}"
@@ -349,24 +349,6 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
         else:
             print(f"warning: campaign {name}: job {sp} has no pack ({doc})", file=sys.stderr)
     return out
-
-
-def _toml(spec: dict) -> str:
-    """A two-level dict as TOML (strings, numbers, booleans and flat lists are all campaign specs need)."""
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
-    lines = []
-    for section, table in spec.items():
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {val(v)}" for k, v in table.items()]
-        lines.append("")
-    return "\n".join(lines)
 
 
 def update_readme(path: Path, text: str, start="<!-- claims -->", end="<!-- /claims -->") -> None:

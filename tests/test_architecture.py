@@ -13,7 +13,6 @@ import ast
 import graphlib
 from pathlib import Path
 
-import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "nullstress"
 

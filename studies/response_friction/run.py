@@ -357,23 +357,6 @@ def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
         readme.write_text(src[:i] + "\n" + text + src[j:])
 
 
-def toml_dump(d, prefix=""):
-    """Tiny TOML writer for the campaign tables (str, numbers, bools, lists of those; nested tables)."""
-    def val(v):
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, list):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
-    lines = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
-    for k, v in d.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{prefix}{k}]", toml_dump(v, prefix + k + ".")]
-    return "\n".join(lines)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="the quick size (a few minutes on 2 cores)")
@@ -394,7 +377,7 @@ def main(argv=None):
         for key in ("full", "full3d"):
             sub = {k: v for k, v in spec[key].items() if k not in ("analysis", "push")}
             campaign.parse_spec(sub, source=f"spec.toml [{key}]")
-            (outdir / f"campaign_{key}.toml").write_text(toml_dump(sub) + "\n")
+            (outdir / f"campaign_{key}.toml").write_text(campaign.to_toml(sub))
             log(f"wrote {outdir / f'campaign_{key}.toml'}")
         return 0
     size = "quick" if a.quick else "full"
