@@ -109,16 +109,16 @@ def test_depth_profile_on_lattices(builder, dZ):
     assert p["grains"].sum() == net.bulk_mask(3.0).sum()
 
 
-def test_result_tree_roundtrip(tmp_path):
+def test_compression_tree_roundtrip(tmp_path):
     """The compression file holds steps, fit, rigidity and depth groups (schema in cli/compress.py)."""
     from nullstress import io
-    from nullstress.compression import CompressionResult, result_tree, depth_profile
+    from nullstress.compression import CompressionResult, to_tree, depth_profile
     net, _ = hexagonal_lattice(20, 24)
     st = compression_state(net)
     st["gravity_factor"] = 1.0
     res = CompressionResult([st], {"A": 1.0, "beta": 0.5}, [rigidity_length(net)], {"dim": 2}, [net],
                             [depth_profile(net)])
-    io.write_h5(tmp_path / "c.h5", result_tree(res, "x.h5"), kind="compression")
+    io.write_h5(tmp_path / "c.h5", to_tree(res, "x.h5"), kind="compression")
     t = io.read_h5(tmp_path / "c.h5", "compression")
     assert t["steps"]["dZ"][0] == 2 and t["fit"]["attrs"]["beta"] == 0.5
     assert np.all(t["depth"]["step000"]["dZ"] == 2) and t["rigidity"]["step000"]["attrs"]["dZ"] == 2

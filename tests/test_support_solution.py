@@ -25,7 +25,7 @@ def test_generic_sequential_pack_is_isostatic_for_every_solver(generic):
     q = I.support_solve(net, sup)
     for r in (p, q):
         assert r.status == "isostatic" and r.redundant == 0
-        assert r.to_group("sequential")["attrs"]["status"] == "isostatic"
+        assert r.to_tree("sequential")["attrs"]["status"] == "isostatic"
         assert r.residual_mg < 1e-9
     assert np.abs(p.normal_forces - q.normal_forces).max() < 1e-9 * np.abs(p.normal_forces).max()
 
@@ -41,7 +41,7 @@ def test_redundant_contacts_make_a_support_subsystem(crystal):
     B = I.LowestBasis(net)
     r = B.solve()
     assert r.status == "support-subsystem" and r.redundant == excess
-    attrs = r.to_group("lowest-exclusive")["attrs"]
+    attrs = r.to_tree("lowest-exclusive")["attrs"]
     assert attrs["status"] == "support-subsystem" and attrs["redundant_contacts"] == excess
     assert r.residual_mg < 1e-9 and p.residual_mg < 1e-9
     assert set(I.STATUS) >= {p.status, r.status, I.solve_forces(net).status}

@@ -54,7 +54,7 @@ from .network import ContactNetwork
 
 __all__ = ["compression_state", "bulk_pressure", "window_counts", "rigidity_length", "fit_delta_z",
            "gravity_factors_for_strains", "depth_profile", "compress", "compress_simulation", "pour_and_compress",
-           "CompressionResult", "result_tree", "STATE_KEYS"]
+           "CompressionResult", "to_tree", "STATE_KEYS"]
 
 STATE_KEYS = ("gravity_factor", "gravity", "gamma_overlap", "gamma_overlap_all", "gamma_height", "Z_bulk", "dZ",
               "excess_per_grain", "dZ_global",
@@ -489,7 +489,7 @@ def pour_and_compress(params=None, *, gravity_factors=None, strain_steps=None, m
     return ref, res
 
 
-def result_tree(result: CompressionResult, source: str = "") -> dict:
+def to_tree(result: CompressionResult, source: str = "") -> dict:
     """The HDF5 tree of a compression file (``io.write_h5(kind="compression")``), see ``nullstress compress``."""
     tree = {"attrs": {"source": str(source), **{k: v for k, v in result.parameters.items()}},
             "steps": {**result.table(), "attrs": {}},

@@ -32,7 +32,7 @@ from .stress import Grid, coarse_grain, deposit, love_stress
 __all__ = ["DualBasis", "dual_basis", "GeometricTensor", "geometric_tensor", "MeanField", "mean_field",
            "NullStress", "null_stress", "violation", "Axial", "axial", "RayResponse", "predict_rays",
            "floor_profile_2d", "floor_profile_3d", "predicted_floor_bins", "ensure_forces", "analyse",
-           "resolve_region", "meanfield_fields", "fields_tree"]
+           "resolve_region", "meanfield_fields", "to_tree"]
 
 
 # ---------------------------------------------------------------------------------------------- dual basis
@@ -619,16 +619,16 @@ def meanfield_fields(network: ContactNetwork, support, grid: Grid, width: float,
             "support_density": rho}
 
 
-def fields_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", support=None,
+def to_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", support=None,
                 source=""):
-    """:func:`nullstress.stress.fields_tree` plus, with a ``support``, the mean-field fields of §4.
+    """:func:`nullstress.stress.to_tree` plus, with a ``support``, the mean-field fields of §4.
 
     Adds ``sigma_support``, ``sigma_meanfield``, ``tau``, ``force_mean`` (:func:`meanfield_fields`) and, in
     2D, ``violation`` = ``|sigma:u| / (|sigma| |u|)`` with ``u`` from the local ``τ`` (§4.1), NaN where the
     support density is under half its maximum; the summary gains ``violation_median`` and ``support_rule``.
     """
     f = coarse_grain(network, width, cells, kernel=kernel, walls=walls)
-    tree, summary = _stress.fields_tree(network, width, cells, kernel=kernel, walls=walls, source=source, field=f)
+    tree, summary = _stress.to_tree(network, width, cells, kernel=kernel, walls=walls, source=source, field=f)
     if support is None:
         return tree, summary
     fields = tree["fields"]

@@ -975,11 +975,11 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
         summary["pack_steps"] = base.metadata.get("lammps_steps")
     if note:
         summary["note"] = note
-    tree = response_tree(base, resp, ens, gens, summary)
+    tree = to_tree(base, resp, ens, gens, summary)
     return summary, tree, ens, gens
 
 
-def response_tree(network, responses, ens: Ensemble, gens, summary) -> dict:
+def to_tree(network, responses, ens: Ensemble, gens, summary) -> dict:
     """The HDF5 layout of a response file (``io.write_h5(kind="response")``); see the CLI's ``--help``."""
     ref = flamant(ens.centres) if ens.dim == 2 else boussinesq(ens.centres)
     flat = {}

@@ -63,7 +63,7 @@ from .regions import (KERNELS, Region, _check_kernel, _quadrature,  # noqa: F401
 __all__ = ["KERNELS", "kernel_value", "kernel_cutoff", "Grid", "make_grid", "deposit", "contact_stresses",
            "contact_points", "coarse_grain", "StressField", "applied_forces", "Region", "box_region",
            "slab_regions", "bulk_region", "kernel_region", "region_contact_weights", "love_stress", "divergence",
-           "fields_tree", "plot_fields"]
+           "to_tree", "plot_fields"]
 
 
 # ---------------------------------------------------------------------------------------------- grid
@@ -395,13 +395,13 @@ def love_stress(network: ContactNetwork, region: Region, walls: str = "branch") 
 
 
 # ---------------------------------------------------------------------------------------------- files
-def fields_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", source="",
+def to_tree(network: ContactNetwork, width: float, cells, *, kernel="gaussian", walls="point", source="",
                 field: StressField | None = None):
     """Everything ``nullstress stress`` writes, as an ``io.write_h5`` tree, and a one-screen summary.
 
     ``field``: a :func:`coarse_grain` result already computed with these parameters (reused, not redone).
     The mean-field fields (``sigma_support`` ... ``violation``) are added by
-    :func:`nullstress.meanfield.fields_tree`.
+    :func:`nullstress.meanfield.to_tree`.
     """
     f = coarse_grain(network, width, cells, kernel=kernel, walls=walls) if field is None else field
     g = f.grid

@@ -75,7 +75,7 @@ def run_compress(args):
     res = compression.compress(net, margin=args.margin, rigidity=not args.no_rigidity, max_steps=args.max_steps,
                                **kw)
     near = contacts.near_contacts(net, margin=args.margin)   # the pack as given: the §6.3 prediction
-    tree = compression.result_tree(res, source=args.pack)
+    tree = compression.to_tree(res, source=args.pack)
     tree["attrs"].update({"g_contact": near.g_contact(), "g_contact_window": float(near.h_edges[1]),
                           "packing_fraction_ref": near.packing_fraction})
     tree["near"] = near.table()

@@ -60,7 +60,7 @@ def run_solve(args):
             # the library names the loop or the rattlers; the command line user also needs the way out
             raise type(exc)(f"{str(exc).rstrip('.')}. The top-down solve needs every grain on d supporters "
                             f"and no loops; drop --support for the sparse global solve of this pack") from None
-        group = res.to_group(sup.rule)
+        group = res.to_tree(sup.rule)
         summary = {"status": res.status, "method": group["attrs"]["method"],
                    "support_rule": sup.rule, "levels": res.levels, "residual_mg": res.residual_mg,
                    "n_tensile": group["attrs"]["n_tensile"], "max_local_cond": res.max_local_cond,
@@ -71,7 +71,7 @@ def run_solve(args):
         if fric is None:
             fric = float(net.metadata.get("friction", 0.0) or 0.0) > 0 or bool(np.any(net.tangential_forces != 0))
         res = isostatic.solve_forces(net, tol=args.tol, friction=fric)
-        group = res.to_group()
+        group = res.to_tree()
         summary = res.summary()
         sol = np.concatenate([res.normal_forces, res.wall_normal_forces])
     if np.any(ref > 0):

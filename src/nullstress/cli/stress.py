@@ -75,7 +75,7 @@ def check_memory(net, width, cells, kernel):
 
 def run_stress(args):
     from .. import io
-    from ..meanfield import fields_tree
+    from .. import meanfield
     from pathlib import Path
     cells = _parse_grid(args.grid)
     stem = Path(args.out).with_suffix("")
@@ -92,7 +92,7 @@ def run_stress(args):
                 raise
     from ..meanfield import ensure_forces
     net, how = ensure_forces(net, sup)
-    tree, summary = fields_tree(net, args.width, cells, kernel=args.kernel, walls=args.walls, support=sup,
+    tree, summary = meanfield.to_tree(net, args.width, cells, kernel=args.kernel, walls=args.walls, support=sup,
                                 source=str(args.file))
     summary["forces"] = how
     tree["attrs"]["forces"] = how

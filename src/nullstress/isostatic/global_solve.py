@@ -74,7 +74,7 @@ class ForceSolution:
         return network.with_forces(self.normal_forces, self.wall_normal_forces, self.tangential_forces,
                                    self.wall_tangential_forces)
 
-    def to_group(self) -> dict:
+    def to_tree(self) -> dict:
         """The ``/solution`` group of ``docs/format.md``."""
         attrs = {"status": self.status, "method": self.method, "residual_mg": float(self.residual_mg),
                  "self_stress": int(self.self_stress), "soft_modes": int(self.soft_modes),

@@ -104,7 +104,7 @@ class SupportSolution:
         """``network`` carrying these forces."""
         return network.with_forces(self.normal_forces, self.wall_normal_forces)
 
-    def to_group(self, support_rule=None):
+    def to_tree(self, support_rule=None):
         """The ``/solution`` group of ``docs/format.md``."""
         attrs = {"status": self.status, "method": self.method, "residual_mg": float(self.residual_mg),
                  "self_stress": 0, "soft_modes": 0, "n_tensile": self.n_tensile,
