@@ -357,38 +357,58 @@ class ContactNetwork:
             ok &= tops[flat] - x[:, v] > m
         return ok
 
-    def bulk_stats(self, margin: float = 3.0) -> dict:
-        """Mean coordination, number density and packing fraction in the bulk (see :meth:`bulk_mask`).
+    def counting_box(self, margin: float = 3.0) -> dict:
+        """The bulk grains and the box in which their number density is counted (the one bulk volume).
 
-        The packing fraction counts grain volume by centre in a counting box that spans the whole box in
-        periodic directions and, elsewhere, the extent of the bulk centres shrunk by one mean radius on each
-        side. A box whose faces do not pass through grain centres makes centre counting unbiased; the
-        bounding box of the centres themselves would overestimate the density by about ``(k / (k - 1))^d``
-        for a region ``k`` grains across.
+        The counting box spans the whole box in periodic directions and, elsewhere (the vertical always), the
+        extent of the bulk centres shrunk by one mean radius on each side; every free grain whose centre lies
+        in it counts. A box whose faces do not pass through grain centres makes centre counting unbiased; the
+        bounding box of the centres themselves would overestimate the density by about ``(k / (k - 1))^d`` for
+        a region ``k`` grains across. The residual error is of order ``|spacing - mean diameter| / box
+        length`` for a lattice, and the counting noise for a disordered pack.
+
+        Returns
+        -------
+        dict
+            ``mask`` (N,) bool bulk grains, ``n_bulk``; ``lo``, ``hi`` (d,) the counting box (``None`` with
+            fewer than 4 bulk grains), ``inside`` (N,) bool grains counted, ``box_volume``, ``number_density``
+            and ``packing_fraction`` (NaN with fewer than 4 bulk grains or an empty box).
+        """
+        b = self.bulk_mask(margin)
+        nan = float("nan")
+        out = {"mask": b, "n_bulk": int(b.sum()), "lo": None, "hi": None, "inside": np.zeros(self.n_grains, bool),
+               "box_volume": nan, "number_density": nan, "packing_fraction": nan}
+        if b.sum() < 4:
+            return out
+        rbar = 0.5 * self.mean_diameter
+        per = np.asarray(self.periodic, bool)
+        # periodic directions span the box, but the vertical never does: it is the pile's height range
+        lo = np.where(per, self.box_lo, self.positions[b].min(axis=0) + rbar)
+        hi = np.where(per, self.box_hi, self.positions[b].max(axis=0) - rbar)
+        inside = np.all((self.positions >= lo) & (self.positions < hi), axis=1) & ~self.fixed
+        out.update(lo=lo, hi=hi, inside=inside)
+        vol_box = float(np.prod(hi - lo)) if np.all(hi > lo) else 0.0
+        if vol_box > 0:
+            vol = np.pi * self.radii**2 if self.dim == 2 else 4 / 3 * np.pi * self.radii**3
+            out.update(box_volume=vol_box, number_density=float(inside.sum() / vol_box),
+                       packing_fraction=float(vol[inside].sum() / vol_box))
+        return out
+
+    def bulk_stats(self, margin: float = 3.0) -> dict:
+        """Mean coordination, number density and packing fraction in the bulk (see :meth:`bulk_mask`), counted
+        in :meth:`counting_box`.
 
         Returns
         -------
         dict with ``bulk_grains``, ``Z_bulk`` (contacts per bulk grain, walls included), ``bulk_volume``,
         ``number_density`` and ``packing_fraction`` (NaN with fewer than 4 bulk grains).
         """
-        b = self.bulk_mask(margin)
+        cb = self.counting_box(margin)
+        b = cb["mask"]
         z = self.coordination()
-        nan = float("nan")
-        out = {"bulk_grains": int(b.sum()), "Z_bulk": float(z[b].mean()) if b.any() else nan,
-               "bulk_volume": nan, "number_density": nan, "packing_fraction": nan}
-        if b.sum() >= 4:
-            rbar = 0.5 * self.mean_diameter
-            per = np.asarray(self.periodic, bool)
-            lo = np.where(per, self.box_lo, self.positions[b].min(axis=0) + rbar)
-            hi = np.where(per, self.box_hi, self.positions[b].max(axis=0) - rbar)
-            # periodic directions span the box, but the vertical never does: it is the pile's height range
-            inside = np.all((self.positions >= lo) & (self.positions < hi), axis=1) & ~self.fixed
-            vol_box = float(np.prod(hi - lo)) if np.all(hi > lo) else 0.0
-            if vol_box > 0:
-                vol = np.pi * self.radii**2 if self.dim == 2 else 4 / 3 * np.pi * self.radii**3
-                out.update(bulk_volume=vol_box, number_density=float(inside.sum() / vol_box),
-                           packing_fraction=float(vol[inside].sum() / vol_box))
-        return out
+        return {"bulk_grains": cb["n_bulk"], "Z_bulk": float(z[b].mean()) if b.any() else float("nan"),
+                "bulk_volume": cb["box_volume"], "number_density": cb["number_density"],
+                "packing_fraction": cb["packing_fraction"]}
 
     # ------------------------------------------------------------------ forces
     def net_forces(self) -> np.ndarray:

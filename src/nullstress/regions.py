@@ -202,41 +202,9 @@ def region_contact_weights(network: ContactNetwork, region: Region, starts, bran
 
 # ---------------------------------------------------------------------------------------------- the bulk
 def counting_box(network: ContactNetwork, margin: float = 3.0) -> dict:
-    """The bulk grains and the box in which their number density is counted.
-
-    The counting box spans the whole box in periodic directions and, elsewhere (the vertical always), the
-    extent of the bulk centres shrunk by one mean radius on each side; every free grain whose centre lies in
-    it counts. A box whose faces do not pass through grain centres makes centre counting unbiased; the
-    bounding box of the centres themselves would overestimate the density by about ``(k / (k - 1))^d`` for a
-    region ``k`` grains across. The residual error is of order ``|spacing - mean diameter| / box length`` for
-    a lattice, and the counting noise for a disordered pack. These are the numbers of
-    :meth:`ContactNetwork.bulk_stats`, with the box itself.
-
-    Returns
-    -------
-    dict
-        ``mask`` (N,) bool bulk grains, ``n_bulk``; ``lo``, ``hi`` (d,) the counting box (``None`` with fewer
-        than 4 bulk grains), ``inside`` (N,) bool grains counted, ``box_volume``, ``number_density`` and
-        ``packing_fraction`` (NaN with fewer than 4 bulk grains or an empty box).
-    """
-    b = network.bulk_mask(margin)
-    nan = float("nan")
-    out = {"mask": b, "n_bulk": int(b.sum()), "lo": None, "hi": None, "inside": np.zeros(network.n_grains, bool),
-           "box_volume": nan, "number_density": nan, "packing_fraction": nan}
-    if b.sum() < 4:
-        return out
-    rbar = 0.5 * network.mean_diameter
-    per = np.asarray(network.periodic, bool)
-    lo = np.where(per, network.box_lo, network.positions[b].min(axis=0) + rbar)
-    hi = np.where(per, network.box_hi, network.positions[b].max(axis=0) - rbar)
-    inside = np.all((network.positions >= lo) & (network.positions < hi), axis=1) & ~network.fixed
-    out.update(lo=lo, hi=hi, inside=inside)
-    vol_box = float(np.prod(hi - lo)) if np.all(hi > lo) else 0.0
-    if vol_box > 0:
-        vol = np.pi * network.radii**2 if network.dim == 2 else 4 / 3 * np.pi * network.radii**3
-        out.update(box_volume=vol_box, number_density=float(inside.sum() / vol_box),
-                   packing_fraction=float(vol[inside].sum() / vol_box))
-    return out
+    """The bulk grains and the box in which their number density is counted:
+    :meth:`ContactNetwork.counting_box` (the same numbers as :meth:`ContactNetwork.bulk_stats`)."""
+    return network.counting_box(margin)
 
 
 def bulk_region(network: ContactNetwork, margin: float = 3.0) -> Region:
