@@ -296,6 +296,8 @@ def _characteristics(u):
     if not (lam[0] < 0 < lam[1]) and not (np.isclose(lam[0], 0) or np.isclose(lam[1], 0)):
         return np.full(2, np.nan), np.full((2, 2), np.nan), False
     a, b = np.sqrt(max(lam[1], 0.0)), np.sqrt(max(-lam[0], 0.0))
+    if a == 0 and b == 0:  # u = 0: the law constrains nothing, so there are no characteristics
+        return np.full(2, np.nan), np.full((2, 2), np.nan), False
     E = np.array([a * V[:, 0] + b * V[:, 1], a * V[:, 0] - b * V[:, 1]])
     E /= np.linalg.norm(E, axis=1, keepdims=True)
     E *= np.where(E[:, 1] > 0, -1.0, 1.0)[:, None]  # point downwards
