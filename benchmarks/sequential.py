@@ -23,30 +23,13 @@ import numpy as np
 
 from nullstress.errors import InputError
 from nullstress.packing.sequential import sequential
+from _baseline import BASELINE, baseline_module  # noqa: E402  (benchmarks/ is the script's folder)
 
-BASELINE = "d61a094"
 
 
 def baseline_sequential(commit=BASELINE):
     """``packing/sequential.py`` as it was at ``commit``, imported beside today's (None if git fails)."""
-    import importlib.util
-    import pathlib
-    import subprocess
-    import sys
-    import tempfile
-    root = pathlib.Path(__file__).resolve().parents[1]
-    try:
-        src = subprocess.run(["git", "-C", str(root), "show", f"{commit}:src/nullstress/packing/sequential.py"],
-                             check=True, capture_output=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    path = pathlib.Path(tempfile.gettempdir()) / f"nullstress_sequential_{commit}.py"
-    path.write_bytes(src)
-    spec = importlib.util.spec_from_file_location("nullstress.packing._sequential_baseline", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return baseline_module("packing/sequential.py", "nullstress.packing._sequential_baseline", commit)
 
 
 def same_pack(a, b):

@@ -25,6 +25,7 @@ import scipy.sparse.linalg as spla
 from nullstress import ContactNetwork, Support
 from nullstress.network import SupportKind
 from nullstress import isostatic as I
+from _baseline import BASELINE, baseline_module  # noqa: E402  (benchmarks/ is the script's folder)
 
 
 def stacked_sequential_pack(n_grains, width=None, seed=0):
@@ -99,29 +100,11 @@ def _t(fn, repeat=1, label=None):
     return best, out
 
 
-BASELINE = "d61a094"   # the commit before isostatic became a package (its one-file isostatic.py is the baseline)
 
 
 def baseline_isostatic(commit=BASELINE):
     """The isostatic module as it was at ``commit``, imported beside today's (``git show``; None if unavailable)."""
-    import importlib.util
-    import pathlib
-    import subprocess
-    import sys
-    import tempfile
-    root = pathlib.Path(__file__).resolve().parents[1]
-    try:
-        src = subprocess.run(["git", "-C", str(root), "show", f"{commit}:src/nullstress/isostatic.py"],
-                             check=True, capture_output=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    path = pathlib.Path(tempfile.gettempdir()) / f"nullstress_isostatic_{commit}.py"
-    path.write_bytes(src)
-    spec = importlib.util.spec_from_file_location("nullstress._isostatic_baseline", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return baseline_module("isostatic.py", "nullstress._isostatic_baseline", commit)
 
 
 def bench_propagate(sizes, base=None):

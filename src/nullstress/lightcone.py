@@ -342,6 +342,7 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
     and a one-line ``summary``.
     """
     from . import response as rs
+    from . import stiffness
     nets = list(networks)
     if not nets:
         raise InputError("compare_verdict: no packs")
@@ -349,8 +350,10 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
         raise InputError("compare_verdict: 2D packs only (the 3D ring uses radial profiles)")
     X = profile_grid(x_max, int(round(x_max * 100)) * 2 + 1)
     per_h = {}
+    Ks = [stiffness.build(n) for n in nets]  # one matrix (and factorisation) per pack for every height
     for h in heights:
-        packs = [rs.stiffness_responses(n, rs.choose_sources(n, sources, height=h, seed=seed)) for n in nets]
+        packs = [rs.stiffness_responses(n, rs.choose_sources(n, sources, height=h, seed=seed), matrix=K)
+                 for n, K in zip(nets, Ks)]
         hm = float(np.mean([r.h for R in packs for r in R]))
         per_h[hm] = pack_mean_profiles(packs, X, smooth)
     lam = np.array([stress_ratio(n)["lambda"] for n in nets])

@@ -30,7 +30,7 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from nullstress import elastic as EL, lightcone as LC, response as rs  # noqa: E402
+from nullstress import elastic as EL, lightcone as LC, response as rs, stiffness  # noqa: E402
 from nullstress.packing import lattices as LT, sequential as SQ  # noqa: E402
 
 #: thresholds of the verdict rules (README "Verdict rules"); R1-R3 live in nullstress.lightcone (shared with
@@ -80,10 +80,11 @@ def depth_fractions(h, depths):
 
 def respond_lammps_arm(arm, nets, p, hs, lstar_store=None):
     for net in nets:
+        K = stiffness.build(net)  # one matrix (and factorisation) per pack for every height
         for h in hs:
             src = rs.choose_sources(net, p["sources"], height=h, seed=int(net.metadata.get("seed", 0) or 0))
             fr = depth_fractions(h, p["lstar_depths"]) if h == max(hs) else (0.25, 0.5, 0.75)
-            R = rs.stiffness_responses(net, src, depth_fractions=fr)
+            R = rs.stiffness_responses(net, src, depth_fractions=fr, matrix=K)
             for r in R:
                 r.above_norm = r.above_fraction / LC.above_share(net, r.source)
             arm.add(h, R)
@@ -191,10 +192,11 @@ def arm_3d(p, t0):
         sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
                     float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
         rows = {}
+        Ks = [stiffness.build(n) for n in nets]  # one matrix per pack for every height
         for h in hs3:
             prof = []
-            for n in nets:
-                R = rs.stiffness_responses(n, rs.choose_sources(n, p["sources"], height=h, seed=1))
+            for n, K in zip(nets, Ks):
+                R = rs.stiffness_responses(n, rs.choose_sources(n, p["sources"], height=h, seed=1), matrix=K)
                 prof.append(np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0))
             prof = np.array(prof)
 

@@ -528,7 +528,7 @@ def _enter(i, r, entries, geo, grid, w):
 def _roll_on_two(r, nC, tb, pos, rad, grid, geo, w):
     """Motion 2 (3D): roll keeping two constraints, sphere-sphere or sphere-wall, along the circle that
     keeps both, to its first event. Returns 1 moved, 0 no admissible such motion, -1 stuck."""
-    Ct, Cd, Cu, S, p, c0r, e1, e2, t, rel, ah, g = w.Ct, w.Cd, w.Cu, w.S, w.p, w.c0r, w.e1, w.e2, w.t, w.rel, w.ah, w.g
+    Ct, Cd, Cu, S, c0r, e1, e2, t, rel, ah, g = w.Ct, w.Cd, w.Cu, w.S, w.c0r, w.e1, w.e2, w.t, w.rel, w.ah, w.g
     tolv, tolcoef = geo.tolv, geo.tolcoef
     for q0 in range(nC):
         for q1 in range(nC):
@@ -607,22 +607,31 @@ def _roll_on_two(r, nC, tb, pos, rad, grid, geo, w):
                 rel[nrel, 1] = _dot(g, e2)
                 rel[nrel, 2] = -tau_j * alpha / sig_j
                 nrel += 1
-            phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, grid.head, grid.nxt, geo,
-                                      Ct, w.Ci, nC, S, 2, rel, nrel, w.bx, w.by, w.bz, w.c0b)
-            if kind < 0:
-                return -1
-            cp, sp = np.cos(phi), np.sin(phi)
-            for c in range(3):
-                p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
-            return 1
+            return _roll_to_event(rho, r, pos, rad, grid, geo, w, nC, 2, nrel)
     return 0
+
+
+@njit(cache=True)
+def _roll_to_event(rho, r, pos, rad, grid, geo, w, nC, nS, nrel):
+    """Roll grain ``w.p`` on the circle of radius ``rho`` about ``w.c0r`` in the plane (``w.e1``, ``w.e2``),
+    kept on its ``nS`` supporters ``w.S``, to the first event of :func:`_circle_event`, and move it there.
+    Returns 1 moved, -1 stuck."""
+    p, c0r, e1, e2 = w.p, w.c0r, w.e1, w.e2
+    phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, grid.head, grid.nxt, geo,
+                              w.Ct, w.Ci, nC, w.S, nS, w.rel, nrel, w.bx, w.by, w.bz, w.c0b)
+    if kind < 0:
+        return -1
+    cp, sp = np.cos(phi), np.sin(phi)
+    for c in range(3):
+        p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
+    return 1
 
 
 @njit(cache=True)
 def _roll_on_one(r, nC, tb, pos, rad, grid, geo, w):
     """Motion 3: roll on one sphere along the great circle in the vertical plane through both centres, to
     its first event. Returns 1 moved, 0 no admissible such motion, -1 stuck."""
-    Ct, Cd, Cu, S, p, c0r, e1, e2, t, v, rel, g = w.Ct, w.Cd, w.Cu, w.S, w.p, w.c0r, w.e1, w.e2, w.t, w.v, w.rel, w.g
+    Ct, Cd, Cu, S, c0r, e1, e2, t, v, rel, g = w.Ct, w.Cd, w.Cu, w.S, w.c0r, w.e1, w.e2, w.t, w.v, w.rel, w.g
     d, tolv, tolcoef = geo.d, geo.tolv, geo.tolcoef
     for q0 in range(nC):
         if Ct[q0] != 0:
@@ -671,14 +680,7 @@ def _roll_on_one(r, nC, tb, pos, rad, grid, geo, w):
         rel[0, 0] = _dot(g, e1)
         rel[0, 1] = _dot(g, e2)
         rel[0, 2] = 0.0
-        phi, kind = _circle_event(p, c0r, e1, e2, rho, r, pos, rad, grid.head, grid.nxt, geo,
-                                  Ct, w.Ci, nC, S, 1, rel, 1, w.bx, w.by, w.bz, w.c0b)
-        if kind < 0:
-            return -1
-        cp, sp = np.cos(phi), np.sin(phi)
-        for c in range(3):
-            p[c] = p[c] + c0r[c] + rho * (cp * e1[c] + sp * e2[c])
-        return 1
+        return _roll_to_event(rho, r, pos, rad, grid, geo, w, nC, 1, 1)
     return 0
 
 
