@@ -68,10 +68,37 @@ class FloorOnly:
 
 
 def pour_params(p, table):
+    """The campaign parameters of one arm; the spec's ``settle`` route applies to frictionless arms only
+    (FIRE minimises an energy: frictional packs always settle by damped dynamics, ``md``)."""
     par = dict(p[table])
-    if p.get("settle"):
+    if p.get("settle") and float(par.get("friction", 0.0)) == 0.0:
         par["settle"] = p["settle"]
     return par
+
+
+def pour_arm(p, table, parameters=None, **kw):
+    """The packs of one arm from resumable campaigns: ``[(state_point, ContactNetwork)]``.
+
+    With ``from_stiffness = k0`` in the table, the kappa values above k0 are made by stiffness continuation
+    from k0 (one campaign) and kappa = k0 itself by a direct pour (another campaign: a continuation must
+    raise kappa); every file records which in ``/metadata/stiffness_protocol``.
+    """
+    par = dict(parameters if parameters is not None else pour_params(p, table))
+    k0 = par.pop("from_stiffness", None)
+    ks = par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]]
+    if k0 is None:
+        return C.campaign_packs(HERE, f"{table}_{p['size']}", par, **kw)
+    if any(float(k) < float(k0) for k in ks):
+        raise SystemExit(f"spec [{table}]: stiffness {ks} below from_stiffness {k0}: a continuation raises kappa")
+    direct = [float(k) for k in ks if float(k) == float(k0)]
+    cont = [float(k) for k in ks if float(k) > float(k0)]
+    out = []
+    if direct:
+        out += C.campaign_packs(HERE, f"{table}_{p['size']}", {**par, "stiffness": direct}, **kw)
+    if cont:
+        out += C.campaign_packs(HERE, f"{table}_cont_{p['size']}",
+                                {**par, "stiffness": cont, "from_stiffness": float(k0)}, **kw)
+    return out
 
 
 def depth_fractions(h, depths):
@@ -170,12 +197,12 @@ def arm_3d(p, t0):
     t3 = dict(p["packs3d"])
     ranks = int(t3.pop("np", 2))
     hs3 = [float(h) for h in t3.pop("heights3d")]
-    if p.get("settle"):
+    if p.get("settle") and float(t3.get("friction", 0.0)) == 0.0:
         t3["settle"] = p["settle"]
     old = os.environ.get(camp.ENV_NP)
     os.environ[camp.ENV_NP] = str(ranks)
     try:
-        packs = C.campaign_packs(HERE, f"packs3d_{p['size']}", t3, parallel=1, timeout=14400)
+        packs = pour_arm(p, "packs3d", t3, parallel=1, timeout=14400)
     finally:
         if old is None:
             os.environ.pop(camp.ENV_NP, None)
@@ -251,8 +278,8 @@ def main():
     arms = {}
     # ---------------------------------------------------------------- packs (resumable campaigns)
     tmo = int(p.get("pack_timeout", 900))   # seconds per pour (the campaign's per-operation limit)
-    fl = C.campaign_packs(HERE, f"packs_{p['size']}", pour_params(p, "packs"), timeout=tmo)
-    fr = C.campaign_packs(HERE, f"friction_{p['size']}", pour_params(p, "friction"), timeout=tmo)
+    fl = pour_arm(p, "packs", timeout=tmo)
+    fr = pour_arm(p, "friction", timeout=tmo)
     log(f"packs: {len(fl)} frictionless, {len(fr)} frictional ({time.time() - t0:.0f} s)")
     kappas = sorted({float(sp["stiffness"]) for sp, _ in fl})
     lstar_resp, dz, ratios, fem_height = {}, {}, {}, []
