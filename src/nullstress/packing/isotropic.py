@@ -8,6 +8,15 @@ criterion of :func:`nullstress.packing.pour.pour`. The protocol lives in ``lammp
 (runnable by hand with ``lmp -in``); this module validates parameters, drives the script in process and
 returns the :class:`ContactNetwork` with the same metadata keys as a pour (``protocol = "isotropic"``).
 
+``periodic_only=True`` (and :func:`isotropic_series`, several pressures on one pack) stops before the floor
+opens and returns the compressed, fully periodic, gravity-free state itself: the jamming calibration of
+O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003), in which ``z - z_c`` and the moduli are measured
+against the distance to jamming. That state is brought to force balance by FIRE at constant box (the
+viscous relaxation alone leaves net forces of order the drag), and its static criterion is relative to the
+contact forces, there being no weight: ``max |net force| < ftol * mean contact force``
+(:func:`periodic_residual`). Contacts across both periodic boundaries are kept (minimum-image branch
+vectors, :meth:`ContactNetwork.minimum_image`).
+
 The question it answers (paper §6.4): does the light cone of a point load need the anisotropic
 contact fabric that gravity deposition builds, or does a jammed isotropic fabric, loaded the same way,
 respond the same?
@@ -16,6 +25,8 @@ from __future__ import annotations
 
 import math
 import tempfile
+
+import numpy as np
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,7 +35,8 @@ from ..errors import InputError, SettleError
 from ..network import ContactNetwork
 from .pour import PourParams, PourRecord, lammps_variables
 
-__all__ = ["IsotropicParams", "isotropic", "isotropic_variables"]
+__all__ = ["IsotropicParams", "isotropic", "isotropic_series", "isotropic_variables", "periodic_residual",
+           "pack_pressure"]
 
 
 @dataclass
@@ -105,8 +117,11 @@ def isotropic_variables(p: IsotropicParams) -> dict:
 
 
 def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None, *, log=None, progress=None,
-              params: IsotropicParams | None = None, **kw) -> ContactNetwork:
+              params: IsotropicParams | None = None, periodic_only=False, **kw) -> ContactNetwork:
     """Compress a frictionless pack isotropically, give it a floor, load it by gravity and settle it.
+
+    With ``periodic_only=True`` it stops after the compression and returns the fully periodic,
+    gravity-free, force-balanced state instead (as :func:`isotropic_series` with one pressure).
 
     Parameters
     ----------
@@ -136,6 +151,10 @@ def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None,
     """
     p = (params or IsotropicParams(dim=dim, grains=grains, seed=seed, stiffness=stiffness, pressure=pressure,
                                    phi=phi, **kw)).validated()
+    if periodic_only:
+        if p.phi is not None:
+            raise InputError("periodic_only compresses to a pressure: give --pressure, not --phi")
+        return isotropic_series([p.pressure], params=p, log=log)[0]
     from .. import engine
     lv = isotropic_variables(p)
     with tempfile.TemporaryDirectory(prefix="nullstress-iso-") as tmp:
@@ -166,3 +185,123 @@ def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None,
             net = sim.extract(metadata=md)
             md["wall_time_s"] = float(time.perf_counter() - t0)
             return net.replace(metadata=md)
+
+
+def pack_pressure(net: ContactNetwork) -> float:
+    """Contact (virial) pressure ``p = Σ_c f_c |l_c| / (d V)`` of a periodic pack, LAMMPS units (force per
+    length in 2D, per area in 3D): the trace of the Love stress ``(1/V) Σ_c f_c l_c ⊗ n_c``."""
+    V = float(np.prod(net.box_hi - net.box_lo))
+    return float(np.sum(net.normal_forces * np.linalg.norm(net.branch_vectors, axis=1)) / (net.dim * V))
+
+
+def periodic_residual(net: ContactNetwork) -> float:
+    """``max |net force| / mean contact force`` over the grains with contacts: the static criterion of a
+    pack without gravity (there is no weight to measure the residual against). Rattlers carry no force."""
+    if net.n_contacts == 0:
+        return float("inf")
+    F = net.net_forces()
+    z = net.coordination()
+    return float(np.max(np.linalg.norm(F[z > 0], axis=1)) / np.mean(net.normal_forces))
+
+
+_FIRE = ("min_style fire", "min_modify norm max")
+
+
+def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=None, fire_maxiter=200000,
+                     **kw) -> list:
+    """Compress one frictionless periodic pack through increasing target pressures; a static,
+    fully periodic, gravity-free :class:`ContactNetwork` at each.
+
+    Parameters
+    ----------
+    pressures : increasing sequence of float
+        Target pressures ``P d^(dim-1) / (m g)`` (the compression continues from one to the next; each is
+        accepted once the relaxed pressure is ``>= plo * P``, so the recorded ``iso_pressure`` is the
+        measured one).
+    params : IsotropicParams, optional
+        Everything else (``pressure`` and ``phi`` are ignored); ``**kw`` build one instead.
+    log : path or None
+        LAMMPS log file.
+    fire_maxiter : int
+        Iteration budget of the FIRE minimisation at constant box after each relaxation.
+
+    Returns
+    -------
+    list of ContactNetwork
+        Periodic in every direction, no walls, zero body forces, metadata as :func:`isotropic` with
+        ``periodic_only = True``, ``gravity = 0``, ``iso_pressure`` (LAMMPS virial, m g / d^(dim-1)),
+        ``pressure_over_kn`` (the contact pressure of :func:`pack_pressure` over ``k_n``, i.e. ``p d / k_n``
+        in 2D units where d ~ 1) and ``static_residual`` (:func:`periodic_residual`).
+
+    Raises
+    ------
+    InputError
+        Bad parameters, or pressures not positive and increasing.
+    SettleError
+        A compression ran out of ``iso_steps``, or FIRE did not reach ``max |net force| < ftol * mean
+        contact force``.
+    """
+    pressures = [float(x) for x in np.atleast_1d(np.asarray(pressures, float))]
+    if not pressures or not all(x > 0 and math.isfinite(x) for x in pressures) or \
+            any(b <= a for a, b in zip(pressures, pressures[1:])):
+        raise InputError(f"pressures {pressures}: expected one or more increasing values > 0, e.g. 1,3,10")
+    base = params or IsotropicParams(**kw)
+    base = IsotropicParams(**{**asdict(base), "pressure": pressures[0], "phi": None}).validated()
+    from .. import engine
+    out = []
+    with tempfile.TemporaryDirectory(prefix="nullstress-iso-") as tmp:
+        logp = Path(log) if log else Path(tmp) / "log.lammps"
+        t0 = time.perf_counter()
+        with engine.Simulation(log=logp) as sim:
+            lv = isotropic_variables(base)
+            for k, P in enumerate(pressures):
+                if k == 0:
+                    sim.run_file(engine.INPUTS / "isotropic.lmp", {**lv, "python_driver": 1, "periodic_only": 1},
+                                 stage="isotropic")
+                else:  # index variables are set once: delete, then define the new target and budget
+                    sim.commands(["variable pressure delete", "variable iso_steps delete",
+                                  "variable iso_resume delete"], "isotropic")
+                    sim.run_file(engine.INPUTS / "isotropic.lmp",
+                                 {"pressure": P, "iso_resume": 1, "iso_steps": sim.step + int(base.iso_steps)},
+                                 stage="isotropic")
+                err = str(sim.variable("iso_error"))
+                if err != "none":
+                    raise SettleError(f"isotropic compression to P = {P:g}: {err}")
+                out.append(_extract_periodic(sim, base, lv, P, t0, fire_maxiter, first=(k == 0)))
+    return out
+
+
+def _extract_periodic(sim, p, lv, P, t0, fire_maxiter, first):
+    """FIRE at constant box (drag off), zero velocities, then the periodic network (zero body forces)."""
+    iso = {k: sim.number(k) for k in ("iso_phi_c", "iso_P_c", "iso_steps_c", "iso_lx", "iso_ly", "iso_lz",
+                                      "iso_relaxes")}
+    kn, dt = sim.number("kn"), sim.number("dt")
+    if first:  # the contact computes physics.lmp would define (engine.Simulation.extract reads them)
+        sim.commands(["compute cprop all property/local patom1 patom2 cutoff radius",
+                      "compute cpl all pair/local fx fy fz p1 p2 p3 p10 p11 p12 cutoff radius"], "isotropic")
+    net = sim.extract()
+    fbar = float(np.mean(net.normal_forces)) if net.n_contacts else 1.0
+    sim.commands(["unfix iso_visc", *_FIRE, "velocity all set 0 0 0",
+                  f"minimize 0.0 {0.1 * p.ftol * fbar!r} {int(fire_maxiter)} {2 * int(fire_maxiter)}",
+                  "velocity all set 0 0 0", f"fix iso_visc all viscous {sim.number('gammav')!r}"], "isotropic")
+    if p.dim == 2:  # enforce2d last again
+        sim.commands(["unfix iso_e2d", "fix iso_e2d all enforce2d"], "isotropic")
+    pp = IsotropicParams._pour(p, width=iso["iso_lx"])
+    md = PourRecord(kn, 0.0, dt, sim.step, time.perf_counter() - t0, sim.version, 1).metadata(pp, lv)
+    net = sim.extract()
+    net = net.replace(body_forces=np.zeros_like(net.body_forces))
+    res = periodic_residual(net)
+    md.update({"protocol": "isotropic", "periodic_only": True, "gravity": 0.0, "k_t": 0.0,
+               "lammps_script": "lammps_inputs/isotropic.lmp", "iso_target": "pressure",
+               "iso_target_value": float(P), "iso_phi": iso["iso_phi_c"], "iso_pressure": iso["iso_P_c"],
+               "iso_steps": int(iso["iso_steps_c"]), "iso_relaxes": int(iso["iso_relaxes"]),
+               "iso_box_x": iso["iso_lx"], "iso_box_y": iso["iso_ly"], "aspect": float(p.aspect),
+               "erate": float(p.erate), "sides": "periodic", "pressure_over_kn": pack_pressure(net) / kn,
+               "static_residual": res, "static_criterion": "max |net force| < ftol * mean contact force",
+               "wall_time_s": float(time.perf_counter() - t0)})
+    if not np.all(net.periodic):
+        raise SettleError(f"the compressed box is not periodic in every direction ({net.periodic.tolist()})")
+    if not res < p.ftol:
+        raise SettleError(f"the compressed periodic pack at P = {P:g} is not static after FIRE: max |net force| "
+                          f"= {res:.3g} x the mean contact force (needed < {p.ftol:g}); raise fire_maxiter")
+    return net.replace(metadata=md)
