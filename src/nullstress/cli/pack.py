@@ -36,6 +36,9 @@ def register(sub):
                         "--pressure, then given a floor and loaded by gravity (lammps_inputs/isotropic.lmp)")
     p.add_argument("--pressure", type=positive, default=10.0, metavar="P",
                    help="isotropic: target pressure of the compression, m g / d; default 10")
+    p.add_argument("--periodic-only", action="store_true",
+                   help="isotropic: stop after the compression and write the fully periodic, gravity-free, "
+                        "force-balanced pack (FIRE at constant box) instead of loading it on a floor")
     p.add_argument("--batch", type=positive_int, default=20, metavar="B", help="rain: grains per batch; default 20")
     p.add_argument("--freeze", type=positive, default=10.0, metavar="D",
                    help="rain: freeze grains deeper than D diameters below the top while raining; default 10")
@@ -87,6 +90,9 @@ def run_pack(args):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
                          "drop --friction and --np")
+    if args.periodic_only and args.protocol != "isotropic":
+        from ..errors import InputError
+        raise InputError("--periodic-only applies to --protocol isotropic: add --protocol isotropic or drop it")
     if args.protocol != "bulk" and (args.settle != "md" or args.from_stiffness is not None):
         from ..errors import InputError
         raise InputError(f"--settle fire and --from-stiffness apply to --protocol bulk; --protocol "
@@ -97,7 +103,7 @@ def run_pack(args):
             from ..packing.isotropic import isotropic
             net = isotropic(dim=params.dim, grains=params.grains, seed=params.seed, stiffness=params.stiffness,
                             pressure=args.pressure, radii=params.radii, log=stem.with_suffix(".log"),
-                            progress=update)
+                            progress=update, periodic_only=args.periodic_only)
         elif params.protocol == "rain":
             from ..packing.rain import from_pour_params, rain
             net = rain(from_pour_params(params, batch=args.batch, freeze=args.freeze),

@@ -204,104 +204,172 @@ def periodic_residual(net: ContactNetwork) -> float:
     return float(np.max(np.linalg.norm(F[z > 0], axis=1)) / np.mean(net.normal_forces))
 
 
-_FIRE = ("min_style fire", "min_modify norm max")
+def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=None, phi_start=0.87,
+                     fire_maxiter=100000, accept=1.3, tries=12, **kw) -> list:
+    """One frictionless periodic pack at several pressures: static, fully periodic, gravity-free networks.
 
-
-def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=None, fire_maxiter=200000,
-                     **kw) -> list:
-    """Compress one frictionless periodic pack through increasing target pressures; a static,
-    fully periodic, gravity-free :class:`ContactNetwork` at each.
+    The protocol of O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003) (§II: quench at fixed packing
+    fraction, then step the packing fraction towards jamming): ``isotropic.lmp`` compresses the random
+    gas to ``phi_start`` (above jamming) and relaxes it; then, from the highest target pressure down, the
+    box and every grain are rescaled (``change_box ... remap``) to a packing fraction estimated from the
+    linear law ``p ∝ φ - φ_c`` of harmonic contacts (secant on the last two jammed states), and FIRE
+    minimises the elastic energy at constant box (contact damping off, no drag, as ``settle_fire.lmp``)
+    until ``max |net force| < ftol/10 * mean contact force``. A state is accepted once its pressure lies
+    within a factor ``accept`` of the target; its measured pressure is what is recorded.
 
     Parameters
     ----------
-    pressures : increasing sequence of float
-        Target pressures ``P d^(dim-1) / (m g)`` (the compression continues from one to the next; each is
-        accepted once the relaxed pressure is ``>= plo * P``, so the recorded ``iso_pressure`` is the
-        measured one).
+    pressures : sequence of float
+        Target pressures ``P d^(dim-1) / (m g)`` (``P / stiffness = p / k_n`` in 2D); any order.
     params : IsotropicParams, optional
         Everything else (``pressure`` and ``phi`` are ignored); ``**kw`` build one instead.
     log : path or None
         LAMMPS log file.
+    phi_start : float
+        Packing fraction of the first, over-compressed state (above jamming: 0.87 for 2D disks).
     fire_maxiter : int
-        Iteration budget of the FIRE minimisation at constant box after each relaxation.
+        Iteration budget of each FIRE minimisation.
+    accept, tries : float, int
+        Acceptance factor on the pressure, and rescalings allowed per target.
 
     Returns
     -------
     list of ContactNetwork
-        Periodic in every direction, no walls, zero body forces, metadata as :func:`isotropic` with
-        ``periodic_only = True``, ``gravity = 0``, ``iso_pressure`` (LAMMPS virial, m g / d^(dim-1)),
-        ``pressure_over_kn`` (the contact pressure of :func:`pack_pressure` over ``k_n``, i.e. ``p d / k_n``
-        in 2D units where d ~ 1) and ``static_residual`` (:func:`periodic_residual`).
+        In the order of ``pressures``: periodic in every direction, no walls, zero body forces, metadata as
+        :func:`isotropic` with ``periodic_only = True``, ``gravity = 0``, ``iso_phi`` (packing fraction),
+        ``iso_pressure`` (LAMMPS virial, m g / d^(dim-1)), ``pressure_over_kn`` (:func:`pack_pressure` over
+        ``k_n``) and ``static_residual`` (:func:`periodic_residual`).
 
     Raises
     ------
     InputError
-        Bad parameters, or pressures not positive and increasing.
+        Bad parameters.
     SettleError
-        A compression ran out of ``iso_steps``, or FIRE did not reach ``max |net force| < ftol * mean
-        contact force``.
+        The first state is not jammed, FIRE does not reach the criterion, or a target is not reached in
+        ``tries`` rescalings.
     """
-    pressures = [float(x) for x in np.atleast_1d(np.asarray(pressures, float))]
-    if not pressures or not all(x > 0 and math.isfinite(x) for x in pressures) or \
-            any(b <= a for a, b in zip(pressures, pressures[1:])):
-        raise InputError(f"pressures {pressures}: expected one or more increasing values > 0, e.g. 1,3,10")
+    P = np.atleast_1d(np.asarray(pressures, float))
+    if P.size == 0 or not np.all(np.isfinite(P)) or not np.all(P > 0) or len(set(P.tolist())) != P.size:
+        raise InputError(f"pressures {P.tolist()}: expected distinct values > 0 (P d^(dim-1)/(m g)), e.g. 1,3,10")
+    if not 0.3 < phi_start < 1:
+        raise InputError(f"phi_start {phi_start}: expected a packing fraction above jamming, e.g. 0.87 (2D)")
+    if not accept > 1 or int(tries) < 1 or int(fire_maxiter) < 1:
+        raise InputError(f"accept={accept}, tries={tries}, fire_maxiter={fire_maxiter}: expected accept > 1, "
+                         f"tries >= 1, fire_maxiter >= 1")
     base = params or IsotropicParams(**kw)
-    base = IsotropicParams(**{**asdict(base), "pressure": pressures[0], "phi": None}).validated()
+    # the first relaxation only removes the kinetic energy (FIRE balances the forces): KE per grain < 1e-6 m g d
+    base = IsotropicParams(**{**asdict(base), "pressure": float(P.max()), "phi": float(phi_start),
+                              "ke_iso": max(base.ke_iso, 1e-6)}).validated()
     from .. import engine
-    out = []
+    out = {}
     with tempfile.TemporaryDirectory(prefix="nullstress-iso-") as tmp:
         logp = Path(log) if log else Path(tmp) / "log.lammps"
         t0 = time.perf_counter()
         with engine.Simulation(log=logp) as sim:
             lv = isotropic_variables(base)
-            for k, P in enumerate(pressures):
-                if k == 0:
-                    sim.run_file(engine.INPUTS / "isotropic.lmp", {**lv, "python_driver": 1, "periodic_only": 1},
-                                 stage="isotropic")
-                else:  # index variables are set once: delete, then define the new target and budget
-                    sim.commands(["variable pressure delete", "variable iso_steps delete",
-                                  "variable iso_resume delete"], "isotropic")
-                    sim.run_file(engine.INPUTS / "isotropic.lmp",
-                                 {"pressure": P, "iso_resume": 1, "iso_steps": sim.step + int(base.iso_steps)},
-                                 stage="isotropic")
-                err = str(sim.variable("iso_error"))
-                if err != "none":
-                    raise SettleError(f"isotropic compression to P = {P:g}: {err}")
-                out.append(_extract_periodic(sim, base, lv, P, t0, fire_maxiter, first=(k == 0)))
-    return out
+            sim.run_file(engine.INPUTS / "isotropic.lmp", {**lv, "python_driver": 1, "periodic_only": 1},
+                         stage="isotropic")
+            err = str(sim.variable("iso_error"))
+            if err != "none":
+                raise SettleError(f"isotropic compression to phi = {phi_start:g}: {err}")
+            kn, d = sim.number("kn"), base.dim
+            unit = sim.number("mref") * base.gravity / sim.number("dmean") ** (d - 1)  # m g / d^(dim-1)
+            sim.commands(["compute cprop all property/local patom1 patom2 cutoff radius",
+                          "compute cpl all pair/local fx fy fz p1 p2 p3 p10 p11 p12 cutoff radius",
+                          "unfix iso_visc", f"pair_coeff * * hooke {kn!r} 0.0 tangential linear_nohistory 0.0 0.0 "
+                          "damping mass_velocity", "min_style fire", "min_modify norm max"], "isotropic")
+            state = _fire(sim, base, fire_maxiter)
+            if state["p"] <= 0 or not state["residual"] < base.ftol:
+                raise SettleError(f"the pack is not jammed at phi_start = {phi_start:g}: raise phi_start")
+            state["fbar"] = _mean_force(sim)
+            jammed = [state]   # (phi, p) of jammed states, for the secant
+            phi_lo = 0.0       # highest packing fraction found unjammed
+            for target in sorted(P.tolist(), reverse=True):
+                tp = target * unit
+                for attempt in range(int(tries) + 1):
+                    if state["p"] > 0 and 1 / accept <= state["p"] / tp <= accept:
+                        break
+                    if attempt == tries:
+                        raise SettleError(f"pressure {target:g} not reached in {tries} rescalings (last p = "
+                                          f"{state['p'] / unit:.4g} at phi {state['phi']:.6f}): raise tries or accept")
+                    ref = state if state["p"] > 0 else jammed[-1]
+                    if len(jammed) >= 2 and abs(jammed[-1]["phi"] - jammed[-2]["phi"]) > 1e-9:
+                        a, b = jammed[-2], jammed[-1]
+                        slope = (b["p"] - a["p"]) / (b["phi"] - a["phi"])
+                    else:  # first step: jamming near 0.84 (2D) / 0.64 (3D)
+                        slope = ref["p"] / max(ref["phi"] - (0.84 if d == 2 else 0.64), 1e-3)
+                    if not slope > 0:
+                        slope = ref["p"] / 1e-2
+                    phi_new = ref["phi"] + (tp - ref["p"]) / slope
+                    if phi_new <= phi_lo:  # below a packing fraction already found unjammed: bisect
+                        phi_new = 0.5 * (phi_lo + ref["phi"])
+                    phi_new = min(max(phi_new, 0.3), ref["phi"] + 0.05)
+                    s = (state["phi"] / phi_new) ** (1.0 / d)
+                    sim.command(f"change_box all x scale {s!r} y scale {s!r}" + (f" z scale {s!r}" if d == 3 else "")
+                                + " remap", "isotropic")
+                    # tolerance on the force scale of the target: mean contact force ~ p (f/p of the reference)
+                    state = _fire(sim, base, fire_maxiter, ref["fbar"] * tp / ref["p"])
+                    if state["p"] > tp / accept ** 2 or (state["p"] > 0 and state["residual"] < base.ftol):
+                        state["fbar"] = _mean_force(sim)
+                        jammed.append(state)
+                    else:  # unjammed, or relaxing towards it: treat as below jamming
+                        phi_lo = max(phi_lo, state["phi"])
+                        state["p"] = 0.0
+                if not state["residual"] < base.ftol:  # aim again at this state's own mean contact force
+                    state = {**state, **_fire(sim, base, fire_maxiter)}
+                net = _periodic_net(sim)
+                res = periodic_residual(net)
+                if not res < base.ftol:
+                    raise SettleError(f"the periodic pack at P = {target:g} is not static after FIRE: max |net "
+                                      f"force| = {res:.3g} x the mean contact force (needed < {base.ftol:g}); "
+                                      f"raise fire_maxiter")
+                if not np.all(net.periodic):
+                    raise SettleError(f"the box is not periodic in every direction ({net.periodic.tolist()})")
+                L = net.box_hi - net.box_lo
+                pp = IsotropicParams._pour(base, width=float(L[0]))
+                md = PourRecord(kn, 0.0, sim.number("dt"), sim.step, time.perf_counter() - t0, sim.version,
+                                1).metadata(pp, lv)
+                md.update({"protocol": "isotropic", "periodic_only": True, "gravity": 0.0, "k_t": 0.0,
+                           "lammps_script": "lammps_inputs/isotropic.lmp", "iso_target": "pressure",
+                           "iso_target_value": float(target), "iso_phi": float(state["phi"]),
+                           "iso_pressure": float(state["p"] / unit), "iso_phi_start": float(phi_start),
+                           "iso_box_x": float(L[0]), "iso_box_y": float(L[1]), "aspect": float(base.aspect),
+                           "sides": "periodic", "pressure_over_kn": pack_pressure(net) / kn,
+                           "fire_iterations": int(state["iters"]), "static_residual": res,
+                           "static_criterion": "max |net force| < ftol * mean contact force (no gravity)",
+                           "wall_time_s": float(time.perf_counter() - t0)})
+                out[target] = net.replace(metadata=md)
+    return [out[t] for t in P.tolist()]
 
 
-def _extract_periodic(sim, p, lv, P, t0, fire_maxiter, first):
-    """FIRE at constant box (drag off), zero velocities, then the periodic network (zero body forces)."""
-    iso = {k: sim.number(k) for k in ("iso_phi_c", "iso_P_c", "iso_steps_c", "iso_lx", "iso_ly", "iso_lz",
-                                      "iso_relaxes")}
-    kn, dt = sim.number("kn"), sim.number("dt")
-    if first:  # the contact computes physics.lmp would define (engine.Simulation.extract reads them)
-        sim.commands(["compute cprop all property/local patom1 patom2 cutoff radius",
-                      "compute cpl all pair/local fx fy fz p1 p2 p3 p10 p11 p12 cutoff radius"], "isotropic")
+def _mean_force(sim):
+    net = _periodic_net(sim)
+    return float(np.mean(net.normal_forces)) if net.n_contacts else 0.0
+
+
+def _periodic_net(sim):
+    """The current state without gravity (the engine's extract adds the weight ``-m g`` as body force)."""
     net = sim.extract()
-    fbar = float(np.mean(net.normal_forces)) if net.n_contacts else 1.0
-    sim.commands(["unfix iso_visc", *_FIRE, "velocity all set 0 0 0",
-                  f"minimize 0.0 {0.1 * p.ftol * fbar!r} {int(fire_maxiter)} {2 * int(fire_maxiter)}",
-                  "velocity all set 0 0 0", f"fix iso_visc all viscous {sim.number('gammav')!r}"], "isotropic")
-    if p.dim == 2:  # enforce2d last again
-        sim.commands(["unfix iso_e2d", "fix iso_e2d all enforce2d"], "isotropic")
-    pp = IsotropicParams._pour(p, width=iso["iso_lx"])
-    md = PourRecord(kn, 0.0, dt, sim.step, time.perf_counter() - t0, sim.version, 1).metadata(pp, lv)
-    net = sim.extract()
-    net = net.replace(body_forces=np.zeros_like(net.body_forces))
-    res = periodic_residual(net)
-    md.update({"protocol": "isotropic", "periodic_only": True, "gravity": 0.0, "k_t": 0.0,
-               "lammps_script": "lammps_inputs/isotropic.lmp", "iso_target": "pressure",
-               "iso_target_value": float(P), "iso_phi": iso["iso_phi_c"], "iso_pressure": iso["iso_P_c"],
-               "iso_steps": int(iso["iso_steps_c"]), "iso_relaxes": int(iso["iso_relaxes"]),
-               "iso_box_x": iso["iso_lx"], "iso_box_y": iso["iso_ly"], "aspect": float(p.aspect),
-               "erate": float(p.erate), "sides": "periodic", "pressure_over_kn": pack_pressure(net) / kn,
-               "static_residual": res, "static_criterion": "max |net force| < ftol * mean contact force",
-               "wall_time_s": float(time.perf_counter() - t0)})
-    if not np.all(net.periodic):
-        raise SettleError(f"the compressed box is not periodic in every direction ({net.periodic.tolist()})")
-    if not res < p.ftol:
-        raise SettleError(f"the compressed periodic pack at P = {P:g} is not static after FIRE: max |net force| "
-                          f"= {res:.3g} x the mean contact force (needed < {p.ftol:g}); raise fire_maxiter")
-    return net.replace(metadata=md)
+    return net.replace(body_forces=np.zeros_like(net.body_forces))
+
+
+def _fire(sim, p, maxiter, fscale=None):
+    """FIRE at constant box to ``max |net force| < ftol/10 * fscale`` (``fscale``: a contact-force scale,
+    default the current mean contact force). Returns the packing fraction, the contact pressure (LAMMPS
+    units), the static residual (:func:`periodic_residual`), the iterations and whether FIRE converged.
+    An unjammed state (its overlaps relax away) ends with a pressure far below the target; the caller
+    decides."""
+    sim.command("run 0 post no", "isotropic")
+    net = _periodic_net(sim)
+    if fscale is None:
+        fscale = float(np.mean(net.normal_forces)) if net.n_contacts else 0.0
+    s0 = sim.step
+    if fscale > 0 and net.n_contacts:
+        sim.commands(["velocity all set 0 0 0", f"minimize 0.0 {0.1 * p.ftol * fscale!r} {int(maxiter)} "
+                      f"{2 * int(maxiter)}", "velocity all set 0 0 0"], "isotropic")
+        net = _periodic_net(sim)
+    V = float(np.prod(net.box_hi - net.box_lo))
+    vol = np.pi * net.radii ** 2 if p.dim == 2 else 4 / 3 * np.pi * net.radii ** 3
+    return {"phi": float(np.sum(vol) / V), "p": pack_pressure(net) if net.n_contacts else 0.0,
+            "residual": periodic_residual(net), "iters": sim.step - s0,
+            "converged": sim.step - s0 < int(maxiter)}
