@@ -191,3 +191,62 @@ def test_bad_input_one_line():
             moduli(walled)
         except exc as e:
             assert "\n" not in str(e)
+
+
+def test_disordered_prestressed_against_relaxed_finite_strain():
+    """The prestress terms in a disordered pack, independently of the stiffness matrix: balance a
+    perturbed, polydisperse, compressed lattice by minimising its exact hooke energy Σ ½ k (a + b − R)²
+    (scipy L-BFGS, fixed contact list), then shear it by ±h, minimise again, and compare the central
+    difference of the exact contact stress with the linear response (prestress included)."""
+    from scipy.optimize import minimize
+
+    k = 100.0
+    base = disordered(seed=5, overlap=0.03)
+    i, j = base.pairs.T
+    rsum = base.radii[i] + base.radii[j]
+    L0 = base.box_hi - base.box_lo
+
+    def relax(eps, x0):
+        F = np.eye(2) + eps
+        X0 = x0 @ F.T
+        lref = base.minimum_image(x0[j] - x0[i]) @ F.T  # the branch vectors, deformed with the box
+
+        def energy(v):
+            v = v.reshape(-1, 2)
+            l = lref + v[j] - v[i]
+            R = np.linalg.norm(l, axis=1)
+            ov = rsum - R
+            g = (-k * ov / R)[:, None] * l  # dE/dl
+            G = np.zeros_like(v)
+            np.add.at(G, j, g)
+            np.add.at(G, i, -g)
+            return 0.5 * k * np.sum(ov ** 2), G.ravel()
+
+        sol = minimize(energy, np.zeros(x0.size), jac=True, method="L-BFGS-B",
+                       options={"gtol": 1e-14, "ftol": 1e-30, "maxiter": 50000, "maxcor": 50})
+        v = sol.x.reshape(-1, 2)
+        l = lref + v[j] - v[i]
+        R = np.linalg.norm(l, axis=1)
+        f = k * (rsum - R)
+        n = l / R[:, None]
+        V = np.prod(L0) * np.linalg.det(F)
+        return X0 + v, np.einsum("c,ck,cl->kl", f * R, n, n) / V, np.abs(sol.jac).max()
+
+    x_bal, _, gmax = relax(np.zeros((2, 2)), base.positions)
+    assert gmax < 1e-9
+    net = ContactNetwork.from_arrays(x_bal, base.radii, box_lo=base.box_lo, box_hi=base.box_hi,
+                                     periodic=[True, True], pairs=base.pairs, metadata={"k_n": k, "friction": 0.0})
+    net = net.replace(normal_forces=k * net.overlaps)
+    assert np.abs(net.net_forces()).max() < 1e-8 * k
+    m = moduli(net)
+    h = 1e-5
+    for (eps, comb), G in zip([(np.array([[0, 0.5], [0.5, 0]]), lambda P: P[0, 1]),
+                               (np.diag([0.5, -0.5]), lambda P: 0.5 * (P[0, 0] - P[1, 1]))], m.shear_modes):
+        _, Pp, _ = relax(h * eps, x_bal)
+        _, Pm, _ = relax(-h * eps, x_bal)
+        assert -(comb(Pp) - comb(Pm)) / (2 * h) == pytest.approx(G, rel=1e-4)
+    _, Pp, _ = relax(h * np.eye(2), x_bal)
+    _, Pm, _ = relax(-h * np.eye(2), x_bal)
+    assert -(np.trace(Pp) - np.trace(Pm)) / 2 / (2 * h) / 2 == pytest.approx(m.bulk, rel=1e-4)
+    # the relaxation matters here: the affine shear modulus is measurably larger
+    assert m.shear < m.shear_affine * (1 - 1e-3)

@@ -29,7 +29,9 @@ from nullstress import io, moduli as MO  # noqa: E402
 from nullstress.network import ContactNetwork  # noqa: E402
 from nullstress.packing.isotropic import IsotropicParams, isotropic_series  # noqa: E402
 
-NETCHECK = HERE.parents[2] / "shared" / "tools" / "netcheck.py"
+# the independent checker beside the checkout (as tests/helpers.netcheck_path), or the shared copy
+NETCHECK = next((q for q in (HERE.parents[2] / "shared" / "tools" / "netcheck.py",
+                             Path("/work/shared/tools/netcheck.py")) if q.exists()), HERE / "no-netcheck")
 
 
 def fit_jamming_point(phi, p):
@@ -114,9 +116,11 @@ def main():
                 q["dphi"] = q["phi"] - phi_c
             b_p, _ = C.fit_power([q["p_kn"] for q in pts], [q["dz"] for q in pts])
             b_phi, _ = C.fit_power([q["dphi"] for q in pts], [q["dz"] for q in pts])
+            hi = pts[1:] if len(pts) > 3 else pts  # without the lowest pressure (finite-size check)
+            b_p_hi, _ = C.fit_power([q["p_kn"] for q in hi], [q["dz"] for q in hi])
             s_gb, _ = C.fit_power([q["dz"] for q in pts], [q["GB"] for q in pts])
             s_gb0, _ = C.fit_power([q["dz"] for q in pts], [q["GB0"] for q in pts])
-            rec = {"seed": seed, "phi_c": phi_c, "alpha": alpha, "beta_p": b_p, "beta_phi": b_phi,
+            rec = {"seed": seed, "phi_c": phi_c, "alpha": alpha, "beta_p": b_p, "beta_p_upper": b_p_hi, "beta_phi": b_phi,
                    "slope_GB": s_gb, "slope_GB0": s_gb0, "points": pts, "seconds": time.time() - t}
             per.append(rec)
             for q in pts:
@@ -137,7 +141,8 @@ def main():
         "exponent β of z − z_iso = A (p/k_n)^β (rattlers removed), fitted per pack over "
         f"{len(pressures)} pressures", v, e, "β in [0.4, 0.6] (1/2 for harmonic contacts, p ∝ Δφ)",
         C.window_verdict(v, e, 0.4, 0.6), f"p/k_n from {min(q['p_kn'] for q in allpts):.2g} to "
-        f"{max(q['p_kn'] for q in allpts):.2g}; N = {p['grains']} {p['radii']} disks", packs=n, source=src,
+        f"{max(q['p_kn'] for q in allpts):.2g}; N = {p['grains']} {p['radii']} disks; without the lowest "
+        f"pressure (N² p/k_n larger): {C.fmt(*C.mean_sem([r['beta_p_upper'] for r in per]))}", packs=n, source=src,
         rule="window_verdict(0.4, 0.6) on β"))
     v, e = C.mean_sem([r["beta_phi"] for r in per])
     claims.append(C.claim(
@@ -228,9 +233,9 @@ def main():
            + C.md_table(["seed", "P target (m g/d)", "p/k_n", "φ", "φ − φ_c", "N", "z", "z − z_iso", "B/k_n",
                          "G/k_n", "G/B", "G/B₀", "residual", "FIRE steps", "crossing"], rows)
            + "\n\n### Per seed\n\n"
-           + C.md_table(["seed", "φ_c", "α", "β (p)", "β (Δφ)", "slope G/B", "slope G/B₀", "seconds"],
+           + C.md_table(["seed", "φ_c", "α", "β (p)", "β (p), upper pressures", "β (Δφ)", "slope G/B", "slope G/B₀", "seconds"],
                         [[r["seed"], f"{r['phi_c']:.5f}", f"{r['alpha']:.3f}", f"{r['beta_p']:.3f}",
-                          f"{r['beta_phi']:.3f}", f"{r['slope_GB']:.3f}", f"{r['slope_GB0']:.3f}",
+                          f"{r['beta_p_upper']:.3f}", f"{r['beta_phi']:.3f}", f"{r['slope_GB']:.3f}", f"{r['slope_GB0']:.3f}",
                           f"{r['seconds']:.0f}"] for r in per]))
     C.write_results(HERE, "jamming", claims, sec, figs, p, time.time() - t0)
     print(C.tables([{"study": "jamming", "claims": claims}]))

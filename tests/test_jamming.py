@@ -1,0 +1,141 @@
+"""Periodic, gravity-free jammed packs (nullstress.packing.isotropic.isotropic_series, periodic_only).
+
+One small LAMMPS series (200 bidisperse disks at two pressures, ~10 s) shared by the tests; bad input is
+checked without LAMMPS. Static criterion without gravity: max |net force| < ftol * mean contact force,
+recomputed here from the arrays (and from the written file), not taken from the metadata.
+"""
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from nullstress import InputError, io
+from nullstress.moduli import moduli
+from nullstress.packing.isotropic import IsotropicParams, isotropic, isotropic_series
+
+from helpers import netcheck_path
+
+PRESSURES = [3.0, 30.0]          # m g / d; p / k_n = P / kappa in 2D
+KAPPA = 1e4
+
+
+@pytest.fixture(scope="module")
+def series():
+    prm = IsotropicParams(dim=2, grains=200, seed=4, stiffness=KAPPA, radii="bidisperse:1.4", aspect=1.0)
+    return isotropic_series(PRESSURES, params=prm)
+
+
+def balance(positions, pairs, normals, fn, n):
+    """max |Σ contact forces| / mean contact force over grains with contacts (docs/conventions.md signs)."""
+    F = np.zeros((n, positions.shape[1]))
+    np.add.at(F, pairs[:, 0], -fn[:, None] * normals)
+    np.add.at(F, pairs[:, 1], fn[:, None] * normals)
+    z = np.bincount(pairs.ravel(), minlength=n)
+    return np.linalg.norm(F[z > 0], axis=1).max() / fn.mean()
+
+
+@pytest.mark.lammps
+def test_static_periodic_gravity_free(series):
+    for net in series:
+        md = net.metadata
+        assert md["protocol"] == "isotropic" and md["periodic_only"] and md["gravity"] == 0.0
+        assert np.all(net.periodic) and net.n_walls == 0 and not np.any(net.fixed)
+        assert np.all(net.body_forces == 0)
+        assert np.all(net.normal_forces > 0) and np.all(net.tangential_forces == 0)
+        res = balance(net.positions, net.pairs, net.normals, net.normal_forces, net.n_grains)
+        assert res < md["ftol"] == 1e-6
+        assert res == pytest.approx(md["static_residual"], rel=1e-6)
+
+
+@pytest.mark.lammps
+def test_pressures_reached_and_jammed(series):
+    """Each state's contact pressure is within the acceptance factor 1.3 of its target, and the
+    rattler-free network has at least the isostatic count; more pressure, more contacts (z − z_c > 0
+    growing: O'Hern et al., PRE 68, 011306 (2003))."""
+    dz = []
+    for P, net in zip(PRESSURES, series):
+        V = np.prod(net.box_hi - net.box_lo)
+        p = np.sum(net.normal_forces * np.linalg.norm(net.branch_vectors, axis=1)) / (2 * V)
+        assert p / net.metadata["k_n"] == pytest.approx(net.metadata["pressure_over_kn"], rel=1e-12)
+        assert 1 / 1.3 <= (p / net.metadata["k_n"]) / (P / KAPPA) <= 1.3
+        core, _ = net.without_rattlers(3)
+        N = core.n_grains
+        z_iso = 2 * (2 * (N - 1) + 1) / N
+        dz.append(2 * core.n_contacts / N - z_iso)
+        assert dz[-1] >= 0
+        assert 0.83 < net.metadata["iso_phi"] < 0.87
+    assert dz[1] > dz[0]
+    assert series[1].metadata["iso_phi"] > series[0].metadata["iso_phi"]
+
+
+@pytest.mark.lammps
+def test_contacts_cross_both_periodic_boundaries(series):
+    """The branch vectors are the minimum images: some contacts cross x, some cross y, all are short."""
+    for net in series:
+        raw = net.positions[net.pairs[:, 1]] - net.positions[net.pairs[:, 0]]
+        np.testing.assert_allclose(net.branch_vectors, net.minimum_image(raw), atol=1e-12)
+        crossing = np.abs(raw - net.branch_vectors) > 1e-9
+        assert crossing[:, 0].any() and crossing[:, 1].any()
+        i, j = net.pairs.T
+        assert np.all(np.linalg.norm(net.branch_vectors, axis=1) < net.radii[i] + net.radii[j])
+
+
+@pytest.mark.lammps
+def test_written_file_netcheck_and_balance(series, tmp_path):
+    """The file passes the independent checker's geometric checks (its residual is per mean body force,
+    zero without gravity, so it is NaN there), and the balance read back from the file holds."""
+    path = tmp_path / "jam.h5"
+    io.write_network(path, series[0])
+    out = subprocess.run([sys.executable, str(netcheck_path()), str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    rep = json.loads(out.stdout.replace("NaN", "null"))
+    assert rep["walls"] == 0 and rep["grains"] == series[0].n_grains
+    assert rep["normal_unit_err"] < 1e-12 and rep["min_normal_force"] > 0
+    assert rep["max_tangential_over_normal"] == 0
+    with h5py.File(path) as f:
+        x = f["grains/position"][()]
+        pair, n, fn = f["contacts/pair"][()], f["contacts/normal"][()], f["contacts/normal_force"][()]
+        assert np.all(f["grains/body_force"][()] == 0)
+    assert balance(x, pair.astype(int), n, fn, len(x)) < 1e-6
+    back = io.read_network(path)
+    assert np.all(back.periodic) and back.metadata["periodic_only"]
+
+
+@pytest.mark.lammps
+def test_moduli_of_a_jammed_pack(series):
+    """Positive moduli; the non-affine relaxation lowers G well below its affine value near jamming
+    (O'Hern et al. 2003, §IV); G/B grows with compression."""
+    ms = [moduli(net) for net in series]
+    for m in ms:
+        assert m.bulk > 0 and m.shear > 0
+        assert m.shear < 0.5 * m.shear_affine
+        assert m.bulk <= m.bulk_affine
+    assert ms[1].ratio > ms[0].ratio
+
+
+def test_bad_input_one_line():
+    for bad in ([], [-1.0], [1.0, 1.0], [float("nan")]):
+        with pytest.raises(InputError, match="expected distinct values > 0") as e:
+            isotropic_series(bad)
+        assert "\n" not in str(e.value)
+    with pytest.raises(InputError, match="phi_start"):
+        isotropic_series([1.0], phi_start=1.5)
+    with pytest.raises(InputError, match="accept"):
+        isotropic_series([1.0], accept=0.5)
+    with pytest.raises(InputError, match="not --phi"):
+        isotropic(periodic_only=True, phi=0.85)
+    with pytest.raises(InputError, match="--radii"):
+        isotropic_series([1.0], radii="bogus")
+
+
+def test_cli_periodic_only_needs_isotropic(tmp_path):
+    out = tmp_path / "x.h5"
+    r = subprocess.run([sys.executable, "-m", "nullstress", "pack", "--periodic-only", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode != 0
+    assert "--periodic-only applies to --protocol isotropic" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists() and not list(tmp_path.iterdir())
