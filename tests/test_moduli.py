@@ -198,10 +198,18 @@ def test_disordered_prestressed_against_relaxed_finite_strain():
     perturbed, polydisperse, compressed lattice by minimising its exact hooke energy Σ ½ k (a + b − R)²
     (scipy L-BFGS, fixed contact list), then shear it by ±h, minimise again, and compare the central
     difference of the exact contact stress with the linear response (prestress included)."""
-    from scipy.optimize import minimize
+    from scipy.optimize import minimize, newton_krylov
 
     k = 100.0
     base = disordered(seed=5, overlap=0.03)
+    # dilute the bonds (z from 6 to about 4.6, each grain keeping at least 3) so that the relaxation is large
+    rng = np.random.default_rng(7)
+    keep = np.ones(base.n_contacts, bool)
+    for c in rng.permutation(base.n_contacts):
+        z = np.bincount(base.pairs[keep].ravel(), minlength=base.n_grains)
+        if keep.sum() > 2.3 * base.n_grains and z[base.pairs[c]].min() > 3:
+            keep[c] = False
+    base = base.filter_contacts(keep)
     i, j = base.pairs.T
     rsum = base.radii[i] + base.radii[j]
     L0 = base.box_hi - base.box_lo
@@ -222,22 +230,25 @@ def test_disordered_prestressed_against_relaxed_finite_strain():
             np.add.at(G, i, -g)
             return 0.5 * k * np.sum(ov ** 2), G.ravel()
 
+        # L-BFGS, then Newton-Krylov on the gradient (finite-difference Jacobian products: no Hessian code)
         sol = minimize(energy, np.zeros(x0.size), jac=True, method="L-BFGS-B",
-                       options={"gtol": 1e-14, "ftol": 1e-30, "maxiter": 50000, "maxcor": 50})
-        v = sol.x.reshape(-1, 2)
+                       options={"gtol": 1e-12, "ftol": 1e-30, "maxiter": 50000, "maxcor": 50})
+        x = newton_krylov(lambda v: energy(v)[1], sol.x, f_tol=1e-12, method="lgmres")
+        v = x.reshape(-1, 2)
         l = lref + v[j] - v[i]
         R = np.linalg.norm(l, axis=1)
         f = k * (rsum - R)
         n = l / R[:, None]
         V = np.prod(L0) * np.linalg.det(F)
-        return X0 + v, np.einsum("c,ck,cl->kl", f * R, n, n) / V, np.abs(sol.jac).max()
+        return X0 + v, np.einsum("c,ck,cl->kl", f * R, n, n) / V, np.abs(energy(x)[1]).max()
 
     x_bal, _, gmax = relax(np.zeros((2, 2)), base.positions)
-    assert gmax < 1e-9
+    assert gmax < 1e-11
     net = ContactNetwork.from_arrays(x_bal, base.radii, box_lo=base.box_lo, box_hi=base.box_hi,
                                      periodic=[True, True], pairs=base.pairs, metadata={"k_n": k, "friction": 0.0})
     net = net.replace(normal_forces=k * net.overlaps)
-    assert np.abs(net.net_forces()).max() < 1e-8 * k
+    assert np.abs(net.net_forces()).max() < 1e-9 * k
+    assert net.n_contacts < 2.35 * net.n_grains
     m = moduli(net)
     h = 1e-5
     for (eps, comb), G in zip([(np.array([[0, 0.5], [0.5, 0]]), lambda P: P[0, 1]),
@@ -249,4 +260,4 @@ def test_disordered_prestressed_against_relaxed_finite_strain():
     _, Pm, _ = relax(-h * np.eye(2), x_bal)
     assert -(np.trace(Pp) - np.trace(Pm)) / 2 / (2 * h) / 2 == pytest.approx(m.bulk, rel=1e-4)
     # the relaxation matters here: the affine shear modulus is measurably larger
-    assert m.shear < m.shear_affine * (1 - 1e-3)
+    assert m.shear < 0.9 * m.shear_affine and m.bulk < m.bulk_affine
