@@ -106,14 +106,16 @@ def test_written_file_netcheck_and_balance(series, tmp_path):
 
 @pytest.mark.lammps
 def test_moduli_of_a_jammed_pack(series):
-    """Positive moduli; the non-affine relaxation lowers G well below its affine value near jamming
-    (O'Hern et al. 2003, §IV); G/B grows with compression."""
+    """The non-affine relaxation lowers G far below its affine value near jamming (O'Hern et al. 2003,
+    §IV) and B below its affine value; B stays of order k_n. G itself may be of either sign in one small
+    pack at fixed box shape (Dagois-Bohy et al., PRL 109, 095703 (2012): finite packings can be unstable
+    to shear), so only its bound is tested; far from jamming it is positive."""
     ms = [moduli(net) for net in series]
     for m in ms:
-        assert m.bulk > 0 and m.shear > 0
+        assert 0 < m.bulk <= m.bulk_affine
         assert m.shear < 0.5 * m.shear_affine
-        assert m.bulk <= m.bulk_affine
-    assert ms[1].ratio > ms[0].ratio
+        assert m.bulk > 0.1 * m.k_n
+    assert ms[1].shear > 0 and ms[1].shear > ms[0].shear
 
 
 def test_bad_input_one_line():

@@ -167,6 +167,7 @@ def main():
         "slope of log(G/B) against log(z − z_iso) (stiffness-matrix moduli with prestress), per pack", v, e,
         "slope in [0.7, 1.3] (1)", C.window_verdict(v, e, 0.7, 1.3),
         f"without the prestress terms (unstressed network of the same contacts): {C.fmt(v0, e0)}; "
+        f"{sum(q['GB'] <= 0 for q in allpts)} of {len(allpts)} packs with G ≤ 0 (left out of the log fit); "
         f"G/B from {min(q['GB'] for q in allpts):.3g} to {max(q['GB'] for q in allpts):.3g}",
         packs=n, source="Ellenbroek, van Hecke & van Saarloos, PRE 80, 061307 (2009); O'Hern et al. 2003",
         rule="window_verdict(0.7, 1.3) on the slope"))
@@ -213,7 +214,8 @@ def main():
         x = np.array([q["dphi"] for q in allpts if q["dphi"] > 0])
         if len(x):
             xs = np.geomspace(x.min(), x.max(), 10)
-            ax[0].loglog(xs, 3.5 * xs ** 0.5, "k--", label="3.5 Δφ^½")
+            c0 = np.median([q["dz"] / q["dphi"] ** 0.5 for q in allpts if q["dphi"] > 0 and q["dz"] > 0])
+            ax[0].loglog(xs, c0 * xs ** 0.5, "k--", label="∝ Δφ^½")
         dz = np.array([q["dz"] for q in allpts if q["dz"] > 0])
         if len(dz):
             zs = np.geomspace(dz.min(), dz.max(), 10)
@@ -221,6 +223,10 @@ def main():
                          label="∝ Δz")
         ax[0].set(xlabel="φ − φ_c", ylabel="z − z_iso", title=f"N = {p['grains']}, {p['radii']}")
         ax[1].set(xlabel="z − z_iso", ylabel="G / B", title="stiffness-matrix moduli")
+        from matplotlib.ticker import NullFormatter
+        for a in ax:
+            a.xaxis.set_minor_formatter(NullFormatter())
+            a.yaxis.set_minor_formatter(NullFormatter())
         ax[0].legend(fontsize=7)
         ax[1].legend(fontsize=7)
         figs = (C.savefig(fig, HERE, "jamming.png"),)

@@ -11,9 +11,10 @@ returns the :class:`ContactNetwork` with the same metadata keys as a pour (``pro
 ``periodic_only=True`` (and :func:`isotropic_series`, several pressures on one pack) stops before the floor
 opens and returns the compressed, fully periodic, gravity-free state itself: the jamming calibration of
 O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003), in which ``z - z_c`` and the moduli are measured
-against the distance to jamming. That state is brought to force balance by FIRE at constant box (the
-viscous relaxation alone leaves net forces of order the drag), and its static criterion is relative to the
-contact forces, there being no weight: ``max |net force| < ftol * mean contact force``
+against the distance to jamming. The gas is compressed above jamming, then brought down to each target
+pressure by rescaling the box and minimising the energy with FIRE at constant box (the viscous relaxation
+stops on the kinetic energy, not on force balance); the static criterion is relative to the contact
+forces, there being no weight: ``max |net force| < ftol * mean contact force``
 (:func:`periodic_residual`). Contacts across both periodic boundaries are kept (minimum-image branch
 vectors, :meth:`ContactNetwork.minimum_image`).
 
