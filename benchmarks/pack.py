@@ -8,7 +8,8 @@ gran/hooke/history). Prints a table; not a timed test.
 
 ``--compare`` pours the same N, kappa and seed with each settle route (``md``: today's damped dynamics;
 ``fire``: FIRE after half the fall; ``fire-cont``: FIRE, poured at ``--from-stiffness`` and raised x10 per
-step) and prints force evaluations (LAMMPS steps; one FIRE iteration is one step), wall time, the residual
+step; ``fire-base`` and ``fire-cont-base``: the same with the ``lammps_inputs/`` of commit ``8a811c8``, before
+the FIRE wall law was restricted to a wall zone, to show the cost per FIRE iteration side by side) and prints force evaluations (LAMMPS steps; one FIRE iteration is one step), wall time, the residual
 reached, Z (bulk), phi (bulk), excess per grain and two P(f) moments, with the ratio of force evaluations
 to ``md`` of the same case; with several seeds, the paired statistics of each route against ``md``.
 
@@ -70,7 +71,34 @@ def bench_chute(nprocs, tmp):
 
 
 ROUTES = {"md": {"settle": "md"}, "fire": {"settle": "fire"}, "fire-cont": {"settle": "fire", "from_stiffness": None},
-          "md-cont": {"settle": "md", "from_stiffness": None}}
+          "md-cont": {"settle": "md", "from_stiffness": None}, "fire-base": {"settle": "fire"},
+          "fire-cont-base": {"settle": "fire", "from_stiffness": None}}
+#: lammps_inputs/ of the ``*-base`` routes: the commit before the FIRE wall zone (settle_fire.lmp applied the
+#: wall law's atom-style formulas to every grain)
+INPUTS_BASELINE = "8a811c8"
+_MIN = re.compile(r"^Loop time of (\S+) on \d+ procs for (\d+) steps with \d+ atoms\s+\S+% CPU use[^\n]*\n\s*"
+                  r"\nMinimization stats", re.M)
+
+
+def baseline_inputs(tmp, commit=INPUTS_BASELINE):
+    """``lammps_inputs/`` as it was at ``commit`` (``git archive``) in ``tmp``; None outside a checkout."""
+    root = Path(__file__).resolve().parents[1]
+    out = Path(tmp) / f"inputs_{commit}"
+    if not out.exists():
+        try:
+            tar = subprocess.run(["git", "-C", str(root), "archive", commit, "lammps_inputs"], check=True,
+                                 capture_output=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        out.mkdir()
+        subprocess.run(["tar", "-x", "-C", str(out)], input=tar, check=True)
+    return out / "lammps_inputs"
+
+
+def fire_cost(text):
+    """(FIRE iterations, LAMMPS loop seconds of the minimisations) summed over a log."""
+    ms = _MIN.findall(text)
+    return sum(int(n) for _, n in ms), sum(float(t) for t, _ in ms)
 
 
 def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls"):
@@ -80,10 +108,22 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
             return None
         kw["from_stiffness"] = from_kappa
     log = Path(tmp) / f"{route}_{n}_{kappa:g}_{seed}_{nprocs}.log"
-    t0 = time.perf_counter()
-    net = pour(PourParams(dim=dim, grains=n, width=width, seed=seed, stiffness=kappa, sides=sides, **kw),
-               log=log, nprocs=nprocs)
-    wall = time.perf_counter() - t0
+    inputs = engine.INPUTS
+    if route.endswith("-base"):
+        inputs = baseline_inputs(tmp)
+        if inputs is None:
+            print(f"# {route}: commit {INPUTS_BASELINE} not available (not a git checkout): skipped", file=sys.stderr)
+            return None
+    old, engine.INPUTS = engine.INPUTS, inputs
+    try:
+        t0 = time.perf_counter()
+        net = pour(PourParams(dim=dim, grains=n, width=width, seed=seed, stiffness=kappa, sides=sides, **kw),
+                   log=log, nprocs=nprocs)
+        wall = time.perf_counter() - t0
+    finally:
+        engine.INPUTS = old
+    fit, fsec = fire_cost(log.read_text())
+    loop, atom_steps, _ = parse_log(log.read_text())
     s = net.summary()
     f = np.asarray(net.normal_forces, float)
     f = f / f.mean()
@@ -92,7 +132,9 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
             "fire_iterations": md.get("fire_iterations", 0), "wall_s": wall, "residual": net.max_residual(),
             "Z": s["Z"], "Z_bulk": s["Z_bulk"], "phi": s["packing_fraction"], "excess": s["excess_per_grain"],
             "f2": float(np.mean(f ** 2)), "p_small": float(np.mean(f < 0.2)), "forces": f,
-            "stages": md.get("stage_steps")}
+            "stages": md.get("stage_steps"),
+            "fire_ms_it": 1e3 * fsec / fit if fit else float("nan"),
+            "dyn_ms_step": 1e3 * (loop - fsec) / (md["lammps_steps"] - fit) if md["lammps_steps"] > fit else float("nan")}
 
 
 def compare(args):
@@ -112,14 +154,15 @@ def compare(args):
                             print(f"# N={n} kappa={kappa:g} seed={seed} {route} ranks={p}: {r['evals']} evals, "
                                   f"{r['wall_s']:.1f} s", file=sys.stderr, flush=True)
     print(f"{'N':>6} {'kappa':>7} {'seed':>4} {'route':>9} {'ranks':>5} {'evals':>8} {'FIRE it':>7} {'md/evals':>8} "
-          f"{'wall s':>8} {'residual':>9} {'Z':>6} {'Z_bulk':>6} {'phi':>6} {'excess':>8} {'<f2>':>6} "
-          f"{'P(f<.2)':>7}")
+          f"{'wall s':>8} {'FIRE ms/it':>10} {'MD ms/step':>10} {'residual':>9} {'Z':>6} {'Z_bulk':>6} {'phi':>6} "
+          f"{'excess':>8} {'<f2>':>6} {'P(f<.2)':>7}")
     for r in rows:
         ref = [q for q in rows if q["route"] == "md" and (q["N"], q["kappa"], q["seed"], q["ranks"]) ==
                (r["N"], r["kappa"], r["seed"], r["ranks"])]
         ratio = ref[0]["evals"] / r["evals"] if ref else float("nan")
         print(f"{r['N']:>6} {r['kappa']:>7.0e} {r['seed']:>4} {r['route']:>9} {r['ranks']:>5} {r['evals']:>8} "
-              f"{r['fire_iterations']:>7} {ratio:>8.2f} {r['wall_s']:>8.1f} {r['residual']:>9.2e} {r['Z']:>6.3f} "
+              f"{r['fire_iterations']:>7} {ratio:>8.2f} {r['wall_s']:>8.1f} {r['fire_ms_it']:>10.3f} {r['dyn_ms_step']:>10.3f} "
+              f"{r['residual']:>9.2e} {r['Z']:>6.3f} "
               f"{r['Z_bulk']:>6.3f} {r['phi']:>6.4f} {r['excess']:>8.4f} {r['f2']:>6.3f} {r['p_small']:>7.3f}")
     if len(args.seeds) > 1:
         from scipy import stats

@@ -158,6 +158,29 @@ def test_sum_rule_and_linearity_on_lattice(mu):
     np.testing.assert_allclose(on_floor.sum(axis=0), F2[src + 3], atol=1e-10)
 
 
+@pytest.mark.parametrize("mu", [0.0, 0.5])
+def test_multi_column_solve_equals_single_solves(mu):
+    """k loads solved as one (N, d, k) block give the k single-load responses (linear algebra, not a copy of
+    the code path: the single solves are the reference), and stiffness_responses (blocks of sources) gives
+    the same floor loads as one source at a time."""
+    net = triangular(16, 10, mu=mu)
+    K = st.build(net)
+    rng = np.random.default_rng(3)
+    F = rng.normal(size=(net.n_grains, 2, 5)) * (~net.fixed)[:, None, None]
+    block = K.solve(F)
+    assert len(block) == 5
+    for c in range(5):
+        one = K.solve(F[:, :, c])
+        np.testing.assert_allclose(block[c].normal_forces, one.normal_forces, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(block[c].displacements, one.displacements, rtol=0, atol=1e-12)
+    src = [int(i) for i in np.nonzero(~net.fixed)[0][-40:]]   # more sources than one block of columns
+    many = rs.stiffness_responses(net, src, matrix=K)
+    for s_, r in zip(src[::7], many[::7]):
+        r1 = rs.stiffness_responses(net, [s_], matrix=K)[0]
+        assert r.source == s_ == r1.source
+        np.testing.assert_allclose(r.floor_loads, r1.floor_loads, rtol=0, atol=1e-10)
+
+
 def test_flamant_on_triangular_half_plane():
     """A point force on the surface of a deep close-packed spring lattice (isotropic elastic): the load on a
     horizontal cut at depth D << depth of the layer follows Flamant's σ_zz in shape and scale."""
@@ -197,6 +220,10 @@ def test_missing_parameters_and_soft_modes():
     F[-1, 0] = 1.0
     with pytest.raises(ns.UnderdeterminedError, match="soft mode"):
         K.solve(F)
+    both = np.stack([np.zeros_like(F), F], axis=2)
+    both[-1, :, 0] = [0.0, -1.0]
+    with pytest.raises(ns.UnderdeterminedError, match="soft mode"):   # one bad column refuses the block
+        K.solve(both)
     F[-1] = [0.0, -1.0]
     r = K.solve(F)   # vertical is fine: the translation mode carries no force
     assert abs(r.wall_normal_forces.sum() - 1) < 1e-9

@@ -321,16 +321,27 @@ def stiffness_responses(network: ContactNetwork, sources, eps=1e-3, direction="v
     """
     from . import stiffness
     K = matrix if matrix is not None else stiffness.build(network, prestress=prestress)
+    sources = [int(s) for s in sources]
     out = []
-    it = progress(list(sources)) if progress else sources
-    for s in it:
-        Fv = np.zeros((network.n_grains, network.dim))
-        Fv[s] = push_vector(network, s, eps, direction)
-        r = K.solve(Fv)
-        out.append(response_from_forces(network, s, Fv[s], r.contact_force_changes, r.wall_force_changes,
-                                        r.normal_forces, r.wall_normal_forces, depth_fractions=depth_fractions,
-                                        method="stiffness", residual=r.residual))
+    # sources are solved in blocks of columns of one multi-right-hand-side solve (the same factorisation)
+    blocks = [sources[i:i + _SOLVE_BLOCK] for i in range(0, len(sources), _SOLVE_BLOCK)]
+    tick = iter(progress(sources)) if progress else None   # the progress bar still counts sources
+    for block in blocks:
+        Fv = np.zeros((network.n_grains, network.dim, len(block)))
+        for c, s in enumerate(block):
+            Fv[s, :, c] = push_vector(network, s, eps, direction)
+        for c, (s, r) in enumerate(zip(block, K.solve(Fv))):
+            out.append(response_from_forces(network, s, Fv[s, :, c], r.contact_force_changes,
+                                            r.wall_force_changes, r.normal_forces, r.wall_normal_forces,
+                                            depth_fractions=depth_fractions, method="stiffness",
+                                            residual=r.residual))
+            if tick is not None:
+                next(tick, None)
     return out
+
+
+#: sources per multi-column solve in :func:`stiffness_responses` (memory: n_dof x this many doubles)
+_SOLVE_BLOCK = 32
 
 
 def _force_vectors(net: ContactNetwork):

@@ -228,23 +228,29 @@ class StiffnessMatrix:
         res = np.linalg.norm(b - self.matrix @ q, axis=0) / np.where(nb > 0, nb, 1.0)
         return q, res
 
-    def solve(self, forces, torques=None, *, max_residual=1e-6) -> LinearResponse:
+    def solve(self, forces, torques=None, *, max_residual=1e-6):
         """Response to extra forces (N, d) (and torques) on the grains: displacements and force changes.
+
+        ``forces`` of shape (N, d, k) (torques (N, r, k)) are k loads solved together (one multi-column solve
+        of the stored factorisation); the result is then a list of k :class:`LinearResponse`.
 
         Raises
         ------
         UnderdeterminedError
             If the relative residual exceeds ``max_residual``: the load drives a soft mode of the pack.
         """
+        multi = np.ndim(forces) == 3
         b = self.load_vector(forces, torques)
         q, res = self.solve_dofs(b)
-        res = float(res)
-        if res > max_residual:
+        worst = float(np.max(res)) if np.size(res) else 0.0
+        if worst > max_residual:
             raise UnderdeterminedError(
-                f"the load has a component on a soft mode of the pack (relative residual {res:.2e} > "
+                f"the load has a component on a soft mode of the pack (relative residual {worst:.2e} > "
                 f"{max_residual:g}); e.g. a horizontal push on a frictionless periodic pack on a frictionless "
                 f"floor has no static answer. Push vertically, or use a frictional floor")
-        return self.forces_from_dofs(q, res)
+        if not multi:
+            return self.forces_from_dofs(q, float(res))
+        return [self.forces_from_dofs(q[:, c], float(res[c])) for c in range(q.shape[1])]
 
     def forces_from_dofs(self, q, residual=float("nan")) -> LinearResponse:
         """Contact and wall force changes for a dof vector ``q`` (see the module notes for the law)."""
