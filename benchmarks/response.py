@@ -12,8 +12,10 @@ solver's Green function (ratio of the floor profiles' Σ|p| and FWHM), and (3) t
 times the stiffness-matrix back ends instead (stiffness.SOLVERS: SuperLU, MKL Pardiso where pypardiso is
 installed) on the same matrix: factorisation, then 100 sources in one multi-right-hand-side solve, and the
 largest relative difference of their solutions (must be <= 1e-10). The matrices are those of geometric
-sequential packs (paper §3; no LAMMPS), frictional (k_t > 0: d + rotations dofs per grain, prestress off,
-which only changes values, not the sparsity the solvers see).
+sequential packs (paper §3; no LAMMPS), frictional by default (k_t > 0: d + rotations dofs per grain,
+prestress off, which only changes values, not the sparsity the solvers see); ``--friction 0`` gives the
+frictionless matrix (d dofs per grain) of the light-cone study's packs, ``--aspect`` the pile's height over
+its width (default 4; the light-cone packs have 0.28).
 """
 from __future__ import annotations
 
@@ -36,9 +38,13 @@ def solvers(a):
           f"{'total s':>8} {'max rel diff':>12}")
     for d in a.dims:
         for n in a.sizes:
-            width = np.sqrt(n / 4) if d == 2 else (n / 4) ** (1 / 3)  # a pile about 4 (2D) or 4 (3D) widths high
+            asp = a.aspect   # pile height / width
+            width = np.sqrt(n / asp) if d == 2 else (n / asp) ** (1 / 3)
             net = sequential(d, n, float(np.ceil(width)), seed=1, sides="periodic")[0]
-            K = st.build(net, k_n=1.0, k_t=2 / 7, friction=0.5, prestress=False)
+            if a.friction > 0:
+                K = st.build(net, k_n=1.0, k_t=2 / 7, friction=a.friction, prestress=False)
+            else:
+                K = st.build(net, k_n=1.0, k_t=0.0, friction=0.0, prestress=False)
             A = (K.matrix + 1e-8 * sp.identity(K.n_dof, format="csc")).tocsc()  # as factorize() shifts K
             B = rng.standard_normal((K.n_dof, a.rhs))
             xs = {}
@@ -74,13 +80,17 @@ def main(argv=None):
     ap.add_argument("--rhs", type=int, default=100)
     ap.add_argument("--grains", type=int, default=200)
     ap.add_argument("--width", type=float, default=16)
-    ap.add_argument("--friction", type=float, default=0.0)
+    ap.add_argument("--friction", type=float, default=None,
+                    help="Coulomb mu (default 0 for the response run, 0.5 for --solvers)")
+    ap.add_argument("--aspect", type=float, default=4.0, help="--solvers: pile height / width (default 4)")
     ap.add_argument("--stiffness", type=float, default=1e4)
     ap.add_argument("--height", type=float, default=5.0)
     ap.add_argument("--sources", type=int, default=2)
     ap.add_argument("--eps", type=float, default=1e-2)
     ap.add_argument("--seed", type=int, default=3)
     a = ap.parse_args(argv)
+    if a.friction is None:
+        a.friction = 0.5 if a.solvers else 0.0
     if a.solvers:
         return solvers(a)
     p = PourParams(dim=2, grains=a.grains, friction=a.friction, width=a.width, sides="periodic",

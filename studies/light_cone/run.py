@@ -380,7 +380,7 @@ def main():
                 log(f"LAMMPS check kappa={kap:g} failed: {str(exc).splitlines()[0][:200]}")
             checks[kap] = d
             log(f"LAMMPS check kappa={kap:g}: {d:.3g} ({time.time() - t:.0f} s)")
-    res3d = arm_3d(p, t0) if p.get("packs3d") else {}
+    res3d = arm_3d(p, t0) if p.get("packs3d") and p.get("arm3d", True) else {}
     return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d)
 
 
@@ -480,8 +480,10 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
     claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                                   "ring index and radius of the mean radial floor profile (3D arm)", None, None,
                                   "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
-                                  "inconclusive", "the 3D arm is in the full size only ([full.packs3d]); not run "
-                                  "at the quick size"))
+                                  "inconclusive", "not run at the quick size (the 3D arm is [full.packs3d])"
+                                  if p["size"] == "quick" else "not run: the 3D arm at the stated size (~2e4 "
+                                  "spheres per pack, 4 seeds, kappa 1e5 and 1e6) costs more than this machine's "
+                                  "budget for the study; see spec.toml [full.packs3d]"))
     # verification rows
     fs = max(abs(r.floor_sum - 1) for a in arms.values() if a.kind != "control-" or "elastic" not in a.name
              for R in a.resp.values() for P in R for r in P if hasattr(r, "floor_sum"))
