@@ -365,8 +365,12 @@ def main():
     # ---------------------------------------------------------------- LAMMPS check (one source per kappa)
     checks = {}
     if p.get("lammps_check"):
+        # the check's own packs ([*.check]: the packs table at a smaller size, one seed) where the spec has
+        # them: LAMMPS's ±ε re-settles of a 7400-disk pack take longer than the rest of the study
+        ck = p.get("check")
+        cnets = fl if not ck else pour_arm(p, "check", {**pour_params(p, "packs"), **ck}, timeout=tmo)
         for kap in kappas:
-            net = next(n for sp, n in sorted(fl, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap)
+            net = next(n for sp, n in sorted(cnets, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap)
             s = rs.choose_sources(net, 1, height=hs[len(hs) // 2], seed=1)
             t = time.time()
             try:
@@ -498,7 +502,9 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
         c = C.claim("the stiffness-matrix response is LAMMPS's linear response (fix addforce, ±ε re-settles), 2D",
                     "Σ|Δp_stiff − Δp_LAMMPS| / Σ|Δp_LAMMPS|, one source per kappa", worst, None, "≲ 1e-2",
                     "supported" if worst < 1e-2 else ("inconclusive" if not np.isfinite(worst) else "not supported"),
-                    ", ".join(f"kappa={k:g}: {v:.3g}" for k, v in checks.items()))
+                    ", ".join(f"kappa={k:g}: {v:.3g}" for k, v in checks.items())
+                    + (f"; on one pack per kappa of {p['check']['grains']} grains, width {p['check']['width']:g} d, "
+                       "made by the packs' own route" if p.get("check") else ""))
         c["kind"] = "verification"
         claims.append(c)
     sec += "\n\n### Controls under the same rules\n\n" + controls_table(arms, stats, hs)
