@@ -94,7 +94,33 @@ def test_md_continuation_is_static_at_the_final_kappa():
     np.testing.assert_allclose(net.normal_forces, _mref(1e4) * net.overlaps, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.lammps
+def test_stage_files_are_the_shorter_pours(tmp_path, capsys):
+    """`--stages all`: the earlier stages of one continuation are, bit for bit, the packs that the direct
+    pour at k0 and the shorter continuation would make (one rank is deterministic), with their own metadata."""
+    f = tmp_path / "lad.h5"
+    common = ["--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire"]
+    assert main(["pack", *common, "--stiffness", "1e5", "--from-stiffness", "1e3", "--stages", "all",
+                 "--json", "--out", str(f)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["stage_files"] == [str(tmp_path / "lad.kappa1e+03.h5"), str(tmp_path / "lad.kappa1e+04.h5")]
+    for k, extra in ((1e3, []), (1e4, ["--from-stiffness", "1e3"])):
+        g = tmp_path / f"ref{k:g}.h5"
+        assert main(["pack", *common, "--stiffness", f"{k:g}", *extra, "--json", "--out", str(g)]) == 0
+        capsys.readouterr()
+        a, b = io.read_network(tmp_path / f"lad.kappa{k:.0e}.h5"), io.read_network(g)
+        assert np.array_equal(a.pairs, b.pairs) and np.array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.normal_forces, b.normal_forces)
+        assert a.metadata["stiffness"] == k and a.metadata["stage_of"] == 1e5
+        assert a.metadata["stiffness_protocol"] == b.metadata["stiffness_protocol"]
+        assert a.metadata["stiffness_stages"] == b.metadata["stiffness_stages"]
+        assert a.max_residual() < FTOL
+    assert io.read_network(f).metadata["stiffness_stages"] == [1e3, 1e4, 1e5]
+
+
 BAD = [
+    (["--stages", "all"], "give --from-stiffness KAPPA0"),
+    (["--stages", "all", "--from-stiffness", "1e3", "--np", "2"], "give --from-stiffness KAPPA0 and drop --np"),
     (["--settle", "fire", "--friction", "0.5"], "needs frictionless contacts"),
     (["--stiffness", "1e4", "--from-stiffness", "1e5"], "expected --from-stiffness < --stiffness"),
     (["--stiffness", "1e4", "--from-stiffness", "1e4"], "expected --from-stiffness < --stiffness"),

@@ -79,26 +79,45 @@ def pour_params(p, table):
 def pour_arm(p, table, parameters=None, **kw):
     """The packs of one arm from resumable campaigns: ``[(state_point, ContactNetwork)]``.
 
-    With ``from_stiffness = k0`` in the table, the kappa values above k0 are made by stiffness continuation
-    from k0 (one campaign) and kappa = k0 itself by a direct pour (another campaign: a continuation must
-    raise kappa); every file records which in ``/metadata/stiffness_protocol``.
+    With ``from_stiffness = k0`` in the table, kappa = k0 is a direct pour (one campaign) and every kappa
+    above it comes from ONE stiffness continuation per seed, from k0 to the largest kappa, that keeps its
+    earlier stages (``nullstress pack --stages all``): the 1e5 pack of a seed is the 1e5 stage of its
+    continuation to 1e6, exactly the pack a continuation stopped at 1e5 would be. The k0 stage of that
+    continuation must equal the direct pour of the same seed (checked here: LAMMPS on one rank is
+    deterministic). Every file records its route in ``/metadata/stiffness_protocol``.
     """
     par = dict(parameters if parameters is not None else pour_params(p, table))
     k0 = par.pop("from_stiffness", None)
-    ks = par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]]
+    ks = [float(k) for k in (par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]])]
     if k0 is None:
         return C.campaign_packs(HERE, f"{table}_{p['size']}", par, **kw)
-    if any(float(k) < float(k0) for k in ks):
-        raise SystemExit(f"spec [{table}]: stiffness {ks} below from_stiffness {k0}: a continuation raises kappa")
-    direct = [float(k) for k in ks if float(k) == float(k0)]
-    cont = [float(k) for k in ks if float(k) > float(k0)]
+    k0 = float(k0)
+    if any(k < k0 for k in ks):
+        raise SystemExit(f"spec [{table}]: stiffness {ks} below from_stiffness {k0:g}: a continuation raises kappa")
     out = []
-    if direct:
-        out += C.campaign_packs(HERE, f"{table}_{p['size']}", {**par, "stiffness": direct}, **kw)
+    if k0 in ks:
+        out += C.campaign_packs(HERE, f"{table}_{p['size']}", {**par, "stiffness": [k0]}, **kw)
+    cont = [k for k in ks if k > k0]
     if cont:
-        out += C.campaign_packs(HERE, f"{table}_cont_{p['size']}",
-                                {**par, "stiffness": cont, "from_stiffness": float(k0)}, **kw)
+        lad = C.campaign_packs(HERE, f"{table}_ladder_{p['size']}",
+                               {**par, "stiffness": [max(cont)], "from_stiffness": k0, "stages": "all"}, **kw)
+        direct = {sp["seed"]: n for sp, n in out}
+        for sp, n in lad:
+            k = float(sp["stiffness"])
+            if k in cont:
+                out.append((sp, n))
+            elif k == k0 and sp["seed"] in direct:
+                d = direct[sp["seed"]]
+                same = (d.n_grains == n.n_grains and np.array_equal(d.pairs, n.pairs)
+                        and float(np.abs(d.positions - n.positions).max()) == 0.0)
+                LADDER_CHECK.append((sp["seed"], bool(same)))
+                log(f"[{table}] seed {sp['seed']}: continuation's kappa={k0:g} stage "
+                    f"{'is bit-identical to' if same else 'DIFFERS from'} the direct pour")
     return out
+
+
+#: (seed, the continuation's first stage is bit-identical to the direct pour) of every ladder (pour_arm)
+LADDER_CHECK = []
 
 
 def depth_fractions(h, depths):
@@ -497,6 +516,16 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                 f"packs and lattices {fs:.2g}, FEM {fe:.2g}")
     c["kind"] = "verification"
     claims.append(c)
+    if LADDER_CHECK:
+        same = sum(ok for _, ok in LADDER_CHECK)
+        c = C.claim("a stiffness continuation's first stage is the direct pour of the same seed (the packs above "
+                    "it are stages of one continuation per seed)", "seeds whose first stage is bit-identical "
+                    "(pairs and positions) to the direct pour, over seeds compared", same / len(LADDER_CHECK), None,
+                    "1 (LAMMPS on one rank is deterministic)",
+                    "supported" if same == len(LADDER_CHECK) else "not supported",
+                    f"{same} of {len(LADDER_CHECK)} seeds")
+        c["kind"] = "verification"
+        claims.append(c)
     if checks:
         worst = max(checks.values()) if all(np.isfinite(list(checks.values()))) else float("nan")
         c = C.claim("the stiffness-matrix response is LAMMPS's linear response (fix addforce, ±ε re-settles), 2D",

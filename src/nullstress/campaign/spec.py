@@ -54,6 +54,8 @@ PARAMETERS = {p.name: p for p in (
     Parameter("protocol", "str", "pour protocol (see `nullstress pack --help`)"),
     Parameter("settle", "str", "settle route of a LAMMPS pour: md or fire"),
     Parameter("from_stiffness", "float", "stiffness continuation of a LAMMPS pour: the kappa it starts from"),
+    Parameter("stages", "str", "a continuation's earlier stages: final (only pack.h5) or all (also "
+              "pack.kappa<K>.h5 for each earlier kappa)", lambda v: v in ("final", "all"), "final or all"),
     Parameter("floor", "any", "floor of a sequential pack (see `nullstress sequential --help`)"),
     Parameter("sources", "int", "number of perturbation sources of `respond`", lambda v: v >= 1, "sources >= 1"),
     Parameter("force", "float", "perturbation force of `respond`, in units of mg", lambda v: v > 0, "a force > 0"),
@@ -148,7 +150,7 @@ def _flags(*names, step=None):
 BUILTIN = {
     "pack": Operation("pack", (("pack", "--np", "{np}", "--out", "{out}", "--json"),), "pack.h5",
                       _flags("dim", "grains", "friction", "seed", "width", "stiffness", "radii", "sides",
-                             "protocol", "max_steps", "settle", "from_stiffness"), mpi=True),
+                             "protocol", "max_steps", "settle", "from_stiffness", "stages"), mpi=True),
     "sequential": Operation("sequential", (("sequential", "--out", "{out}", "--json"),), "pack.h5",
                             _flags("dim", "grains", "width", "seed", "radii", "sides", "floor")),
     "relax": Operation("relax", (("relax", "{source}", "--out", "{out}", "--json"),), "relaxed.h5",

@@ -48,6 +48,10 @@ def register(sub):
     p.add_argument("--from-stiffness", type=float, default=None, metavar="KAPPA0",
                    help="stiffness continuation: pour at KAPPA0, then raise kappa x10 per step to --stiffness, "
                         "settling again after each step (e.g. --stiffness 1e6 --from-stiffness 1e4)")
+    p.add_argument("--stages", choices=["final", "all"], default="final",
+                   help="with --from-stiffness: final (default) writes the pack at --stiffness only; all also "
+                        "writes the static pack of every earlier stage as FILE.kappa<K>.h5 (e.g. pack.kappa1e+04.h5, "
+                        "pack.kappa1e+05.h5), each the pack that pour would be (one rank)")
     p.add_argument("--np", type=positive_int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
@@ -69,6 +73,11 @@ def _progress_bar(max_steps):
     return bar, update
 
 
+def stage_file(stem, kappa) -> Path:
+    """``FILE.kappa<K>.h5`` of an earlier stage of a continuation written to ``FILE.h5`` (``--stages all``)."""
+    return Path(f"{stem}.kappa{kappa:.0e}.h5")
+
+
 def run_pack(args):
     from .. import io
     from ..errors import Terminated
@@ -77,7 +86,16 @@ def run_pack(args):
     stem = Path(args.out).with_suffix("")
     dumps = [f"{stem}.{k}.dump" for k in ("atoms", "contacts", "walls")] if args.dump else []
     # fail before spending LAMMPS time: the network, its LAMMPS log and the dumps all respect --overwrite
-    out = check_outputs([args.out, stem.with_suffix(".log"), *dumps], args.overwrite)
+    staged = []
+    if args.stages == "all":
+        from ..errors import InputError
+        if args.from_stiffness is None or args.nprocs != 1:
+            raise InputError("--stages all keeps the earlier stages of a stiffness continuation on one rank: "
+                             "give --from-stiffness KAPPA0 and drop --np (or use --stages final)")
+        from ..packing.pour import stiffness_ladder
+        ks = stiffness_ladder(PourParams(stiffness=args.stiffness, from_stiffness=args.from_stiffness).validated())
+        staged = [stage_file(stem, k) for k in ks[:-1]]
+    out = check_outputs([args.out, stem.with_suffix(".log"), *dumps, *staged], args.overwrite)
     params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
                         width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
                         protocol="bulk" if args.protocol == "isotropic" else args.protocol,
@@ -104,11 +122,17 @@ def run_pack(args):
                        log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
                        dumps=str(stem) if args.dump else None)
         else:
+            def keep(kappa, network):   # written as they come: a continuation's earlier packs
+                io.write_network(stage_file(stem, kappa), network, overwrite=args.overwrite)
             net = pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
-                       dumps=str(stem) if args.dump else None)
+                       dumps=str(stem) if args.dump else None, stage_networks=keep if staged else None)
     except (KeyboardInterrupt, Terminated):
         # an interrupted run keeps nothing: its partial log and dumps would block the re-run without --overwrite
-        for side in (stem.with_suffix(".log"), *dumps):
+        for side in (stem.with_suffix(".log"), *dumps, *staged):
+            Path(side).unlink(missing_ok=True)
+        raise
+    except Exception:
+        for side in staged:   # a failed continuation leaves no stage files (its log says why it failed)
             Path(side).unlink(missing_ok=True)
         raise
     finally:
@@ -118,5 +142,7 @@ def run_pack(args):
     s["log"] = str(stem.with_suffix(".log"))
     if args.dump:
         s["dumps"] = [f"{stem}.atoms.dump", f"{stem}.contacts.dump", f"{stem}.walls.dump"]
+    if staged:
+        s["stage_files"] = [str(f) for f in staged]
     emit(s, args.json, title=f"nullstress pack -> {out}")
     return 0

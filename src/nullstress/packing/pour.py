@@ -298,7 +298,7 @@ class PourSession:
         return iter((self.sim, self.network, self.report))
 
 
-def settle_pack(sim, p: PourParams, progress=None):
+def settle_pack(sim, p: PourParams, progress=None, on_stage=None):
     """Settle the pour set up in ``sim`` (``pack_setup.lmp`` run) by ``p.settle``, through every stiffness stage.
 
     ``md``: :meth:`Simulation.settle` (fall, viscous, static test). ``fire``: ``fire_switch`` of the fall phase
@@ -306,6 +306,8 @@ def settle_pack(sim, p: PourParams, progress=None):
     (phase 3) with the full force field. A continuation then sets each next kappa (:func:`stiffness_ladder`,
     :meth:`Simulation.set_stiffness`) and settles again: FIRE again, or the viscous and static phases.
     Each stage has the budget ``p.max_steps``. The static criterion is checked in Python by ``settle``.
+    ``on_stage(kappa, report, stages, fall_steps)`` is called after every stage but the last, in the static
+    state of that stage (e.g. to keep the intermediate packs of a continuation, :func:`pour_session`).
 
     Returns ``(SettleReport, stages, fall_steps)``.
 
@@ -317,7 +319,8 @@ def settle_pack(sim, p: PourParams, progress=None):
     from .. import engine
     from ..errors import SettleError
     stages, fall = [], 0
-    for i, kappa in enumerate(stiffness_ladder(p)):
+    ladder = stiffness_ladder(p)
+    for i, kappa in enumerate(ladder):
         s0 = sim.step
         fire_it = 0
         if i > 0:
@@ -344,15 +347,30 @@ def settle_pack(sim, p: PourParams, progress=None):
             sim.restart_settle(phase=2, extra_steps=p.max_steps)
         rep = sim.settle(progress=progress)
         stages.append({"kappa": float(kappa), "steps": int(sim.step - s0), "fire_iterations": fire_it})
+        if on_stage is not None and i < len(ladder) - 1:
+            on_stage(float(kappa), rep, tuple(stages), fall)
     return rep, stages, fall
 
 
-def pour_session(params: PourParams | None = None, *, log=None, progress=None, **kw) -> PourSession:
+def stage_params(p: PourParams, kappa: float) -> PourParams:
+    """The parameters of the pour that an intermediate stage of ``p``'s continuation is: the same protocol
+    stopped at ``kappa`` (a direct pour at ``p.from_stiffness``, a shorter continuation above it)."""
+    import dataclasses
+    k0 = p.from_stiffness
+    return dataclasses.replace(p, stiffness=float(kappa),
+                               from_stiffness=None if k0 is None or kappa <= k0 else float(k0))
+
+
+def pour_session(params: PourParams | None = None, *, log=None, progress=None, stage_networks=None,
+                 **kw) -> PourSession:
     """Pour and settle a pack in this process and keep the LAMMPS instance: the one in-process pour.
 
     Set-up (``pack_setup.lmp``), the insertion check, :func:`settle_pack`, the metadata record and the
     extraction, in that order; the caller owns ``session.sim`` (``with pour_session(p) as s: ...`` closes it),
     so responses and compressions are measured in exactly the settled state with its contact history.
+    ``stage_networks(kappa, network)`` receives the static pack of every intermediate stage of a stiffness
+    continuation, with the metadata of the pour it is (:func:`stage_params`; ``/metadata/stage_of`` is the
+    final kappa): one continuation to 1e6 from 1e4 then also gives the packs at 1e4 and 1e5.
 
     Raises
     ------
@@ -368,7 +386,16 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, *
         sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup")
         _check_inserted(int(sim.lmp.get_natoms()), p)
         t_set = time.perf_counter()
-        rep, stages, fall = settle_pack(sim, p, progress)
+
+        def keep(kappa, rep_k, stages_k, fall_k):
+            pk = stage_params(p, kappa)
+            rec_k = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), rep_k.steps,
+                               time.perf_counter() - t0, sim.version, 1, stages_k, fall_k)
+            md_k = rec_k.metadata(pk)
+            md_k["stage_of"] = float(p.stiffness)
+            stage_networks(kappa, sim.extract(metadata=md_k))
+
+        rep, stages, fall = settle_pack(sim, p, progress, on_stage=keep if stage_networks else None)
         t_run = time.perf_counter()
         rec = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), rep.steps, t_run - t0, sim.version,
                          1, tuple(stages), fall)
@@ -412,7 +439,7 @@ def load_session(network: ContactNetwork, *, restart=None, log=None, phase: int 
 
 
 def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: int = 1, dumps=None,
-         **kw) -> ContactNetwork:
+         stage_networks=None, **kw) -> ContactNetwork:
     """Pour and settle a pack in LAMMPS; return its contact network.
 
     Parameters
@@ -427,6 +454,9 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
         settle routes and continuation, written in the script) and dumps read back.
     dumps : str or None
         Prefix of the final LAMMPS dumps (``.atoms.dump``, ``.contacts.dump``, ``.walls.dump``).
+    stage_networks : callable(kappa, ContactNetwork) or None
+        Receives the static pack of every intermediate stage of a continuation (:func:`pour_session`); one
+        rank only.
 
     Returns
     -------
@@ -442,12 +472,15 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     lvars = lammps_variables(p)
     if int(nprocs) < 1:
         raise InputError(f"--np {nprocs}: expected a number of MPI ranks >= 1")
+    if stage_networks is not None and int(nprocs) != 1:
+        raise InputError(f"--stages all keeps the intermediate packs of a continuation on one rank: drop "
+                         f"--np {nprocs} or use --stages final")
     tmpdir = tempfile.TemporaryDirectory(prefix="nullstress-pour-")
     try:
         logp = Path(log) if log else Path(tmpdir.name) / "log.lammps"
         t0 = time.perf_counter()
         if int(nprocs) == 1:
-            with pour_session(p, log=logp, progress=progress) as s:
+            with pour_session(p, log=logp, progress=progress, stage_networks=stage_networks) as s:
                 if dumps:
                     s.sim.write_dumps(dumps)
                 return s.network
