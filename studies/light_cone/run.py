@@ -79,26 +79,45 @@ def pour_params(p, table):
 def pour_arm(p, table, parameters=None, **kw):
     """The packs of one arm from resumable campaigns: ``[(state_point, ContactNetwork)]``.
 
-    With ``from_stiffness = k0`` in the table, the kappa values above k0 are made by stiffness continuation
-    from k0 (one campaign) and kappa = k0 itself by a direct pour (another campaign: a continuation must
-    raise kappa); every file records which in ``/metadata/stiffness_protocol``.
+    With ``from_stiffness = k0`` in the table, kappa = k0 is a direct pour (one campaign) and every kappa
+    above it comes from ONE stiffness continuation per seed, from k0 to the largest kappa, that keeps its
+    earlier stages (``nullstress pack --stages all``): the 1e5 pack of a seed is the 1e5 stage of its
+    continuation to 1e6, exactly the pack a continuation stopped at 1e5 would be. The k0 stage of that
+    continuation must equal the direct pour of the same seed (checked here: LAMMPS on one rank is
+    deterministic). Every file records its route in ``/metadata/stiffness_protocol``.
     """
     par = dict(parameters if parameters is not None else pour_params(p, table))
     k0 = par.pop("from_stiffness", None)
-    ks = par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]]
+    ks = [float(k) for k in (par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]])]
     if k0 is None:
         return C.campaign_packs(HERE, f"{table}_{p['size']}", par, **kw)
-    if any(float(k) < float(k0) for k in ks):
-        raise SystemExit(f"spec [{table}]: stiffness {ks} below from_stiffness {k0}: a continuation raises kappa")
-    direct = [float(k) for k in ks if float(k) == float(k0)]
-    cont = [float(k) for k in ks if float(k) > float(k0)]
+    k0 = float(k0)
+    if any(k < k0 for k in ks):
+        raise SystemExit(f"spec [{table}]: stiffness {ks} below from_stiffness {k0:g}: a continuation raises kappa")
     out = []
-    if direct:
-        out += C.campaign_packs(HERE, f"{table}_{p['size']}", {**par, "stiffness": direct}, **kw)
+    if k0 in ks:
+        out += C.campaign_packs(HERE, f"{table}_{p['size']}", {**par, "stiffness": [k0]}, **kw)
+    cont = [k for k in ks if k > k0]
     if cont:
-        out += C.campaign_packs(HERE, f"{table}_cont_{p['size']}",
-                                {**par, "stiffness": cont, "from_stiffness": float(k0)}, **kw)
+        lad = C.campaign_packs(HERE, f"{table}_ladder_{p['size']}",
+                               {**par, "stiffness": [max(cont)], "from_stiffness": k0, "stages": "all"}, **kw)
+        direct = {sp["seed"]: n for sp, n in out}
+        for sp, n in lad:
+            k = float(sp["stiffness"])
+            if k in cont:
+                out.append((sp, n))
+            elif k == k0 and sp["seed"] in direct:
+                d = direct[sp["seed"]]
+                same = (d.n_grains == n.n_grains and np.array_equal(d.pairs, n.pairs)
+                        and float(np.abs(d.positions - n.positions).max()) == 0.0)
+                LADDER_CHECK.append((sp["seed"], bool(same)))
+                log(f"[{table}] seed {sp['seed']}: continuation's kappa={k0:g} stage "
+                    f"{'is bit-identical to' if same else 'DIFFERS from'} the direct pour")
     return out
+
+
+#: (seed, the continuation's first stage is bit-identical to the direct pour) of every ladder (pour_arm)
+LADDER_CHECK = []
 
 
 def depth_fractions(h, depths):
@@ -365,8 +384,12 @@ def main():
     # ---------------------------------------------------------------- LAMMPS check (one source per kappa)
     checks = {}
     if p.get("lammps_check"):
+        # the check's own packs ([*.check]: the packs table at a smaller size, one seed) where the spec has
+        # them: LAMMPS's ±ε re-settles of a 7400-disk pack take longer than the rest of the study
+        ck = p.get("check")
+        cnets = fl if not ck else pour_arm(p, "check", {**pour_params(p, "packs"), **ck}, timeout=tmo)
         for kap in kappas:
-            net = next(n for sp, n in sorted(fl, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap)
+            net = next(n for sp, n in sorted(cnets, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap)
             s = rs.choose_sources(net, 1, height=hs[len(hs) // 2], seed=1)
             t = time.time()
             try:
@@ -380,7 +403,7 @@ def main():
                 log(f"LAMMPS check kappa={kap:g} failed: {str(exc).splitlines()[0][:200]}")
             checks[kap] = d
             log(f"LAMMPS check kappa={kap:g}: {d:.3g} ({time.time() - t:.0f} s)")
-    res3d = arm_3d(p, t0) if p.get("packs3d") else {}
+    res3d = arm_3d(p, t0) if p.get("packs3d") and p.get("arm3d", True) else {}
     return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d)
 
 
@@ -480,8 +503,10 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
     claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                                   "ring index and radius of the mean radial floor profile (3D arm)", None, None,
                                   "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
-                                  "inconclusive", "the 3D arm is in the full size only ([full.packs3d]); not run "
-                                  "at the quick size"))
+                                  "inconclusive", "not run at the quick size (the 3D arm is [full.packs3d])"
+                                  if p["size"] == "quick" else "not run: the 3D arm at the stated size (~2e4 "
+                                  "spheres per pack, 4 seeds, kappa 1e5 and 1e6) costs more than this machine's "
+                                  "budget for the study; see spec.toml [full.packs3d]"))
     # verification rows
     fs = max(abs(r.floor_sum - 1) for a in arms.values() if a.kind != "control-" or "elastic" not in a.name
              for R in a.resp.values() for P in R for r in P if hasattr(r, "floor_sum"))
@@ -491,12 +516,24 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                 f"packs and lattices {fs:.2g}, FEM {fe:.2g}")
     c["kind"] = "verification"
     claims.append(c)
+    if LADDER_CHECK:
+        same = sum(ok for _, ok in LADDER_CHECK)
+        c = C.claim("a stiffness continuation's first stage is the direct pour of the same seed (the packs above "
+                    "it are stages of one continuation per seed)", "seeds whose first stage is bit-identical "
+                    "(pairs and positions) to the direct pour, over seeds compared", same / len(LADDER_CHECK), None,
+                    "1 (LAMMPS on one rank is deterministic)",
+                    "supported" if same == len(LADDER_CHECK) else "not supported",
+                    f"{same} of {len(LADDER_CHECK)} seeds")
+        c["kind"] = "verification"
+        claims.append(c)
     if checks:
         worst = max(checks.values()) if all(np.isfinite(list(checks.values()))) else float("nan")
         c = C.claim("the stiffness-matrix response is LAMMPS's linear response (fix addforce, ±ε re-settles), 2D",
                     "Σ|Δp_stiff − Δp_LAMMPS| / Σ|Δp_LAMMPS|, one source per kappa", worst, None, "≲ 1e-2",
                     "supported" if worst < 1e-2 else ("inconclusive" if not np.isfinite(worst) else "not supported"),
-                    ", ".join(f"kappa={k:g}: {v:.3g}" for k, v in checks.items()))
+                    ", ".join(f"kappa={k:g}: {v:.3g}" for k, v in checks.items())
+                    + (f"; on one pack per kappa of {p['check']['grains']} grains, width {p['check']['width']:g} d, "
+                       "made by the packs' own route" if p.get("check") else ""))
         c["kind"] = "verification"
         claims.append(c)
     sec += "\n\n### Controls under the same rules\n\n" + controls_table(arms, stats, hs)
