@@ -41,9 +41,13 @@ START, END = "<!-- results -->", "<!-- /results -->"
 
 
 def options(description: str) -> argparse.Namespace:
-    """Parse the one flag every study takes: ``--quick`` (the few-minute size)."""
+    """Parse the flags every study takes: ``--quick`` (the few-minute size) and ``--cached`` (analyse the
+    packs its campaigns have made so far, pouring nothing; studies without campaigns ignore it)."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--quick", action="store_true", help="the quick size of spec.toml (a few minutes)")
+    ap.add_argument("--cached", action="store_true",
+                    help="pour nothing: analyse the packs the study's campaigns have finished so far (the "
+                         "results then say how many packs each row has)")
     return ap.parse_args()
 
 
@@ -306,13 +310,14 @@ def tables(docs) -> str:
 
 # ------------------------------------------------------------------ LAMMPS packs through a campaign
 def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pack",), parallel: int = 2,
-                  timeout: int = 900):
+                  timeout: int = 900, run: bool = True):
     """Run a ``nullstress.campaign`` and return ``[(state_point, job_directory)]`` for every job.
 
     ``parameters`` is the campaign's ``[parameters]`` table (lists are swept as a product, seeds included).
     The workspace is ``results/campaign_<name>_<hash of the spec>/`` (not committed): a rerun skips the
     operations already done, a killed run redoes only the unfinished jobs, and a failed job keeps its
     reason in its ``job.doc`` (reported here on stderr by the callers that miss its output).
+    ``run=False`` runs nothing: the jobs as they are (an unfinished job has no output yet).
     """
     from nullstress import campaign as camp
     import hashlib
@@ -329,13 +334,15 @@ def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pac
     spec_path = res / f"campaign_{name}.toml"
     _atomic_text(spec_path, text)
     camp.init_campaign(spec_path, directory)
-    camp.run_campaign(directory, parallel=parallel, progress=False)
+    if run:
+        camp.run_campaign(directory, parallel=parallel, progress=False)
     project = signac.get_project(str(directory))
     jobs = sorted(project, key=lambda j: sorted(j.statepoint().items()))
     return [(dict(j.statepoint()), Path(j.path), dict(j.doc)) for j in jobs]
 
 
-def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int = 2, timeout: int = 900):
+def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int = 2, timeout: int = 900,
+                   run: bool = True):
     """Pour LAMMPS packs through :func:`campaign_jobs` (operation ``pack``): ``[(state_point, ContactNetwork)]``.
 
     A pour that failed is left out, with its recorded reason on stderr.
@@ -343,7 +350,7 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
     from nullstress.io import read_network
 
     out = []
-    for sp, path, doc in campaign_jobs(study_dir, name, parameters, ("pack",), parallel, timeout):
+    for sp, path, doc in campaign_jobs(study_dir, name, parameters, ("pack",), parallel, timeout, run):
         if (path / "pack.h5").exists():
             out.append((sp, read_network(path / "pack.h5")))
             # `stages = "all"`: the earlier stages of a continuation (nullstress pack --stages all), each with

@@ -87,6 +87,7 @@ def pour_arm(p, table, parameters=None, **kw):
     deterministic). Every file records its route in ``/metadata/stiffness_protocol``.
     """
     par = dict(parameters if parameters is not None else pour_params(p, table))
+    kw.setdefault("run", not CACHED)
     k0 = par.pop("from_stiffness", None)
     ks = [float(k) for k in (par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]])]
     if k0 is None:
@@ -118,6 +119,8 @@ def pour_arm(p, table, parameters=None, **kw):
 
 #: (seed, the continuation's first stage is bit-identical to the direct pour) of every ladder (pour_arm)
 LADDER_CHECK = []
+#: non-empty with --cached: campaigns are read as they are, nothing is poured
+CACHED = []
 
 
 def depth_fractions(h, depths):
@@ -290,6 +293,8 @@ def verdict3(ok, bad):
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
+    if args.cached:
+        CACHED.append(True)
     t0 = time.time()
     hs = [float(h) for h in p["heights"]]
     X = LC.profile_grid(p["x_max"], int(round(p["x_max"] * 100)) * 2 + 1)
@@ -389,7 +394,11 @@ def main():
         ck = p.get("check")
         cnets = fl if not ck else pour_arm(p, "check", {**pour_params(p, "packs"), **ck}, timeout=tmo)
         for kap in kappas:
-            net = next(n for sp, n in sorted(cnets, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap)
+            net = next((n for sp, n in sorted(cnets, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap),
+                       None)
+            if net is None:
+                log(f"LAMMPS check kappa={kap:g}: no check pack (--cached before it was poured)")
+                continue
             s = rs.choose_sources(net, 1, height=hs[len(hs) // 2], seed=1)
             t = time.time()
             try:
