@@ -353,14 +353,15 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
     for sp, path, doc in campaign_jobs(study_dir, name, parameters, ("pack",), parallel, timeout, run):
         if (path / "pack.h5").exists():
             out.append((sp, read_network(path / "pack.h5")))
-            # `stages = "all"`: the earlier stages of a continuation (nullstress pack --stages all), each with
-            # the state point of the pour it is (its own stiffness; `stage_of` the job's final kappa)
-            for f in sorted(path.glob("pack.kappa*.h5")):
-                net = read_network(f)
-                out.append(({**sp, "stiffness": float(net.metadata["stiffness"]),
-                             "stage_of": float(sp["stiffness"])}, net))
         else:
-            print(f"warning: campaign {name}: job {sp} has no pack ({doc})", file=sys.stderr)
+            print(f"warning: campaign {name}: job {sp} has no pack ({doc or 'not run yet'})", file=sys.stderr)
+        # `stages = "all"`: the earlier stages of a continuation (nullstress pack --stages all), each with the
+        # state point of the pour it is (its own stiffness; `stage_of` the job's final kappa). A stage file is
+        # a finished static pack (written whole) even while, or if, the later stages are still running or fail
+        for f in sorted(path.glob("pack.kappa*.h5")):
+            net = read_network(f)
+            out.append(({**sp, "stiffness": float(net.metadata["stiffness"]), "stage_of": float(sp["stiffness"])},
+                        net))
     return out
 
 
