@@ -232,15 +232,18 @@ def apply_superseded(docs, path: Path = SUPERSEDED) -> list:
     and ``why``. The measured numbers are never changed. An entry that matches no row is an error, so a
     stale entry cannot hide.
     """
-    for d in docs:   # the minimum-pack rule, also on rows written before claim() applied it
-        for c in d.get("claims", []):
+    path = Path(path)
+    entries = tomllib.loads(path.read_text()).get("row", []) if path.exists() else []
+    _apply_entries(docs, entries, path)
+    for d in docs:   # the minimum-pack rule, also on rows written before claim() applied it (after the entries:
+        for c in d.get("claims", []):   # a pack count set there counts too)
             v, why = min_packs(c.get("kind", "claim"), c.get("packs"), c["verdict"])
             if why:
                 c["verdict"], c["why"] = v, why
-    path = Path(path)
-    if not path.exists():
-        return docs
-    entries = tomllib.loads(path.read_text()).get("row", [])
+    return docs
+
+
+def _apply_entries(docs, entries, path):
     for e in entries:
         hits = [c for d in docs if d.get("study") == e["study"] for c in d.get("claims", [])
                 if c["claim"].startswith(e["claim"])]

@@ -37,6 +37,11 @@ from nullstress.packing import lattices as LT, sequential as SQ  # noqa: E402
 #: nullstress compare), R4-R5 here; changing one changes the README too
 DIP_TWO_PEAKS, CONE_WINDOW = LC.DIP_TWO_PEAKS, LC.CONE_WINDOW
 WIDTH_EXPONENT, HEIGHT_EXPONENT = LC.WIDTH_EXPONENT, LC.HEIGHT_EXPONENT
+#: where each rule's expected value comes from (the claims table's "source")
+SRC_CONE = "paper §4.2, §6.4"
+SRC_WIDTH = "paper §4.2; Otto et al., PRE 67, 031302 (2003) for the elastic alternative"
+SRC_HEIGHT = "paper §4.2; Head, Tkachenko & Witten, EPJE 6, 99 (2001)"
+SRC_LSTAR = "paper §6.3; Ellenbroek, van Hecke & van Saarloos, PRE 80, 061307 (2009)"
 LSTAR_WINDOW = (0.7, 1.3)     # slope of log ℓ* against log 1/δZ (the ±2 sem interval inside it)
 RATIO_WINDOW = (0.9, 1.1)     # σxx/σyy over λ (the ±2 sem interval inside it)
 
@@ -283,7 +288,7 @@ def ring_claim(res3d):
                    f"({res3d[kap]['n_packs']} packs)", e.value, e.sem,
                    f"rule R6: ring index + 3 sem < {DIP_TWO_PEAKS} and r_peak/(√λ h) ± 2 sem inside 1 ± {CONE_WINDOW} "
                    "at every h and kappa", "supported" if on_all else ("not supported" if against_all else "inconclusive"),
-                   "; ".join(notes))
+                   "; ".join(notes), packs=min(v["n_packs"] for v in res3d.values()), source=SRC_CONE)
 
 
 def verdict3(ok, bad):
@@ -460,7 +465,8 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                               f"profile at h = {st[hd]['h_mean']:.1f} d ({st[hd]['n_packs']} packs)",
                               st[hd]["stats"]["dip_index"].value, st[hd]["stats"]["dip_index"].sem,
                               f"rule R1: dip + 3 sem < {DIP_TWO_PEAKS} and x_peak/(√λ h) ± 2 sem inside 1 ± {CONE_WINDOW} "
-                              "at every h (§4.2)", v, dips + f"; √λ = {C.fmt(*sl)} from the packs' own τ"))
+                              "at every h (§4.2)", v, dips + f"; √λ = {C.fmt(*sl)} from the packs' own τ",
+                              packs=min(st[h]["n_packs"] for h in hs), source=SRC_CONE))
         we = arms[name].extra["width_exp"]
         claims.append(C.claim(f"§4.2 vs elasticity: each peak narrows relative to the depth (hyperbolic), not a "
                               f"profile scaling with h (elliptic) (kappa = {kap:g})",
@@ -468,14 +474,14 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                               f"rule R2: b + 3 sem < {WIDTH_EXPONENT} (cone); b - 3 sem > {WIDTH_EXPONENT}: "
                               "elastic (b = 0 for a profile that scales with h)",
                               verdict3(we.value + 3 * _s(we) < WIDTH_EXPONENT, we.value - 3 * _s(we) > WIDTH_EXPONENT),
-                              f"{we.n} packs, h = {', '.join(f'{h:g}' for h in hs)} d"))
+                              f"{we.n} packs, h = {', '.join(f'{h:g}' for h in hs)} d", packs=we.n, source=SRC_WIDTH))
         he = arms[name].extra["height_exp"]
         claims.append(C.claim(f"§4.2 / Head et al. 2001: the ray amplitude decays as h^(-1/2), not as h^(-1) "
                               f"(elastic) (kappa = {kap:g})", "exponent c of the mean profile's peak height ∝ h^c",
                               he.value, he.sem, f"rule R3: c - 3 sem > {HEIGHT_EXPONENT} (rays: -1/2, sharp rays 0); "
                               f"c + 3 sem < {HEIGHT_EXPONENT}: elastic (-1)",
                               verdict3(he.value - 3 * _s(he) > HEIGHT_EXPONENT, he.value + 3 * _s(he) < HEIGHT_EXPONENT),
-                              f"{he.n} packs"))
+                              f"{he.n} packs", packs=he.n, source=SRC_HEIGHT))
         rr = np.array([s["ratio"] for s in ratios[kap]])
         m, e = float(rr.mean()), float(rr.std(ddof=1) / np.sqrt(len(rr))) if len(rr) > 1 else float("nan")
         lo, hi = RATIO_WINDOW
@@ -484,7 +490,8 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                               "over packs", m, e, f"rule R5: the ±2 sem interval inside [{lo}, {hi}]",
                               verdict3(m - 2 * _s0(e) > lo and m + 2 * _s0(e) < hi, m + 2 * _s0(e) < lo or m - 2 * _s0(e) > hi),
                               "per pack σxx/σyy, λ: " + ", ".join(f"{s['measured']:.3f}, {s['lambda']:.3f}"
-                                                                  for s in ratios[kap])))
+                                                                  for s in ratios[kap]),
+                              packs=len(rr), source="paper §4.2"))
     # ℓ* against 1/δZ
     inv = [1.0 / np.mean(dz[k]) for k in kappas]
     lv = [ls[k].value for k in kappas]
@@ -507,12 +514,13 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                           verdict3(ok_l, bad_l),
                           "; ".join(f"kappa={k:g}: ℓ* = {C.fmt(ls[k].value, ls[k].sem)} d, 1/δZ = {i:.3g} d"
                                     for k, i in zip(kappas, inv))
-                          + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d"))
+                          + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d",
+                          packs=min(len(dz[k]) for k in kappas), source=SRC_LSTAR))
     ring = ring_claim(res3d)
     claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                                   "ring index and radius of the mean radial floor profile (3D arm)", None, None,
                                   "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
-                                  "inconclusive", "not run at the quick size (the 3D arm is [full.packs3d])"
+                                  "inconclusive", source=SRC_CONE, note= "not run at the quick size (the 3D arm is [full.packs3d])"
                                   if p["size"] == "quick" else "not run: the 3D arm at the stated size (~2e4 "
                                   "spheres per pack, 4 seeds, kappa 1e5 and 1e6) costs more than this machine's "
                                   "budget for the study; see spec.toml [full.packs3d]"))
