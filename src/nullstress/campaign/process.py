@@ -101,7 +101,11 @@ def _clean_job(job, spec, op, fh):
     for part in Path(job.path).glob(".*.part"):
         with contextlib.suppress(FileNotFoundError):
             part.unlink()
-    for stale in (op.output, str(Path(op.output).with_suffix(".log"))):   # the command refuses an existing log too
+    out = Path(op.output)
+    # the command refuses an existing log too, and the stage files of `pack --stages all` (FILE.kappa<K>.h5,
+    # written beside the output as the stages finish): a re-run makes them again, bit for bit
+    stages = [p.name for p in Path(job.path).glob(f"{out.stem}.kappa*{out.suffix}")]
+    for stale in (op.output, str(out.with_suffix(".log")), *stages):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(job.fn(stale))
     _write_lock(fh, {})
