@@ -324,15 +324,16 @@ def test_campaign_timeout_on_a_two_rank_pour_leaves_no_rank(tmp_path):
     proc = _cli(["campaign", "run", str(runs)], env=env)
     while proc.poll() is None:     # collect every process of the run while it goes
         for k in _descendants(proc.pid):
-            try:
-                seen.setdefault(k, Path(f"/proc/{k}/comm").read_text().strip())
+            try:   # every name a pid has had: one first seen before its exec (python -> mpirun) gets both
+                seen.setdefault(k, set()).add(Path(f"/proc/{k}/comm").read_text().strip())
             except OSError:
                 pass
         time.sleep(0.1)
     out, err = proc.communicate()
     assert "timed out" in (out + err)
-    names = list(seen.values())
-    assert names.count("lmp") >= 2 and "mpirun" in names, names     # the two ranks started before the timeout
+    names = sorted(n for ns in seen.values() for n in ns)
+    n_lmp = sum("lmp" in ns for ns in seen.values())
+    assert n_lmp >= 2 and "mpirun" in names, names     # the two ranks started before the timeout
     seen = set(seen)
     deadline = time.monotonic() + 15
     while time.monotonic() < deadline and _ps_survivors(seen, str(tmp_path)):
