@@ -122,8 +122,9 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
         wall = time.perf_counter() - t0
     finally:
         engine.INPUTS = old
-    fit, fsec = fire_cost(log.read_text())
-    loop, atom_steps, _ = parse_log(log.read_text())
+    text = log.read_text()
+    fit, fsec = fire_cost(text)
+    loop, _, _ = parse_log(text)
     s = net.summary()
     f = np.asarray(net.normal_forces, float)
     f = f / f.mean()

@@ -92,7 +92,7 @@ def pour_arm(p, table, parameters=None, **kw):
     deterministic). Every file records its route in ``/metadata/stiffness_protocol``.
     """
     par = dict(parameters if parameters is not None else pour_params(p, table))
-    kw.setdefault("run", not CACHED)
+    kw.setdefault("run", not p.get("cached"))
     k0 = par.pop("from_stiffness", None)
     ks = [float(k) for k in (par["stiffness"] if isinstance(par["stiffness"], list) else [par["stiffness"]])]
     if k0 is None:
@@ -114,8 +114,7 @@ def pour_arm(p, table, parameters=None, **kw):
                 out.append((sp, n))
             elif k == k0 and sp["seed"] in direct:
                 d = direct[sp["seed"]]
-                same = (d.n_grains == n.n_grains and np.array_equal(d.pairs, n.pairs)
-                        and float(np.abs(d.positions - n.positions).max()) == 0.0)
+                same = np.array_equal(d.pairs, n.pairs) and np.array_equal(d.positions, n.positions)
                 LADDER_CHECK.append((sp["seed"], bool(same)))
                 log(f"[{table}] seed {sp['seed']}: continuation's kappa={k0:g} stage "
                     f"{'is bit-identical to' if same else 'DIFFERS from'} the direct pour")
@@ -124,8 +123,6 @@ def pour_arm(p, table, parameters=None, **kw):
 
 #: (seed, the continuation's first stage is bit-identical to the direct pour) of every ladder (pour_arm)
 LADDER_CHECK = []
-#: non-empty with --cached: campaigns are read as they are, nothing is poured
-CACHED = []
 
 
 def depth_fractions(h, depths):
@@ -298,8 +295,7 @@ def verdict3(ok, bad):
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
-    if args.cached:
-        CACHED.append(True)
+    p["cached"] = bool(args.cached)   # campaigns read as they are, nothing poured (recorded in results.json)
     t0 = time.time()
     hs = [float(h) for h in p["heights"]]
     X = LC.profile_grid(p["x_max"], int(round(p["x_max"] * 100)) * 2 + 1)

@@ -84,26 +84,25 @@ def stage_file(stem, kappa) -> Path:
 def run_pack(args):
     from .. import io
     from ..errors import Terminated
-    from ..packing.pour import PourParams, pour
+    from ..packing.pour import PourParams, pour, stiffness_ladder
     from .info import network_summary
     stem = Path(args.out).with_suffix("")
     dumps = [f"{stem}.{k}.dump" for k in ("atoms", "contacts", "walls")] if args.dump else []
-    # fail before spending LAMMPS time: the network, its LAMMPS log and the dumps all respect --overwrite
+    params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
+                        width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
+                        protocol="bulk" if args.protocol == "isotropic" else args.protocol,
+                        max_steps=args.max_steps, settle=args.settle,
+                        from_stiffness=args.from_stiffness).validated()
     staged = []
     if args.stages == "all":
         from ..errors import InputError
         if args.from_stiffness is None or args.nprocs != 1:
             raise InputError("--stages all keeps the earlier stages of a stiffness continuation on one rank: "
                              "give --from-stiffness KAPPA0 and drop --np (or use --stages final)")
-        from ..packing.pour import stiffness_ladder
-        ks = stiffness_ladder(PourParams(stiffness=args.stiffness, from_stiffness=args.from_stiffness).validated())
-        staged = [stage_file(stem, k) for k in ks[:-1]]
+        staged = [stage_file(stem, k) for k in stiffness_ladder(params)[:-1]]
+    # fail before spending LAMMPS time: the network, its LAMMPS log, the dumps and the stage files all
+    # respect --overwrite
     out = check_outputs([args.out, stem.with_suffix(".log"), *dumps, *staged], args.overwrite)
-    params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
-                        width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
-                        protocol="bulk" if args.protocol == "isotropic" else args.protocol,
-                        max_steps=args.max_steps, settle=args.settle,
-                        from_stiffness=args.from_stiffness).validated()
     if args.protocol == "isotropic" and (args.friction != 0 or args.nprocs != 1):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
