@@ -5,6 +5,7 @@ import contextlib
 import json
 import os
 import sys
+import signal
 import threading
 import time
 from pathlib import Path
@@ -198,6 +199,7 @@ def run_campaign(directory, parallel=1, np=None, progress=True, retry_failed=Fal
         for job in jobs:
             if job.doc.get("failures"):
                 job.doc["failures"] = {k: dict(v, resolved=True) for k, v in job.doc["failures"].items()}
+    _workers_die_on_sigterm()
     t0 = time.time()
     stop = threading.Event()
     bar_thread = None
@@ -214,6 +216,21 @@ def run_campaign(directory, parallel=1, np=None, progress=True, retry_failed=Fal
     st = campaign_status(directory)
     st["seconds"] = round(time.time() - t0, 2)
     return st
+
+
+_AT_FORK = []
+
+
+def _workers_die_on_sigterm():
+    """flow's process pool ends with ``Pool.terminate()``, which SIGTERMs its workers and joins them. A worker
+    forked from the command line inherits its SIGTERM handler (raise ``Terminated``, for clean unwinding),
+    and one was seen blocked for ever in the pool's task queue after it (``campaign run --parallel 2``,
+    py-spy: parent in ``Pool._terminate_pool`` joining, worker in ``SimpleQueue.get``). Workers get the
+    default action instead: a job's command dies with its worker (``PR_SET_PDEATHSIG``) and the next run
+    cleans what a killed job left (``process._clean_job``)."""
+    if not _AT_FORK:
+        os.register_at_fork(after_in_child=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
+        _AT_FORK.append(True)
 
 
 def _settled(doc, spec, t0):
