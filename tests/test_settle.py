@@ -127,6 +127,8 @@ BAD = [
     (["--from-stiffness", "-1"], "expected the kappa to pour at, > 0"),
     (["--protocol", "rain", "--settle", "fire"], "apply to --protocol bulk"),
     (["--protocol", "isotropic", "--from-stiffness", "1e3"], "apply to --protocol bulk"),
+    (["--fire-maxiter", "1000"], "iteration budget of --settle fire"),
+    (["--settle", "fire", "--fire-maxiter", "0"], "--fire-maxiter"),
 ]
 
 
@@ -137,6 +139,19 @@ def test_bad_combinations_one_line_error_before_lammps(tmp_path, capsys, args, m
     err = capsys.readouterr().err.strip()
     assert msg in err and len(err.splitlines()) == 1 and err.startswith("nullstress pack: error:")
     assert list(tmp_path.iterdir()) == []  # not even a LAMMPS log: nothing started
+
+
+@pytest.mark.lammps
+def test_fire_budget_refuses_the_pack(tmp_path, capsys):
+    """A FIRE minimisation that misses the static criterion within --fire-maxiter refuses the pack with its
+    numbers and the flag that fixes it, and writes no network."""
+    out = tmp_path / "x.h5"
+    assert main(["pack", "--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire",
+                 "--fire-maxiter", "20", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("nullstress pack: error: FIRE stopped after 20 iterations")
+    assert "raise --fire-maxiter (now 20)" in err
+    assert not out.exists()
 
 
 def test_bad_settle_in_the_library():

@@ -53,6 +53,8 @@ PARAMETERS = {p.name: p for p in (
     Parameter("max_steps", "int", "settle step budget of a LAMMPS pour", lambda v: v >= 1, "a step budget >= 1"),
     Parameter("protocol", "str", "pour protocol (see `nullstress pack --help`)"),
     Parameter("settle", "str", "settle route of a LAMMPS pour: md or fire"),
+    Parameter("fire_maxiter", "int", "FIRE iteration budget of each stage of a LAMMPS pour (settle fire)",
+              lambda v: v >= 1, "an iteration budget >= 1"),
     Parameter("from_stiffness", "float", "stiffness continuation of a LAMMPS pour: the kappa it starts from"),
     Parameter("stages", "str", "a continuation's earlier stages: final (only pack.h5) or all (also "
               "pack.kappa<K>.h5 for each earlier kappa)", lambda v: v in ("final", "all"), "final or all"),
@@ -150,7 +152,8 @@ def _flags(*names, step=None):
 BUILTIN = {
     "pack": Operation("pack", (("pack", "--np", "{np}", "--out", "{out}", "--json"),), "pack.h5",
                       _flags("dim", "grains", "friction", "seed", "width", "stiffness", "radii", "sides",
-                             "protocol", "max_steps", "settle", "from_stiffness", "stages"), mpi=True),
+                             "protocol", "max_steps", "settle", "fire_maxiter", "from_stiffness", "stages"),
+                      mpi=True),
     "sequential": Operation("sequential", (("sequential", "--out", "{out}", "--json"),), "pack.h5",
                             _flags("dim", "grains", "width", "seed", "radii", "sides", "floor")),
     "relax": Operation("relax", (("relax", "{source}", "--out", "{out}", "--json"),), "relaxed.h5",

@@ -48,6 +48,9 @@ def register(sub):
     p.add_argument("--settle", choices=["md", "fire"], default="md",
                    help="md (default): damped dynamics to rest; fire: the same fall for half its length, then "
                         "FIRE energy minimisation (frictionless packs only), checked with the full force field")
+    p.add_argument("--fire-maxiter", type=positive_int, default=None, metavar="N",
+                   help="fire: iteration budget of each FIRE minimisation (one per stiffness stage); default "
+                        "500000. A pack that misses the static criterion within it is refused")
     p.add_argument("--from-stiffness", type=float, default=None, metavar="KAPPA0",
                    help="stiffness continuation: pour at KAPPA0, then raise kappa x10 per step to --stiffness, "
                         "settling again after each step (e.g. --stiffness 1e6 --from-stiffness 1e4)")
@@ -92,7 +95,8 @@ def run_pack(args):
                         width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
                         protocol="bulk" if args.protocol == "isotropic" else args.protocol,
                         max_steps=args.max_steps, settle=args.settle,
-                        from_stiffness=args.from_stiffness).validated()
+                        from_stiffness=args.from_stiffness,
+                        **({} if args.fire_maxiter is None else {"fire_maxiter": args.fire_maxiter})).validated()
     staged = []
     if args.stages == "all":
         from ..errors import InputError
@@ -110,6 +114,9 @@ def run_pack(args):
     if args.periodic_only and args.protocol != "isotropic":
         from ..errors import InputError
         raise InputError("--periodic-only applies to --protocol isotropic: add --protocol isotropic or drop it")
+    if args.fire_maxiter is not None and args.settle != "fire":
+        from ..errors import InputError
+        raise InputError("--fire-maxiter is the iteration budget of --settle fire: add --settle fire or drop it")
     if args.protocol != "bulk" and (args.settle != "md" or args.from_stiffness is not None):
         from ..errors import InputError
         raise InputError(f"--settle fire and --from-stiffness apply to --protocol bulk; --protocol "

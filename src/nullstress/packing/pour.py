@@ -88,7 +88,10 @@ class PourParams:
     continuation_factor : ratio of two successive kappa of the continuation (> 1)
     fire_switch : fraction of the fall phase (``fallfac`` free-fall times of the top of the insertion cloud)
         run as real dynamics before FIRE takes over; 0.5: the top of the cloud has fallen its own height
-    fire_maxiter : iteration budget of each FIRE minimisation
+    fire_maxiter : iteration budget of each FIRE minimisation (one per stage); 500000: the kappa = 1e6 stage
+        of a 7400-disk continuation took 109-182 thousand iterations (studies/light_cone), and 200000 refused
+        one seed of four. The budget only decides whether a pack is refused: LAMMPS on one rank is
+        deterministic, so a pack that converges within both budgets is the same pack
     """
 
     dim: int = 2
@@ -110,7 +113,7 @@ class PourParams:
     from_stiffness: float | None = None
     continuation_factor: float = 10.0
     fire_switch: float = 0.5
-    fire_maxiter: int = 200_000
+    fire_maxiter: int = 500_000
 
     def validated(self) -> "PourParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
@@ -341,7 +344,8 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None):
             fm = sim.number("fire_fmax")
             if not fm < p.ftol:
                 raise SettleError(f"FIRE stopped after {fire_it} iterations at kappa {kappa:g} with max |net force| "
-                                  f"= {fm:.3g} m g (needed < {p.ftol:g}): raise fire_maxiter, or use --settle md")
+                                  f"= {fm:.3g} m g (needed < {p.ftol:g}): raise --fire-maxiter (now {p.fire_maxiter}), "
+                                  f"or use --settle md")
             sim.restart_settle(phase=3, extra_steps=p.max_steps)
         elif i > 0:
             sim.restart_settle(phase=2, extra_steps=p.max_steps)
