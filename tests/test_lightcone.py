@@ -51,6 +51,27 @@ def test_elastic_scaling_gives_the_elastic_exponents():
     assert LC.depth_exponent(X, prof, "peak_width", n_boot=20).value == pytest.approx(0.0, abs=1e-12)
 
 
+def test_profile_resolution_closed_form_and_the_gate():
+    X = LC.profile_grid(3.0, 601)
+    m = rs.flamant(X)
+    d = 0.1 * np.sin(3 * X)
+    # two packs m ± d: pointwise std(ddof=1) = √2 |d|, over √2 packs: the sem is |d|
+    assert LC.profile_resolution(np.array([m + d, m - d])) == pytest.approx(np.linalg.norm(d) / np.linalg.norm(m))
+    assert LC.profile_resolution(m[None, :]) == 0.0        # one profile: an exact arm
+    # n packs of the same noise amplitude: E falls as 1/√n
+    rng = np.random.default_rng(2)
+    noise = rng.normal(size=(64, len(X)))
+    e16 = LC.profile_resolution(m + 0.5 * noise[:16])
+    e64 = LC.profile_resolution(m + 0.5 * noise)
+    assert e16 / e64 == pytest.approx(2.0, rel=0.1)
+    # the gate keeps the clean depths and drops the one whose mean the packs do not pin down
+    prof = {2.0: np.tile(m, (4, 1)) + 1e-3 * noise[:4], 4.0: np.tile(m, (4, 1)) + 1e-3 * noise[4:8],
+            8.0: np.tile(m, (4, 1)) + 5.0 * noise[8:12]}
+    assert LC.resolved_heights(prof) == [2.0, 4.0]
+    assert LC.profile_resolution(prof[8.0]) > LC.RESOLVED > LC.profile_resolution(prof[4.0])
+    assert LC.rule_exponent(None, LC.WIDTH_EXPONENT, True) == "undecided"
+
+
 def test_bootstrap_over_packs_matches_the_standard_error_of_a_mean():
     rng = np.random.default_rng(3)
     v = rng.normal(size=60)

@@ -312,7 +312,8 @@ def render_markdown(cfg: CompareConfig, summary: dict) -> str:
               "(`isostatic.LowestBasis`).", ""]
     lines += ["Light-cone rules of `studies/light_cone` (R1: two peaks at ±√λ h with a central dip; R2: peak "
               "width / h falls with depth; R3: peak height decays as h^-1/2, not h^-1; errors by bootstrap over "
-              "packs):", ""]
+              "packs; a depth enters only where the mean profile over packs is resolved, relative standard error "
+              "E < 0.25, and R2 and R3 need three such depths):", ""]
     for a in summary["table"]:
         lc = a.get("light_cone") or {}
         lines.append(f"- mu = {a['friction']:g}: {lc.get('summary', 'not computed')}")

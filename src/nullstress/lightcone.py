@@ -33,7 +33,8 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
            "bootstrap_packs", "statistics_with_errors", "depth_exponent", "relative_deviation",
            "crossing_depth", "lstar_estimate", "above_share", "slope_fit", "stress_ratio", "excess_coordination_bulk",
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
-           "WIDTH_EXPONENT", "HEIGHT_EXPONENT"]
+           "WIDTH_EXPONENT", "HEIGHT_EXPONENT", "RESOLVED", "MIN_RESOLVED_DEPTHS", "profile_resolution",
+           "resolved_heights"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -291,8 +292,43 @@ WIDTH_EXPONENT = -0.25        # R2: hyperbolic if the exponent of (peak width / 
 HEIGHT_EXPONENT = -0.75       # R3: ray-like if the peak-height exponent - 3 sem is above this (elastic: -1)
 
 
+#: The resolution gate of R1-R3 (README "Verdict rules", stated before the 6-pack run at kappa 1e5 and 1e6): a
+#: depth h enters a rule only if the mean profile over packs is resolved there, its relative standard error
+#: :func:`profile_resolution` below RESOLVED; R2 and R3 need at least MIN_RESOLVED_DEPTHS such depths.
+RESOLVED = 0.25
+MIN_RESOLVED_DEPTHS = 3
+
+
 def _sem(e):
     return e.sem if np.isfinite(e.sem) else 0.0
+
+
+def profile_resolution(profiles) -> float:
+    """``E = ‖s‖₂ / ‖p̄‖₂``: the relative standard error of the mean over packs of ``profiles`` (n_packs, nX),
+    with ``s`` the pointwise standard error of the mean over packs, ``std(ddof=1) / √n``.
+
+    ``E`` is what the ensemble leaves unknown of the mean profile: a statistic of the mean profile (a peak's
+    position, width or height) means something only where ``E`` is well below 1; where the mean is dominated
+    by what its packs do not share, the highest "peak" is a noise spike. Sources of one pack are averaged
+    before (one profile per pack), so ``E`` counts independent packs only. ``0`` for one profile: an exact
+    arm (the crystal, the finite-element layer), which has nothing to average.
+    """
+    P = np.asarray(profiles, float)
+    if P.ndim != 2 or len(P) < 1:
+        raise InputError(f"profile_resolution: expected (n_packs, nX) profiles, got shape {P.shape}")
+    if len(P) == 1:
+        return 0.0
+    m = P.mean(axis=0)
+    nm = np.linalg.norm(m)
+    if nm == 0:
+        return float("inf")
+    return float(np.linalg.norm(P.std(axis=0, ddof=1) / np.sqrt(len(P))) / nm)
+
+
+def resolved_heights(profiles_by_h: dict) -> list:
+    """The heights of ``profiles_by_h`` (``h -> (n_packs, nX)``) whose mean profile passes the gate
+    (:func:`profile_resolution` < :data:`RESOLVED`), in increasing order."""
+    return [h for h in sorted(profiles_by_h) if profile_resolution(profiles_by_h[h]) < RESOLVED]
 
 
 def rule_cone(stats: dict, sqrt_lambda, sqrt_lambda_sem=0.0):
@@ -316,9 +352,12 @@ def rule_cone(stats: dict, sqrt_lambda, sqrt_lambda_sem=0.0):
     return bool(two and inside), bool(one or outside), float(r), rse
 
 
-def rule_exponent(est: Estimate, threshold: float, cone_below: bool) -> str:
+def rule_exponent(est: Estimate | None, threshold: float, cone_below: bool) -> str:
     """Rules R2/R3: ``"cone"`` if the 3-sem interval is on the cone side of ``threshold``, ``"elastic"`` if on
-    the other side, ``"undecided"`` otherwise. ``cone_below``: the cone side is below (R2) or above (R3)."""
+    the other side, ``"undecided"`` otherwise (also for ``None``: an exponent the resolution gate left
+    without :data:`MIN_RESOLVED_DEPTHS` depths). ``cone_below``: the cone side is below (R2) or above (R3)."""
+    if est is None:
+        return "undecided"
     lo, hi = est.value - 3 * _sem(est), est.value + 3 * _sem(est)
     if not np.isfinite(est.value):
         return "undecided"
@@ -364,12 +403,19 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
     for h, prof in sorted(per_h.items()):
         st = statistics_with_errors(X, prof, h, n_boot, seed)
         on, against, r, rse = rule_cone(st, *sqrt_lam)
+        E = profile_resolution(prof)
+        if not E < RESOLVED:            # the gate: an unresolved mean profile decides nothing
+            on = against = False
         r1.append((on, against))
         rows.append({"h": h, "x_peak": _jd(st["x_peak"]), "dip_index": _jd(st["dip_index"]),
                      "peak_height": _jd(st["peak_height"]), "x_peak_over_sqrt_lambda": [_f(r), _f(rse)],
-                     "R1": "on the cone" if on else ("against" if against else "undecided")})
-    we = depth_exponent(X, per_h, "peak_width", n_boot, seed)
-    he = depth_exponent(X, per_h, "peak_height", n_boot, seed)
+                     "resolution": _f(E),
+                     "R1": ("on the cone" if on else ("against" if against else "undecided")) if E < RESOLVED
+                     else "unresolved"})
+    good = resolved_heights(per_h)
+    sub = {h: per_h[h] for h in good}
+    we = depth_exponent(X, sub, "peak_width", n_boot, seed) if len(good) >= MIN_RESOLVED_DEPTHS else None
+    he = depth_exponent(X, sub, "peak_height", n_boot, seed) if len(good) >= MIN_RESOLVED_DEPTHS else None
     r2 = rule_exponent(we, WIDTH_EXPONENT, True)
     r3 = rule_exponent(he, HEIGHT_EXPONENT, False)
     if all(o for o, _ in r1) and r2 == "cone" and r3 == "cone":
@@ -379,10 +425,12 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
     else:
         verdict = "undecided"
     dips = ", ".join(f"{row['dip_index']['value']:.2f}" for row in rows)
+    def ex(e, r):
+        return f"{e.value:.2f} ± {_sem(e):.2f} ({r})" if e is not None else \
+            f"n/a ({len(good)} of {len(per_h)} depths resolved: {r})"
     summary = (f"light-cone rules over {len(nets)} packs, h = {', '.join(f'{h:.1f}' for h in sorted(per_h))}: "
-               f"dip index {dips}; width exponent "
-               f"{we.value:.2f} ± {_sem(we):.2f} ({r2}), height exponent {he.value:.2f} ± {_sem(he):.2f} ({r3}): "
-               f"{verdict}")
-    return {"heights": rows, "width_exponent": _jd(we), "height_exponent": _jd(he),
+               f"dip index {dips}; width exponent {ex(we, r2)}, height exponent {ex(he, r3)}: {verdict}")
+    return {"heights": rows, "width_exponent": _jd(we) if we is not None else None,
+            "height_exponent": _jd(he) if he is not None else None, "resolved_heights": good,
             "sqrt_lambda": list(sqrt_lam), "R1": [row["R1"] for row in rows], "R2": r2, "R3": r3,
             "verdict": verdict, "summary": summary, "n_packs": len(nets)}

@@ -189,14 +189,22 @@ def arm_statistics(arm, X, p):
         absum = LC.bootstrap_packs(lambda idx: {"a": float(np.abs(prof[idx].mean(0)).sum() * (X[1] - X[0]))},
                                    len(packs), p["n_boot"])["a"]
         out[h] = {"profiles": prof, "h_mean": hm, "stats": st, "above": above, "above_norm": above_n, "abs_sum": absum,
-                  "n_packs": len(packs), "n_sources": sum(len(R) for R in packs)}
+                  "n_packs": len(packs), "n_sources": sum(len(R) for R in packs),
+                  "resolution": LC.profile_resolution(prof)}
     byh = {h: v["profiles"] for h, v in out.items()}
     hs = sorted(byh)
     if len(hs) >= 2:
         # exponents use the actual mean heights (the statistic is per pack-set, so rescale the keys)
         hm = {out[h]["h_mean"]: byh[h] for h in hs}
-        arm.extra["width_exp"] = LC.depth_exponent(X, hm, "peak_width", p["n_boot"])
-        arm.extra["height_exp"] = LC.depth_exponent(X, hm, "peak_height", p["n_boot"])
+        # every depth (the rules as first written) and the resolved depths only (the gate, README "Verdict
+        # rules"): R2 and R3 are decided on the second, None when fewer than MIN_RESOLVED_DEPTHS pass
+        arm.extra["width_exp_all"] = LC.depth_exponent(X, hm, "peak_width", p["n_boot"])
+        arm.extra["height_exp_all"] = LC.depth_exponent(X, hm, "peak_height", p["n_boot"])
+        good = {out[h]["h_mean"]: byh[h] for h in hs if out[h]["resolution"] < LC.RESOLVED}
+        arm.extra["resolved"] = sorted(good)
+        enough = len(good) >= LC.MIN_RESOLVED_DEPTHS
+        arm.extra["width_exp"] = LC.depth_exponent(X, good, "peak_width", p["n_boot"]) if enough else None
+        arm.extra["height_exp"] = LC.depth_exponent(X, good, "peak_height", p["n_boot"]) if enough else None
     lam = np.asarray(arm.lam, float)
     lam = lam[np.isfinite(lam)]
     arm.extra["sqrt_lambda"] = (float(np.sqrt(lam).mean()) if len(lam) else float("nan"),
@@ -204,9 +212,20 @@ def arm_statistics(arm, X, p):
     return out
 
 
-def cone_pass(s, sl):
-    """Rule R1 for one (arm, h): ``(on the cone, against, x_peak/(√λ h), its sem)``."""
-    return LC.rule_cone(s, sl[0], sl[1])
+def cone_pass(v, sl):
+    """Rule R1 for one (arm, h), ``v`` the height's entry of :func:`arm_statistics`: ``(on the cone, against,
+    x_peak/(√λ h), its sem)``; neither on nor against where the mean profile is unresolved (the gate)."""
+    on, against, r, rse = LC.rule_cone(v["stats"], sl[0], sl[1])
+    if not v["resolution"] < LC.RESOLVED:
+        on = against = False
+    return on, against, r, rse
+
+
+def r1_mark(v, res):
+    """One (arm, h) of R1 in words."""
+    if not v["resolution"] < LC.RESOLVED:
+        return "unresolved"
+    return "two peaks on the cone" if res[0] else ("no" if res[1] else "undecided")
 
 
 def arm_3d(p, t0):
@@ -417,17 +436,38 @@ def main():
     return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d)
 
 
+def save_profiles(X, stats):
+    """``results/profiles.npz``: every arm's per-pack mean floor profile at every h (the unit of every bootstrap),
+    so R1-R3 and the gate can be recomputed without the stiffness responses. Keys ``X`` (the grid, x/h) and
+    ``<arm>|h=<h>`` -> (n_packs, len(X)) float32 of P(X) = p(x) h / F."""
+    import os
+    import tempfile
+    arrs = {"X": np.asarray(X, np.float32)}
+    for name, st in stats.items():
+        for h, v in st.items():
+            arrs[f"{name}|h={h:g}"] = np.asarray(v["profiles"], np.float32)
+    out = HERE / "results" / "profiles.npz"
+    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".tmp.npz")  # savez appends .npz to any other name
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrs)
+        os.replace(tmp, out)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
 def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d=None):
     # ℓ* slope over kappa: joint bootstrap is in lightcone.lstar_slope; here from the estimates
     claims = []
     figs = plots(p, hs, X, arms, stats, ls, lsD, dz, kappas)
+    save_profiles(X, stats)
     rows = []
     for name, st in stats.items():
         a = arms[name]
         sl = a.extra["sqrt_lambda"]
         for h, v in st.items():
             s = v["stats"]
-            ok, bad, r, rse = cone_pass(s, sl)
+            res = cone_pass(v, sl)
             rows.append([name, f"{v['h_mean']:.2f}", v["n_packs"], v["n_sources"],
                          C.fmt(s["x_peak"].value, s["x_peak"].sem), C.fmt(*sl),
                          C.fmt(s["dip_index"].value, s["dip_index"].sem),
@@ -436,48 +476,70 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                          C.fmt(s["peak_height"].value, s["peak_height"].sem),
                          C.fmt(v["above"].value, v["above"].sem), C.fmt(v["above_norm"].value, v["above_norm"].sem),
                          C.fmt(v["abs_sum"].value, v["abs_sum"].sem),
-                         "two peaks on the cone" if ok else ("no" if bad else "undecided")])
+                         f"{v['resolution']:.3g}", r1_mark(v, res)])
     exps = []
     for name, a in arms.items():
-        we, he = a.extra.get("width_exp"), a.extra.get("height_exp")
-        exps.append([name, C.fmt(we.value, we.sem) if we else "n/a", C.fmt(he.value, he.sem) if he else "n/a"])
+        cells = [name, ", ".join(f"{h:g}" for h in a.extra.get("resolved", []))]
+        for k in ("width_exp", "height_exp", "width_exp_all", "height_exp_all"):
+            e = a.extra.get(k)
+            cells.append(C.fmt(e.value, e.sem) if e is not None else "n/a")
+        exps.append(cells)
     sec = ("### Mean-profile statistics (bootstrap over packs)\n\n" + C.md_table(
         ["arm", "h (d)", "packs", "sources", "x_peak/h", "√λ", "dip index", "peak width/h", "width/separation",
-         "peak height (1/d)", "above fraction", "above fraction / share above", "Σ|P| ΔX", "rule R1"], rows))
-    sec += "\n\n### Depth exponents (bootstrap over packs)\n\n" + C.md_table(
-        ["arm", "exponent of peak width/h (R2)", "exponent of peak height (R3)"], exps)
+         "peak height (1/d)", "above fraction", "above fraction / share above", "Σ|P| ΔX",
+         f"resolution E (gate < {LC.RESOLVED})", "rule R1"], rows))
+    sec += ("\n\n### Depth exponents (bootstrap over packs)\n\nR2 and R3 are decided on the resolved depths "
+            f"(mean profile's relative standard error E < {LC.RESOLVED}; n/a with fewer than "
+            f"{LC.MIN_RESOLVED_DEPTHS}); the exponents over every depth are the rules as first written, for the "
+            "record.\n\n" + C.md_table(
+                ["arm", "resolved h (d)", "width exponent b (R2)", "height exponent c (R3)", "b, every h",
+                 "c, every h"], exps))
     # --- claim rows: per kappa
     for kap in kappas:
         name = f"mu=0 kappa={kap:g}"
         st, sl = stats[name], arms[name].extra["sqrt_lambda"]
-        res = [cone_pass(st[h]["stats"], sl) for h in hs]
+        res = [cone_pass(st[h], sl) for h in hs]
         dips = "; ".join(f"h={st[h]['h_mean']:.1f}: dip {C.fmt(st[h]['stats']['dip_index'].value, st[h]['stats']['dip_index'].sem)}, "
-                         f"x_peak/(√λ h) {C.fmt(r[2], r[3])}" for h, r in zip(hs, res))
-        v = "supported" if all(r[0] for r in res) else ("not supported" if all(r[1] for r in res) else
-                                                         ("partly" if any(r[0] for r in res) else "inconclusive"))
+                         f"x_peak/(√λ h) {C.fmt(r[2], r[3])}, E {st[h]['resolution']:.2g} ({r1_mark(st[h], r)})"
+                         for h, r in zip(hs, res))
+        # over the resolved depths (the gate), at least MIN_RESOLVED_DEPTHS of them
+        rs_ = [r for h, r in zip(hs, res) if st[h]["resolution"] < LC.RESOLVED]
+        if len(rs_) < LC.MIN_RESOLVED_DEPTHS:
+            v = "inconclusive"
+        else:
+            v = "supported" if all(r[0] for r in rs_) else ("not supported" if all(r[1] for r in rs_) else
+                                                            ("partly" if any(r[0] for r in rs_) else "inconclusive"))
         hd = hs[-1]
         claims.append(C.claim(f"§4.2/§6.4: a frictionless pack carries a point force on the light cone: two floor "
                               f"peaks at x = ±√λ h (2D, kappa = {kap:g})", f"dip index P(0)/P_peak of the mean floor "
                               f"profile at h = {st[hd]['h_mean']:.1f} d ({st[hd]['n_packs']} packs)",
                               st[hd]["stats"]["dip_index"].value, st[hd]["stats"]["dip_index"].sem,
                               f"rule R1: dip + 3 sem < {DIP_TWO_PEAKS} and x_peak/(√λ h) ± 2 sem inside 1 ± {CONE_WINDOW} "
-                              "at every h (§4.2)", v, dips + f"; √λ = {C.fmt(*sl)} from the packs' own τ",
+                              f"at every resolved h (E < {LC.RESOLVED}, at least {LC.MIN_RESOLVED_DEPTHS}) (§4.2)", v, dips + f"; √λ = {C.fmt(*sl)} from the packs' own τ",
                               packs=min(st[h]["n_packs"] for h in hs), source=SRC_CONE))
-        we = arms[name].extra["width_exp"]
-        claims.append(C.claim(f"§4.2 vs elasticity: each peak narrows relative to the depth (hyperbolic), not a "
-                              f"profile scaling with h (elliptic) (kappa = {kap:g})",
-                              "exponent b of (peak width / h) ∝ h^b", we.value, we.sem,
-                              f"rule R2: b + 3 sem < {WIDTH_EXPONENT} (cone); b - 3 sem > {WIDTH_EXPONENT}: "
-                              "elastic (b = 0 for a profile that scales with h)",
-                              verdict3(we.value + 3 * _s(we) < WIDTH_EXPONENT, we.value - 3 * _s(we) > WIDTH_EXPONENT),
-                              f"{we.n} packs, h = {', '.join(f'{h:g}' for h in hs)} d", packs=we.n, source=SRC_WIDTH))
-        he = arms[name].extra["height_exp"]
-        claims.append(C.claim(f"§4.2 / Head et al. 2001: the ray amplitude decays as h^(-1/2), not as h^(-1) "
-                              f"(elastic) (kappa = {kap:g})", "exponent c of the mean profile's peak height ∝ h^c",
-                              he.value, he.sem, f"rule R3: c - 3 sem > {HEIGHT_EXPONENT} (rays: -1/2, sharp rays 0); "
-                              f"c + 3 sem < {HEIGHT_EXPONENT}: elastic (-1)",
-                              verdict3(he.value - 3 * _s(he) > HEIGHT_EXPONENT, he.value + 3 * _s(he) < HEIGHT_EXPONENT),
-                              f"{he.n} packs", packs=he.n, source=SRC_HEIGHT))
+        a = arms[name]
+        got = ", ".join(f"{h:.1f}" for h in a.extra["resolved"]) or "none"
+        every = ", ".join(f"{st[h]['h_mean']:.1f}" for h in hs)
+        Es = ", ".join(f"{st[h]['resolution']:.2g}" for h in hs)
+        gate = (f"resolved depths (E < {LC.RESOLVED}): h = {got} d of {every} (E = {Es}); at least "
+                f"{LC.MIN_RESOLVED_DEPTHS} needed")
+        npk = min(st[h]["n_packs"] for h in hs)
+        for key, stat, rule, thr, below, src, what in (
+                ("width_exp", "exponent b of (peak width / h) ∝ h^b over the resolved depths", "R2", WIDTH_EXPONENT,
+                 True, SRC_WIDTH, f"§4.2 vs elasticity: each peak narrows relative to the depth (hyperbolic), not a "
+                                  f"profile scaling with h (elliptic) (kappa = {kap:g})"),
+                ("height_exp", "exponent c of the mean profile's peak height ∝ h^c over the resolved depths", "R3",
+                 HEIGHT_EXPONENT, False, SRC_HEIGHT, f"§4.2 / Head et al. 2001: the ray amplitude decays as h^(-1/2), "
+                                                     f"not as h^(-1) (elastic) (kappa = {kap:g})")):
+            e, e_all = a.extra[key], a.extra[key + "_all"]
+            rr = {"cone": "supported", "elastic": "not supported"}.get(LC.rule_exponent(e, thr, below), "inconclusive")
+            exp = (f"rule {rule}: b + 3 sem < {thr} (cone); b - 3 sem > {thr}: elastic (b = 0 for a profile that "
+                   "scales with h)" if below else
+                   f"rule {rule}: c - 3 sem > {thr} (rays: -1/2, sharp rays 0); c + 3 sem < {thr}: elastic (-1)")
+            claims.append(C.claim(what, stat, e.value if e is not None else float("nan"),
+                                  e.sem if e is not None else float("nan"), exp + "; resolved depths only", rr,
+                                  f"{npk} packs; {gate}; over every depth: {C.fmt(e_all.value, e_all.sem)}",
+                                  packs=npk, source=src))
         rr = np.array([s["ratio"] for s in ratios[kap]])
         m, e = float(rr.mean()), float(rr.std(ddof=1) / np.sqrt(len(rr))) if len(rr) > 1 else float("nan")
         lo, hi = RATIO_WINDOW
@@ -586,15 +648,18 @@ def controls_table(arms, stats, hs):
         if not a.kind.startswith("control") and "kappa" not in name:
             continue
         sl = a.extra["sqrt_lambda"]
-        r1 = [cone_pass(stats[name][h]["stats"], sl) for h in hs]
+        r1 = [cone_pass(stats[name][h], sl) for h in hs]
         we, he = a.extra.get("width_exp"), a.extra.get("height_exp")
-        rows.append([name, a.kind, " ".join("✓" if r[0] else ("✗" if r[1] else "?") for r in r1),
-                     C.fmt(we.value, we.sem), verdict3(we.value + 3 * _s(we) < WIDTH_EXPONENT,
-                                                       we.value - 3 * _s(we) > WIDTH_EXPONENT),
-                     C.fmt(he.value, he.sem), verdict3(he.value - 3 * _s(he) > HEIGHT_EXPONENT,
-                                                       he.value + 3 * _s(he) < HEIGHT_EXPONENT)])
-    return C.md_table(["arm", "role", "R1 at h = " + ", ".join(f"{h:g}" for h in hs), "R2 exponent b", "R2",
-                       "R3 exponent c", "R3"], rows)
+        word = {"cone": "supported", "elastic": "not supported"}
+        marks = ["·" if not stats[name][h]["resolution"] < LC.RESOLVED else ("✓" if r[0] else ("✗" if r[1] else "?"))
+                 for h, r in zip(hs, r1)]
+        rows.append([name, a.kind, " ".join(marks),
+                     C.fmt(we.value, we.sem) if we is not None else "n/a",
+                     word.get(LC.rule_exponent(we, WIDTH_EXPONENT, True), "inconclusive"),
+                     C.fmt(he.value, he.sem) if he is not None else "n/a",
+                     word.get(LC.rule_exponent(he, HEIGHT_EXPONENT, False), "inconclusive")])
+    return C.md_table(["arm", "role", "R1 at h = " + ", ".join(f"{h:g}" for h in hs) + " (· unresolved)",
+                       "R2 exponent b", "R2", "R3 exponent c", "R3"], rows)
 
 
 def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
