@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from nullstress.errors import InputError
 from nullstress import response as rs
 from nullstress import stiffness as st
 from nullstress.packing.pour import PourParams
@@ -165,6 +166,25 @@ def test_delta_sigma_sum_rule_on_lammps_pack(lammps_pack):
         assert len(below) >= 3
         np.testing.assert_allclose(below, 1.0, atol=tol)
         np.testing.assert_allclose(above, 0.0, atol=tol)
+
+
+@pytest.mark.lammps
+def test_resettle_tolerance_is_applied_and_restored(tmp_path):
+    """``resettle_ftol``: the re-settles meet the tighter static criterion (measured on the extracted forces of
+    the state LAMMPS ends in), the pack's own criterion is back afterwards, and the sum rule tightens with it
+    (|Σ floor - 1| is bounded by ftol m g per grain over ε m g)."""
+    p = PourParams(dim=2, grains=160, friction=0.0, width=14, sides="periodic", stiffness=1e4, seed=3)
+    sim, base, rep = rs.pour_session(p, log=tmp_path / "log.lammps")
+    with sim:
+        src = rs.choose_sources(base, 1, height=4)
+        (r,) = rs.lammps_responses(sim, base, src, eps=1e-2, resettle_ftol=1e-9)
+        assert sim.extract().max_residual() < 1e-9
+        assert sim.number("ftol") == 1e-6
+        with pytest.raises(InputError, match="resettle_ftol"):
+            rs.lammps_responses(sim, base, src, eps=1e-2, resettle_ftol=0.0)
+    assert abs(r.floor_sum - 1) < 1e-5
+    (k,) = rs.stiffness_responses(base, src, eps=1e-2)
+    assert _rel(k.floor_loads, r.floor_loads) < 0.02
 
 
 # ------------------------------------------------------------------------------------------- 3D frictional

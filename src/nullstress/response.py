@@ -420,7 +420,7 @@ def _add_force(sim, row, vec):
 
 
 def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="vertical", *, progress=None,
-                     depth_fractions=(0.25, 0.5, 0.75), timing=None):
+                     depth_fractions=(0.25, 0.5, 0.75), timing=None, resettle_ftol=None):
     """Ground truth: push each source in the settled LAMMPS state with ``fix addforce``, re-settle, subtract.
 
     Protocol per source: ``+δF`` -> re-settle (viscous then static phase, the same measured static
@@ -437,6 +437,12 @@ def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="ve
         Push in units of the source's weight ``m g``.
     timing : dict, optional
         Filled with ``steps`` and ``seconds`` lists of every re-settle.
+    resettle_ftol : float, optional
+        Static criterion of the re-settles, max |net force| < ``resettle_ftol`` m g (default: the pack's own,
+        1e-6). Each re-settle stops anywhere inside that tolerance, so the response carries an error of order
+        ``ftol / eps`` relative to the push: at kappa = 1e6, eps = 1e-2, the floor profile differed from the
+        stiffness response by 1.23e-2 with ftol 1e-6 and by 1.16e-3 with 1e-7 (and 4.8e-3 with ftol 1e-6,
+        eps 3e-2), on the same 1000-disk pack and source (studies/light_cone). The criterion is restored after.
 
     Returns
     -------
@@ -444,6 +450,21 @@ def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="ve
     """
     md = dict(base.metadata)
     out = []
+    if resettle_ftol is not None:
+        if not float(resettle_ftol) > 0:
+            raise InputError(f"resettle_ftol={resettle_ftol}: expected a static tolerance > 0 (m g)")
+        old_ftol = sim.number("ftol")
+        sim.command("variable ftol delete", "resettle")
+        sim.command(f"variable ftol index {float(resettle_ftol)!r}", "resettle")
+    try:
+        return _lammps_pushes(sim, base, sources, eps, direction, progress, depth_fractions, timing, md, out)
+    finally:
+        if resettle_ftol is not None:
+            sim.command("variable ftol delete", "resettle")
+            sim.command(f"variable ftol index {old_ftol!r}", "resettle")
+
+
+def _lammps_pushes(sim, base, sources, eps, direction, progress, depth_fractions, timing, md, out):
     it = progress(list(sources)) if progress else sources
     for s in it:
         push = push_vector(base, s, eps, direction)

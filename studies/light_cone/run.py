@@ -44,6 +44,9 @@ SRC_HEIGHT = "paper §4.2; Head, Tkachenko & Witten, EPJE 6, 99 (2001)"
 SRC_LSTAR = "paper §6.3; Ellenbroek, van Hecke & van Saarloos, PRE 80, 061307 (2009)"
 LSTAR_WINDOW = (0.7, 1.3)     # slope of log ℓ* against log 1/δZ (the ±2 sem interval inside it)
 RATIO_WINDOW = (0.9, 1.1)     # σxx/σyy over λ (the ±2 sem interval inside it)
+#: static criterion (m g) of the LAMMPS check's ±ε re-settles: with the packs' own 1e-6 the re-settles' stopping
+#: error is ~1e-2 of the ε = 1e-2 response at kappa 1e6 (check_tolerance.py, results/check_tolerance.txt)
+CHECK_FTOL = 1e-7
 
 
 def log(*a):
@@ -424,7 +427,7 @@ def main():
             try:
                 sim, base = rs.lammps_session(net)
                 with sim:
-                    Rl = rs.lammps_responses(sim, base, s, 1e-2)
+                    Rl = rs.lammps_responses(sim, base, s, 1e-2, resettle_ftol=CHECK_FTOL)
                 Rs = rs.stiffness_responses(base, s, 1e-2)
                 d = float(np.abs(Rs[0].floor_loads - Rl[0].floor_loads).sum() / np.abs(Rl[0].floor_loads).sum())
             except Exception as exc:  # noqa: BLE001 -- a check; report why it did not run
@@ -608,7 +611,8 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                     "supported" if worst < 1e-2 else ("inconclusive" if not np.isfinite(worst) else "not supported"),
                     ", ".join(f"kappa={k:g}: {v:.3g}" for k, v in checks.items())
                     + (f"; on one pack per kappa of {p['check']['grains']} grains, width {p['check']['width']:g} d, "
-                       "made by the packs' own route" if p.get("check") else ""))
+                       "made by the packs' own route" if p.get("check") else "")
+                    + f"; LAMMPS re-settles to max |net force| < {CHECK_FTOL:g} m g (results/check_tolerance.txt)")
         c["kind"] = "verification"
         claims.append(c)
     sec += "\n\n### Controls under the same rules\n\n" + controls_table(arms, stats, hs)
