@@ -120,7 +120,6 @@ def test_stage_files_are_the_shorter_pours(tmp_path, capsys):
 
 BAD = [
     (["--stages", "all"], "give --from-stiffness KAPPA0"),
-    (["--stages", "all", "--from-stiffness", "1e3", "--np", "2"], "give --from-stiffness KAPPA0 and drop --np"),
     (["--settle", "fire", "--friction", "0.5"], "needs frictionless contacts"),
     (["--stiffness", "1e4", "--from-stiffness", "1e5"], "expected --from-stiffness < --stiffness"),
     (["--stiffness", "1e4", "--from-stiffness", "1e4"], "expected --from-stiffness < --stiffness"),
@@ -162,6 +161,32 @@ def test_bad_settle_in_the_library():
     with pytest.raises(InputError, match="continuation_factor"):
         PourParams(from_stiffness=1e3, continuation_factor=1).validated()
     assert stiffness_ladder(PourParams(stiffness=3e6, from_stiffness=1e4).validated()) == [1e4, 1e5, 1e6, 3e6]
+
+
+@pytest.mark.lammps
+@pytest.mark.mpi
+def test_stage_files_on_two_ranks(tmp_path, capsys):
+    """`--stages all --np 2` (the script route, pour.lmp's stage dumps): each earlier stage is the pack the
+    shorter pour on two ranks makes, bit for bit (one decomposition is deterministic), static by the residual
+    recomputed from its dumps, with its own metadata."""
+    common = ["--np", "2", "--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire"]
+    f = tmp_path / "lad.h5"
+    assert main(["pack", *common, "--stiffness", "1e5", "--from-stiffness", "1e3", "--stages", "all", "--json",
+                 "--out", str(f)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["stage_files"] == [str(tmp_path / "lad.kappa1e+03.h5"), str(tmp_path / "lad.kappa1e+04.h5")]
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["lad.h5", "lad.kappa1e+03.h5", "lad.kappa1e+04.h5",
+                                                         "lad.log"]   # the stage dumps stay in a temporary folder
+    for k, extra in ((1e3, []), (1e4, ["--from-stiffness", "1e3"])):
+        g = tmp_path / f"ref{k:g}.h5"
+        assert main(["pack", *common, "--stiffness", f"{k:g}", *extra, "--json", "--out", str(g)]) == 0
+        capsys.readouterr()
+        a, b = io.read_network(tmp_path / f"lad.kappa{k:.0e}.h5"), io.read_network(g)
+        assert np.array_equal(a.pairs, b.pairs) and np.array_equal(a.positions, b.positions)
+        assert a.metadata["stiffness"] == k and a.metadata["stage_of"] == 1e5 and a.metadata["nprocs"] == 2
+        assert a.metadata["stiffness_stages"] == b.metadata["stiffness_stages"]
+        assert a.metadata["k_n"] == b.metadata["k_n"] and a.metadata["lammps_steps"] == b.metadata["lammps_steps"]
+        assert a.max_residual() < FTOL
 
 
 @pytest.mark.lammps

@@ -231,6 +231,27 @@ def r1_mark(v, res):
     return "two peaks on the cone" if res[0] else ("no" if res[1] else "undecided")
 
 
+def pour_3d(p):
+    """The 3D arm's packs ([*.packs3d]) from its resumable campaigns, each pour on ``np`` MPI ranks, one job at
+    a time: ``[(state_point, ContactNetwork)]`` (with ``p["cached"]``, only those already made)."""
+    import os
+    from nullstress import campaign as camp
+    t3 = dict(p["packs3d"])
+    ranks = int(t3.pop("np", 2))
+    t3.pop("heights3d")
+    if p.get("settle") and float(t3.get("friction", 0.0)) == 0.0:
+        t3["settle"] = p["settle"]
+    old = os.environ.get(camp.ENV_NP)
+    os.environ[camp.ENV_NP] = str(ranks)
+    try:
+        return pour_arm(p, "packs3d", t3, parallel=1, timeout=14400)
+    finally:
+        if old is None:
+            os.environ.pop(camp.ENV_NP, None)
+        else:
+            os.environ[camp.ENV_NP] = old
+
+
 def arm_3d(p, t0):
     """The 3D arm ([*.packs3d], full size): radial floor profiles, ring index and radius, rule R6.
 
@@ -238,22 +259,8 @@ def arm_3d(p, t0):
     grains per height; per pack the mean radial profile (``response.bin_profile``, annuli of 0.1 h); ring
     index (first annulus over the maximum) and ring radius of the mean over packs, bootstrap over packs.
     """
-    import os
-    from nullstress import campaign as camp
-    t3 = dict(p["packs3d"])
-    ranks = int(t3.pop("np", 2))
-    hs3 = [float(h) for h in t3.pop("heights3d")]
-    if p.get("settle") and float(t3.get("friction", 0.0)) == 0.0:
-        t3["settle"] = p["settle"]
-    old = os.environ.get(camp.ENV_NP)
-    os.environ[camp.ENV_NP] = str(ranks)
-    try:
-        packs = pour_arm(p, "packs3d", t3, parallel=1, timeout=14400)
-    finally:
-        if old is None:
-            os.environ.pop(camp.ENV_NP, None)
-        else:
-            os.environ[camp.ENV_NP] = old
+    hs3 = [float(h) for h in p["packs3d"]["heights3d"]]
+    packs = pour_3d(p)
     log(f"3D packs: {len(packs)} ({time.time() - t0:.0f} s)")
     edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / 0.1)) + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])

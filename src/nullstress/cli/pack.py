@@ -57,7 +57,7 @@ def register(sub):
     p.add_argument("--stages", choices=["final", "all"], default="final",
                    help="with --from-stiffness: final (default) writes the pack at --stiffness only; all also "
                         "writes the static pack of every earlier stage as FILE.kappa<K>.h5 (e.g. pack.kappa1e+04.h5, "
-                        "pack.kappa1e+05.h5), each the pack that pour would be (one rank)")
+                        "pack.kappa1e+05.h5), each the pack that pour would be (with --np P on P ranks)")
     p.add_argument("--np", type=positive_int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
@@ -100,9 +100,9 @@ def run_pack(args):
     staged = []
     if args.stages == "all":
         from ..errors import InputError
-        if args.from_stiffness is None or args.nprocs != 1:
-            raise InputError("--stages all keeps the earlier stages of a stiffness continuation on one rank: "
-                             "give --from-stiffness KAPPA0 and drop --np (or use --stages final)")
+        if args.from_stiffness is None:
+            raise InputError("--stages all keeps the earlier stages of a stiffness continuation: give "
+                             "--from-stiffness KAPPA0 (or use --stages final)")
         staged = [stage_file(stem, k) for k in stiffness_ladder(params)[:-1]]
     # fail before spending LAMMPS time: the network, its LAMMPS log, the dumps and the stage files all
     # respect --overwrite

@@ -476,9 +476,6 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     lvars = lammps_variables(p)
     if int(nprocs) < 1:
         raise InputError(f"--np {nprocs}: expected a number of MPI ranks >= 1")
-    if stage_networks is not None and int(nprocs) != 1:
-        raise InputError(f"--stages all keeps the intermediate packs of a continuation on one rank: drop "
-                         f"--np {nprocs} or use --stages final")
     tmpdir = tempfile.TemporaryDirectory(prefix="nullstress-pour-")
     try:
         logp = Path(log) if log else Path(tmpdir.name) / "log.lammps"
@@ -488,7 +485,7 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
                 if dumps:
                     s.sim.write_dumps(dumps)
                 return s.network
-        return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0)
+        return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0, stage_networks)
     finally:
         tmpdir.cleanup()
 
@@ -499,19 +496,25 @@ def _check_inserted(n, p):
                          f"use a wider channel (--width) or fewer grains")
 
 
-def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0):
+def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None):
+    import os
     import re
     from .. import engine, io
     prefix = dumps or str(Path(tmp) / "pack")
-    steps, wall = engine.run_lmp_mpi(nprocs, {**lvars, "python_driver": 0, "write_dumps": 1, "dumps": prefix},
+    stage_prefix = str(Path(tmp) / "stage")   # the earlier stages' dumps (stage_dumps 1), read back below
+    t_wall = time.time()
+    steps, wall = engine.run_lmp_mpi(nprocs, {**lvars, "python_driver": 0, "write_dumps": 1, "dumps": prefix,
+                                              **({"stage_dumps": 1, "stage_prefix": stage_prefix} if stage_networks else {})},
                                      logp, progress=progress)
     text = logp.read_text(errors="replace")
     m = re.search(r"^nullstress-params kn (\S+) kt (\S+) etan \S+ dt (\S+) inserted (\d+)", text, re.M)
     kn, kt, dt, n = float(m.group(1)), float(m.group(2)), float(m.group(3)), int(m.group(4))
     _check_inserted(n, p)
+    laws = [(kn, kt, dt)]   # the contact law of each stage
     for ms in re.finditer(r"^nullstress-stiffness kappa \S+ kn (\S+) dt (\S+)", text, re.M):  # continuation
         kn, dt = float(ms.group(1)), float(ms.group(2))
         kt = kn * float(lvars.get("ktratio", 2 / 7))
+        laws.append((kn, kt, dt))
     stages, last = [], 0
     fire = [int(x) for x in re.findall(r"^nullstress-fire kappa \S+ iterations (\d+)", text, re.M)]
     for k, ms in enumerate(re.finditer(r"^nullstress-stage kappa (\S+) step (\d+)", text, re.M)):
@@ -523,6 +526,27 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0):
     ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
     with engine.Simulation() as sim:
         version = sim.version
+    if stage_networks is not None:
+        # every earlier stage, as pour_session's keep() records it (the pour that stage is); its wall time is
+        # when LAMMPS wrote its dumps
+        marks = re.findall(r"^nullstress-stage-dumps kappa (\S+) prefix (\S+)", text, re.M)
+        for k, (kap, pre) in enumerate(marks):
+            kappa = float(kap)
+            pk = stage_params(p, kappa)
+            st_k = tuple(stages[:k + 1])
+            kn_k, kt_k, dt_k = laws[k]
+            net_k = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
+                                         gravity=p.gravity, dim=p.dim)
+            rec_k = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in st_k),
+                               os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, fall)
+            md_k = rec_k.metadata(pk)
+            md_k["stage_of"] = float(p.stiffness)
+            net_k = net_k.replace(metadata=md_k)
+            res_k = net_k.max_residual()
+            if not res_k < p.ftol:
+                raise SettleError(f"LAMMPS on {nprocs} ranks: the kappa = {kappa:g} stage was static in LAMMPS, "
+                                  f"but the residual recomputed from its dumps is {res_k:.3g} mg (needed < {p.ftol:g})")
+            stage_networks(kappa, net_k)
     net = io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
                                gravity=p.gravity, dim=p.dim)
     md = PourRecord(kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs, tuple(stages), fall).metadata(
