@@ -95,15 +95,20 @@ def test_md_continuation_is_static_at_the_final_kappa():
 
 
 @pytest.mark.lammps
-def test_stage_files_are_the_shorter_pours(tmp_path, capsys):
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_stage_files_are_the_shorter_pours(tmp_path, capsys, ranks):
     """`--stages all`: the earlier stages of one continuation are, bit for bit, the packs that the direct
-    pour at k0 and the shorter continuation would make (one rank is deterministic), with their own metadata."""
+    pour at k0 and the shorter continuation would make on the same number of ranks (one decomposition is
+    deterministic; two ranks: pour.lmp's stage dumps, read back), static by the recomputed residual, with
+    their own metadata."""
     f = tmp_path / "lad.h5"
-    common = ["--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire"]
+    common = ["--np", str(ranks), "--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire"]
     assert main(["pack", *common, "--stiffness", "1e5", "--from-stiffness", "1e3", "--stages", "all",
                  "--json", "--out", str(f)]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["stage_files"] == [str(tmp_path / "lad.kappa1e+03.h5"), str(tmp_path / "lad.kappa1e+04.h5")]
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["lad.h5", "lad.kappa1e+03.h5", "lad.kappa1e+04.h5",
+                                                         "lad.log"]   # any stage dumps stay in a temporary folder
     for k, extra in ((1e3, []), (1e4, ["--from-stiffness", "1e3"])):
         g = tmp_path / f"ref{k:g}.h5"
         assert main(["pack", *common, "--stiffness", f"{k:g}", *extra, "--json", "--out", str(g)]) == 0
@@ -111,9 +116,9 @@ def test_stage_files_are_the_shorter_pours(tmp_path, capsys):
         a, b = io.read_network(tmp_path / f"lad.kappa{k:.0e}.h5"), io.read_network(g)
         assert np.array_equal(a.pairs, b.pairs) and np.array_equal(a.positions, b.positions)
         np.testing.assert_array_equal(a.normal_forces, b.normal_forces)
-        assert a.metadata["stiffness"] == k and a.metadata["stage_of"] == 1e5
-        assert a.metadata["stiffness_protocol"] == b.metadata["stiffness_protocol"]
-        assert a.metadata["stiffness_stages"] == b.metadata["stiffness_stages"]
+        assert a.metadata["stiffness"] == k and a.metadata["stage_of"] == 1e5 and a.metadata["nprocs"] == ranks
+        for key in ("stiffness_protocol", "stiffness_stages", "k_n", "lammps_steps"):
+            assert a.metadata[key] == b.metadata[key], key
         assert a.max_residual() < FTOL
     assert io.read_network(f).metadata["stiffness_stages"] == [1e3, 1e4, 1e5]
 
@@ -161,32 +166,6 @@ def test_bad_settle_in_the_library():
     with pytest.raises(InputError, match="continuation_factor"):
         PourParams(from_stiffness=1e3, continuation_factor=1).validated()
     assert stiffness_ladder(PourParams(stiffness=3e6, from_stiffness=1e4).validated()) == [1e4, 1e5, 1e6, 3e6]
-
-
-@pytest.mark.lammps
-@pytest.mark.mpi
-def test_stage_files_on_two_ranks(tmp_path, capsys):
-    """`--stages all --np 2` (the script route, pour.lmp's stage dumps): each earlier stage is the pack the
-    shorter pour on two ranks makes, bit for bit (one decomposition is deterministic), static by the residual
-    recomputed from its dumps, with its own metadata."""
-    common = ["--np", "2", "--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire"]
-    f = tmp_path / "lad.h5"
-    assert main(["pack", *common, "--stiffness", "1e5", "--from-stiffness", "1e3", "--stages", "all", "--json",
-                 "--out", str(f)]) == 0
-    s = json.loads(capsys.readouterr().out)
-    assert s["stage_files"] == [str(tmp_path / "lad.kappa1e+03.h5"), str(tmp_path / "lad.kappa1e+04.h5")]
-    assert sorted(q.name for q in tmp_path.iterdir()) == ["lad.h5", "lad.kappa1e+03.h5", "lad.kappa1e+04.h5",
-                                                         "lad.log"]   # the stage dumps stay in a temporary folder
-    for k, extra in ((1e3, []), (1e4, ["--from-stiffness", "1e3"])):
-        g = tmp_path / f"ref{k:g}.h5"
-        assert main(["pack", *common, "--stiffness", f"{k:g}", *extra, "--json", "--out", str(g)]) == 0
-        capsys.readouterr()
-        a, b = io.read_network(tmp_path / f"lad.kappa{k:.0e}.h5"), io.read_network(g)
-        assert np.array_equal(a.pairs, b.pairs) and np.array_equal(a.positions, b.positions)
-        assert a.metadata["stiffness"] == k and a.metadata["stage_of"] == 1e5 and a.metadata["nprocs"] == 2
-        assert a.metadata["stiffness_stages"] == b.metadata["stiffness_stages"]
-        assert a.metadata["k_n"] == b.metadata["k_n"] and a.metadata["lammps_steps"] == b.metadata["lammps_steps"]
-        assert a.max_residual() < FTOL
 
 
 @pytest.mark.lammps
