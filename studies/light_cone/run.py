@@ -519,7 +519,8 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
         else:
             v = "supported" if all(r[0] for r in rs_) else ("not supported" if all(r[1] for r in rs_) else
                                                             ("partly" if any(r[0] for r in rs_) else "inconclusive"))
-        hd = hs[-1]
+        # the headline: the deepest resolved depth (the deepest if none is)
+        hd = next((h for h in reversed(hs) if st[h]["resolution"] < LC.RESOLVED), hs[-1])
         claims.append(C.claim(f"§4.2/§6.4: a frictionless pack carries a point force on the light cone: two floor "
                               f"peaks at x = ±√λ h (2D, kappa = {kap:g})", f"dip index P(0)/P_peak of the mean floor "
                               f"profile at h = {st[hd]['h_mean']:.1f} d ({st[hd]['n_packs']} packs)",
