@@ -57,6 +57,18 @@ def test_respond_end_to_end_read_back(pack, tmp_path, capsys):
 
 
 @pytest.mark.lammps
+def test_respond_lammps_records_its_resettle_tolerance(pack, tmp_path, capsys):
+    """`respond --method lammps --resettle-ftol F`: the file says which static criterion the re-settles met,
+    and the sum rule holds to that criterion (|Σ floor - 1| <= F m g per grain over ε m g, here 1e-6)."""
+    out = tmp_path / "resp.h5"
+    s = cli_json(capsys, ["respond", str(pack), "--sources", "1", "--height", "3", "--method", "lammps",
+                          "--resettle-ftol", "1e-8", "--out", str(out)])
+    tree = io.read_h5(out, kind="response")
+    assert s["resettle_ftol"] == 1e-8 == tree["metrics"]["attrs"]["resettle_ftol"]
+    assert np.allclose(tree["sources"]["floor_sum"], 1.0, rtol=0, atol=1e-4)
+
+
+@pytest.mark.lammps
 def test_compress_networks_pass_the_checker(pack, tmp_path, capsys):
     """A successful `nullstress compress` writes its result and one network per step, each static; the
     independent checker agrees (skipped as a whole, before any assertion, where it is absent)."""

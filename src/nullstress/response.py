@@ -448,8 +448,6 @@ def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="ve
     -------
     list of SourceResponse
     """
-    md = dict(base.metadata)
-    out = []
     if resettle_ftol is not None:
         if not float(resettle_ftol) > 0:
             raise InputError(f"resettle_ftol={resettle_ftol}: expected a static tolerance > 0 (m g)")
@@ -457,14 +455,17 @@ def lammps_responses(sim, base: ContactNetwork, sources, eps=1e-2, direction="ve
         sim.command("variable ftol delete", "resettle")
         sim.command(f"variable ftol index {float(resettle_ftol)!r}", "resettle")
     try:
-        return _lammps_pushes(sim, base, sources, eps, direction, progress, depth_fractions, timing, md, out)
+        return _lammps_pushes(sim, base, sources, eps, direction, progress, depth_fractions, timing)
     finally:
         if resettle_ftol is not None:
             sim.command("variable ftol delete", "resettle")
             sim.command(f"variable ftol index {old_ftol!r}", "resettle")
 
 
-def _lammps_pushes(sim, base, sources, eps, direction, progress, depth_fractions, timing, md, out):
+def _lammps_pushes(sim, base, sources, eps, direction, progress, depth_fractions, timing):
+    """The ±ε pushes of :func:`lammps_responses`, one source after the other."""
+    md = dict(base.metadata)
+    out = []
     it = progress(list(sources)) if progress else sources
     for s in it:
         push = push_vector(base, s, eps, direction)
@@ -939,7 +940,7 @@ def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True
 # ------------------------------------------------------------------------------------------- experiment
 def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical", *, height=None,
             method="stiffness", seed=0, bin_width=0.1, x_max=3.0, green=True, progress=None, log=None,
-            restart=None):
+            restart=None, resettle_ftol=None):
     """The whole experiment on one pack: choose sources, measure responses, average, compare references.
 
     Parameters
@@ -951,6 +952,8 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
     green : bool
         Also compute the isostatic Green function of every source (frictionless packs; skipped with a note
         in the summary if the support graph has loops or rattlers).
+    resettle_ftol : float, optional
+        ``method="lammps"``: the re-settles' static criterion (:func:`lammps_responses`).
 
     Returns
     -------
@@ -969,7 +972,8 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
     else:
         sim, base = lammps_session(network, restart=restart, log=log)
         with sim:
-            resp = lammps_responses(sim, base, sources, eps, direction, progress=progress, timing=timing)
+            resp = lammps_responses(sim, base, sources, eps, direction, progress=progress, timing=timing,
+                                    resettle_ftol=resettle_ftol)
     wall = time.perf_counter() - t0
     ens = ensemble(resp, bin_width=bin_width, x_max=x_max)
     gens, note = None, ""
@@ -1002,6 +1006,9 @@ def respond(network: ContactNetwork, n_sources=8, eps=1e-2, direction="vertical"
     if gens is not None:
         for k in [k for k, pm in PROFILE_METRICS.items() if pm.table] + ["floor_abs_sum"]:
             summary[f"green_{k}"] = gens.metrics[k]
+    if method == "lammps":   # the re-settles' static criterion (m g): the LAMMPS response's precision
+        summary["resettle_ftol"] = float(resettle_ftol if resettle_ftol is not None
+                                         else base.metadata.get("ftol", 1e-6))
     if timing:
         summary["resettle_steps_mean"] = float(np.mean(timing["steps"]))
         summary["pack_steps"] = base.metadata.get("lammps_steps")

@@ -41,6 +41,10 @@ def register(sub):
                    help="stiffness-matrix linear response (default) or LAMMPS fix addforce")
     p.add_argument("--restart", default=None, metavar="FILE",
                    help="LAMMPS restart of the pack (keeps contact history; --method lammps)")
+    p.add_argument("--resettle-ftol", type=positive, default=None, metavar="F",
+                   help="--method lammps: static criterion of the ±ε re-settles, max |net force| < F m g "
+                        "(default: the pack's 1e-6). The LAMMPS response carries an error ~ F/EPS: at kappa "
+                        "1e6 use 1e-7 for 1e-3 agreement")
     p.add_argument("--seed", type=seed, default=0, help="seed of the source choice; default 0")
     p.add_argument("--bin", type=positive, default=0.1, metavar="DX", help="profile bin width in units of h")
     p.add_argument("--figure", type=figure_path, default=None, metavar="FIG.png",
@@ -59,6 +63,9 @@ def run(args):
     log = out.with_suffix(".log") if args.method == "lammps" else None
     # the result, its figure and (lammps) its log all respect --overwrite, and none may be the input
     check_outputs([out, fig, log], args.overwrite, inputs=[args.pack, args.restart])
+    if args.resettle_ftol is not None and args.method != "lammps":
+        from ..errors import InputError
+        raise InputError("--resettle-ftol sets the LAMMPS re-settles: add --method lammps or drop it")
     net = io.read_network(args.pack)
     refuse_tensile(net, args.pack, "respond", "the stiffness matrix and the LAMMPS re-settle use a repulsive "
                    "hooke law on touching contacts")
@@ -69,7 +76,7 @@ def run(args):
     summary, tree, ens, gens = response.respond(
         net, args.sources, args.force, args.direction, height=args.height, method=args.method, seed=args.seed,
         bin_width=args.bin, progress=bar, log=log,
-        restart=args.restart)
+        restart=args.restart, resettle_ftol=args.resettle_ftol)
     tree["attrs"]["source_file"] = str(args.pack)
     io.write_h5(out, tree, kind="response", overwrite=args.overwrite)
     label = f"mu={summary['friction']:g}, {args.method}"
