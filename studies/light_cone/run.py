@@ -333,6 +333,8 @@ def main():
     # ---------------------------------------------------------------- packs (resumable campaigns)
     tmo = int(p.get("pack_timeout", 900))   # seconds per pour (the campaign's per-operation limit)
     fl = pour_arm(p, "packs", timeout=tmo)
+    if p.get("packs_more"):   # the precision-based extension of the stiff arms ([*.packs_more], README)
+        fl += pour_arm(p, "packs_more", timeout=tmo)
     fr = pour_arm(p, "friction", timeout=tmo)
     log(f"packs: {len(fl)} frictionless, {len(fr)} frictional ({time.time() - t0:.0f} s)")
     kappas = sorted({float(sp["stiffness"]) for sp, _ in fl})
