@@ -710,7 +710,7 @@ def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
         a.set_xlabel("x / h", fontsize=7)
     fig.suptitle("mean floor profiles (±1 sem over packs); red: ±√λ of each arm's own τ", fontsize=8)
     figs.append(C.savefig(fig, HERE, "profiles.png"))
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     for n in names:
         if "elastic ν=" in n and n != "elastic ν=0.3":
             continue
@@ -729,6 +729,7 @@ def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
     ax[1].plot(h_, 0.3 * (h_ / h_[0]) ** -1.0, "k--", lw=1, label="∝ h^-1 (elastic)")
     ax[1].set_xscale("log")
     ax[1].set_yscale("log")
+    _plain_log_ticks(ax[1])
     ax[0].set_xlabel("h (d)")
     ax[0].set_ylabel("x_peak / h   (dashed: √λ)")
     ax[1].set_xlabel("h (d)")
@@ -736,7 +737,7 @@ def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
     ax[0].legend(fontsize=6)
     ax[1].legend(fontsize=6)
     figs.append(C.savefig(fig, HERE, "xpeak_and_height.png"))
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     for k in ls:
         zz = list(lsD[k])
         ax[0].plot(zz, [lsD[k][z].value for z in zz], "o-", ms=3,
@@ -759,11 +760,22 @@ def plots(p, hs, X, arms, stats, ls, lsD, dz, kappas):
     ax[1].plot(xx, xx, "k--", lw=0.8, label="ℓ* = 1/δZ")
     ax[1].set_xscale("log")
     ax[1].set_yscale("log")
+    for a in ax:
+        _plain_log_ticks(a)
     ax[1].set_xlabel("1/δZ_bulk (d)")
     ax[1].set_ylabel("ℓ* (d)")
     ax[1].legend(fontsize=7)
     figs.append(C.savefig(fig, HERE, "lstar.png"))
     return figs
+
+
+def _plain_log_ticks(ax):
+    """Plain numbers on the major ticks of a log axis and none on the minor ones (2x10^0, 3x10^0, ... overlap)."""
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    for axis in (ax.xaxis, ax.yaxis):
+        if axis.get_scale() == "log":
+            axis.set_major_formatter(ScalarFormatter())
+            axis.set_minor_formatter(NullFormatter())
 
 
 if __name__ == "__main__":
