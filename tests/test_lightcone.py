@@ -72,6 +72,18 @@ def test_profile_resolution_closed_form_and_the_gate():
     assert LC.rule_exponent(None, LC.WIDTH_EXPONENT, True) == "undecided"
 
 
+def test_r1_is_decided_over_the_resolved_heights_only():
+    ok, bad = (True, False, 0.1), (False, True, 0.1)
+    noisy_on = (True, False, LC.RESOLVED)                  # on the cone, but unresolved: it does not count
+    assert LC.r1_verdict([bad, bad, bad, noisy_on, noisy_on]) == "not supported"
+    assert LC.r1_verdict([ok, ok, ok, (False, True, 0.9)]) == "supported"
+    assert LC.r1_verdict([ok, bad, bad]) == "partly"
+    assert LC.r1_verdict([bad, bad, noisy_on]) == "inconclusive"     # two resolved heights are too few
+    st = {"dip_index": LC.Estimate(0.0, 0.0), "x_peak": LC.Estimate(0.6, 0.0)}
+    assert LC.rule_cone_resolved(st, 0.1, 0.6)[:2] == (True, False)
+    assert LC.rule_cone_resolved(st, LC.RESOLVED, 0.6)[:2] == (False, False)
+
+
 def test_bootstrap_over_packs_matches_the_standard_error_of_a_mean():
     rng = np.random.default_rng(3)
     v = rng.normal(size=60)

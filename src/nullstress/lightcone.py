@@ -34,7 +34,7 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
            "crossing_depth", "lstar_estimate", "above_share", "slope_fit", "stress_ratio", "excess_coordination_bulk",
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
            "WIDTH_EXPONENT", "HEIGHT_EXPONENT", "RESOLVED", "MIN_RESOLVED_DEPTHS", "profile_resolution",
-           "resolved_heights"]
+           "resolved_heights", "gated_exponents", "rule_cone_resolved", "r1_verdict"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -352,6 +352,41 @@ def rule_cone(stats: dict, sqrt_lambda, sqrt_lambda_sem=0.0):
     return bool(two and inside), bool(one or outside), float(r), rse
 
 
+def gated_exponents(X, profiles_by_h: dict, n_boot=400, seed=0):
+    """R2's and R3's exponents (:func:`depth_exponent` of ``peak_width`` and ``peak_height``) over the resolved
+    heights only: ``(width, height, resolved heights)``; both ``None`` with fewer than
+    :data:`MIN_RESOLVED_DEPTHS` resolved heights."""
+    good = resolved_heights(profiles_by_h)
+    if len(good) < MIN_RESOLVED_DEPTHS:
+        return None, None, good
+    sub = {h: profiles_by_h[h] for h in good}
+    return (depth_exponent(X, sub, "peak_width", n_boot, seed), depth_exponent(X, sub, "peak_height", n_boot, seed),
+            good)
+
+
+def rule_cone_resolved(stats: dict, resolution: float, sqrt_lambda, sqrt_lambda_sem=0.0):
+    """:func:`rule_cone` under the gate: neither on the cone nor against where ``resolution`` (the height's
+    :func:`profile_resolution`) is not below :data:`RESOLVED`."""
+    on, against, r, rse = rule_cone(stats, sqrt_lambda, sqrt_lambda_sem)
+    if not resolution < RESOLVED:
+        on = against = False
+    return on, against, r, rse
+
+
+def r1_verdict(outcomes) -> str:
+    """Rule R1 over the heights: ``outcomes`` is ``[(on, against, resolution)]`` per height. Over the resolved
+    heights (at least :data:`MIN_RESOLVED_DEPTHS`): ``"supported"`` if on the cone at every one, ``"not
+    supported"`` if against at every one, ``"partly"`` if on the cone at some, else ``"inconclusive"``."""
+    res = [(on, against) for on, against, e in outcomes if e < RESOLVED]
+    if len(res) < MIN_RESOLVED_DEPTHS:
+        return "inconclusive"
+    if all(on for on, _ in res):
+        return "supported"
+    if all(against for _, against in res):
+        return "not supported"
+    return "partly" if any(on for on, _ in res) else "inconclusive"
+
+
 def rule_exponent(est: Estimate | None, threshold: float, cone_below: bool) -> str:
     """Rules R2/R3: ``"cone"`` if the 3-sem interval is on the cone side of ``threshold``, ``"elastic"`` if on
     the other side, ``"undecided"`` otherwise (also for ``None``: an exponent the resolution gate left
@@ -402,25 +437,21 @@ def compare_verdict(networks, heights=(2.0, 4.0, 8.0), sources=16, smooth=0.5, x
     rows, r1 = [], []
     for h, prof in sorted(per_h.items()):
         st = statistics_with_errors(X, prof, h, n_boot, seed)
-        on, against, r, rse = rule_cone(st, *sqrt_lam)
-        E = profile_resolution(prof)
-        if not E < RESOLVED:            # the gate: an unresolved mean profile decides nothing
-            on = against = False
-        r1.append((on, against))
+        E = profile_resolution(prof)    # the gate: an unresolved mean profile decides nothing
+        on, against, r, rse = rule_cone_resolved(st, E, *sqrt_lam)
+        r1.append((on, against, E))
         rows.append({"h": h, "x_peak": _jd(st["x_peak"]), "dip_index": _jd(st["dip_index"]),
                      "peak_height": _jd(st["peak_height"]), "x_peak_over_sqrt_lambda": [_f(r), _f(rse)],
                      "resolution": _f(E),
                      "R1": ("on the cone" if on else ("against" if against else "undecided")) if E < RESOLVED
                      else "unresolved"})
-    good = resolved_heights(per_h)
-    sub = {h: per_h[h] for h in good}
-    we = depth_exponent(X, sub, "peak_width", n_boot, seed) if len(good) >= MIN_RESOLVED_DEPTHS else None
-    he = depth_exponent(X, sub, "peak_height", n_boot, seed) if len(good) >= MIN_RESOLVED_DEPTHS else None
+    we, he, good = gated_exponents(X, per_h, n_boot, seed)
     r2 = rule_exponent(we, WIDTH_EXPONENT, True)
     r3 = rule_exponent(he, HEIGHT_EXPONENT, False)
-    if all(o for o, _ in r1) and r2 == "cone" and r3 == "cone":
+    v1 = r1_verdict(r1)                 # over the resolved heights, as the study decides R1
+    if v1 == "supported" and r2 == "cone" and r3 == "cone":
         verdict = "light cone"
-    elif all(a for _, a in r1) and r2 == "elastic" and r3 == "elastic":
+    elif v1 == "not supported" and r2 == "elastic" and r3 == "elastic":
         verdict = "elastic"
     else:
         verdict = "undecided"

@@ -203,11 +203,7 @@ def arm_statistics(arm, X, p):
         # rules"): R2 and R3 are decided on the second, None when fewer than MIN_RESOLVED_DEPTHS pass
         arm.extra["width_exp_all"] = LC.depth_exponent(X, hm, "peak_width", p["n_boot"])
         arm.extra["height_exp_all"] = LC.depth_exponent(X, hm, "peak_height", p["n_boot"])
-        good = {out[h]["h_mean"]: byh[h] for h in hs if out[h]["resolution"] < LC.RESOLVED}
-        arm.extra["resolved"] = sorted(good)
-        enough = len(good) >= LC.MIN_RESOLVED_DEPTHS
-        arm.extra["width_exp"] = LC.depth_exponent(X, good, "peak_width", p["n_boot"]) if enough else None
-        arm.extra["height_exp"] = LC.depth_exponent(X, good, "peak_height", p["n_boot"]) if enough else None
+        arm.extra["width_exp"], arm.extra["height_exp"], arm.extra["resolved"] = LC.gated_exponents(X, hm, p["n_boot"])
     lam = np.asarray(arm.lam, float)
     lam = lam[np.isfinite(lam)]
     arm.extra["sqrt_lambda"] = (float(np.sqrt(lam).mean()) if len(lam) else float("nan"),
@@ -218,10 +214,7 @@ def arm_statistics(arm, X, p):
 def cone_pass(v, sl):
     """Rule R1 for one (arm, h), ``v`` the height's entry of :func:`arm_statistics`: ``(on the cone, against,
     x_peak/(√λ h), its sem)``; neither on nor against where the mean profile is unresolved (the gate)."""
-    on, against, r, rse = LC.rule_cone(v["stats"], sl[0], sl[1])
-    if not v["resolution"] < LC.RESOLVED:
-        on = against = False
-    return on, against, r, rse
+    return LC.rule_cone_resolved(v["stats"], v["resolution"], sl[0], sl[1])
 
 
 def r1_mark(v, res):
@@ -514,13 +507,7 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
         dips = "; ".join(f"h={st[h]['h_mean']:.1f}: dip {C.fmt(st[h]['stats']['dip_index'].value, st[h]['stats']['dip_index'].sem)}, "
                          f"x_peak/(√λ h) {C.fmt(r[2], r[3])}, E {st[h]['resolution']:.2g} ({r1_mark(st[h], r)})"
                          for h, r in zip(hs, res))
-        # over the resolved depths (the gate), at least MIN_RESOLVED_DEPTHS of them
-        rs_ = [r for h, r in zip(hs, res) if st[h]["resolution"] < LC.RESOLVED]
-        if len(rs_) < LC.MIN_RESOLVED_DEPTHS:
-            v = "inconclusive"
-        else:
-            v = "supported" if all(r[0] for r in rs_) else ("not supported" if all(r[1] for r in rs_) else
-                                                            ("partly" if any(r[0] for r in rs_) else "inconclusive"))
+        v = LC.r1_verdict([(r[0], r[1], st[h]["resolution"]) for h, r in zip(hs, res)])   # over resolved depths
         # the headline: the deepest resolved depth (the deepest if none is)
         hd = next((h for h in reversed(hs) if st[h]["resolution"] < LC.RESOLVED), hs[-1])
         claims.append(C.claim(f"§4.2/§6.4: a frictionless pack carries a point force on the light cone: two floor "
