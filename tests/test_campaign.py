@@ -18,6 +18,7 @@ import pytest
 
 import nullstress as ns
 from nullstress import campaign as cp
+from nullstress import io
 
 NS = [sys.executable, "-m", "nullstress"]
 
@@ -162,6 +163,12 @@ def test_spec_product_order_and_normalisation():
     assert pack[3:] == ["pack", "--np", "3", "--out", "/j/pack.h5", "--json", "--dim", "2", "--grains", "60",
                         "--friction", "0.0", "--seed", "2"]
     assert solve[3:] == ["solve", "/j/pack.h5", "--out", "/j/solved.h5", "--json"]
+    # a continuation that keeps its stages resumes from them when a job runs again after an interruption
+    d = with_("parameters", "stages", "all")
+    d["parameters"].update(settle="fire", from_stiffness=1e3, stiffness=1e5)
+    spec = cp.parse_spec(d)
+    pack = cp.command_lines(spec, spec.operations[0], spec.state_points()[0], "/j")[0]
+    assert pack[-1] == "--resume" and pack[pack.index("--stages") + 1] == "all"
 
 
 def test_equal_values_make_equal_jobs(tmp_path):
@@ -384,6 +391,46 @@ def test_job_script_command_runs_the_chain(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ LAMMPS
+@pytest.mark.lammps
+def test_interrupted_continuation_job_resumes_from_its_stages(tmp_path):
+    """A `stages = "all"` pour job cut off after its 1e4 stage (what a killed run leaves: the finished stage
+    files, a partial log, no pack.h5 and no result) runs again from that stage file, not from the pour, and
+    ends at the same pack as the uninterrupted job."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(textwrap.dedent('''\
+        [campaign]
+        name = "ladder"
+        operations = ["pack"]
+        timeout = 300
+        [parameters]
+        dim = 2
+        grains = 60
+        width = 8.0
+        seed = 5
+        settle = "fire"
+        from_stiffness = 1e3
+        stiffness = 1e5
+        stages = "all"
+        '''))
+    cli("init", spec, tmp_path / "c")
+    cli("run", tmp_path / "c", "--no-progress")
+    _, project = cp.open_campaign(tmp_path / "c")
+    (job,) = list(project)
+    whole = io.read_network(job.fn("pack.h5"))
+    assert "continued_from_stiffness" not in whole.metadata
+    # the state of a run killed during its last stage
+    Path(job.fn("pack.h5")).unlink()
+    Path(job.fn("pack.log")).write_text("partial\n")
+    del job.doc["results"]
+    cli("run", tmp_path / "c", "--no-progress")
+    again = io.read_network(job.fn("pack.h5"))
+    assert again.metadata["continued_from_stiffness"] == 1e4
+    assert again.metadata["stiffness_stages"] == [1e3, 1e4, 1e5]
+    assert np.array_equal(whole.pairs, again.pairs) and np.abs(whole.positions - again.positions).max() < 1e-8
+    assert sorted(q.name for q in Path(job.path).glob("pack.kappa*.h5")) == ["pack.kappa1e+03.h5",
+                                                                            "pack.kappa1e+04.h5"]
+
+
 @pytest.mark.lammps
 def test_lammps_pack_campaign_with_a_failing_pour(tmp_path):
     """A 60-grain 2D pour per job; a step budget of 10 makes LAMMPS stop short: that job fails with the

@@ -123,6 +123,119 @@ def test_stage_files_are_the_shorter_pours(tmp_path, capsys, ranks):
     assert io.read_network(f).metadata["stiffness_stages"] == [1e3, 1e4, 1e5]
 
 
+@pytest.mark.lammps
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_continue_from_a_stage_is_the_uninterrupted_continuation(tmp_path, capsys, ranks):
+    """`--continue FILE.kappa1e+04.h5 --stiffness 1e5` picks the continuation up from its stage file: the same
+    stiffened minimum as the uninterrupted 1e3 -> 1e5 run (positions to 1e-8 d, the same contacts), static by
+    the recomputed residual, with the whole stage history. One rank reloads the file's positions exactly and
+    repeats the same FIRE iterations; two ranks decompose a reloaded box differently (round-off only)."""
+    f = tmp_path / "lad.h5"
+    common = ["--grains", "60", "--width", "8", "--seed", "5", "--settle", "fire"]
+    assert main(["pack", *common, "--stiffness", "1e5", "--from-stiffness", "1e3", "--stages", "all",
+                 "--json", "--out", str(f)]) == 0
+    capsys.readouterr()
+    g = tmp_path / "cont.h5"
+    assert main(["pack", "--continue", str(tmp_path / "lad.kappa1e+04.h5"), "--stiffness", "1e5",
+                 "--np", str(ranks), "--json", "--out", str(g)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["continued_from"] == str(tmp_path / "lad.kappa1e+04.h5")
+    a, b = io.read_network(f), io.read_network(g)
+    assert np.array_equal(a.pairs, b.pairs)
+    assert np.abs(a.positions - b.positions).max() < 1e-8
+    assert b.max_residual() < FTOL and abs(_floor_balance(b)) < 10 * FTOL
+    ma, mb = a.metadata, b.metadata
+    assert mb["continued_from_stiffness"] == 1e4 and mb["continued_from_file"] == s["continued_from"]
+    assert mb["stiffness_stages"] == [1e3, 1e4, 1e5] and mb["stage_steps"][:2] == ma["stage_steps"][:2]
+    assert mb["lammps_steps"] == sum(mb["stage_steps"]) and mb["nprocs"] == ranks
+    for key in ("from_stiffness", "stiffness_protocol", "k_n", "fire_fall_steps", "seed", "grains"):
+        assert ma[key] == mb[key], key
+    if ranks == 1:
+        assert mb["stage_fire_iterations"] == ma["stage_fire_iterations"]
+
+
+@pytest.mark.lammps
+def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path):
+    """SIGTERM after the first stage file: the log goes, the finished stage files stay (whole packs) and the
+    message says how to go on; the same command refuses to pour over them; with --resume it continues from
+    the stiffest and ends at the uninterrupted pack."""
+    import signal
+    import time
+    common = [sys.executable, "-m", "nullstress", "pack", "--grains", "60", "--width", "8", "--seed", "5",
+              "--settle", "fire", "--stiffness", "1e6", "--from-stiffness", "1e3", "--stages", "all"]
+    ref = tmp_path / "ref.h5"
+    subprocess.run([*common, "--out", str(ref)], check=True, capture_output=True)
+    run = tmp_path / "run"
+    run.mkdir()
+    out = run / "r.h5"
+    proc = subprocess.Popen([*common, "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not (run / "r.kappa1e+04.h5").exists():
+        assert proc.poll() is None and time.time() - t0 < 120, "the 1e4 stage never appeared"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode != 0
+    kept = sorted(q.name for q in run.iterdir())
+    assert "r.log" not in kept and "r.h5" not in kept and "r.kappa1e+03.h5" in kept and "r.kappa1e+04.h5" in kept
+    assert "--resume continues from the last" in err
+    for name in kept:   # each kept stage is a whole static pack
+        assert io.read_network(run / name).max_residual() < FTOL
+    again = subprocess.run([*common, "--out", str(out)], capture_output=True, text=True)
+    assert again.returncode == 2 and "pass --resume" in again.stderr.strip().splitlines()[-1]
+    assert sorted(q.name for q in run.iterdir()) == kept   # the refusal changed nothing
+    subprocess.run([*common, "--out", str(out), "--resume"], check=True, capture_output=True)
+    a, b = io.read_network(ref), io.read_network(out)
+    last = max(float(n.split("kappa")[1][:-3]) for n in kept)
+    assert b.metadata["continued_from_stiffness"] == last and b.metadata["stiffness_stages"] == [1e3, 1e4, 1e5, 1e6]
+    assert np.array_equal(a.pairs, b.pairs) and np.abs(a.positions - b.positions).max() < 1e-8
+    assert b.max_residual() < FTOL
+
+
+@pytest.fixture(scope="module")
+def start_packs(tmp_path_factory):
+    """A small frictionless fire pour at kappa 1e3 and a frictional md pour: files to --continue from."""
+    d = tmp_path_factory.mktemp("starts")
+    base = ["pack", "--grains", "40", "--width", "8", "--seed", "3", "--stiffness", "1e3"]
+    assert main([*base, "--settle", "fire", "--out", str(d / "soft.h5")]) == 0
+    assert main([*base, "--friction", "0.5", "--out", str(d / "frict.h5")]) == 0
+    return d
+
+
+BAD_CONTINUE = [
+    (["--continue", "frict.h5", "--stiffness", "1e4"], "for frictionless packs"),
+    (["--continue", "soft.h5", "--stiffness", "1e3"], "expected --stiffness > 1000"),
+    (["--continue", "soft.h5", "--stiffness", "1e4", "--grains", "50"], "drop --grains"),
+    (["--continue", "soft.h5", "--stiffness", "1e4", "--from-stiffness", "1e2"], "drop --from-stiffness"),
+    (["--continue", "soft.h5", "--stiffness", "1e4", "--protocol", "rain"], "drop --protocol"),
+]
+
+
+@pytest.mark.lammps
+@pytest.mark.parametrize("args,msg", BAD_CONTINUE)
+def test_bad_continue_one_line_error_before_lammps(start_packs, tmp_path, capsys, args, msg):
+    capsys.readouterr()
+    args = [str(start_packs / a) if a.endswith(".h5") else a for a in args]
+    assert main(["pack", *args, "--out", str(tmp_path / "x.h5")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1 and err.startswith("nullstress pack: error:")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.lammps
+def test_continue_from_a_direct_pour(start_packs, tmp_path, capsys):
+    """A direct pour at 1e3 continued to 1e4 is the continuation 1e3 -> 1e4 (same ladder and history)."""
+    capsys.readouterr()
+    assert main(["pack", "--continue", str(start_packs / "soft.h5"), "--stiffness", "1e4",
+                 "--out", str(tmp_path / "c.h5")]) == 0
+    assert main(["pack", "--grains", "40", "--width", "8", "--seed", "3", "--settle", "fire", "--stiffness", "1e4",
+                 "--from-stiffness", "1e3", "--out", str(tmp_path / "ref.h5")]) == 0
+    a, b = io.read_network(tmp_path / "ref.h5"), io.read_network(tmp_path / "c.h5")
+    assert np.array_equal(a.pairs, b.pairs) and np.abs(a.positions - b.positions).max() < 1e-8
+    assert b.metadata["stiffness_stages"] == [1e3, 1e4] and b.metadata["stiffness_protocol"] == "continuation"
+    assert b.max_residual() < FTOL
+
+
 BAD = [
     (["--stages", "all"], "give --from-stiffness KAPPA0"),
     (["--settle", "fire", "--friction", "0.5"], "needs frictionless contacts"),
@@ -133,6 +246,8 @@ BAD = [
     (["--protocol", "isotropic", "--from-stiffness", "1e3"], "apply to --protocol bulk"),
     (["--fire-maxiter", "1000"], "iteration budget of --settle fire"),
     (["--settle", "fire", "--fire-maxiter", "0"], "--fire-maxiter"),
+    (["--resume"], "add --stages all"),
+    (["--continue", "missing.h5", "--resume", "--stiffness", "1e5"], "give one of them"),
 ]
 
 

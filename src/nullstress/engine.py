@@ -180,6 +180,41 @@ def _fmt(v):
 
 
 # ---------------------------------------------------------------------------------------------- Simulation
+def write_data_file(net: ContactNetwork, path) -> dict:
+    """Write ``net``'s configuration as a LAMMPS data file (atom style sphere: id type diameter density x y z)
+    and return the ``load.lmp`` variables that place its walls and box (``data_file``, ``dim``, ``periodic``,
+    ``width``, ``wall_*``). Velocities are not written (zero): the file holds a static pack.
+
+    Fixed grains are not marked in the file (:meth:`Simulation.load_network` freezes them by id).
+    """
+    d = net.dim
+    lo, hi = np.zeros(3), np.zeros(3)
+    lo[:d], hi[:d] = net.box_lo, net.box_hi
+    if d == 2:
+        lo[2], hi[2] = -0.5, 0.5
+    x3 = np.zeros((net.n_grains, 3))
+    x3[:, :d] = net.positions
+    # read_data turns a sphere's density into mass with the ball volume even in 2D
+    dens = net.masses / (4 / 3 * np.pi * net.radii**3)
+    with open(path, "w") as fh:
+        fh.write("nullstress network\n\n")
+        fh.write(f"{net.n_grains} atoms\n1 atom types\n\n")
+        for k, a in enumerate("xyz"):
+            fh.write(f"{float(lo[k])!r} {float(hi[k])!r} {a}lo {a}hi\n")
+        fh.write("\nAtoms # sphere\n\n")
+        for i in range(net.n_grains):  # small text file; one line per grain
+            fh.write(f"{int(net.ids[i])} 1 {float(2 * net.radii[i])!r} {float(dens[i])!r} "
+                     f"{float(x3[i, 0])!r} {float(x3[i, 1])!r} {float(x3[i, 2])!r}\n")
+    per = net.periodic
+    # walls where the pack had them: the floor at the bottom of the box, side walls at its edges
+    v = {"dim": d, "data_file": str(path), "periodic": int(bool(per[0])),
+         "width": float(net.box_hi[0] - net.box_lo[0]), "wall_floor": float(net.box_lo[-1]),
+         "wall_xlo": float(net.box_lo[0]), "wall_xhi": float(net.box_hi[0])}
+    if d == 3:
+        v.update(wall_ylo=float(net.box_lo[1]), wall_yhi=float(net.box_hi[1]))
+    return v
+
+
 class Simulation:
     """One LAMMPS instance (this process, one rank) and the operations nullstress needs on it.
 
@@ -544,39 +579,21 @@ class Simulation:
     def load_network(self, net: ContactNetwork, variables=None, stage="load"):
         """Load exactly the configuration of ``net``: positions, radii, masses, fixed grains, walls.
 
-        Writes a LAMMPS data file and runs ``load.lmp`` with the protocol ``variables`` (kappa, mu, g, ...).
-        Fixed grains are frozen (``fix setforce 0``, zero velocity) and excluded from integration.
+        Writes a LAMMPS data file (:func:`write_data_file`) and runs ``load.lmp`` with the protocol
+        ``variables`` (kappa, mu, g, ...). Fixed grains are frozen (``fix setforce 0``, zero velocity) and
+        excluded from integration.
         """
         import tempfile
         d = net.dim
-        tmp = tempfile.NamedTemporaryFile("w", suffix=".data", delete=False)
-        lo, hi = np.zeros(3), np.zeros(3)
-        lo[:d], hi[:d] = net.box_lo, net.box_hi
-        if d == 2:
-            lo[2], hi[2] = -0.5, 0.5
-        with tmp:
-            tmp.write("nullstress network\n\n")
-            tmp.write(f"{net.n_grains} atoms\n1 atom types\n\n")
-            for k, a in enumerate("xyz"):
-                tmp.write(f"{float(lo[k])!r} {float(hi[k])!r} {a}lo {a}hi\n")
-            tmp.write("\nAtoms # sphere\n\n")
-            x3 = np.zeros((net.n_grains, 3))
-            x3[:, :d] = net.positions
-            # read_data turns a sphere's density into mass with the ball volume even in 2D
-            dens = net.masses / (4 / 3 * np.pi * net.radii**3)
-            for i in range(net.n_grains):  # small text file; one line per grain
-                tmp.write(f"{int(net.ids[i])} 1 {float(2 * net.radii[i])!r} {float(dens[i])!r} "
-                          f"{float(x3[i, 0])!r} {float(x3[i, 1])!r} {float(x3[i, 2])!r}\n")
-        per = net.periodic
-        # walls where the pack had them: the floor at the bottom of the box, side walls at its edges
-        v = {"dim": d, "data_file": tmp.name, "periodic": int(bool(per[0])),
-             "width": float(net.box_hi[0] - net.box_lo[0]), "wall_floor": float(net.box_lo[-1]),
-             "wall_xlo": float(net.box_lo[0]), "wall_xhi": float(net.box_hi[0])}
-        if d == 3:
-            v.update(wall_ylo=float(net.box_lo[1]), wall_yhi=float(net.box_hi[1]))
-        v.update(variables or {})
-        self._fixed_ids = np.sort(net.ids[net.fixed])
-        self.run_file(INPUTS / "load.lmp", v, stage=stage)
+        with tempfile.NamedTemporaryFile("w", suffix=".data", delete=False) as tmp:
+            pass
+        try:
+            v = write_data_file(net, tmp.name)
+            v.update(variables or {})
+            self._fixed_ids = np.sort(net.ids[net.fixed])
+            self.run_file(INPUTS / "load.lmp", v, stage=stage)
+        finally:
+            os.unlink(tmp.name)
         if net.fixed.any():
             self.command("group fixed id " + " ".join(str(i) for i in self._fixed_ids), stage)
             self.commands(["group mobile subtract all fixed", "velocity fixed set 0 0 0",
@@ -584,7 +601,6 @@ class Simulation:
                            "fix integrate mobile nve/sphere" + (" disc" if d == 2 else "")], stage)
             if d == 2:
                 self.commands(["unfix e2d", "fix e2d all enforce2d"], stage)
-        os.unlink(tmp.name)
 
 
 # ---------------------------------------------------------------------------------------------- MPI

@@ -102,10 +102,9 @@ def _clean_job(job, spec, op, fh):
         with contextlib.suppress(FileNotFoundError):
             part.unlink()
     out = Path(op.output)
-    # the command refuses an existing log too, and the stage files of `pack --stages all` (FILE.kappa<K>.h5,
-    # written beside the output as the stages finish): a re-run makes them again, bit for bit
-    stages = [p.name for p in Path(job.path).glob(f"{out.stem}.kappa*{out.suffix}")]
-    for stale in (op.output, str(out.with_suffix(".log")), *stages):
+    # the command refuses an existing log too. The stage files of `pack --stages all` (FILE.kappa<K>.h5, each
+    # written whole as its stage finishes) stay: the re-run (`pack --resume`) continues from the stiffest
+    for stale in (op.output, str(out.with_suffix(".log"))):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(job.fn(stale))
     _write_lock(fh, {})

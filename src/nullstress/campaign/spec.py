@@ -528,6 +528,9 @@ def command_lines(spec, op, sp, jobdir, np_=None):
             for p, flag, only in op.flags:
                 if p in sp and only in (None, step[0]):
                     argv += [flag, _value_str(sp[p])]
+            if step[0] == "pack" and sp.get("stages") == "all":
+                # a re-run after an interruption continues from the finished stage files (pack --resume)
+                argv.append("--resume")
         lines.append(argv)
     return lines
 

@@ -58,6 +58,16 @@ def register(sub):
                    help="with --from-stiffness: final (default) writes the pack at --stiffness only; all also "
                         "writes the static pack of every earlier stage as FILE.kappa<K>.h5 (e.g. pack.kappa1e+04.h5, "
                         "pack.kappa1e+05.h5), each the pack that pour would be (with --np P on P ranks)")
+    p.add_argument("--continue", dest="cont", default=None, metavar="FILE",
+                   help="continue the stiffness continuation of FILE (a static frictionless pack written by "
+                        "nullstress pack: a direct pour, or a FILE.kappa<K>.h5 stage of --stages all) to "
+                        "--stiffness: load it and raise kappa x10 per step, settling again after each. The "
+                        "protocol (dim, grains, seed, width, radii, sides, settle, ...) is FILE's: leave those "
+                        "options out. Recorded as /metadata continued_from_stiffness and continued_from_file")
+    p.add_argument("--resume", action="store_true",
+                   help="with --stages all: if finished stage files of this same pour are there (an "
+                        "interrupted or failed run keeps them), continue from the stiffest of them instead of "
+                        "pouring again, replacing the interrupted run's log; without them, pour as usual")
     p.add_argument("--np", type=positive_int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
@@ -84,29 +94,97 @@ def stage_file(stem, kappa) -> Path:
     return Path(f"{stem}.kappa{kappa:.0e}.h5")
 
 
+#: the protocol options of `pack` and their defaults: with --continue the protocol is the file's, so these
+#: must be left at their defaults (or equal the file's)
+PROTOCOL_DEFAULTS = {"dim": 2, "grains": 300, "friction": 0.0, "seed": 1, "width": None, "radii": "uniform:0.2",
+                     "sides": "walls", "protocol": "bulk", "settle": "md", "from_stiffness": None}
+
+
+def continue_params(args, start):
+    """The PourParams of ``--continue FILE``: FILE's protocol, raised to ``--stiffness``."""
+    from ..errors import InputError
+    from ..packing.pour import PourParams
+    md = start.metadata
+    if "param_kappa" not in md or md.get("lammps_script") != "lammps_inputs/pour.lmp":
+        raise InputError(f"--continue {args.cont}: not a pack poured by nullstress pack (no pour metadata); "
+                         f"expected a pack.h5 or FILE.kappa<K>.h5 written by nullstress pack")
+    file_value = {"dim": md.get("dim"), "grains": md.get("grains"), "friction": md.get("friction"),
+                  "seed": md.get("seed"), "width": md.get("width"), "radii": md.get("radii"),
+                  "sides": md.get("sides"), "protocol": md.get("protocol"), "settle": md.get("settle")}
+    for name, default in PROTOCOL_DEFAULTS.items():
+        given = getattr(args, name)
+        if given != default and given != file_value.get(name):
+            flag = "--" + name.replace("_", "-")
+            raise InputError(f"{flag} {given} with --continue: the protocol is {args.cont}'s "
+                             f"({name} = {file_value.get(name, 'its own ladder')}); drop {flag}")
+    kappa = float(md["stiffness"])
+    if not args.stiffness > kappa * (1 + 1e-12):
+        raise InputError(f"--continue {args.cont} is at kappa {kappa:g}: a continuation raises kappa, so "
+                         f"expected --stiffness > {kappa:g} (got {args.stiffness:g})")
+    return PourParams(dim=int(md["dim"]), grains=int(md["grains"]), friction=float(md["friction"]),
+                      seed=int(md["seed"]), width=float(md["width"]), stiffness=args.stiffness,
+                      radii=str(md["radii"]), sides=str(md["sides"]), protocol=str(md["protocol"]),
+                      gravity=float(md["gravity"]), density=float(md["density"]),
+                      restitution=float(md["restitution"]), ftol=float(md["ftol"]), ketol=float(md["ketol"]),
+                      max_steps=args.max_steps, settle=str(md["settle"]),
+                      from_stiffness=float(md.get("from_stiffness", kappa)),
+                      continuation_factor=float(md["param_cont_factor"]),
+                      fire_switch=float(md["param_fire_switch"]),
+                      **({} if args.fire_maxiter is None else {"fire_maxiter": args.fire_maxiter})).validated()
+
+
 def run_pack(args):
     from .. import io
-    from ..errors import Terminated
-    from ..packing.pour import PourParams, pour, stiffness_ladder
+    from ..errors import InputError, Terminated
+    from ..packing.pour import PourParams, continuation_start, pour, stiffness_ladder
     from .info import network_summary
     stem = Path(args.out).with_suffix("")
     dumps = [f"{stem}.{k}.dump" for k in ("atoms", "contacts", "walls")] if args.dump else []
-    params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
-                        width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
-                        protocol="bulk" if args.protocol == "isotropic" else args.protocol,
-                        max_steps=args.max_steps, settle=args.settle,
-                        from_stiffness=args.from_stiffness,
-                        **({} if args.fire_maxiter is None else {"fire_maxiter": args.fire_maxiter})).validated()
+    start = start_path = None
+    if args.cont is not None:
+        if args.resume:
+            raise InputError("--resume continues from this pour's own stage files, --continue from a given "
+                             "file: give one of them")
+        if args.protocol != "bulk":
+            raise InputError(f"--continue raises the stiffness of a bulk pour; --protocol {args.protocol} "
+                             f"cannot be continued: drop --protocol")
+        start_path = Path(args.cont)
+        start = io.read_network(start_path)
+        params = continue_params(args, start)
+    else:
+        params = PourParams(dim=args.dim, grains=args.grains, friction=args.friction, seed=args.seed,
+                            width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
+                            protocol="bulk" if args.protocol == "isotropic" else args.protocol,
+                            max_steps=args.max_steps, settle=args.settle,
+                            from_stiffness=args.from_stiffness,
+                            **({} if args.fire_maxiter is None else {"fire_maxiter": args.fire_maxiter})).validated()
+    ladder = stiffness_ladder(params)
     staged = []
+    if args.resume and args.stages != "all":
+        raise InputError("--resume continues from the stage files of --stages all: add --stages all "
+                         "--from-stiffness KAPPA0, or drop --resume")
     if args.stages == "all":
-        from ..errors import InputError
-        if args.from_stiffness is None:
+        if params.from_stiffness is None:
             raise InputError("--stages all keeps the earlier stages of a stiffness continuation: give "
                              "--from-stiffness KAPPA0 (or use --stages final)")
-        staged = [stage_file(stem, k) for k in stiffness_ladder(params)[:-1]]
+        staged = [stage_file(stem, k) for k in ladder[:-1]]
+        if start is not None:   # the stages after FILE's
+            k0 = float(start.metadata["stiffness"])
+            staged = [stage_file(stem, k) for k in ladder[:-1] if k > k0 * (1 + 1e-12)]
+        done = [f for f in staged if f.exists()]
+        if done and args.resume and not args.overwrite:
+            start_path = done[-1]           # the stiffest finished stage of the interrupted run
+            start = io.read_network(start_path)
+            staged = staged[staged.index(start_path) + 1:]
+        elif done and not args.overwrite:
+            raise InputError(f"{done[-1]} exists (a finished stage of an earlier run): pass --resume to continue "
+                             f"from it, or --overwrite to pour again")
+    if start is not None:   # is it a stage of this pour? (one line naming the file, before LAMMPS starts)
+        continuation_start(params, start, name=str(start_path))
     # fail before spending LAMMPS time: the network, its LAMMPS log, the dumps and the stage files all
-    # respect --overwrite
-    out = check_outputs([args.out, stem.with_suffix(".log"), *dumps, *staged], args.overwrite)
+    # respect --overwrite (--resume replaces the interrupted run's log and dumps)
+    out = check_outputs([args.out, *staged], args.overwrite)
+    check_outputs([stem.with_suffix(".log"), *dumps], args.overwrite or args.resume)
     if args.protocol == "isotropic" and (args.friction != 0 or args.nprocs != 1):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
@@ -134,18 +212,26 @@ def run_pack(args):
                        log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
                        dumps=str(stem) if args.dump else None)
         else:
+            def mark(network):
+                if start_path is None:
+                    return network
+                return network.replace(metadata={**network.metadata, "continued_from_file": str(start_path)})
+
             def keep(kappa, network):   # written as they come: a continuation's earlier packs
-                io.write_network(stage_file(stem, kappa), network, overwrite=args.overwrite)
-            net = pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
-                       dumps=str(stem) if args.dump else None, stage_networks=keep if staged else None)
+                io.write_network(stage_file(stem, kappa), mark(network), overwrite=args.overwrite)
+            net = mark(pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
+                            dumps=str(stem) if args.dump else None, stage_networks=keep if staged else None,
+                            start=start))
     except (KeyboardInterrupt, Terminated):
-        # an interrupted run keeps nothing: its partial log and dumps would block the re-run without --overwrite
-        for side in (stem.with_suffix(".log"), *dumps, *staged):
+        # an interrupted run keeps no partial file: its log and dumps would block the re-run without
+        # --overwrite. Finished stage files are whole static packs (written atomically): they stay, and
+        # --resume continues from them
+        for side in (stem.with_suffix(".log"), *dumps):
             Path(side).unlink(missing_ok=True)
+        _say_kept(staged, args)
         raise
     except Exception:
-        for side in staged:   # a failed continuation leaves no stage files (its log says why it failed)
-            Path(side).unlink(missing_ok=True)
+        _say_kept(staged, args)   # a failed continuation keeps its finished stages and its log (why it failed)
         raise
     finally:
         bar.close()
@@ -156,5 +242,14 @@ def run_pack(args):
         s["dumps"] = [f"{stem}.atoms.dump", f"{stem}.contacts.dump", f"{stem}.walls.dump"]
     if staged:
         s["stage_files"] = [str(f) for f in staged]
+    if start_path is not None:
+        s["continued_from"] = str(start_path)
     emit(s, args.json, title=f"nullstress pack -> {out}")
     return 0
+
+
+def _say_kept(staged, args):
+    kept = [str(f) for f in staged if Path(f).exists()]
+    if kept:
+        print(f"nullstress pack: kept the finished stages {', '.join(kept)}; the same command with --resume "
+              f"continues from the last", file=sys.stderr)

@@ -263,6 +263,7 @@ class PourRecord:
         if self.stages:
             md["stiffness_stages"] = [float(s["kappa"]) for s in self.stages]
             md["stage_steps"] = [int(s["steps"]) for s in self.stages]
+            md["stage_fire_iterations"] = [int(s.get("fire_iterations", 0)) for s in self.stages]
         if self.python_s is not None:
             md["python_time_s"] = float(self.python_s)
         return md
@@ -301,7 +302,7 @@ class PourSession:
         return iter((self.sim, self.network, self.report))
 
 
-def settle_pack(sim, p: PourParams, progress=None, on_stage=None):
+def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "ContinuationStart | None" = None):
     """Settle the pour set up in ``sim`` (``pack_setup.lmp`` run) by ``p.settle``, through every stiffness stage.
 
     ``md``: :meth:`Simulation.settle` (fall, viscous, static test). ``fire``: ``fire_switch`` of the fall phase
@@ -311,8 +312,10 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None):
     Each stage has the budget ``p.max_steps``. The static criterion is checked in Python by ``settle``.
     ``on_stage(kappa, report, stages, fall_steps)`` is called after every stage but the last, in the static
     state of that stage (e.g. to keep the intermediate packs of a continuation, :func:`pour_session`).
+    With ``start`` (:func:`continuation_start`, its pack loaded in ``sim``) the stages up to ``start.index``
+    are the start's own and the settle begins by raising kappa to the next one.
 
-    Returns ``(SettleReport, stages, fall_steps)``.
+    Returns ``(SettleReport, stages, fall_steps)``; the steps of ``stages`` count from the start of ``sim``.
 
     Raises
     ------
@@ -323,7 +326,12 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None):
     from ..errors import SettleError
     stages, fall = [], 0
     ladder = stiffness_ladder(p)
+    first = 0 if start is None else start.index + 1
+    if start is not None:
+        fall = start.fall_steps
     for i, kappa in enumerate(ladder):
+        if i < first:
+            continue
         s0 = sim.step
         fire_it = 0
         if i > 0:
@@ -356,6 +364,79 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None):
     return rep, stages, fall
 
 
+#: protocol variables that may differ between a continuation and the pack it continues from: budgets only
+_BUDGETS = ("max_steps", "fire_maxiter", "kappa", "kappa_start")
+
+
+@dataclass(frozen=True)
+class ContinuationStart:
+    """Where a continuation picks up (:func:`continuation_start`): the static pack of one earlier stage.
+
+    Attributes
+    ----------
+    network : ContactNetwork   the pack at ``kappa`` (its metadata says how it was made)
+    index : int                its place in :func:`stiffness_ladder` of the continuation
+    kappa : float
+    stages : tuple             the stages that made it (``kappa``, ``steps``, ``fire_iterations``)
+    fall_steps : int           its fall before the first FIRE minimisation
+    """
+
+    network: ContactNetwork
+    index: int
+    kappa: float
+    stages: tuple
+    fall_steps: int
+
+
+def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the start pack") -> ContinuationStart:
+    """Check that ``start`` is the static pack of an earlier stage of ``p``'s continuation and say where.
+
+    ``start`` must be a frictionless pour (a frictional pack's tangential springs would be lost in the file),
+    without fixed grains, at a kappa on ``p``'s ladder below ``p.stiffness``, made with the same protocol as
+    that stage (:func:`stage_params`: every ``param_*`` of its metadata equal, budgets aside).
+
+    Raises
+    ------
+    InputError
+        With what differs, before LAMMPS starts.
+    """
+    p = p.validated()
+    md = dict(start.metadata)
+    if md.get("lammps_script") != "lammps_inputs/pour.lmp" or "stiffness" not in md:
+        raise InputError(f"{name}: not a pack poured by nullstress pack (no pour metadata); expected the output "
+                         f"of nullstress pack, e.g. a FILE.kappa<K>.h5 stage of --stages all")
+    if float(md.get("friction", 0.0)) > 0 or p.friction > 0:
+        raise InputError(f"{name}: a continuation from a file is for frictionless packs (a frictional pack's "
+                         f"tangential springs are not in the file); got mu = {float(md.get('friction', 0)):g}")
+    if start.fixed.any():
+        raise InputError(f"{name}: has {int(start.fixed.sum())} fixed grains; a continuation from a file needs "
+                         f"a pour on a flat floor")
+    kappa = float(md["stiffness"])
+    ladder = stiffness_ladder(p)
+    hits = [i for i, k in enumerate(ladder[:-1]) if abs(k - kappa) <= 1e-9 * k]
+    if not hits:
+        raise InputError(f"{name}: its kappa {kappa:g} is not an earlier stage of this continuation "
+                         f"({', '.join(f'{k:g}' for k in ladder)}); expected one of "
+                         f"{', '.join(f'{k:g}' for k in ladder[:-1])} below --stiffness {p.stiffness:g}")
+    want = lammps_variables(stage_params(p, kappa))
+    for key, value in want.items():
+        if key in _BUDGETS:
+            continue
+        have = md.get(f"param_{key}")
+        same = (have == value if isinstance(value, str) else
+                have is not None and math.isclose(float(have), float(value), rel_tol=1e-12, abs_tol=0.0))
+        if not same:
+            raise InputError(f"{name}: poured with {key} = {have!r}, this continuation needs {key} = {value!r}; "
+                             f"expected a stage of the same pour (or drop the option that changes {key})")
+    ks = [float(k) for k in md.get("stiffness_stages", [kappa])]
+    steps = [int(x) for x in md.get("stage_steps", [md.get("lammps_steps", 0)])]
+    fire = md.get("stage_fire_iterations")
+    if fire is None:   # files written before stage_fire_iterations: the total on the last stage
+        fire = [0] * (len(ks) - 1) + [int(md.get("fire_iterations", 0))]
+    stages = tuple({"kappa": k, "steps": n, "fire_iterations": int(f)} for k, n, f in zip(ks, steps, fire))
+    return ContinuationStart(start, hits[0], kappa, stages, int(md.get("fire_fall_steps", 0)))
+
+
 def stage_params(p: PourParams, kappa: float) -> PourParams:
     """The parameters of the pour that an intermediate stage of ``p``'s continuation is: the same protocol
     stopped at ``kappa`` (a direct pour at ``p.from_stiffness``, a shorter continuation above it)."""
@@ -366,7 +447,7 @@ def stage_params(p: PourParams, kappa: float) -> PourParams:
 
 
 def pour_session(params: PourParams | None = None, *, log=None, progress=None, stage_networks=None,
-                 **kw) -> PourSession:
+                 start: ContactNetwork | None = None, **kw) -> PourSession:
     """Pour and settle a pack in this process and keep the LAMMPS instance: the one in-process pour.
 
     Set-up (``pack_setup.lmp``), the insertion check, :func:`settle_pack`, the metadata record and the
@@ -375,6 +456,8 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
     ``stage_networks(kappa, network)`` receives the static pack of every intermediate stage of a stiffness
     continuation, with the metadata of the pour it is (:func:`stage_params`; ``/metadata/stage_of`` is the
     final kappa): one continuation to 1e6 from 1e4 then also gives the packs at 1e4 and 1e5.
+    ``start``: continue the continuation from this static pack of one of its earlier stages
+    (:func:`continuation_start`) instead of pouring: its configuration is loaded and kappa raised from there.
 
     Raises
     ------
@@ -384,36 +467,53 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
     from .. import engine
     p = (params or PourParams(**kw)).validated()
     lvars = lammps_variables(p)
+    st = None if start is None else continuation_start(p, start)
     t0 = time.perf_counter()
     sim = engine.Simulation(log=log)
     try:
-        sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup")
+        if st is None:
+            sim.run_file(engine.INPUTS / "pack_setup.lmp", {**lvars, "python_driver": 1}, stage="setup")
+        else:
+            sim.load_network(st.network, variables={**lvars, "kappa": st.kappa, "kappa_start": 0.0,
+                                                    "python_driver": 1}, stage="continue")
         _check_inserted(int(sim.lmp.get_natoms()), p)
         t_set = time.perf_counter()
+        prior = () if st is None else st.stages
+        prior_steps = sum(s_["steps"] for s_ in prior)
 
         def keep(kappa, rep_k, stages_k, fall_k):
             pk = stage_params(p, kappa)
-            rec_k = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), rep_k.steps,
-                               time.perf_counter() - t0, sim.version, 1, stages_k, fall_k)
+            rec_k = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), prior_steps + rep_k.steps,
+                               time.perf_counter() - t0, sim.version, 1, prior + stages_k, fall_k)
             md_k = rec_k.metadata(pk)
             md_k["stage_of"] = float(p.stiffness)
+            _mark_continued(md_k, st)
             stage_networks(kappa, sim.extract(metadata=md_k))
 
-        rep, stages, fall = settle_pack(sim, p, progress, on_stage=keep if stage_networks else None)
+        rep, stages, fall = settle_pack(sim, p, progress, on_stage=keep if stage_networks else None, start=st)
         t_run = time.perf_counter()
-        rec = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), rep.steps, t_run - t0, sim.version,
-                         1, tuple(stages), fall)
+        rec = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), prior_steps + rep.steps, t_run - t0,
+                         sim.version, 1, prior + tuple(stages), fall)
         md = rec.metadata(p, lvars)
         net = sim.extract(metadata=md)
         t_end = time.perf_counter()
         # share of the time not spent in LAMMPS runs (set-up parsing, extraction, checks): benchmarks/pack.py
         rec = PourRecord(rec.kn, rec.kt, rec.dt, rec.steps, t_end - t0, rec.version, 1, rec.stages, fall,
                          python_s=(t_set - t0) + (t_end - t_run))
-        net = net.replace(metadata=rec.metadata(p, lvars))
+        md = rec.metadata(p, lvars)
+        _mark_continued(md, st)
+        net = net.replace(metadata=md)
         return PourSession(sim, net, rep, rec)
     except BaseException:
         sim.close()
         raise
+
+
+def _mark_continued(md: dict, st: "ContinuationStart | None") -> None:
+    """Record in ``/metadata`` that a pour continued from the file of an earlier stage (``--continue``)."""
+    if st is not None:
+        md["continued_from_stiffness"] = float(st.kappa)
+        md["continued_from_steps"] = int(sum(s_["steps"] for s_ in st.stages))
 
 
 def load_session(network: ContactNetwork, *, restart=None, log=None, phase: int = 2, max_steps=None):
@@ -443,7 +543,7 @@ def load_session(network: ContactNetwork, *, restart=None, log=None, phase: int 
 
 
 def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: int = 1, dumps=None,
-         stage_networks=None, **kw) -> ContactNetwork:
+         stage_networks=None, start: ContactNetwork | None = None, **kw) -> ContactNetwork:
     """Pour and settle a pack in LAMMPS; return its contact network.
 
     Parameters
@@ -459,8 +559,12 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     dumps : str or None
         Prefix of the final LAMMPS dumps (``.atoms.dump``, ``.contacts.dump``, ``.walls.dump``).
     stage_networks : callable(kappa, ContactNetwork) or None
-        Receives the static pack of every intermediate stage of a continuation (:func:`pour_session`); one
-        rank only.
+        Receives the static pack of every intermediate stage of a continuation (:func:`pour_session`).
+    start : ContactNetwork or None
+        Continue ``params``'s stiffness continuation from this static pack of one of its earlier stages
+        (:func:`continuation_start`; e.g. a ``FILE.kappa<K>.h5`` of an interrupted ``--stages all`` run) instead
+        of pouring. The result records ``continued_from_stiffness``; on one rank LAMMPS starts from the
+        file's positions, so it is the same protocol but not bit for bit the uninterrupted run.
 
     Returns
     -------
@@ -476,16 +580,17 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     lvars = lammps_variables(p)
     if int(nprocs) < 1:
         raise InputError(f"--np {nprocs}: expected a number of MPI ranks >= 1")
+    st = None if start is None else continuation_start(p, start)
     tmpdir = tempfile.TemporaryDirectory(prefix="nullstress-pour-")
     try:
         logp = Path(log) if log else Path(tmpdir.name) / "log.lammps"
         t0 = time.perf_counter()
         if int(nprocs) == 1:
-            with pour_session(p, log=logp, progress=progress, stage_networks=stage_networks) as s:
+            with pour_session(p, log=logp, progress=progress, stage_networks=stage_networks, start=start) as s:
                 if dumps:
                     s.sim.write_dumps(dumps)
                 return s.network
-        return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0, stage_networks)
+        return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0, stage_networks, st)
     finally:
         tmpdir.cleanup()
 
@@ -496,15 +601,20 @@ def _check_inserted(n, p):
                          f"use a wider channel (--width) or fewer grains")
 
 
-def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None):
+def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None):
     import os
     import re
     from .. import engine, io
     prefix = dumps or str(Path(tmp) / "pack")
     stage_prefix = str(Path(tmp) / "stage")   # the earlier stages' dumps (stage_dumps 1), read back below
     t_wall = time.time()
+    extra = {}
+    if st is not None:   # pour.lmp's from_data branch: load the start pack, raise kappa from there
+        extra = {**engine.write_data_file(st.network, Path(tmp) / "start.data"), "from_data": 1,
+                 "start_kappa": st.kappa}
     steps, wall = engine.run_lmp_mpi(nprocs, {**lvars, "python_driver": 0, "write_dumps": 1, "dumps": prefix,
-                                              **({"stage_dumps": 1, "stage_prefix": stage_prefix} if stage_networks else {})},
+                                              **({"stage_dumps": 1, "stage_prefix": stage_prefix} if stage_networks else {}),
+                                              **extra},
                                      logp, progress=progress)
     text = logp.read_text(errors="replace")
     m = re.search(r"^nullstress-params kn (\S+) kt (\S+) etan \S+ dt (\S+) inserted (\d+)", text, re.M)
@@ -523,6 +633,11 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
         last = int(ms.group(2))
     fall = int(math.ceil(p.fire_switch * float(re.search(r"fall_steps (\d+)", text).group(1)))) \
         if p.settle == "fire" else 0
+    prior = ()
+    if st is not None:   # the start's own stages come first; laws[0] is the start's contact law
+        prior, fall, laws = st.stages, st.fall_steps, laws[1:]
+        steps += sum(s_["steps"] for s_ in prior)
+    stages = list(prior) + stages
     ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
     with engine.Simulation() as sim:
         version = sim.version
@@ -533,7 +648,7 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
         for k, (kap, pre) in enumerate(marks):
             kappa = float(kap)
             pk = stage_params(p, kappa)
-            st_k = tuple(stages[:k + 1])
+            st_k = tuple(stages[:len(prior) + k + 1])
             kn_k, kt_k, dt_k = laws[k]
             net_k = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
                                          gravity=p.gravity, dim=p.dim)
@@ -541,6 +656,7 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
                                os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, fall)
             md_k = rec_k.metadata(pk)
             md_k["stage_of"] = float(p.stiffness)
+            _mark_continued(md_k, st)
             net_k = net_k.replace(metadata=md_k)
             res_k = net_k.max_residual()
             if not res_k < p.ftol:
@@ -553,6 +669,7 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
         p, lvars)
     if ver:
         md["lammps_version_string"] = ver.group(1)
+    _mark_continued(md, st)
     net = net.replace(metadata=md)
     res = net.max_residual()
     if not res < p.ftol:
