@@ -101,8 +101,11 @@ def fire_cost(text):
     return sum(int(n) for _, n in ms), sum(float(t) for t, _ in ms)
 
 
-def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls"):
+def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls", friction=0.0):
     kw = dict(ROUTES[route])
+    if friction > 0 and kw.get("settle") == "fire":
+        print(f"# {route}: FIRE needs frictionless contacts (--friction {friction:g}): skipped", file=sys.stderr)
+        return None
     if "from_stiffness" in kw:
         if not kappa > from_kappa:
             return None
@@ -117,7 +120,8 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
     old, engine.INPUTS = engine.INPUTS, inputs
     try:
         t0 = time.perf_counter()
-        net = pour(PourParams(dim=dim, grains=n, width=width, seed=seed, stiffness=kappa, sides=sides, **kw),
+        net = pour(PourParams(dim=dim, grains=n, width=width, seed=seed, stiffness=kappa, sides=sides,
+                              friction=friction, **kw),
                    log=log, nprocs=nprocs)
         wall = time.perf_counter() - t0
     finally:
@@ -148,7 +152,7 @@ def compare(args):
                     for route in args.routes:
                         for p in args.ranks:
                             r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
-                                            dim=args.dim, sides=args.sides)
+                                            dim=args.dim, sides=args.sides, friction=args.friction)
                             if r is None:
                                 continue
                             rows.append(r)
@@ -198,6 +202,7 @@ def main(argv=None):
     ap.add_argument("--width", type=float, default=None)
     ap.add_argument("--dim", type=int, default=2)
     ap.add_argument("--sides", default="walls")
+    ap.add_argument("--friction", type=float, default=0.0, help="--compare: Coulomb mu of the pours (md routes only)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 2000, 4000])
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--aspect", type=float, default=2.0, help="pile height / width (2D); width = sqrt(N/aspect/0.85)")
