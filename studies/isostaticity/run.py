@@ -48,7 +48,8 @@ def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
     t0 = time.time()
-    packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"])
+    # the stiffest frictional pours (2000 grains, kappa 1e6, damped dynamics) take ~10 min on a loaded core
+    packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"], timeout=900 if args.quick else 3600)
     recs = []
     for sp, raw in packs:
         net = raw.without_rattlers(2)[0]
