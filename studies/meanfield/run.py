@@ -105,12 +105,15 @@ def main():
             green[h]["centers"] = bins[:-1] + 0.5
 
     # ---- LAMMPS packs: `lowest` support, LAMMPS forces
-    lam = {"lambda": [], "ansatz": [], "a1": [], "a2": [], "hyper": [], "meanfield_error": [], "violation": [],
-           "violation_iso": []}
+    # one group per kappa: the pours of one seed at two kappa share their insertion cloud, so they are not
+    # independent packs and are never pooled into one error
+    lams = {}
     for sp, net in C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"]):
         sup = I.support_graph(net, "lowest")
         a = MF.analyse(net, sup)
         ang = np.sort(a["angles_deg"])
+        lam = lams.setdefault(float(sp["stiffness"]), {k: [] for k in (
+            "lambda", "ansatz", "a1", "a2", "hyper", "meanfield_error", "violation", "violation_iso")})
         for k, v in (("lambda", a["lambda"]), ("ansatz", a["ansatz_ratio"]), ("a1", ang[0]), ("a2", ang[1]),
                      ("hyper", float(a["hyperbolic"])), ("meanfield_error", a["meanfield_error"]),
                      ("violation", a["violation_love"]), ("violation_iso", isotropic_violation(a["u"]))):
@@ -120,8 +123,9 @@ def main():
                      f"{a['meanfield_error']:.3f}", f"{a['axial_deviation']:.3f}"])
 
     claims = []
-    nseq, nlam = len(seq["lambda"]), len(lam["lambda"])
-    for name, d, n in (("sequential", seq, nseq), ("LAMMPS mu = 0, lowest rule", lam, nlam)):
+    groups = [("sequential", seq, len(seq["lambda"]))] + [
+        (f"LAMMPS mu = 0, κ = {k:g}, lowest rule", lams[k], len(lams[k]["lambda"])) for k in sorted(lams)]
+    for name, d, n in groups:
         v, e = mean_err(d["violation"])
         vi, _ = mean_err(d["violation_iso"])
         l_, le = mean_err(d["lambda"])
@@ -134,7 +138,7 @@ def main():
             f"{int(sum(d['hyper']))}/{len(d['hyper'])} packs. The mean-field stress ρ F̄ τ obeys σ:u = 0 by "
             "construction, so the test is the Love stress of the actual forces",
             packs=n, source="paper §4.1", rule="window_verdict(hi=0.1): σ:u within a tenth of |σ||u|; all packs hyperbolic"))
-    for name, d, n in (("sequential", seq, nseq), ("LAMMPS mu = 0, lowest rule", lam, nlam)):
+    for name, d, n in groups:
         v, e = mean_err(d["ansatz"])
         claims.append(C.claim(
             f"§4: the mean-field Ansatz (F_α replaced by its local mean) is good ({name} packs)",
