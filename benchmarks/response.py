@@ -15,7 +15,8 @@ largest relative difference of their solutions (must be <= 1e-10). The matrices 
 sequential packs (paper §3; no LAMMPS), frictional by default (k_t > 0: d + rotations dofs per grain,
 prestress off, which only changes values, not the sparsity the solvers see); ``--friction 0`` gives the
 frictionless matrix (d dofs per grain) of the light-cone study's packs, ``--aspect`` the pile's height over
-its width (default 4; the light-cone packs have 0.28).
+its width (default 4; the light-cone packs have 0.28). ``--backends pardiso`` times one back end alone (SuperLU
+did not finish factorising the 3D frictionless matrix of 1e5 grains in 15 minutes).
 """
 from __future__ import annotations
 
@@ -48,7 +49,7 @@ def solvers(a):
             A = (K.matrix + 1e-8 * sp.identity(K.n_dof, format="csc")).tocsc()  # as factorize() shifts K
             B = rng.standard_normal((K.n_dof, a.rhs))
             xs = {}
-            for name in sorted(st.SOLVERS, key=lambda s: s != "superlu"):  # the reference first
+            for name in sorted(a.backends or st.SOLVERS, key=lambda s: s != "superlu"):  # the reference first
                 try:
                     t0 = time.perf_counter()
                     lu = st.factorise(A, name)
@@ -78,6 +79,9 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[10000, 100000])
     ap.add_argument("--dims", type=int, nargs="+", default=[2, 3])
     ap.add_argument("--rhs", type=int, default=100)
+    ap.add_argument("--backends", nargs="+", choices=sorted(st.SOLVERS), default=None,
+                    help="--solvers: time only these back ends (default: all of stiffness.SOLVERS; with one, "
+                         "no agreement is printed)")
     ap.add_argument("--grains", type=int, default=200)
     ap.add_argument("--width", type=float, default=16)
     ap.add_argument("--friction", type=float, default=None,
