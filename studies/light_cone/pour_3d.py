@@ -5,7 +5,8 @@
 The packs are a signac campaign (results/campaign_packs3d_ladder_full_*): one stiffness continuation per
 seed (kappa 1e4 -> 1e5 -> 1e6, ``--stages all``). Each finished stage is a file of its own, so the run can be
 stopped at any time (Ctrl-C, a timeout, the end of a session) and started again: every job goes on from its
-last finished stage (``nullstress pack --resume``), and finished jobs are not run again. When all packs are
+last finished stage (``nullstress pack --resume``), and finished jobs are not run again. The stage files
+are pack files (in results/, not committed): resuming needs the same disk, not a fresh clone. When all packs are
 there, set ``arm3d = true`` in spec.toml's [full] table and run ``run.py`` (or ``run.py --cached``).
 """
 from __future__ import annotations
