@@ -240,4 +240,10 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from nullstress.errors import Terminated, sigterm_unwinds
+    with sigterm_unwinds():      # SIGTERM (a timeout, a scheduler) removes the temporary folders and MPI ranks
+        try:
+            sys.exit(main())
+        except Terminated as exc:
+            print(f"benchmarks/pack.py: terminated (signal {exc.signum}); temporary folders removed", file=sys.stderr)
+            sys.exit(128 + exc.signum)

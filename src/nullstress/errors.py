@@ -1,4 +1,5 @@
 """Exceptions of nullstress. Every error a user can cause says what was expected and how to fix it."""
+import contextlib
 
 
 class NullstressError(Exception):
@@ -48,3 +49,24 @@ class Terminated(BaseException):
     def __init__(self, signum=15):
         self.signum = int(signum)
         super().__init__(f"terminated by signal {self.signum}")
+
+
+@contextlib.contextmanager
+def sigterm_unwinds():
+    """Within the block, SIGTERM raises :class:`Terminated` (in the main thread), so every ``finally`` and
+    ``with`` (temporary folders, partial outputs, MPI child processes) runs as for Ctrl-C. The command line and
+    the ``benchmarks/`` scripts run under it; the previous handler comes back on exit."""
+    import signal
+    import threading
+
+    def _raise(signum, frame):
+        raise Terminated(signum)
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

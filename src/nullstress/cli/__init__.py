@@ -8,11 +8,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
-import signal
 import sys
-import threading
 
-from ..errors import NullstressError, Terminated
+from ..errors import NullstressError, Terminated, sigterm_unwinds
 
 EPILOG = """\
 Start here:
@@ -51,10 +49,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _raise_terminated(signum, frame):
-    raise Terminated(signum)
-
-
 def main(argv=None) -> int:
     parser = build_parser()
     try:
@@ -65,23 +59,18 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0 if argv is None and len(sys.argv) <= 1 else 2
     # SIGTERM unwinds like Ctrl-C: temporary folders, partial outputs and MPI ranks are cleaned up in finally
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _raise_terminated)
-    try:
-        from ..io import sweep_stale_temp
-        sweep_stale_temp()           # folders that a killed earlier run could not remove
-        return int(args.handler(args) or 0)
-    except NullstressError as exc:
-        print(f"nullstress {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"nullstress {args.command}: interrupted; nothing half-written was kept", file=sys.stderr)
-        return 130
-    except Terminated as exc:
-        print(f"nullstress {args.command}: terminated (signal {exc.signum}); nothing half-written was kept",
-              file=sys.stderr)
-        return 128 + exc.signum
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    with sigterm_unwinds():
+        try:
+            from ..io import sweep_stale_temp
+            sweep_stale_temp()           # folders that a killed earlier run could not remove
+            return int(args.handler(args) or 0)
+        except NullstressError as exc:
+            print(f"nullstress {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"nullstress {args.command}: interrupted; nothing half-written was kept", file=sys.stderr)
+            return 130
+        except Terminated as exc:
+            print(f"nullstress {args.command}: terminated (signal {exc.signum}); nothing half-written was kept",
+                  file=sys.stderr)
+            return 128 + exc.signum
