@@ -102,6 +102,8 @@ def main():
     bb, bbe = C.fit_power([r["overlap"] for r in fr], [r["dZ_bulk"] for r in fr])
     ex_hi, ex_hi_e = g0[-1][1], g0[-1][2]
     n_stiff = float(np.mean([r["excess"] * r["M"] for r in fr if r["kappa"] == g0[-1][0]]))
+    dzb, dzbe = C.mean_sem([r["dZ_bulk"] for r in fr if r["kappa"] == g0[-1][0]])
+    dzbe = float("nan") if dzbe is None else dzbe
     claims.append(C.claim("§2: a frictionless pack of rigid grains is isostatic, N_c + N_w = dM",
                           f"(N_c+N_w-dM)/M at kappa = {g0[-1][0]:g}, mu = 0 (rattlers removed)", ex_hi, ex_hi_e,
                           "≤ 0.02 at the stiffest kappa, and falling with kappa",
@@ -115,13 +117,17 @@ def main():
                           "inconclusive" if n_stiff <= 2 else C.window_verdict(bm, bme, 0.4, 0.6),
                           "per seed b = " + ", ".join(f"{x:.3g}" for x in bper) + f"; pooled fit {b:.3g} ± {be:.2g}; "
                           f"fit over {sum(r['excess'] > 0 for r in fr)} packs with positive excess; at the stiffest "
-                          f"kappa the excess is {n_stiff:.3g} contacts per pack, integer-limited, so the exponent of "
-                          "these small packs is not a measurement of the asymptotic law (the full size decides). The bulk "
-                          f"coordination excess Z - 2d (grains >= 2 d from the boundaries) gives b = {bb:.3g} ± {bbe:.2g}, "
-                          f"but only over the {sum(r['dZ_bulk'] > 0 for r in fr)} packs where it is positive (at the "
-                          "stiffest kappa it is 0 within its noise), so that agreement is suggestive, not a test. "
-                          "Gravity packs mix pressures over depth; the isotropic calibration without gravity is "
-                          "not in this run",
+                          f"kappa the excess is {n_stiff:.3g} contacts per pack"
+                          + (", integer-limited, so the exponent of these small packs is not a measurement of the "
+                             "asymptotic law (the full size decides)" if n_stiff <= 2 else
+                             " (more than the rule's 2: not integer-limited)")
+                          + f". The bulk coordination excess Z - 2d (grains >= 2 d from the boundaries) gives b = "
+                          f"{bb:.3g} ± {bbe:.2g} over the {sum(r['dZ_bulk'] > 0 for r in fr)} of {len(fr)} packs where "
+                          f"it is positive (at the stiffest kappa {dzb:+.3g} ± {dzbe:.2g}"
+                          + (", 0 within its noise, so that agreement is suggestive, not a test)" if abs(dzb) < 2 * dzbe
+                             else ")")
+                          + ". Gravity packs mix pressures over depth: the isotropic calibration without gravity is "
+                          "studies/jamming's",
                           packs=npk, source="the jamming literature, not the paper: O'Hern, Silbert, Liu & Nagel, "
                           "PRE 68, 011306 (2003), z − z_c ∝ Δφ^(1/2) with overlap ∝ Δφ",
                           rule="window_verdict(0.4, 0.6) over per-seed exponents; inconclusive if the stiffest packs "
@@ -202,6 +208,7 @@ def main():
         ax[2].set_xlabel("region radius (d)"); ax[2].set_title(f"subregions, mu = 0, kappa = {max(p['lammps']['stiffness']):g}")
         sub_rows = [[s["r"], s.get("regions"), *(f"{s[k]:.3g}" for k in keys if k not in ("r", "regions"))] for s in sub]
         rel = float(np.max(np.abs(dev) / np.maximum(nex / 2, 1e-12)))
+        dzr = -2 * dev / np.array([s["M_prime"] for s in sub], float)
         err_rel = float(np.max(sd / np.sqrt(nreg) / np.maximum(nex / 2, 1e-12)))
         claims.append(C.claim("§2: a subregion needs N_0 = N_ext/2 external forces on average (half the boundary "
                               "forces fix the other half)",
@@ -211,7 +218,11 @@ def main():
                               + "; the fluctuation of N_0 - N_ext/2 grows with the region (sd "
                               + ", ".join(f"{x:.2g}" for x in sd) + "); the regions overlap in a small pack, so the "
                               "error (sd/sqrt(regions)) understates the true uncertainty. It restates Z = 2d for the "
-                              "subregion (a count, not a separate prediction)", kind="verification"))
+                              "subregion (a count, not a separate prediction): N_0 - N_ext/2 = M'(d - Z'/2) exactly, "
+                              "so the regions' own excess coordination is δZ' = -2<N_0 - N_ext/2>/<M'> = "
+                              + ", ".join(f"{x:+.3g}" for x in dzr) + f" (bulk Z - 2d of these packs: {dzb:+.3g} "
+                              f"± {dzbe:.2g}); a residual δZ' > 0 grows with the area M' while N_ext/2 grows with the "
+                              "perimeter, so the ratio rises with r", kind="verification"))
     figs.append(C.savefig(fig, HERE, "isostaticity.png"))
 
     sec = "### Excess and solver difference (means ± s.e. over seeds; rattlers removed)\n\n" + C.md_table(
