@@ -230,6 +230,12 @@ def main():
     if sub:
         sec += "\n\n### Subregion counting (mu = 0)\n\n" + C.md_table(
             ["r", "regions", *(k for k in sub[0] if k not in ("r", "regions"))], sub_rows)
+    # the pours' cost (each pack's /metadata wall_time_s, summed): the analysis time alone is what a rerun on a
+    # finished campaign takes
+    pour_s = float(sum(float(net.metadata.get("wall_time_s", 0.0)) for _, net in packs))
+    p = {**p, "pour_core_seconds": round(pour_s, 1), "pours": len(packs)}
+    sec = (f"Pours: {len(packs)} packs, {pour_s:.0f} core-seconds of LAMMPS in all (the sum of each pour's "
+           f"`/metadata/wall_time_s`; {pour_s / 3600:.1f} core-hours); the time above is this analysis run's.\n\n" + sec)
     C.write_results(HERE, "isostaticity", claims, sec, figs, p, time.time() - t0)
     print(C.tables([{"study": "isostaticity", "claims": claims}]))
 
