@@ -12,6 +12,9 @@ Variants (each from the same pour, seed and fall):
 - ``switch1``: FIRE only after the whole fall phase (``fire_switch`` 1.0): is the stall the unfinished fall?
 - ``tmax5``: FIRE's largest step halved (``min_modify tmax 5``): is it the step size at the stability edge?
 - ``damped``: contact damping kept on during FIRE: does local dissipation help?
+- ``abcfire``: ABC-FIRE (``min_modify abcfire yes``; Echeverri Restrepo & Andric, Comput. Mater. Sci. 218,
+  111978 (2023)), FIRE 2.0 with the bias of its velocity mixing corrected
+- ``verlet``: the velocity-Verlet integrator instead of FIRE 2.0's semi-implicit Euler
 
 A FIRE that stops at ``--maxiter`` without reaching the criterion is reported as such (the pack is refused,
 as in ``nullstress pack``); the trail up to there is the result. Writes nothing outside a temporary folder.
@@ -38,6 +41,10 @@ VARIANTS = {
     "tmax5": ({}, [(r"^variable fire_tmax    index 10.0", "variable fire_tmax    index 5.0")]),
     "damped": ({}, [(r"^pair_coeff      \* \* hooke \$\(v_kn\) 0.0 tangential",
                      "pair_coeff      * * hooke $(v_kn) $(v_etan) tangential")]),
+    "abcfire": ({}, [(r"^min_modify      norm max tmax \$\{fire_tmax\}",
+                      "min_modify      norm max tmax ${fire_tmax} abcfire yes")]),
+    "verlet": ({}, [(r"^min_modify      norm max tmax \$\{fire_tmax\}",
+                     "min_modify      norm max tmax ${fire_tmax} integrator verlet")]),
 }
 
 
