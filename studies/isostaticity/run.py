@@ -183,7 +183,7 @@ def main():
         if rr:
             ax[0].loglog([r["overlap"] for r in rr], [sign * r["excess"] for r in rr], mk,
                          label=f"{'' if sign > 0 else '-'}excess, mu = {mu:g}")
-    ov = np.logspace(-5.5, -2.5, 20)
+    ov = np.logspace(-5.5, -1.5, 20)   # the whole overlap range of the full size (kappa 1e3: ~2e-2)
     if np.isfinite(b):
         a0 = np.exp(np.mean([np.log(r["excess"]) - 0.5 * np.log(r["overlap"]) for r in fr if r["excess"] > 0]))
         ax[0].loglog(ov, a0 * np.sqrt(ov), "k--", label="∝ sqrt(overlap)")
