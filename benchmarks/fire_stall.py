@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nullstress import engine
+from nullstress import engine, io
 from nullstress.errors import SettleError
 from nullstress.packing.pour import PourParams, pour
 
@@ -81,9 +81,10 @@ def trail(log: Path, dump: Path, dim: int):
     first = min(rows) if rows else 0
     for f in sorted(dump.parent.glob(dump.name + ".*"), key=lambda p: int(p.suffix[1:])):
         step = int(f.suffix[1:])
-        a = np.loadtxt(f, skiprows=9)
-        z = a[:, 3] if dim == 3 else a[:, 2]
-        fn = np.linalg.norm(a[:, 4:7], axis=1)
+        fr = io.read_dump(f, "a force dump of settle_fire.lmp")
+        col = {c: k for k, c in enumerate(fr.columns)}
+        z = fr.data[:, col["z" if dim == 3 else "y"]]
+        fn = np.linalg.norm(fr.data[:, [col["fx"], col["fy"], col["fz"]]], axis=1)
         i = int(np.argmax(fn))
         top = np.quantile(z, 0.999)
         ke, fmax = rows.get(step, (float("nan"), fn[i]))
@@ -129,10 +130,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    from nullstress.errors import Terminated, sigterm_unwinds
-    with sigterm_unwinds():
-        try:
-            main()
-        except Terminated as exc:
-            print(f"benchmarks/fire_stall.py: terminated (signal {exc.signum})", file=sys.stderr)
-            sys.exit(128 + exc.signum)
+    from nullstress.errors import run_unwinding
+    sys.exit(run_unwinding(main, "benchmarks/fire_stall.py"))

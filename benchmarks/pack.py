@@ -240,10 +240,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    from nullstress.errors import Terminated, sigterm_unwinds
-    with sigterm_unwinds():      # SIGTERM (a timeout, a scheduler) removes the temporary folders and MPI ranks
-        try:
-            sys.exit(main())
-        except Terminated as exc:
-            print(f"benchmarks/pack.py: terminated (signal {exc.signum}); temporary folders removed", file=sys.stderr)
-            sys.exit(128 + exc.signum)
+    from nullstress.errors import run_unwinding
+    sys.exit(run_unwinding(main, "benchmarks/pack.py"))   # SIGTERM removes the temporary folders and MPI ranks

@@ -70,3 +70,15 @@ def sigterm_unwinds():
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def run_unwinding(main, prog: str) -> int:
+    """``main()`` under :func:`sigterm_unwinds`, for scripts (``benchmarks/``): on SIGTERM its ``finally`` blocks
+    run, one line goes to stderr and the exit status is 128 + the signal, as for the command line."""
+    import sys
+    with sigterm_unwinds():
+        try:
+            return int(main() or 0)
+        except Terminated as exc:
+            print(f"{prog}: terminated (signal {exc.signum}); its temporary folders were removed", file=sys.stderr)
+            return 128 + exc.signum
