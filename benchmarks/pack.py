@@ -8,7 +8,7 @@ gran/hooke/history). Prints a table; not a timed test.
 
 ``--compare`` pours the same N, kappa and seed with each settle route (``md``: today's damped dynamics;
 ``fire``: FIRE after half the fall; ``fire-cont``: FIRE, poured at ``--from-stiffness`` and raised x10 per
-step; ``fire-base`` and ``fire-cont-base``: the same with the ``lammps_inputs/`` of commit ``8a811c8``, before
+step, or by each of ``--factors``; ``fire-base`` and ``fire-cont-base``: the same with the ``lammps_inputs/`` of commit ``8a811c8``, before
 the FIRE wall law was restricted to a wall zone, to show the cost per FIRE iteration side by side) and prints force evaluations (LAMMPS steps; one FIRE iteration is one step), wall time, the residual
 reached, Z (bulk), phi (bulk), excess per grain and two P(f) moments, with the ratio of force evaluations
 to ``md`` of the same case; with several seeds, the paired statistics of each route against ``md``.
@@ -101,7 +101,8 @@ def fire_cost(text):
     return sum(int(n) for _, n in ms), sum(float(t) for t, _ in ms)
 
 
-def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls", friction=0.0):
+def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls", friction=0.0,
+                factor=None):
     kw = dict(ROUTES[route])
     if friction > 0 and kw.get("settle") == "fire":
         print(f"# {route}: FIRE needs frictionless contacts (--friction {friction:g}): skipped", file=sys.stderr)
@@ -110,7 +111,10 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
         if not kappa > from_kappa:
             return None
         kw["from_stiffness"] = from_kappa
-    log = Path(tmp) / f"{route}_{n}_{kappa:g}_{seed}_{nprocs}.log"
+        if factor is not None:
+            kw["continuation_factor"] = float(factor)
+    label = route if factor is None else f"{route}x{factor:g}"
+    log = Path(tmp) / f"{label}_{n}_{kappa:g}_{seed}_{nprocs}.log"
     inputs = engine.INPUTS
     if route.endswith("-base"):
         inputs = baseline_inputs(tmp)
@@ -133,7 +137,7 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
     f = np.asarray(net.normal_forces, float)
     f = f / f.mean()
     md = net.metadata
-    return {"N": n, "kappa": kappa, "seed": seed, "route": route, "ranks": nprocs, "evals": md["lammps_steps"],
+    return {"N": n, "kappa": kappa, "seed": seed, "route": label, "ranks": nprocs, "evals": md["lammps_steps"],
             "fire_iterations": md.get("fire_iterations", 0), "wall_s": wall, "residual": net.max_residual(),
             "Z": s["Z"], "Z_bulk": s["Z_bulk"], "phi": s["packing_fraction"], "excess": s["excess_per_grain"],
             "f2": float(np.mean(f ** 2)), "p_small": float(np.mean(f < 0.2)), "forces": f,
@@ -150,22 +154,26 @@ def compare(args):
             for kappa in args.kappa:
                 for seed in args.seeds:
                     for route in args.routes:
-                        for p in args.ranks:
-                            r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
-                                            dim=args.dim, sides=args.sides, friction=args.friction)
-                            if r is None:
-                                continue
-                            rows.append(r)
-                            print(f"# N={n} kappa={kappa:g} seed={seed} {route} ranks={p}: {r['evals']} evals, "
-                                  f"{r['wall_s']:.1f} s", file=sys.stderr, flush=True)
-    print(f"{'N':>6} {'kappa':>7} {'seed':>4} {'route':>9} {'ranks':>5} {'evals':>8} {'FIRE it':>7} {'md/evals':>8} "
+                        # continuation routes once per --factors value (labelled route x factor); others once
+                        cont = "from_stiffness" in ROUTES[route] and args.factors
+                        for factor in (args.factors if cont else [None]):
+                            for p in args.ranks:
+                                r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
+                                                dim=args.dim, sides=args.sides, friction=args.friction,
+                                                factor=factor)
+                                if r is None:
+                                    continue
+                                rows.append(r)
+                                print(f"# N={n} kappa={kappa:g} seed={seed} {r['route']} ranks={p}: {r['evals']} "
+                                      f"evals, {r['wall_s']:.1f} s", file=sys.stderr, flush=True)
+    print(f"{'N':>6} {'kappa':>7} {'seed':>4} {'route':>14} {'ranks':>5} {'evals':>8} {'FIRE it':>7} {'md/evals':>8} "
           f"{'wall s':>8} {'FIRE ms/it':>10} {'MD ms/step':>10} {'residual':>9} {'Z':>6} {'Z_bulk':>6} {'phi':>6} "
           f"{'excess':>8} {'<f2>':>6} {'P(f<.2)':>7}")
     for r in rows:
         ref = [q for q in rows if q["route"] == "md" and (q["N"], q["kappa"], q["seed"], q["ranks"]) ==
                (r["N"], r["kappa"], r["seed"], r["ranks"])]
         ratio = ref[0]["evals"] / r["evals"] if ref else float("nan")
-        print(f"{r['N']:>6} {r['kappa']:>7.0e} {r['seed']:>4} {r['route']:>9} {r['ranks']:>5} {r['evals']:>8} "
+        print(f"{r['N']:>6} {r['kappa']:>7.0e} {r['seed']:>4} {r['route']:>14} {r['ranks']:>5} {r['evals']:>8} "
               f"{r['fire_iterations']:>7} {ratio:>8.2f} {r['wall_s']:>8.1f} {r['fire_ms_it']:>10.3f} {r['dyn_ms_step']:>10.3f} "
               f"{r['residual']:>9.2e} {r['Z']:>6.3f} "
               f"{r['Z_bulk']:>6.3f} {r['phi']:>6.4f} {r['excess']:>8.4f} {r['f2']:>6.3f} {r['p_small']:>7.3f}")
@@ -175,7 +183,7 @@ def compare(args):
         for n in args.sizes:
             for kappa in args.kappa:
                 md = {r["seed"]: r for r in rows if (r["N"], r["kappa"], r["route"]) == (n, kappa, "md")}
-                for route in args.routes:
+                for route in sorted({r["route"] for r in rows}):
                     if route == "md":
                         continue
                     other = {r["seed"]: r for r in rows if (r["N"], r["kappa"], r["route"]) == (n, kappa, route)}
@@ -199,6 +207,9 @@ def main(argv=None):
     ap.add_argument("--kappa", type=float, nargs="+", default=[1e4])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1])
     ap.add_argument("--from-stiffness", type=float, default=1e4)
+    ap.add_argument("--factors", type=float, nargs="+", default=None, metavar="R",
+                    help="--compare: continuation factors (kappa ratio of successive stages, > 1) to run each "
+                         "continuation route with, one row each (route xR); default: the pour's 10")
     ap.add_argument("--width", type=float, default=None)
     ap.add_argument("--dim", type=int, default=2)
     ap.add_argument("--sides", default="walls")

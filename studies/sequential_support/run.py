@@ -45,8 +45,42 @@ def loop_geometry(net, sup):
 
 
 D61 = ("The paper's 1 % is for a 3D model with 12 neighbour sites; this 2D number answers a different question "
-       "(the 2D `lowest` rule on LAMMPS packs), so it neither supports nor refutes §6.1; a 3D arm would")
-RULE61 = "inconclusive by design until measured in 3D: the 2D value is reported, not judged"
+       "(the 2D `lowest` rule on LAMMPS packs), so it neither supports nor refutes §6.1; the 3D rows are the test")
+RULE61 = "inconclusive by design: the 2D value is reported, not judged; the 3D rows below are judged"
+#: §6.1 in 3D (stated before the full run, README): the paper's "about one percent" within a factor 3, and
+#: loops no more frequent than that bound (a loop needs a support path back to its own grain)
+RISE_WINDOW = (0.0033, 0.03)
+LOOP_MAX = 0.03
+
+
+def lowest_rule(packs):
+    """The §6.1 `lowest`-rule statistics of a list of ``(state point, network)`` LAMMPS packs."""
+    rows, frac_loop, frac_rise, steps, rms, sizes, vert = [], [], [], [], [], {}, []
+    for sp, net in packs:
+        sup = I.support_graph(net, "lowest")
+        L = I.loop_statistics(net, sup)
+        vert.extend(loop_geometry(net, sup).tolist())
+        frac_loop.append(L["fraction_on_loops"])
+        frac_rise.append(L["fraction_rise_ge_1"])
+        steps.append(L["mean_step"])
+        rms.append(L["rms_step"])
+        for k, v in L["loop_sizes"].items():
+            sizes[int(k)] = sizes.get(int(k), 0) + int(v)
+        rows.append([f"{net.dim}D", sp.get("stiffness"), sp["seed"], L["grains"], f"{L['fraction_on_loops']:.3f}",
+                     L["loops"], dict(sorted(L["loop_sizes"].items())), L["resting_on_loops"], f"{L['max_rise']:.3f}",
+                     f"{L['fraction_rise_ge_1']:.4f}", f"{L['mean_step']:.3f}", f"{L['rms_step']:.3f}"])
+    vert = np.array(vert)
+    st, ste = mean_err(steps)
+    rr, _ = mean_err(rms)
+    return {"packs": len(packs), "rows": rows, "vert": vert, "rise": mean_err(frac_rise), "loop": mean_err(frac_loop),
+            "rise_note": f"{len(packs)} packs; largest rise over all packs "
+                         f"{max((float(r[8]) for r in rows), default=float('nan')):.3g} d; mean drop per support step "
+                         f"{st:.3f} ± {ste or 0:.2g} d (paper 0.51), rms {rr:.3f} d = {rr / st:.2f} × mean (paper 1.2 ×).",
+            "loop_note": f"loop sizes {dict(sorted(sizes.items()))}: almost all are 2-loops, two grains at nearly "
+                         f"the same height each taking the other as one of their lowest contacts (median |Δz|/|l| = "
+                         f"{np.median(vert) if len(vert) else float('nan'):.3f}, i.e. side by side). They rise by "
+                         "less than a diameter, so the paper's random-walk estimate does not see them, but they do "
+                         "break the unidirectional solve for the grains resting on them."}
 
 
 def main():
@@ -98,44 +132,41 @@ def main():
                           "project's own earlier trial (PHYSICS.md §3), not the paper",
                           rule="window_verdict(lo=0.2) on the tensile fraction, and 0 < growth length < 20 d"))
 
-    # ---- LAMMPS packs: the `lowest` rule's loops (§6.1)
-    packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"])
-    rows_l, frac_loop, frac_rise, steps, rms, sizes, vert = [], [], [], [], [], {}, []
-    for sp, net in packs:
-        sup = I.support_graph(net, "lowest")
-        L = I.loop_statistics(net, sup)
-        g = loop_geometry(net, sup)
-        vert.extend(g.tolist())
-        frac_loop.append(L["fraction_on_loops"])
-        frac_rise.append(L["fraction_rise_ge_1"])
-        steps.append(L["mean_step"])
-        rms.append(L["rms_step"])
-        for k, v in L["loop_sizes"].items():
-            sizes[int(k)] = sizes.get(int(k), 0) + int(v)
-        rows_l.append([sp.get("stiffness"), sp["seed"], L["grains"], f"{L['fraction_on_loops']:.3f}", L["loops"],
-                       dict(sorted(L["loop_sizes"].items())), L["resting_on_loops"], f"{L['max_rise']:.3f}",
-                       f"{L['fraction_rise_ge_1']:.4f}", f"{L['mean_step']:.3f}", f"{L['rms_step']:.3f}"])
-    vert = np.array(vert)
-    fr, fre = mean_err(frac_rise)
-    fl_, fle = mean_err(frac_loop)
-    st, ste = mean_err(steps)
-    rr, rre = mean_err(rms)
+    # ---- LAMMPS packs: the `lowest` rule's loops (§6.1), 2D (reported) and 3D (judged)
+    arms = {"2D": lowest_rule(C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"]))}
+    if "lammps3d" in p:
+        # 3D pours take longer: one hour per pour before the campaign calls it failed
+        arms["3D"] = lowest_rule(C.campaign_packs(HERE, "lammps3d_" + p["size"], p["lammps3d"], timeout=3600))
+    a = arms["2D"]
     claims.append(C.claim("§6.1: support paths of the `lowest` rule rarely rise by a diameter (the paper's ~1%)",
                           "fraction of grains whose support path rises >= 1 diameter (LAMMPS, mu = 0)",
-                          fr, fre, "about 0.01 (for the paper's 3D 12-site model)", "inconclusive",
-                          f"{len(packs)} packs; largest rise over all packs {max(float(r[7]) for r in rows_l):.3g} d; "
-                          f"mean drop per support step {st:.3f} ± {ste or 0:.2g} d (paper 0.51), rms {rr:.3f} d "
-                          f"= {rr / st:.2f} × mean (paper 1.2 ×). " + D61, packs=len(packs),
+                          *a["rise"], "about 0.01 (for the paper's 3D 12-site model)", "inconclusive",
+                          a["rise_note"] + " " + D61, packs=a["packs"],
                           source="paper §6.1 (a 3D 12-site random-walk estimate)", rule=RULE61))
     claims.append(C.claim("§6.1: closed loops in the `lowest` support graph are rare",
-                          "fraction of grains on loops (LAMMPS, mu = 0)", fl_, fle,
+                          "fraction of grains on loops (LAMMPS, mu = 0)", *a["loop"],
                           "rare (the paper's 1% estimate is for a rise of one diameter, in 3D)", "inconclusive",
-                          f"loop sizes {dict(sorted(sizes.items()))}: almost all are 2-loops, two grains at nearly "
-                          f"the same height each taking the other as one of its two lowest contacts "
-                          f"(median |Δz|/|l| = {np.median(vert) if len(vert) else float('nan'):.3f}, i.e. side by side). "
-                          "They rise by less than a diameter, so the paper's random-walk estimate does not see them, "
-                          "but they do break the unidirectional solve for the grains resting on them. " + D61,
-                          packs=len(packs), source="paper §6.1 (3D 12-site model)", rule=RULE61))
+                          a["loop_note"] + " " + D61, packs=a["packs"], source="paper §6.1 (3D 12-site model)",
+                          rule=RULE61))
+    if "3D" in arms:
+        a = arms["3D"]
+        claims.append(C.claim(
+            "§6.1 in 3D: support paths of the `lowest` rule rise by a diameter in about 1% of the grains",
+            "fraction of grains whose support path rises >= 1 diameter (3D LAMMPS spheres, mu = 0)", *a["rise"],
+            f"in [{RISE_WINDOW[0]:g}, {RISE_WINDOW[1]:g}] (about 0.01, within a factor 3)",
+            C.window_verdict(*a["rise"], *RISE_WINDOW), a["rise_note"], packs=a["packs"],
+            source="paper §6.1 (biased random walk on the 12 sites of a close-packed lattice: mean step 0.51 d, "
+                   "rms 1.2 x mean, net rise of >= 1 d about one percent)",
+            rule=f"window_verdict(rise fraction, {RISE_WINDOW[0]:g}, {RISE_WINDOW[1]:g})"))
+        claims.append(C.claim(
+            "§6.1 in 3D: closed loops in the `lowest` support graph are rare (neglecting them is reasonable)",
+            "fraction of grains on loops (3D LAMMPS spheres, mu = 0)", *a["loop"],
+            f"≤ {LOOP_MAX:g} (a loop is rarer than a rise of a diameter, about 0.01; a factor 3 margin)",
+            C.window_verdict(*a["loop"], hi=LOOP_MAX), a["loop_note"], packs=a["packs"],
+            source="paper §6.1 (\"a return to the original bead must be even more rare\" than the ~1 % rise)",
+            rule=f"window_verdict(fraction on loops, hi={LOOP_MAX:g})"))
+    rows_l = [r for k in arms for r in arms[k]["rows"]]
+    vert = arms["2D"]["vert"]
 
     # ---- figures
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
@@ -154,7 +185,7 @@ def main():
         ["seed", "N_c", "N_w", "dM", "excess", "soft modes", "self-stress", "exactly d supporters",
          "tensile fraction", "growth length (d)", "max |f| / mg"], rows_seq)
     sec += "\n\n### LAMMPS packs, `lowest` rule\n\n" + C.md_table(
-        ["kappa", "seed", "grains", "on loops", "loops", "loop sizes", "resting on loops", "max rise (d)",
+        ["dim", "kappa", "seed", "grains", "on loops", "loops", "loop sizes", "resting on loops", "max rise (d)",
          "rise >= 1 d", "mean step (d)", "rms step (d)"], rows_l)
     C.write_results(HERE, "sequential_support", claims, sec, figs, p, time.time() - t0)
     print(C.tables([{"study": "sequential_support", "claims": claims}]))
