@@ -53,6 +53,13 @@ RISE_WINDOW = (0.0033, 0.03)
 LOOP_MAX = 0.03
 
 
+def walk_rise(mean, rms, height=1.0):
+    """Chance that a Gaussian random walk with mean step ``-mean`` and rms step ``rms`` ever climbs ``height``
+    above its start: ``exp(-2 mean height / σ²)``, ``σ² = rms² - mean²`` (the Brownian first-passage result)."""
+    var = rms ** 2 - mean ** 2
+    return float(np.exp(-2.0 * mean * height / var)) if var > 0 else float("nan")
+
+
 def lowest_rule(packs):
     """The §6.1 `lowest`-rule statistics of a list of ``(state point, network)`` LAMMPS packs."""
     rows, frac_loop, frac_rise, steps, rms, sizes, vert = [], [], [], [], [], {}, []
@@ -75,7 +82,10 @@ def lowest_rule(packs):
     return {"packs": len(packs), "rows": rows, "vert": vert, "rise": mean_err(frac_rise), "loop": mean_err(frac_loop),
             "rise_note": f"{len(packs)} packs; largest rise over all packs "
                          f"{max((float(r[8]) for r in rows), default=float('nan')):.3g} d; mean drop per support step "
-                         f"{st:.3f} ± {ste or 0:.2g} d (paper 0.51), rms {rr:.3f} d = {rr / st:.2f} × mean (paper 1.2 ×).",
+                         f"{st:.3f} ± {ste or 0:.2g} d (paper 0.51), rms {rr:.3f} d = {rr / st:.2f} × mean (paper 1.2 ×). "
+                         f"For scale, a Gaussian random walk with drift -m and step variance σ² = rms² - m² ever rises "
+                         f"by 1 d with probability exp(-2 m / σ²) (in d): {walk_rise(st, rr):.1e} with these step "
+                         f"moments, {walk_rise(0.51, 1.2 * 0.51):.1e} with the paper's.",
             "loop_note": f"loop sizes {dict(sorted(sizes.items()))}: almost all are 2-loops, two grains at nearly "
                          f"the same height each taking the other as one of their lowest contacts (median |Δz|/|l| = "
                          f"{np.median(vert) if len(vert) else float('nan'):.3f}, i.e. side by side). They rise by "
