@@ -4,9 +4,11 @@
 """
 
 import math
+import multiprocessing
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -34,13 +36,15 @@ def packs(q, p):
     """``[(state point, network)]``: the pours of one dimension, through a nullstress campaign (``pack``)."""
     params = {"dim": q["dim"], "grains": q["grains"], "width": q["width"], "stiffness": q["stiffness"],
               "friction": list(q.get("frictions", p["frictions"])), "seed": list(q["seeds"])}
-    return C.campaign_packs(HERE, f"contacts_{q['dim']}d_{p['size']}", params)
+    return C.campaign_packs(HERE, f"contacts_{q['dim']}d_{p['size']}", params, timeout=int(q.get("timeout", 900)))
 
 
 def measure(q, p):
     """Per-pack statistics and, per μ, the seed averages and the pooled depth-normalised P(f/<f>)."""
     per, nets = {}, {}
+    cost = 0.0
     for sp, net in packs(q, p):
+        cost += float(net.metadata.get("wall_time_s", 0.0))
         nets.setdefault(float(sp["friction"]), []).append(net)
         st = CT.contact_statistics(net, margin=q["margin"])
         z = net.coordination()[net.bulk_mask(q["margin"])]
@@ -77,7 +81,7 @@ def measure(q, p):
                      C.fmt(*a["excess_per_grain"]), C.fmt(*a["sliding_fraction"]),
                      C.fmt(*a["near_coulomb_fraction"]), C.fmt(*a["packing_fraction"]),
                      C.fmt(a["tail_rate"], a["tail_rate_err"]), f"{a['bulk_grains'][0]:.0f}"])
-    return agg, rows
+    return agg, rows, cost
 
 
 # ------------------------------------------------------------------ why so few contacts slide (item 3)
@@ -189,18 +193,25 @@ def main():
     p = C.load_spec(HERE, args.quick)
     t0 = time.time()
     series, rows = {}, []
+    cost = {}
     for key in ("d2", "d3"):
-        agg, r = measure(p[key], p)
+        agg, r, cost[key] = measure(p[key], p)
         series[key] = (agg, p[key]["dim"])
         rows += r
-    hist = []
     h = p["history"]
-    for seed in h["seeds"]:
-        for mu in h["frictions"]:
-            hist.append({**settle_history({**h, "seed": seed}, mu), "seed": seed})
+    # the settle histories are independent in-process re-pours: two at a time, each in its own process
+    # (one LAMMPS instance per process; `spawn`, so no LAMMPS state is inherited)
+    tasks = [({**h, "seed": seed}, mu, None) for seed in h["seeds"] for mu in h["frictions"]]
     if h.get("xgammat_control", True):
-        hist.append({**settle_history({**h, "seed": h["seeds"][0]}, max(h["frictions"]), xgammat=0.0),
-                     "seed": h["seeds"][0]})
+        tasks.append(({**h, "seed": h["seeds"][0]}, max(h["frictions"]), 0.0))
+    t1 = time.time()
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        hist = [{**r, "seed": t[0]["seed"]} for t, r in
+                zip(tasks, pool.map(settle_history, *zip(*tasks)))]
+    cost["history_wall"] = time.time() - t1
+    # what the pours cost (each pack's /metadata wall_time_s, summed): a rerun on a finished campaign
+    # redoes only the analysis and the settle histories
+    p = {**p, "pour_core_seconds": {k: round(v, 1) for k, v in cost.items()}}
 
     claims = []
     for key, lab in (("d2", "2D"), ("d3", "3D")):
@@ -269,7 +280,9 @@ def main():
 
     fig = figure(series)
     figs = [C.savefig(fig, HERE, "contact_statistics.png")]
-    sec = "### Contact statistics against friction (mean ± s.e.m. over seeds; P(f) pooled)\n\n" + C.md_table(
+    sec = (f"Pours: 2D {cost['d2']:.0f}, 3D {cost['d3']:.0f} core-seconds of LAMMPS (the sum of each pack's "
+           f"`/metadata/wall_time_s`); settle histories {cost['history_wall']:.0f} s wall, two at a time.\n\n")
+    sec += "### Contact statistics against friction (mean ± s.e.m. over seeds; P(f) pooled)\n\n" + C.md_table(
         ["dim", "μ", "seeds", "Z_bulk", "Z_bulk - (d+1)", "(N_c+N_w-dM)/M", "sliding", "|t| ≥ 0.9 μ f",
          "φ (bulk)", "tail rate β of P(f/<f>) ∝ e^{-β x}", "bulk grains"], rows)
     hrows = [[r["seed"], f"{r['mu']:g}", f"{r['xgammat']:g}", f"{r['mean_fall']:.3f}", f"{r['max_fall']:.3f}", f"{r['end_fall']:.4f}",
