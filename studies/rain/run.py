@@ -19,7 +19,46 @@ sys.path.insert(0, str(HERE.parent))
 import claims as C  # noqa: E402
 
 from nullstress import isostatic as I, meanfield as MF, response as RS  # noqa: E402
-from nullstress.packing.rain import rain  # noqa: E402
+
+
+def packs(p):
+    """``[(state point, network)]``: the rain pours, through a nullstress campaign (operation ``pack``,
+    ``protocol = "rain"``), two at a time; a rerun resumes (``results/campaign_rain_<size>_<hash>/``)."""
+    params = {"dim": p["dim"], "grains": p["grains"], "width": p["width"], "stiffness": p["stiffness"],
+              "sides": "periodic", "protocol": "rain", "seed": list(p["seeds"])}
+    return C.campaign_packs(HERE, f"rain_{p['size']}", params, timeout=int(p.get("timeout", 900)))
+
+
+def figure(per, p, path):
+    """Mean floor profile over packs (± standard error over packs) at each source height, against Flamant
+    and the 45° rays of Head et al. (x/h = ±1) and each height's mean-field cone ±√λ (mean λ over packs)."""
+    from nullstress.plots import _plt, save
+    plt = _plt()
+    hs = p["heights"]
+    fig, axes = plt.subplots(1, len(hs), figsize=(4.2 * len(hs), 3.6), squeeze=False)
+    lam = np.nanmean([r["lambda"] for r in per])
+    for ax, h in zip(axes[0], hs):
+        X = per[0][h]["centres"]
+        P = np.array([r[h]["profile"] for r in per])
+        sem = P.std(axis=0, ddof=1) / np.sqrt(len(P)) if len(P) > 1 else np.zeros(P.shape[1])
+        ax.errorbar(X, P.mean(axis=0), yerr=sem, fmt="o-", ms=2, lw=1, capsize=1,
+                    label=f"rain, mean of {len(P)} packs")
+        Xf = np.linspace(X.min(), X.max(), 400)
+        ax.plot(Xf, RS.flamant(Xf), "k--", lw=1, label="Flamant")
+        for sg in (-1, 1):
+            ax.axvline(sg, color="tab:red", lw=0.8, ls=":", label="45° rays (Head et al.)" if sg > 0 else None)
+            if np.isfinite(lam) and lam > 0:
+                ax.axvline(sg * np.sqrt(lam), color="tab:gray", lw=0.8, ls="-.",
+                           label=f"mean-field cone ±√λ, λ = {lam:.2f}" if sg > 0 else None)
+        ax.axhline(0, color="0.7", lw=0.5)
+        ax.set_title(f"source at h = {h:g} d", fontsize=9)
+        ax.set_xlabel("x / h")
+        ax.set_ylabel("floor load  p h / F")
+        ax.legend(fontsize=6)
+    fig.suptitle(f"rain packs: {p['grains']} disks, periodic width {p['width']:g} d, κ = {p['stiffness']:g} "
+                 "(stiffness response)", fontsize=9)
+    fig.tight_layout()
+    save(fig, path)
 
 
 def main():
@@ -27,10 +66,9 @@ def main():
     p = C.load_spec(HERE, args.quick)
     t0 = time.time()
     per, rows = [], []
-    for seed in p["seeds"]:
-        t = time.time()
-        net = rain(dim=p["dim"], grains=p["grains"], width=p["width"], stiffness=p["stiffness"], seed=seed,
-                   sides="periodic")
+    for sp, net in sorted(packs(p), key=lambda x: x[0]["seed"]):
+        seed = sp["seed"]
+        t = time.time() - float(net.metadata["wall_time_s"])  # the pour's own wall time, then the analysis
         loaded = net.normal_forces[net.normal_forces != 0]
         tensile = float(np.mean(net.normal_forces < 0)) if net.n_contacts else float("nan")
         try:
@@ -39,8 +77,9 @@ def main():
         except Exception as exc:  # noqa: BLE001 -- a pack without a valid support graph: say why
             print(f"warning: seed {seed}: mean field: {str(exc).splitlines()[0]}", file=sys.stderr)
             lam = float("nan")
-        rec = {"seed": seed, "tensile": tensile, "loaded": int(len(loaded)), "lambda": lam,
-               "seconds": time.time() - t}
+        dz = float(net.bulk_stats(p["margin"])["Z_bulk"] - 2 * net.dim)  # δZ of the bulk: ℓ* ≈ 1/δZ (§6.3)
+        rec = {"seed": seed, "tensile": tensile, "loaded": int(len(loaded)), "lambda": lam, "dZ": dz,
+               "pour": float(net.metadata["wall_time_s"])}
         for h in p["heights"]:
             src = RS.choose_sources(net, p["sources"], height=h, seed=0)
             R = RS.stiffness_responses(net, src)
@@ -48,9 +87,13 @@ def main():
             m = E.metrics
             rec[h] = {"peak": m["peaks_over_h"]["value"], "index": m["two_peak_index"]["value"],
                       "abs": m["floor_abs_sum"]["value"], "fwhm": m["fwhm_over_h"]["value"],
-                      "sum": float(np.max(np.abs([r.floor_sum - 1 for r in R]))), "n": len(R)}
-            rows.append([seed, f"{h:g}", len(R), f"{rec[h]['peak']:.3f}", f"{rec[h]['index']:.3f}",
-                         f"{rec[h]['fwhm']:.3f}", f"{rec[h]['abs']:.3f}", f"{lam:.3f}", f"{tensile:.3g}",
+                      "sum": float(np.max(np.abs([r.floor_sum - 1 for r in R]))), "n": len(R),
+                      "centres": E.centres, "profile": E.floor_mean}
+        rec["seconds"] = time.time() - t
+        for h in p["heights"]:
+            rows.append([seed, f"{h:g}", rec[h]["n"], f"{rec[h]['peak']:.3f}", f"{rec[h]['index']:.3f}",
+                         f"{rec[h]['fwhm']:.3f}", f"{rec[h]['abs']:.3f}", f"{lam:.3f}", f"{dz:.3f}", f"{h * dz:.2g}",
+                         f"{tensile:.3g}",
                          f"{rec['seconds']:.0f}"])
         per.append(rec)
         print(f"rain seed {seed}: {rec['seconds']:.0f} s, λ {lam:.3f}", file=sys.stderr, flush=True)
@@ -90,8 +133,12 @@ def main():
                           "max |Σ p − 1| over sources", sums, None, "< 1e-9", "supported" if sums < 1e-9 else
                           "not supported", kind="verification"))
     sec = "### Per pack\n\n" + C.md_table(["seed", "h (d)", "sources", "x_peak/h", "two-peak index", "FWHM/h",
-                                           "Σ|p|", "λ", "tensile fraction", "pour + analysis (s)"], rows)
-    C.write_results(HERE, "rain", claims, sec, (), p, time.time() - t0)
+                                           "Σ|p|", "λ", "δZ (bulk)", "h·δZ", "tensile fraction",
+                                           "pour + analysis (s)"], rows)
+    sec += (f"\n\nPours: {sum(r['pour'] for r in per):.0f} s of LAMMPS wall time in all "
+            f"({n} packs, two at a time through the campaign).")
+    figure(per, p, HERE / "results" / "rain_profiles.png")
+    C.write_results(HERE, "rain", claims, sec, ("rain_profiles.png",), p, time.time() - t0)
     print(C.tables([{"study": "rain", "claims": claims}]))
 
 
