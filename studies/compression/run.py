@@ -51,16 +51,19 @@ def compressions(q, p):
             if not f.exists():
                 print(f"warning: job {sp}: no compression ({doc})", file=sys.stderr)
                 continue
-            steps = read_h5(f, kind="compression")["steps"]
+            cdoc = read_h5(f, kind="compression")
+            steps = cdoc["steps"]
             keys = [k for k in steps if k != "attrs"]
             n = len(steps["gravity_factor"])
-            out.append((sp["seed"], [{k: float(steps[k][i]) for k in keys} for i in range(n)]))
+            slabs = float(cdoc["fit"]["attrs"].get("slabs_beta", np.nan))  # fixed-depth fit (depth slabs)
+            out.append((sp["seed"], [{**{k: float(steps[k][i]) for k in keys}, "slabs_beta": slabs}
+                                     for i in range(n)]))
         return out
     out = []
     for seed in q["seeds"]:
         params = PourParams(dim=q["dim"], grains=q["grains"], width=q["width"], stiffness=q["stiffness"], seed=seed)
         _, res = CP.pour_and_compress(params, gravity_factors=p["gravity_factors"], margin=q["margin"])
-        out.append((seed, res.states))
+        out.append((seed, [{**st, "slabs_beta": float(res.fit.get("slabs_beta", np.nan))} for st in res.states]))
     return out
 
 
@@ -110,8 +113,9 @@ def main():
     rows = []
     for key in ("d2", "d3"):
         q = p[key]
-        pts = []
+        pts, slabs = [], {}
         for seed, states in compressions(q, p):
+            slabs[seed] = states[0]["slabs_beta"] if states else np.nan
             for s in states:
                 # whole-pack pair (compression.py): no bulk sampling noise, exact zero at isostaticity
                 pts.append((seed, s["gravity_factor"], s["gamma_overlap_all"], s["dZ_global"], s["dZ"],
@@ -124,7 +128,8 @@ def main():
         fit = CP.fit_delta_z(a[:, 1], a[:, 2])
         bulk = CP.fit_delta_z(a[:, 1], a[:, 3])
         seed = np.array([t[0] for t in pts])
-        series[key] = {"dim": q["dim"], "pts": a, "fit": fit, "bulk": bulk, "seed": seed, "seeds": seed.tolist()}
+        series[key] = {"dim": q["dim"], "pts": a, "fit": fit, "bulk": bulk, "seed": seed, "seeds": seed.tolist(),
+                       "slabs": slabs}
 
     claims = []
     for key, lab in (("d3", "3D"), ("d2", "2D")):
@@ -133,6 +138,7 @@ def main():
         seeds = sorted(set(s["seeds"]))
         per = [CP.fit_delta_z(s["pts"][s["seed"] == k, 1], s["pts"][s["seed"] == k, 2])["beta"] for k in seeds]
         beta, be = C.mean_sem(per)
+        sb, sbe = C.mean_sem([s["slabs"][k] for k in seeds])
         claims.append(C.claim(f"§6.3: compression by a strain γ adds contacts linearly, δZ ∝ γ ({lab})",
                               f"β of δZ = A γ^β ({lab}, whole-pack δZ against mean overlap strain), fitted per pack",
                               beta, be, "β in [0.8, 1.2] (linear within 20 %)", C.window_verdict(beta, be, 0.8, 1.2),
@@ -141,8 +147,9 @@ def main():
                               f"bulk δZ gives β = {s['bulk']['beta']:.3g} ± {s['bulk']['beta_err']:.2g}. The jamming "
                               "literature (O'Hern et al., PRE 68, 011306 (2003), isotropic packs without gravity) has "
                               "z − z_c ∝ Δφ^(1/2); these packs are under gravity, where pressure grows with depth, so "
-                              "the whole-pack exponent mixes depths (a fixed-depth and an isotropic calibration are "
-                              "not in this run)",
+                              "the whole-pack exponent mixes depths. At fixed depth (bulk slabs 2 d thick, each "
+                              f"pack's slabs of all steps fitted together) β = {C.fmt(sb, sbe)} over packs; the "
+                              "isotropic calibration without gravity is studies/jamming's",
                               packs=len(per), source="paper §6.3 (δZ ≈ 6 φ g(2R) γ)",
                               rule="window_verdict(β, 0.8, 1.2) over per-pack fits"))
     s3 = series["d3"]
