@@ -46,7 +46,8 @@ def compressions(q, p):
                   "stiffness": q["stiffness"], "seed": list(q["seeds"]),
                   "gravity_factors": ",".join(f"{g:g}" for g in p["gravity_factors"])}
         out = []
-        for sp, path, doc in C.campaign_jobs(HERE, f"compress_{q['dim']}d_{p['size']}", params, ("pack", "compress")):
+        for sp, path, doc in C.campaign_jobs(HERE, f"compress_{q['dim']}d_{p['size']}", params, ("pack", "compress"),
+                                          timeout=int(q.get("timeout", 900))):
             f = path / "compressed.h5"
             if not f.exists():
                 print(f"warning: job {sp}: no compression ({doc})", file=sys.stderr)
