@@ -34,7 +34,8 @@ def loglog_slope(x, y):
 
 
 def compressions(q, p):
-    """``[(seed, states)]``: one compression series per seed, each a list of per-step dicts.
+    """``[(seed, states, slabs_beta)]``: one compression series per seed (a list of per-step dicts) and its
+    fixed-depth exponent (the fit of ``δZ = A γ^β`` over the bulk slabs of all its steps).
 
     With ``campaign = true`` (the full size) the pours and compressions are a ``nullstress.campaign`` with the
     operations ``pack`` and ``compress`` (resumable, failures recorded per job; the bulk margin is then the
@@ -56,15 +57,14 @@ def compressions(q, p):
             steps = cdoc["steps"]
             keys = [k for k in steps if k != "attrs"]
             n = len(steps["gravity_factor"])
-            slabs = float(cdoc["fit"]["attrs"].get("slabs_beta", np.nan))  # fixed-depth fit (depth slabs)
-            out.append((sp["seed"], [{**{k: float(steps[k][i]) for k in keys}, "slabs_beta": slabs}
-                                     for i in range(n)]))
+            out.append((sp["seed"], [{k: float(steps[k][i]) for k in keys} for i in range(n)],
+                        float(cdoc["fit"]["attrs"].get("slabs_beta", np.nan))))
         return out
     out = []
     for seed in q["seeds"]:
         params = PourParams(dim=q["dim"], grains=q["grains"], width=q["width"], stiffness=q["stiffness"], seed=seed)
         _, res = CP.pour_and_compress(params, gravity_factors=p["gravity_factors"], margin=q["margin"])
-        out.append((seed, [{**st, "slabs_beta": float(res.fit.get("slabs_beta", np.nan))} for st in res.states]))
+        out.append((seed, res.states, float(res.fit.get("slabs_beta", np.nan))))
     return out
 
 
@@ -115,8 +115,8 @@ def main():
     for key in ("d2", "d3"):
         q = p[key]
         pts, slabs = [], {}
-        for seed, states in compressions(q, p):
-            slabs[seed] = states[0]["slabs_beta"] if states else np.nan
+        for seed, states, slab_beta in compressions(q, p):
+            slabs[seed] = slab_beta
             for s in states:
                 # whole-pack pair (compression.py): no bulk sampling noise, exact zero at isostaticity
                 pts.append((seed, s["gravity_factor"], s["gamma_overlap_all"], s["dZ_global"], s["dZ"],

@@ -30,31 +30,26 @@ def packs(p):
 
 
 def figure(per, p, path):
-    """Mean floor profile over packs (± standard error over packs) at each source height, against Flamant
-    and the 45° rays of Head et al. (x/h = ±1) and each height's mean-field cone ±√λ (mean λ over packs)."""
+    """Mean floor profile over packs (± standard error over packs) at each source height, drawn by
+    :func:`nullstress.response.draw_floor_profiles` (Flamant, the mean-field cone ±√λ at the mean λ over packs),
+    with the 45° rays of Head et al. (x/h = ±1)."""
+    from types import SimpleNamespace
     from nullstress.plots import _plt, save
     plt = _plt()
     hs = p["heights"]
     fig, axes = plt.subplots(1, len(hs), figsize=(4.2 * len(hs), 3.6), squeeze=False)
-    lam = np.nanmean([r["lambda"] for r in per])
+    lam = float(np.nanmean([r["lambda"] for r in per]))
     for ax, h in zip(axes[0], hs):
-        X = per[0][h]["centres"]
         P = np.array([r[h]["profile"] for r in per])
         sem = P.std(axis=0, ddof=1) / np.sqrt(len(P)) if len(P) > 1 else np.zeros(P.shape[1])
-        ax.errorbar(X, P.mean(axis=0), yerr=sem, fmt="o-", ms=2, lw=1, capsize=1,
-                    label=f"rain, mean of {len(P)} packs")
-        Xf = np.linspace(X.min(), X.max(), 400)
-        ax.plot(Xf, RS.flamant(Xf), "k--", lw=1, label="Flamant")
+        over_packs = SimpleNamespace(dim=p["dim"], centres=per[0][h]["centres"], floor_mean=P.mean(axis=0),
+                                     floor_sem=sem)
         for sg in (-1, 1):
             ax.axvline(sg, color="tab:red", lw=0.8, ls=":", label="45° rays (Head et al.)" if sg > 0 else None)
-            if np.isfinite(lam) and lam > 0:
-                ax.axvline(sg * np.sqrt(lam), color="tab:gray", lw=0.8, ls="-.",
-                           label=f"mean-field cone ±√λ, λ = {lam:.2f}" if sg > 0 else None)
-        ax.axhline(0, color="0.7", lw=0.5)
+        RS.draw_floor_profiles(ax, {f"rain, mean of {len(P)} packs": over_packs}, lam=lam, cone_legend=True)
+        ax.set_ylim(top=1.5 * ax.get_ylim()[1])  # room above the peak for the legend
+        ax.legend(fontsize=6, loc="upper left")
         ax.set_title(f"source at h = {h:g} d", fontsize=9)
-        ax.set_xlabel("x / h")
-        ax.set_ylabel("floor load  p h / F")
-        ax.legend(fontsize=6)
     fig.suptitle(f"rain packs: {p['grains']} disks, periodic width {p['width']:g} d, κ = {p['stiffness']:g} "
                  "(stiffness response)", fontsize=9)
     fig.tight_layout()
