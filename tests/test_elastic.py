@@ -40,6 +40,19 @@ def test_mesh_convergence_of_the_floor_profile():
     assert 0 < np.max(np.abs(p1 - p2)) < 0.01 * p2.max()
 
 
+def test_floor_profile_from_the_traction_sums_to_the_force_and_matches_the_nodal_loads():
+    # over the whole period the binned traction integrates to F (sum rule); on bins much wider than an
+    # element it agrees with the binned nodal reactions, which alias on bins of a few nodes
+    h, W = 5.0, 30.0
+    r = E.layer_response(15.0, h, W, poisson=0.3, cell=0.5)
+    e = np.linspace(-W / (2 * h), W / (2 * h), 7)                    # bins of 1 h = 10 elements
+    p = r.floor_profile(e)
+    assert abs(np.sum(p * np.diff(e)) - 1.0) < 2e-3
+    assert np.allclose(p, binned(r, h, e), atol=0.01 * p.max())
+    with pytest.raises(InputError):
+        r.floor_profile(np.linspace(-4, 4, 9))                       # beyond ±W/2h = ±3
+
+
 def test_poisson_ratio_matters_and_the_profile_is_single_peaked():
     e = np.linspace(-2.5, 2.5, 21)
     lo = binned(E.layer_response(10.0, 4.0, 24.0, poisson=0.1), 4.0, e)

@@ -74,6 +74,26 @@ class LayerResponse:
     def floor_sum(self) -> float:
         return float(self.floor_loads.sum())
 
+    def floor_profile(self, edges, samples_per_bin=40) -> np.ndarray:
+        """The floor-load density binned on ``edges`` (units of ``h``), in the units of
+        :func:`nullstress.response.bin_profile` (``p h / F`` per unit ``X``): the bin average of the floor
+        traction ``-σyy(x, 0)`` (from :meth:`stress_at`), sampled ``samples_per_bin`` times per bin.
+
+        Binning :attr:`floor_loads` directly aliases the P2 vertex and mid-side weights when a bin holds
+        only a few floor nodes; the traction is smooth. Bins beyond ``±W/2`` are not allowed.
+        """
+        e = np.asarray(edges, float)
+        if e.ndim != 1 or len(e) < 2 or np.any(np.diff(e) <= 0):
+            raise InputError(f"edges: expected increasing bin edges in units of h, got {edges!r}")
+        if np.max(np.abs(e)) * self.h > self.width / 2 * (1 + 1e-9):
+            raise InputError(f"edges reach |x| = {np.max(np.abs(e)) * self.h:g}, beyond the half width "
+                             f"{self.width / 2:g}: use edges within ±W/(2h) = ±{self.width / (2 * self.h):g}")
+        k = int(samples_per_bin)
+        t = (np.arange(k) + 0.5) / k                                  # midpoints of k sub-intervals per bin
+        X = (e[:-1, None] + np.diff(e)[:, None] * t[None, :]).ravel()
+        p = -self.stress_at(np.vstack([X * self.h, np.zeros_like(X)]))[1]
+        return p.reshape(len(e) - 1, k).mean(axis=1) * self.h
+
     def stress_at(self, points) -> np.ndarray:
         """``(σxx, σyy, σxy)`` (3, n) at ``points`` (2, n), from the L2 projection of the stress on P2 (per unit F)."""
         from skfem import Basis, ElementTriP2, LinearForm, BilinearForm, asm, solve

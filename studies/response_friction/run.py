@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 import tomllib
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nullstress import response as rs
-from nullstress.packing.pour import PourParams, pour
+from nullstress.packing.pour import PourParams
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -76,6 +77,66 @@ def mv(m, key):
     return m[key]["value"], m[key]["sem"]
 
 
+def packs(cfg, run=True):
+    """``{(mu, kappa, set): [network per seed]}``: the pours, through nullstress campaigns (operation ``pack``,
+    periodic sides), two at a time; a rerun resumes (``results/campaign_rf_<set>_<size>_<hash>/``).
+
+    The friction sweep at kappa0 (``set = "mu"``); the frictionless stiffness sweep (``"kappa"``) reuses the
+    mu = 0 packs where its size and kappa agree and pours the rest in its own campaign.
+    """
+    base = {"dim": cfg["dim"], "sides": cfg["sides"], "radii": cfg["radii"], "seed": list(cfg["seeds"])}
+    tmo = int(cfg.get("timeout", 900))
+    size = cfg.get("size", "quick")
+    out = {}
+    got = C.campaign_packs(HERE, f"rf_mu_{size}", {**base, "grains": cfg["grains"], "width": cfg["width"],
+                                                   "stiffness": cfg["kappa"], "friction": list(cfg["friction"])},
+                           timeout=tmo, run=run)
+    for sp, net in sorted(got, key=lambda t: (t[0]["friction"], t[0]["seed"])):
+        out.setdefault((float(sp["friction"]), float(cfg["kappa"]), "mu"), []).append(net)
+    same = cfg["sweep_grains"] == cfg["grains"] and cfg["sweep_width"] == cfg["width"]
+    rest = [k for k in cfg["kappa_sweep"] if not (same and k == cfg["kappa"])]
+    if same and cfg["kappa"] in cfg["kappa_sweep"]:
+        out[(0.0, float(cfg["kappa"]), "kappa")] = out[(0.0, float(cfg["kappa"]), "mu")]
+    if rest:
+        got = C.campaign_packs(HERE, f"rf_kappa_{size}", {**base, "grains": cfg["sweep_grains"],
+                                                          "width": cfg["sweep_width"], "friction": 0.0,
+                                                          "stiffness": [float(k) for k in rest]},
+                               timeout=tmo, run=run)
+        for sp, net in sorted(got, key=lambda t: (t[0]["stiffness"], t[0]["seed"])):
+            out.setdefault((0.0, float(sp["stiffness"]), "kappa"), []).append(net)
+    for key, nets in out.items():
+        log(f"packs {key}: {len(nets)} ({', '.join(str(n.n_contacts) for n in nets)} contacts)")
+    return out
+
+
+POISSON = (0.1, 0.2, 0.3, 0.4, 0.45)
+
+
+def elastic_reference(height, h, width, cfg):
+    """FWHM/h and two-peak index of the finite-layer elastic floor profile (:mod:`nullstress.elastic`: a layer of
+    the pile's height on a rigid floor, periodic width, a point force at height ``h``), binned as the packs'
+    profiles are (:func:`nullstress.response.profile_metrics` on the same bins), for the Poisson ratios
+    ``POISSON`` on a stuck floor and ν = 0.3 on a slipping one."""
+    from nullstress import elastic as EL
+    edges = np.linspace(-cfg["x_max"], cfg["x_max"], int(round(2 * cfg["x_max"] / cfg["bin"])) + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    out = {"height": height, "h": h, "width": width, "poisson": list(POISSON), "fwhm_over_h": [],
+           "two_peak_index": []}
+    for nu in POISSON:
+        m = rs.profile_metrics(centres, EL.layer_response(height, h, width, poisson=nu, cell=0.5).floor_profile(edges))
+        out["fwhm_over_h"].append(m["fwhm_over_h"])
+        out["two_peak_index"].append(m["two_peak_index"])
+    m = rs.profile_metrics(centres, EL.layer_response(height, h, width, poisson=0.3, floor="slip",
+                                                      cell=0.5).floor_profile(edges))
+    out["slip_fwhm_over_h"] = m["fwhm_over_h"]
+    return out
+
+
+def elastic_window(ref):
+    """The frictional row's window for FWHM/h: the finite-layer span over ν, widened by 30 % each side."""
+    return 0.7 * min(ref["fwhm_over_h"]), 1.3 * max(ref["fwhm_over_h"])
+
+
 def run(cfg, outdir):
     t0 = time.perf_counter()
     figs = outdir / "figures"
@@ -84,17 +145,9 @@ def run(cfg, outdir):
     # settle costs ~ kappa^1/2 more steps); keys (mu, kappa, set)
     todo = [(mu, cfg["kappa"], "mu", cfg["grains"], cfg["width"]) for mu in cfg["friction"]]
     todo += [(0.0, kap, "kappa", cfg["sweep_grains"], cfg["sweep_width"]) for kap in cfg["kappa_sweep"]]
-    store, done = {}, {}
-    for mu, kap, tag, n, w in todo:
-        for seed in cfg["seeds"]:
-            key = (mu, kap, n, w, seed)
-            if key not in done:   # the kappa sweep's point at kappa0 is the friction sweep's mu = 0 pack when sizes agree
-                t = time.perf_counter()
-                done[key] = pour(PourParams(dim=cfg["dim"], grains=n, friction=mu, width=w,
-                                            sides=cfg["sides"], stiffness=kap, seed=seed, radii=cfg["radii"]))
-                log(f"pour mu={mu} kappa={kap:g} N={n} seed={seed}: {time.perf_counter() - t:.0f} s, "
-                    f"{done[key].n_contacts} contacts")
-            store.setdefault((mu, kap, tag), []).append(done[key])
+    store = {}
+    for tag, nets in packs(cfg).items():
+        store.update(nets)
     rows = []
     results = {}
     for (mu, kap, tag), nets in store.items():
@@ -128,6 +181,10 @@ def run(cfg, outdir):
                 per = [ens(R, cfg).metrics[key]["value"] for R in perpack[h]]
                 row[key + "_packs"] = per
                 row[key + "_pack_mean"], row[key + "_pack_sem"] = C.mean_sem(per)
+            # the pile's height above the floor (99th percentile of the free grains' heights, as in
+            # studies/light_cone): the layer height of the finite-layer elastic reference
+            row["pack_height"] = float(np.mean([np.percentile(n.positions[~n.fixed, -1], 99) - rs.floor_level(n)
+                                                for n in nets]))
             row["dZ"] = float(np.mean(dz)) if dz else None
             row["one_over_dZ"] = 1.0 / row["dZ"] if dz and row["dZ"] > 0 else None
             row["lambda_meanfield"] = float(np.nanmean(lams)) if np.any(np.isfinite(lams)) else None
@@ -138,6 +195,14 @@ def run(cfg, outdir):
             row["note"] = "; ".join(sorted(notes))
             rows.append(row)
             results[(tag, mu, kap, h)] = (E, Gn, row)
+    # ------------------------------------------------------- finite-layer elastic reference (frictional rows)
+    mu_hi = max(cfg["friction"])
+    for row in rows:
+        if row["set"] == "mu" and row["mu"] == mu_hi and mu_hi > 0:
+            h = min(cfg["heights"], key=lambda x: abs(x - row["h"]))
+            row["elastic"] = elastic_reference(row["pack_height"], h, row["width"], cfg)
+            log(f"elastic reference h={h:g}: FWHM/h " + ", ".join(
+                f"ν={nu:g} {f:.3f}" for nu, f in zip(row["elastic"]["poisson"], row["elastic"]["fwhm_over_h"])))
     # ---------------------------------------------------------------- figures
     kap0 = cfg["kappa"]
     for h in cfg["heights"]:
@@ -159,7 +224,7 @@ def run(cfg, outdir):
     return rows, time.perf_counter() - t0
 
 
-def sliding_push(q, log_prefix="push"):
+def sliding_push(q, log_prefix="push", partial=None):
     """A finite-amplitude LAMMPS push (``fix addforce``, ±ε re-settles) at small mu, where contacts may slide.
 
     The stiffness matrix treats every frictional contact as stuck (tangential spring k_t, independent of
@@ -167,10 +232,20 @@ def sliding_push(q, log_prefix="push"):
     order mu f at the contacts near the source, so Coulomb sliding can happen during the re-settle (§6.2).
     Per pack (seed) and mu: the mean over sources of Σ|p| of the LAMMPS push and of the stuck stiffness
     response of the same sources, and the mean normal force ``f̄`` of the contacts within 2 d of the sources.
+
+    ``partial``: a JSON file that keeps the (mu, seed) rows done so far for this very ``q``, written after each
+    one (atomically), so that a killed run resumes where it stopped.
     """
     out = []
+    if partial is not None and Path(partial).exists():
+        old = json.loads(Path(partial).read_text())
+        if old.get("config") == q:
+            out = old["rows"]
+            log(f"{log_prefix}: resuming, {len(out)} done ({partial})")
     for mu in q["frictions"]:
         for seed in q["seeds"]:
+            if any(r["mu"] == mu and r["seed"] == seed for r in out):
+                continue
             t = time.perf_counter()
             pp = PourParams(dim=2, grains=q["grains"], friction=mu, width=q["width"], sides="periodic",
                             stiffness=q["kappa"], seed=seed, radii=q.get("radii", "uniform:0.2"))
@@ -195,8 +270,11 @@ def sliding_push(q, log_prefix="push"):
                         "abs_stuck": float(np.mean([r.floor_abs_sum for r in stuck])),
                         "linearity": float(np.mean([r.linearity for r in push])),
                         "contacts_changed": float(np.mean([r.contacts_changed for r in push]))})
+            out[-1]["seconds"] = round(time.perf_counter() - t, 1)
             log(f"{log_prefix} mu={mu} seed={seed}: {time.perf_counter() - t:.0f} s, Σ|p| push "
                 f"{out[-1]['abs_push']:.3f}, stuck {out[-1]['abs_stuck']:.3f}")
+            if partial is not None:
+                C._atomic_text(Path(partial), json.dumps({"config": q, "rows": out}, indent=1) + "\n")
     return out
 
 
@@ -249,26 +327,35 @@ def claims(rows, cfg, push=None):
         rule="decided in studies/light_cone (kappa 1e4-1e6, ℓ* against 1/δZ)"))
     if len(sw) < 2:   # a sweep of one kappa says nothing about the limit
         out.pop()
-    # 3. frictional: one broad peak; Flamant's half-plane is the stand-in reference
+    # 3. frictional: one broad peak, against the finite-layer elastic reference of the same geometry
     mu_hi = max(cfg["friction"])
     fh = [get[("mu", mu_hi, kap0, h)] for h in hs]
-    verd = []
+    verd, wins = [], []
     for r in fh:
-        verd.append(C.window_verdict(*pm(r, "fwhm_over_h"), *FLAMANT_WINDOW))
+        if r.get("elastic"):
+            win = elastic_window(r["elastic"])
+            src = "the finite-layer elastic reference (nullstress.elastic, the pile's height, periodic width)"
+        else:   # a results file of the first edition: Flamant's half-plane was the stand-in
+            win = FLAMANT_WINDOW
+            src = "Flamant's half-plane (first edition's stand-in)"
+        wins.append(win)
+        verd.append(C.window_verdict(*pm(r, "fwhm_over_h"), *win))
         verd.append(C.window_verdict(*pm(r, "two_peak_index"), lo=0.8))   # the index is ≤ 1 by construction
     verdict = ("not supported" if "not supported" in verd else "supported" if all(x == "supported" for x in verd)
                else "inconclusive")
+    ref = "; ".join(
+        f"h={r['h']:.1f}: elastic layer H={r['elastic']['height']:.1f} d, FWHM/h " + ", ".join(
+            f"ν={nu:g} {f:.3f}" for nu, f in zip(r["elastic"]["poisson"], r["elastic"]["fwhm_over_h"]))
+        + f", slip floor ν=0.3 {r['elastic']['slip_fwhm_over_h']:.3f}" for r in fh if r.get("elastic"))
     out.append(C.claim(
         "§6.4: a frictional (elastic) pack spreads the load into one broad peak under the source",
         f"FWHM/h of each pack's mean profile, mu={mu_hi:g}, over packs: " + ", ".join(
             f"h={r['h']:.1f}: {fmt(*pm(r, 'fwhm_over_h'))} (index {fmt(*pm(r, 'two_peak_index'))})" for r in fh),
         *pm(fh[0], "fwhm_over_h"),
-        f"FWHM/h in [{FLAMANT_WINDOW[0]:.3f}, {FLAMANT_WINDOW[1]:.3f}] (Flamant 1.287 ± 30 %) and index ≥ 0.8 "
-        "at every height", verdict,
-        "Flamant is a surface load on an elastic half-plane; the source here sits inside a finite layer above a "
-        "rigid floor, so the finite-layer elastic reference (nullstress.elastic of studies/light_cone, when it "
-        "lands) replaces it there",
-        packs=npk, source="Flamant half-plane (elastic theory), a stand-in; paper §6.4 for one peak",
+        "FWHM/h in " + ", ".join(f"[{w[0]:.3f}, {w[1]:.3f}]" for w in wins) + " at h = " + ", ".join(
+            f"{h:g}" for h in hs) + " d (the reference's span over ν ± 30 %) and index ≥ 0.8 at every height",
+        verdict, ref or "no finite-layer reference in this results file",
+        packs=npk, source=f"{src}; paper §6.4 for one peak",
         rule="claims.window_verdict (value ± 3 s.e.m. over packs inside the window) for FWHM/h and the index at "
              "each height; not supported if any is wholly outside, supported only if all are inside"))
     # 4. friction sweep at the lower height (the upper one is closer to the periodic image)
@@ -357,6 +444,18 @@ def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
         readme.write_text(src[:i] + "\n" + text + src[j:])
 
 
+def _alive(lock: Path) -> bool:
+    """Whether the ``--push-only`` process that wrote ``lock`` (its pid) still runs (a killed one leaves the
+    lock behind; then the main run computes, or resumes, the push itself)."""
+    try:
+        os.kill(int(lock.read_text().strip()), 0)
+    except (ValueError, ProcessLookupError, FileNotFoundError):
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="the quick size (a few minutes on 2 cores)")
@@ -384,16 +483,20 @@ def main(argv=None):
     cfg = dict(spec["quick"]) if a.quick else {**spec["quick"], **spec["full"]["analysis"]}
     cfg.setdefault("radii", "uniform:0.2")
     cfg.setdefault("sides", "periodic")
+    cfg["size"] = size
     t0 = time.perf_counter()
     pq = spec[size].get("push")
     push_file = outdir / f"push_{size}.json"
     if a.push_only:
         # the finite push alone (it can run beside the main run: `run.py --quick --push-only &`)
         lock = outdir / f"push_{size}.running"
-        lock.write_text(str(time.time()))
+        lock.write_text(str(os.getpid()))
         try:
-            res = {"config": pq, "rows": sliding_push(pq), "seconds": round(time.perf_counter() - t0, 1)}
-            push_file.write_text(json.dumps(res, indent=1) + "\n")
+            rows = sliding_push(pq, partial=outdir / f"push_{size}.partial.json")
+            # seconds: the sum over (mu, seed) rows, so that a resumed run reports the whole cost
+            res = {"config": pq, "rows": rows, "seconds": round(sum(r.get("seconds", 0) for r in rows), 1)}
+            C._atomic_text(push_file, json.dumps(res, indent=1) + "\n")
+            (outdir / f"push_{size}.partial.json").unlink(missing_ok=True)   # push_<size>.json has every row
         finally:
             lock.unlink()
         log(f"wrote {push_file} ({res['seconds']} s)")
@@ -412,14 +515,14 @@ def main(argv=None):
         # a push file written by --push-only for this very config is used (waiting for it while its process
         # runs); otherwise the push is computed here
         lock = outdir / f"push_{size}.running"
-        while lock.exists():
+        while lock.exists() and _alive(lock):
             time.sleep(10)
         old = json.loads(push_file.read_text()) if push_file.exists() else None
         if old and old.get("config") == pq:
             push, push_seconds = old["rows"], old["seconds"]
         else:
             tp = time.perf_counter()
-            push = sliding_push(pq)
+            push = sliding_push(pq, partial=outdir / f"push_{size}.partial.json")
             push_seconds = round(time.perf_counter() - tp, 1)
         cfg["push_seconds"] = push_seconds
     wall = time.perf_counter() - t0
