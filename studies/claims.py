@@ -368,6 +368,13 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
     return out
 
 
+def campaign_seconds(study_dir: Path, name: str, parameters: dict, operation: str = "pack", timeout: int = 900) -> float:
+    """The recorded wall seconds of ``operation`` summed over a campaign's jobs (what the pours cost, however
+    many sittings and parallel slots they took); runs nothing."""
+    jobs = campaign_jobs(study_dir, name, parameters, (operation,), timeout=timeout, run=False)
+    return float(sum(doc.get("results", {}).get(operation, {}).get("seconds", 0.0) for _, _, doc in jobs))
+
+
 def update_readme(path: Path, text: str, start="<!-- claims -->", end="<!-- /claims -->") -> None:
     """Put ``text`` between the ``start`` and ``end`` markers of ``path`` (the top README's claims table)."""
     doc = Path(path).read_text()

@@ -880,11 +880,12 @@ def pool(ensembles, *, n_boot=200, seed=0) -> Ensemble:
 
 # ------------------------------------------------------------------------------------------- figure
 def draw_floor_profiles(ax, ensembles: dict, *, green=None, green_note=None, lam=None, reference_label=None,
-                        cone_legend=False):
+                        cone_legend=False, references=None):
     """Floor profiles (mean ± sem) of ``ensembles`` (label -> :class:`Ensemble`) on ``ax``, with the
     Flamant (2D) / Boussinesq (3D) reference, the isostatic Green function ``green`` (an Ensemble; or, with
     ``green_note``, only a legend entry saying why it is not drawn) and the mean-field cone at ``±√λ``
-    (drawn for ``λ > 0`` only: a negative ``λ`` has no real cone)."""
+    (drawn for ``λ > 0`` only: a negative ``λ`` has no real cone). ``references``: further curves, label ->
+    ``(X, p)`` in the same units (e.g. the finite-layer elastic profiles of :mod:`nullstress.elastic`)."""
     first = next(iter(ensembles.values()))
     X = first.centres
     Xf = np.linspace(X.min(), X.max(), 400)
@@ -896,6 +897,8 @@ def draw_floor_profiles(ax, ensembles: dict, *, green=None, green_note=None, lam
     elif green_note:
         ax.plot([], [], "k:", lw=1, label=green_note)
     ax.plot(Xf, ref, "k--", lw=1, label=reference_label or ("Flamant" if first.dim == 2 else "Boussinesq"))
+    for (lab, (Xr, pr)), ls in zip((references or {}).items(), ("-", "-.", ":", "--")):
+        ax.plot(Xr, pr, color="0.45", ls=ls, lw=1.3, label=lab)
     if lam is not None and np.isfinite(lam) and lam > 0:
         for sg in (-1, 1) if first.dim == 2 else (1,):
             ax.axvline(sg * np.sqrt(lam), color="tab:gray", lw=0.8, ls="-.")
@@ -908,11 +911,12 @@ def draw_floor_profiles(ax, ensembles: dict, *, green=None, green_note=None, lam
     return ax
 
 
-def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True, title=None):
+def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True, title=None, references=None):
     """Floor profiles (mean ± sem) of one or more ensembles with Flamant/Boussinesq, Green function, cone.
 
     ``ensembles`` maps a label (e.g. ``"mu=0.5"``) to an :class:`Ensemble`; ``green`` is an optional
-    :class:`Ensemble` of Green-function responses; ``lam`` the mean-field ``λ`` for the cone markers.
+    :class:`Ensemble` of Green-function responses; ``lam`` the mean-field ``λ`` for the cone markers;
+    ``references`` further reference curves (see :func:`draw_floor_profiles`).
     """
     from .plots import _plt, save
     plt = _plt()
@@ -921,7 +925,7 @@ def plot_profiles(path, ensembles: dict, *, green=None, lam=None, overwrite=True
     X = first.centres
     Xf = np.linspace(X.min(), X.max(), 400)
     ref = flamant(Xf) if first.dim == 2 else boussinesq(Xf)
-    draw_floor_profiles(axes[0], ensembles, green=green, lam=lam)
+    draw_floor_profiles(axes[0], ensembles, green=green, lam=lam, references=references)
     ax = axes[1]
     for fr, prof in first.cuts.items():
         ax.plot(first.centres, prof.mean(axis=0), lw=1, label=f"cut at depth {fr:g} h")

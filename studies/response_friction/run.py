@@ -50,7 +50,7 @@ def measure(net, heights, k, cfg, label):
     sup_net = None
     if mu == 0:
         try:
-            sup_net, sup, kept = rs.reference_support(net)
+            sup_net, sup, kept = rs.reference_support(net, max_grains=cfg.get("green_max_grains", 4000))
             lam = rs.meanfield_lambda(sup_net, sup)
         except Exception as exc:  # noqa: BLE001 -- the reference may not exist; say why
             note = f"green function: {str(exc).splitlines()[0][:140]}"
@@ -88,9 +88,10 @@ def packs(cfg, run=True):
     tmo = int(cfg.get("timeout", 900))
     size = cfg.get("size", "quick")
     out = {}
-    got = C.campaign_packs(HERE, f"rf_mu_{size}", {**base, "grains": cfg["grains"], "width": cfg["width"],
-                                                   "stiffness": cfg["kappa"], "friction": list(cfg["friction"])},
-                           timeout=tmo, run=run)
+    par = {**base, "grains": cfg["grains"], "width": cfg["width"], "stiffness": cfg["kappa"],
+           "friction": list(cfg["friction"])}
+    got = C.campaign_packs(HERE, f"rf_mu_{size}", par, timeout=tmo, run=run)
+    cfg["pour_seconds"] = C.campaign_seconds(HERE, f"rf_mu_{size}", par, timeout=tmo)
     for sp, net in sorted(got, key=lambda t: (t[0]["friction"], t[0]["seed"])):
         out.setdefault((float(sp["friction"]), float(cfg["kappa"]), "mu"), []).append(net)
     same = cfg["sweep_grains"] == cfg["grains"] and cfg["sweep_width"] == cfg["width"]
@@ -98,10 +99,10 @@ def packs(cfg, run=True):
     if same and cfg["kappa"] in cfg["kappa_sweep"]:
         out[(0.0, float(cfg["kappa"]), "kappa")] = out[(0.0, float(cfg["kappa"]), "mu")]
     if rest:
-        got = C.campaign_packs(HERE, f"rf_kappa_{size}", {**base, "grains": cfg["sweep_grains"],
-                                                          "width": cfg["sweep_width"], "friction": 0.0,
-                                                          "stiffness": [float(k) for k in rest]},
-                               timeout=tmo, run=run)
+        par = {**base, "grains": cfg["sweep_grains"], "width": cfg["sweep_width"], "friction": 0.0,
+               "stiffness": [float(k) for k in rest]}
+        got = C.campaign_packs(HERE, f"rf_kappa_{size}", par, timeout=tmo, run=run)
+        cfg["pour_seconds"] += C.campaign_seconds(HERE, f"rf_kappa_{size}", par, timeout=tmo)
         for sp, net in sorted(got, key=lambda t: (t[0]["stiffness"], t[0]["seed"])):
             out.setdefault((0.0, float(sp["stiffness"]), "kappa"), []).append(net)
     for key, nets in out.items():
@@ -121,11 +122,13 @@ def elastic_reference(height, h, width, cfg):
     edges = np.linspace(-cfg["x_max"], cfg["x_max"], int(round(2 * cfg["x_max"] / cfg["bin"])) + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
     out = {"height": height, "h": h, "width": width, "poisson": list(POISSON), "fwhm_over_h": [],
-           "two_peak_index": []}
+           "two_peak_index": [], "centres": centres.tolist(), "profiles": []}
     for nu in POISSON:
-        m = rs.profile_metrics(centres, EL.layer_response(height, h, width, poisson=nu, cell=0.5).floor_profile(edges))
+        prof = EL.layer_response(height, h, width, poisson=nu, cell=0.5).floor_profile(edges)
+        m = rs.profile_metrics(centres, prof)
         out["fwhm_over_h"].append(m["fwhm_over_h"])
         out["two_peak_index"].append(m["two_peak_index"])
+        out["profiles"].append(prof.tolist())
     m = rs.profile_metrics(centres, EL.layer_response(height, h, width, poisson=0.3, floor="slip",
                                                       cell=0.5).floor_profile(edges))
     out["slip_fwhm_over_h"] = m["fwhm_over_h"]
@@ -145,18 +148,19 @@ def run(cfg, outdir):
     # settle costs ~ kappa^1/2 more steps); keys (mu, kappa, set)
     todo = [(mu, cfg["kappa"], "mu", cfg["grains"], cfg["width"]) for mu in cfg["friction"]]
     todo += [(0.0, kap, "kappa", cfg["sweep_grains"], cfg["sweep_width"]) for kap in cfg["kappa_sweep"]]
-    store = {}
-    for tag, nets in packs(cfg).items():
-        store.update(nets)
+    store = packs(cfg)
     rows = []
     results = {}
+    measured = {}
     for (mu, kap, tag), nets in store.items():
         allR = {h: [] for h in cfg["heights"]}
         allG = {h: [] for h in cfg["heights"]}
         perpack = {h: [] for h in cfg["heights"]}
         notes, lams, dz = set(), [], []
         for net in nets:
-            R, G, lam, note = measure(net, cfg["heights"], cfg["sources"], cfg, f"mu={mu}")
+            if id(net) not in measured:   # the kappa sweep's point at kappa0 is the mu = 0 set's packs
+                measured[id(net)] = measure(net, cfg["heights"], cfg["sources"], cfg, f"mu={mu}")
+            R, G, lam, note = measured[id(net)]
             for h in cfg["heights"]:
                 allR[h] += R[h]
                 perpack[h].append(R[h])
@@ -209,7 +213,10 @@ def run(cfg, outdir):
         ensd = {f"mu={mu:g}": results[("mu", mu, kap0, h)][0] for mu in cfg["friction"]}
         G = results.get(("mu", 0.0, kap0, h), (None, None))[1]
         lam = results.get(("mu", 0.0, kap0, h), (None, None, {}))[2].get("lambda_meanfield")
-        rs.plot_profiles(figs / f"profiles_mu_h{h:g}.png", ensd, green=G, lam=lam,
+        el = results.get(("mu", mu_hi, kap0, h), (None, None, {}))[2].get("elastic")
+        refs = {f"elastic layer H={el['height']:.0f} d, ν={el['poisson'][i]:g}": (el["centres"], el["profiles"][i])
+                for i in (0, -1)} if el else None
+        rs.plot_profiles(figs / f"profiles_mu_h{h:g}.png", ensd, green=G, lam=lam, references=refs,
                          title=f"2D floor profiles, kappa={kap0:g}, source height {h:g} d")
         ensk = {f"mu=0 kappa={k:g}": results[("kappa", 0.0, k, h)][0] for k in cfg["kappa_sweep"]}
         rs.plot_profiles(figs / f"profiles_kappa_h{h:g}.png", ensk, lam=lam,
@@ -423,8 +430,13 @@ def table(rows):
 def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
     res = {"study": "response_friction", "size": size, "params": cfg, "seconds": round(wall, 1), "claims": cl,
            "table": rows, "push": push}
-    (outdir / "results.json").write_text(json.dumps(res, indent=1, default=float))
-    md = [f"Size `{size}` ({wall:.0f} s here). Stiffness-matrix linear response (LAMMPS-validated) of "
+    C._atomic_text(outdir / "results.json", json.dumps(res, indent=1, default=float))
+    cost = f"{wall:.0f} s of analysis here"
+    if cfg.get("pour_seconds"):
+        cost += f"; the pours {cfg['pour_seconds']:.0f} s of LAMMPS, two at a time, in a resumable campaign"
+    if cfg.get("push_seconds"):
+        cost += f"; the finite push {cfg['push_seconds']:.0f} s"
+    md = [f"Size `{size}` ({cost}). Stiffness-matrix linear response (LAMMPS-validated) of "
           f"{cfg['sources']} sources per height and pack, {len(cfg['seeds'])} seed(s), {cfg['grains']} disks, "
           f"periodic width {cfg['width']:g} d. Errors: standard errors over sources (bootstrap for the profile "
           "metrics) in the table below; the claims use the standard error over packs.", "",
@@ -435,13 +447,13 @@ def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
     md += ["", table(rows), "", "Figures: " + ", ".join(f"`figures/{p.name}`" for p in
                                                        sorted((outdir / "figures").glob("*.png")))]
     text = "\n".join(md) + "\n"
-    (outdir / "results.md").write_text(text)
+    C._atomic_text(outdir / "results.md", text)
     readme = HERE / "README.md"
     src = readme.read_text()
     a, b = "<!-- results -->", "<!-- /results -->"
     if a in src and b in src:
         i, j = src.index(a) + len(a), src.index(b)
-        readme.write_text(src[:i] + "\n" + text + src[j:])
+        C._atomic_text(readme, src[:i] + "\n" + text + src[j:])
 
 
 def _alive(lock: Path) -> bool:
