@@ -8,8 +8,9 @@ gran/hooke/history). Prints a table; not a timed test.
 
 ``--compare`` pours the same N, kappa and seed with each settle route (``md``: today's damped dynamics;
 ``fire``: FIRE after half the fall; ``fire-cont``: FIRE, poured at ``--from-stiffness`` and raised x10 per
-step, or by each of ``--factors``; ``fire-base`` and ``fire-cont-base``: the same with the ``lammps_inputs/`` of commit ``8a811c8``, before
-the FIRE wall law was restricted to a wall zone, to show the cost per FIRE iteration side by side) and prints force evaluations (LAMMPS steps; one FIRE iteration is one step), wall time, the residual
+step, or by each of ``--factors``; ``fire-base`` and ``fire-cont-base``: the same with the ``lammps_inputs/`` of
+``--baseline-commit`` (default ``8a811c8``, before the FIRE wall law was restricted to a wall zone), to show the
+cost per FIRE iteration side by side) and prints force evaluations (LAMMPS steps; one FIRE iteration is one step), wall time, the residual
 reached, Z (bulk), phi (bulk), excess per grain and two P(f) moments, with the ratio of force evaluations
 to ``md`` of the same case; with several seeds, the paired statistics of each route against ``md``.
 
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from nullstress import engine
+from nullstress.errors import SettleError
 from nullstress.packing.pour import PourParams, pour
 
 _LOOP = re.compile(r"^Loop time of (\S+) on (\d+) procs for (\d+) steps with (\d+) atoms", re.M)
@@ -76,6 +78,7 @@ ROUTES = {"md": {"settle": "md"}, "fire": {"settle": "fire"}, "fire-cont": {"set
 #: lammps_inputs/ of the ``*-base`` routes: the commit before the FIRE wall zone (settle_fire.lmp applied the
 #: wall law's atom-style formulas to every grain)
 INPUTS_BASELINE = "8a811c8"
+BASELINE = [INPUTS_BASELINE]   # --baseline-commit sets it
 _MIN = re.compile(r"^Loop time of (\S+) on \d+ procs for (\d+) steps with \d+ atoms\s+\S+% CPU use[^\n]*\n\s*"
                   r"\nMinimization stats", re.M)
 
@@ -102,8 +105,10 @@ def fire_cost(text):
 
 
 def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls", friction=0.0,
-                factor=None):
+                factor=None, tmax=None):
     kw = dict(ROUTES[route])
+    if tmax is not None:
+        kw["fire_tmax"] = float(tmax)
     if friction > 0 and kw.get("settle") == "fire":
         print(f"# {route}: FIRE needs frictionless contacts (--friction {friction:g}): skipped", file=sys.stderr)
         return None
@@ -113,13 +118,13 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
         kw["from_stiffness"] = from_kappa
         if factor is not None:
             kw["continuation_factor"] = float(factor)
-    label = route if factor is None else f"{route}x{factor:g}"
+    label = (route if factor is None else f"{route}x{factor:g}") + ("" if tmax is None else f"-t{tmax:g}")
     log = Path(tmp) / f"{label}_{n}_{kappa:g}_{seed}_{nprocs}.log"
     inputs = engine.INPUTS
     if route.endswith("-base"):
-        inputs = baseline_inputs(tmp)
+        inputs = baseline_inputs(tmp, BASELINE[0])
         if inputs is None:
-            print(f"# {route}: commit {INPUTS_BASELINE} not available (not a git checkout): skipped", file=sys.stderr)
+            print(f"# {route}: commit {BASELINE[0]} not available (not a git checkout): skipped", file=sys.stderr)
             return None
     old, engine.INPUTS = engine.INPUTS, inputs
     try:
@@ -128,6 +133,10 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
                               friction=friction, **kw),
                    log=log, nprocs=nprocs)
         wall = time.perf_counter() - t0
+    except SettleError as exc:   # a route that misses the static criterion is a result: say so, go on
+        print(f"# N={n} kappa={kappa:g} seed={seed} {label} ranks={nprocs}: refused after "
+              f"{time.perf_counter() - t0:.0f} s: {exc}", file=sys.stderr, flush=True)
+        return None
     finally:
         engine.INPUTS = old
     text = log.read_text()
@@ -156,11 +165,12 @@ def compare(args):
                     for route in args.routes:
                         # continuation routes once per --factors value (labelled route x factor); others once
                         cont = "from_stiffness" in ROUTES[route] and args.factors
-                        for factor in (args.factors if cont else [None]):
+                        tms = args.fire_tmax if (args.fire_tmax and ROUTES[route]["settle"] == "fire") else [None]
+                        for factor, tmax in ((f, t) for f in (args.factors if cont else [None]) for t in tms):
                             for p in args.ranks:
                                 r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
                                                 dim=args.dim, sides=args.sides, friction=args.friction,
-                                                factor=factor)
+                                                factor=factor, tmax=tmax)
                                 if r is None:
                                     continue
                                 rows.append(r)
@@ -210,6 +220,9 @@ def main(argv=None):
     ap.add_argument("--factors", type=float, nargs="+", default=None, metavar="R",
                     help="--compare: continuation factors (kappa ratio of successive stages, > 1) to run each "
                          "continuation route with, one row each (route xR); default: the pour's 10")
+    ap.add_argument("--fire-tmax", type=float, nargs="+", default=None, metavar="T",
+                    help="--compare: FIRE's largest step (units of the time step; default 10) to run each FIRE "
+                         "route with, one row each (route-tT)")
     ap.add_argument("--width", type=float, default=None)
     ap.add_argument("--dim", type=int, default=2)
     ap.add_argument("--sides", default="walls")
@@ -218,7 +231,11 @@ def main(argv=None):
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--aspect", type=float, default=2.0, help="pile height / width (2D); width = sqrt(N/aspect/0.85)")
     ap.add_argument("--no-chute", action="store_true", help="skip LAMMPS's in.chute reference")
+    ap.add_argument("--baseline-commit", default=INPUTS_BASELINE, metavar="REV",
+                    help="--compare: the commit whose lammps_inputs/ the *-base routes use (default %(default)s, "
+                         "before the FIRE wall zone)")
     args = ap.parse_args(argv)
+    BASELINE[0] = args.baseline_commit
     if args.compare:
         return compare(args)
     with tempfile.TemporaryDirectory() as tmp:

@@ -20,6 +20,10 @@ from nullstress.packing.pour import PourParams, pour, pour_session, stiffness_la
 from helpers import netcheck_path
 
 FTOL = 1e-6
+# f = k_n * overlap holds at rest up to the contact damping of the velocities the static test leaves (forces
+# below the criterion, ~1e-7 m g, drive velocities ~1e-7 sqrt(g d)): of the order of the criterion, FTOL m g for
+# a mean disk (m = pi/4), not round-off
+F_REST = FTOL * math.pi / 4
 SMALL = dict(dim=2, grains=120, width=12, seed=4)
 
 
@@ -49,7 +53,7 @@ def test_fire_reaches_the_static_criterion_with_the_full_force_field(tmp_path):
     # frictionless hooke at rest: f = k_n * overlap on every contact (no damping left, no tangential force)
     kn = _mref(1e4)
     assert md["k_n"] == pytest.approx(kn, rel=1e-12)
-    np.testing.assert_allclose(net.normal_forces, kn * net.overlaps, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(net.normal_forces, kn * net.overlaps, rtol=1e-6, atol=F_REST)
     log = (tmp_path / "fire.log").read_text()
     assert "min_style" not in log or "fire" in log
     assert "Minimization stats" in log
@@ -77,7 +81,7 @@ def test_continuation_raises_kappa_in_steps_and_says_so(tmp_path):
     assert sum(md["stage_steps"]) == md["lammps_steps"]
     assert md["stiffness"] == 1e5 and md["k_n"] == pytest.approx(_mref(1e5), rel=1e-12)
     # the pack holds the final law: f = k_n(1e5) * overlap, and the walls carry the weight
-    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=F_REST)
     assert net.max_residual() < FTOL and _floor_balance(net) < FTOL
     f = tmp_path / "cont.h5"
     io.write_network(f, net)
@@ -91,7 +95,7 @@ def test_continuation_raises_kappa_in_steps_and_says_so(tmp_path):
 def test_md_continuation_is_static_at_the_final_kappa():
     net = pour(PourParams(settle="md", stiffness=1e4, from_stiffness=1e3, grains=60, width=8, seed=2))
     assert net.metadata["stiffness_stages"] == [1e3, 1e4] and net.max_residual() < FTOL
-    np.testing.assert_allclose(net.normal_forces, _mref(1e4) * net.overlaps, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(net.normal_forces, _mref(1e4) * net.overlaps, rtol=1e-6, atol=F_REST)
 
 
 @pytest.mark.lammps
@@ -294,7 +298,7 @@ def test_fire_continuation_on_two_ranks(tmp_path, capsys):
     md = net.metadata
     assert md["nprocs"] == 2 and md["settle"] == "fire" and md["stiffness_stages"] == [1e4, 1e5]
     assert md["fire_iterations"] > 0 and net.max_residual() < FTOL and _floor_balance(net) < FTOL
-    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=F_REST)
     log = (tmp_path / "mpi.log").read_text()
     assert "nullstress-fire kappa 100000 iterations" in log and "MPI processor grid" in log
 

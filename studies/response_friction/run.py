@@ -144,10 +144,7 @@ def run(cfg, outdir):
     t0 = time.perf_counter()
     figs = outdir / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    # the friction sweep at kappa0 (large box), and the frictionless stiffness sweep (a smaller box: the
-    # settle costs ~ kappa^1/2 more steps); keys (mu, kappa, set)
-    todo = [(mu, cfg["kappa"], "mu", cfg["grains"], cfg["width"]) for mu in cfg["friction"]]
-    todo += [(0.0, kap, "kappa", cfg["sweep_grains"], cfg["sweep_width"]) for kap in cfg["kappa_sweep"]]
+    # the friction sweep at kappa0 and the frictionless stiffness sweep; keys (mu, kappa, set)
     store = packs(cfg)
     rows = []
     results = {}

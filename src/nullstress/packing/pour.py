@@ -92,6 +92,7 @@ class PourParams:
         of a 7400-disk continuation took 109-182 thousand iterations (studies/light_cone), and 200000 refused
         one seed of four. The budget only decides whether a pack is refused: LAMMPS on one rank is
         deterministic, so a pack that converges within both budgets is the same pack
+    fire_tmax : FIRE's largest time step in units of the dynamics' time step (``min_modify tmax``); 10
     """
 
     dim: int = 2
@@ -114,6 +115,7 @@ class PourParams:
     continuation_factor: float = 10.0
     fire_switch: float = 0.5
     fire_maxiter: int = 500_000
+    fire_tmax: float = 10.0
 
     def validated(self) -> "PourParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
@@ -175,6 +177,9 @@ def _check_settle(p):
     if int(p.fire_maxiter) != p.fire_maxiter or p.fire_maxiter < 1:
         raise InputError(f"fire_maxiter={p.fire_maxiter}: expected a whole number of iterations >= 1")
     p.fire_maxiter = int(p.fire_maxiter)
+    if not (p.fire_tmax >= 1 and math.isfinite(p.fire_tmax)):
+        raise InputError(f"fire_tmax={p.fire_tmax}: expected FIRE's largest step in units of the time step, "
+                         ">= 1 (default 10)")
 
 
 def stiffness_ladder(p: PourParams) -> list:
@@ -196,7 +201,8 @@ def lammps_variables(p: PourParams) -> dict:
             "dmin": dmin, "dmax": dmax, "bidisperse": bi, "density": float(p.density), "g": float(p.gravity),
             "restitution": float(p.restitution), "ftol": float(p.ftol), "ketol": float(p.ketol),
             "max_steps": int(p.max_steps), "settle": p.settle, "fire_switch": float(p.fire_switch),
-            "fire_maxiter": int(p.fire_maxiter), "cont_factor": float(p.continuation_factor),
+            "fire_maxiter": int(p.fire_maxiter), "fire_tmax": float(p.fire_tmax),
+            "cont_factor": float(p.continuation_factor),
             "kappa_start": float(p.from_stiffness or 0.0)}
 
 
