@@ -322,3 +322,26 @@ def test_fire_on_a_rough_floor_of_fixed_grains_keeps_them_fixed():
     free = ~out.fixed
     np.testing.assert_allclose(out.normal_forces, _mref(1e4) * out.overlaps, rtol=1e-6, atol=1e-8)
     assert out.n_grains == net.n_grains and free.sum() == 150
+
+
+@pytest.mark.lammps
+def test_viscous_phase_at_its_budget_with_balanced_forces_goes_to_the_static_test():
+    # kevisc unreachable: the viscous phase of a re-settle never ends by its KE exit; its forces are balanced
+    # (a static pack), so at the budget settle_chunk.lmp hands over to the static test, which decides
+    from nullstress import engine
+    from nullstress.errors import SettleError
+    net = pour(PourParams(grains=60, width=8, seed=3))
+    lv = {k[6:]: v for k, v in net.metadata.items() if k.startswith("param_")}
+    with engine.Simulation() as sim:
+        sim.load_network(net, variables={**lv, "kevisc": 1e-40})
+        sim.restart_settle(phase=2, extra_steps=3000)
+        rep = sim.settle()
+        assert rep.phase == 3 and rep.residual_mg < FTOL and rep.ke_mgd < 1e-10
+        assert int(sim.number("visc_budget_exits")) == 1
+    # negative control: forces that cannot balance (an unreachable ftol) are refused at the budget, no hand-over
+    with engine.Simulation() as sim:
+        sim.load_network(net, variables={**lv, "kevisc": 1e-40, "ftol": 1e-30})
+        sim.restart_settle(phase=2, extra_steps=3000)
+        with pytest.raises(SettleError, match="phase 2"):
+            sim.settle()
+        assert int(sim.number("visc_budget_exits")) == 0

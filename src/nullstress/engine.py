@@ -357,6 +357,7 @@ class Simulation:
             if progress is not None:
                 progress(step, phase, ke, fm)
             settled = int(self.variable("settled"))
+            budget = int(self._num("max_steps"))   # settle_chunk.lmp extends it for a static test (static_reserve)
             if settled == 1:
                 # static is measured, not assumed: recompute the residual from the extracted forces
                 res = self.extract().max_residual()
