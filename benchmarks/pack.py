@@ -78,7 +78,6 @@ ROUTES = {"md": {"settle": "md"}, "fire": {"settle": "fire"}, "fire-cont": {"set
 #: lammps_inputs/ of the ``*-base`` routes: the commit before the FIRE wall zone (settle_fire.lmp applied the
 #: wall law's atom-style formulas to every grain)
 INPUTS_BASELINE = "8a811c8"
-BASELINE = [INPUTS_BASELINE]   # --baseline-commit sets it
 _MIN = re.compile(r"^Loop time of (\S+) on \d+ procs for (\d+) steps with \d+ atoms\s+\S+% CPU use[^\n]*\n\s*"
                   r"\nMinimization stats", re.M)
 
@@ -105,7 +104,7 @@ def fire_cost(text):
 
 
 def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls", friction=0.0,
-                factor=None, tmax=None):
+                factor=None, tmax=None, baseline=INPUTS_BASELINE):
     kw = dict(ROUTES[route])
     if tmax is not None:
         kw["fire_tmax"] = float(tmax)
@@ -122,9 +121,9 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
     log = Path(tmp) / f"{label}_{n}_{kappa:g}_{seed}_{nprocs}.log"
     inputs = engine.INPUTS
     if route.endswith("-base"):
-        inputs = baseline_inputs(tmp, BASELINE[0])
+        inputs = baseline_inputs(tmp, baseline)
         if inputs is None:
-            print(f"# {route}: commit {BASELINE[0]} not available (not a git checkout): skipped", file=sys.stderr)
+            print(f"# {route}: commit {baseline} not available (not a git checkout): skipped", file=sys.stderr)
             return None
     old, engine.INPUTS = engine.INPUTS, inputs
     try:
@@ -170,7 +169,7 @@ def compare(args):
                             for p in args.ranks:
                                 r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
                                                 dim=args.dim, sides=args.sides, friction=args.friction,
-                                                factor=factor, tmax=tmax)
+                                                factor=factor, tmax=tmax, baseline=args.baseline_commit)
                                 if r is None:
                                     continue
                                 rows.append(r)
@@ -235,7 +234,6 @@ def main(argv=None):
                     help="--compare: the commit whose lammps_inputs/ the *-base routes use (default %(default)s, "
                          "before the FIRE wall zone)")
     args = ap.parse_args(argv)
-    BASELINE[0] = args.baseline_commit
     if args.compare:
         return compare(args)
     with tempfile.TemporaryDirectory() as tmp:

@@ -422,7 +422,7 @@ class Simulation:
         x = get("x")[:, :d]
         radius = get("radius")
         mass = get("rmass")
-        g = self._num("g") if self._has_var("g") else 1.0
+        g = self._num("g") if self.has_variable("g") else 1.0
         body = np.zeros((len(ids), d))
         body[:, -1] = -mass * g
         body += self._applied(ids, d)
@@ -481,7 +481,8 @@ class Simulation:
             wall_normals=cat(wn, (0, d)), wall_normal_forces=cat(wf, (0,)), wall_tangential_forces=cat(wt, (0, d)),
             wall_names=tuple(names), metadata=metadata)
 
-    def _has_var(self, name):
+    def has_variable(self, name) -> bool:
+        """Whether LAMMPS has a variable ``name`` (scripts of an earlier commit may lack a newer one)."""
         try:
             self.variable(name)
             return True

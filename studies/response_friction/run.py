@@ -445,12 +445,12 @@ def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
                                                        sorted((outdir / "figures").glob("*.png")))]
     text = "\n".join(md) + "\n"
     C._atomic_text(outdir / "results.md", text)
-    readme = HERE / "README.md"
-    src = readme.read_text()
-    a, b = "<!-- results -->", "<!-- /results -->"
-    if a in src and b in src:
-        i, j = src.index(a) + len(a), src.index(b)
-        C._atomic_text(readme, src[:i] + "\n" + text + src[j:])
+    C.update_readme(HERE / "README.md", text.rstrip("\n"), start="<!-- results -->", end="<!-- /results -->")
+
+
+def push_cost(rows) -> float:
+    """Seconds of the push: the sum over its (mu, seed) rows, so that a resumed push reports its whole cost."""
+    return round(sum(r.get("seconds", 0.0) for r in rows), 1)
 
 
 def _alive(lock: Path) -> bool:
@@ -460,8 +460,8 @@ def _alive(lock: Path) -> bool:
         os.kill(int(lock.read_text().strip()), 0)
     except (ValueError, ProcessLookupError, FileNotFoundError):
         return False
-    except PermissionError:
-        return True
+    except PermissionError:   # alive, under another user
+        pass
     return True
 
 
@@ -496,16 +496,16 @@ def main(argv=None):
     t0 = time.perf_counter()
     pq = spec[size].get("push")
     push_file = outdir / f"push_{size}.json"
+    partial = outdir / f"push_{size}.partial.json"   # the rows of an unfinished push (sliding_push resumes)
     if a.push_only:
         # the finite push alone (it can run beside the main run: `run.py --quick --push-only &`)
         lock = outdir / f"push_{size}.running"
         lock.write_text(str(os.getpid()))
         try:
-            rows = sliding_push(pq, partial=outdir / f"push_{size}.partial.json")
-            # seconds: the sum over (mu, seed) rows, so that a resumed run reports the whole cost
-            res = {"config": pq, "rows": rows, "seconds": round(sum(r.get("seconds", 0) for r in rows), 1)}
+            rows = sliding_push(pq, partial=partial)
+            res = {"config": pq, "rows": rows, "seconds": push_cost(rows)}
             C._atomic_text(push_file, json.dumps(res, indent=1) + "\n")
-            (outdir / f"push_{size}.partial.json").unlink(missing_ok=True)   # push_<size>.json has every row
+            partial.unlink(missing_ok=True)   # push_<size>.json has every row
         finally:
             lock.unlink()
         log(f"wrote {push_file} ({res['seconds']} s)")
@@ -530,9 +530,9 @@ def main(argv=None):
         if old and old.get("config") == pq:
             push, push_seconds = old["rows"], old["seconds"]
         else:
-            tp = time.perf_counter()
-            push = sliding_push(pq, partial=outdir / f"push_{size}.partial.json")
-            push_seconds = round(time.perf_counter() - tp, 1)
+            push = sliding_push(pq, partial=partial)
+            push_seconds = push_cost(push)
+            partial.unlink(missing_ok=True)
         cfg["push_seconds"] = push_seconds
     wall = time.perf_counter() - t0
     cl = claims(rows, cfg, push)

@@ -508,7 +508,7 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
                          python_s=(t_set - t0) + (t_end - t_run))
         md = rec.metadata(p, lvars)
         _mark_continued(md, st)
-        exits = int(sim.number("visc_budget_exits"))
+        exits = int(sim.number("visc_budget_exits")) if sim.has_variable("visc_budget_exits") else 0
         if exits:   # the viscous phase reached its budget with balanced forces; the static test decided
             md["viscous_budget_exits"] = exits
         net = net.replace(metadata=md)
