@@ -15,6 +15,9 @@ Variants (each from the same pour, seed and fall):
 - ``abcfire``: ABC-FIRE (``min_modify abcfire yes``; Echeverri Restrepo & Andric, Comput. Mater. Sci. 218,
   111978 (2023)), FIRE 2.0 with the bias of its velocity mixing corrected
 - ``verlet``: the velocity-Verlet integrator instead of FIRE 2.0's semi-implicit Euler
+- ``viscous`` / ``viscous01``: a drag ``fix viscous`` (LAMMPS applies it during ``minimize``: FixViscous has a
+  min_post_force) on FIRE's velocities, gamma = the md settle's viscous phase (``visc`` 1 m sqrt(g/d)) or a tenth
+  of it: does a per-grain dissipation that FIRE's global velocity reset lacks stop the rearrangements?
 
 A FIRE that stops at ``--maxiter`` without reaching the criterion is reported as such (the pack is refused,
 as in ``nullstress pack``); the trail up to there is the result. Writes nothing outside a temporary folder.
@@ -45,6 +48,11 @@ VARIANTS = {
                       "min_modify      norm max tmax ${fire_tmax} abcfire yes")]),
     "verlet": ({}, [(r"^min_modify      norm max tmax \$\{fire_tmax\}",
                      "min_modify      norm max tmax ${fire_tmax} integrator verlet")]),
+    "viscous": ({}, [(r"^min_style       fire", "fix firevisc ${fire_group} viscous $(v_gammav)\nmin_style       fire"),
+                     (r"^unfix           fireg", "unfix firevisc\nunfix           fireg")]),
+    "viscous01": ({}, [(r"^min_style       fire",
+                        "fix firevisc ${fire_group} viscous $(0.1*v_gammav)\nmin_style       fire"),
+                       (r"^unfix           fireg", "unfix firevisc\nunfix           fireg")]),
 }
 
 
