@@ -224,9 +224,25 @@ def r1_mark(v, res):
     return "two peaks on the cone" if res[0] else ("no" if res[1] else "undecided")
 
 
-def pour_3d(p):
-    """The 3D arm's packs ([*.packs3d]) from its resumable campaigns, each pour on ``np`` MPI ranks, one job at
-    a time: ``[(state_point, ContactNetwork)]`` (with ``p["cached"]``, only those already made)."""
+#: the 3D arm's analysed packs: one committed JSON file per (seed, kappa), written by pour_3d.py as each seed's
+#: continuation finishes (the pack files stay in results/, not committed), so the arm can grow over several
+#: sittings and fresh clones; arm_3d reads only these files
+ARM3D = HERE / "results" / "arm3d"
+
+
+def arm3d_file(seed, kappa) -> Path:
+    return ARM3D / f"seed{int(seed)}_kappa{float(kappa):.0e}.json"
+
+
+def edges_3d(p):
+    """Radial annuli of the 3D floor profiles: 0.1 h wide out to ``x_max`` h."""
+    return np.linspace(0.0, p["x_max"], int(round(p["x_max"] / 0.1)) + 1)
+
+
+def pour_3d(p, seeds=None):
+    """The 3D arm's packs ([*.packs3d]) of ``seeds`` (default: every seed of the table), one resumable
+    campaign per seed (a stiffness continuation with its stages), each pour on ``np`` MPI ranks, one job at a
+    time: ``[(state_point, ContactNetwork)]`` (with ``p["cached"]``, only those already made)."""
     import os
     from nullstress import campaign as camp
     t3 = dict(p["packs3d"])
@@ -234,56 +250,123 @@ def pour_3d(p):
     t3.pop("heights3d")
     if p.get("settle") and float(t3.get("friction", 0.0)) == 0.0:
         t3["settle"] = p["settle"]
+    seeds = list(t3["seed"]) if seeds is None else list(seeds)
     old = os.environ.get(camp.ENV_NP)
     os.environ[camp.ENV_NP] = str(ranks)
+    out = []
     try:
-        return pour_arm(p, "packs3d", t3, parallel=1, timeout=14400)
+        for seed in seeds:
+            out += pour_arm({**p, "size": f"{p['size']}_seed{seed}"}, "packs3d", {**t3, "seed": [seed]}, parallel=1,
+                            timeout=14400)
     finally:
         if old is None:
             os.environ.pop(camp.ENV_NP, None)
         else:
             os.environ[camp.ENV_NP] = old
+    return out
+
+
+def analyse_pack_3d(net, p) -> dict:
+    """One 3D pack's share of the arm, all that :func:`arm_3d` needs: per height the mean radial floor profile
+    over ``sources`` stiffness responses (``response.bin_profile`` on :func:`edges_3d`), λ of the pack's own
+    geometry (rattlers removed), and the pack's provenance. JSON-ready."""
+    edges = edges_3d(p)
+    K = stiffness.build(net)  # one matrix per pack for every height
+    rows = {}
+    for h in (float(h) for h in p["packs3d"]["heights3d"]):
+        R = rs.stiffness_responses(net, rs.choose_sources(net, p["sources"], height=h, seed=1), matrix=K)
+        prof = np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0)
+        rows[f"{h:g}"] = {"profile": [float(v) for v in prof], "sources": len(R),
+                          "h_mean": float(np.mean([r.h for r in R])),
+                          "sum_rule": float(max(abs(r.floor_sum - 1) for r in R))}
+    md = net.metadata
+    s = net.summary()
+    keep = ("seed", "stiffness", "stiffness_protocol", "from_stiffness", "settle", "fire_iterations", "steps",
+            "wall_time_s", "nprocs", "width", "grains", "friction", "nullstress_version", "git_commit")
+    return {"seed": int(md["seed"]), "stiffness": float(md["stiffness"]),
+            "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])),
+            "edges": [float(e) for e in edges], "sources": int(p["sources"]), "heights": rows,
+            "pack": {**{k: (v.item() if hasattr(v, "item") else v) for k, v in md.items() if k in keep},
+                     "n_grains": int(net.n_grains), "Z_bulk": float(s["Z_bulk"]),
+                     "max_residual_mg": float(s["max_residual_mg"])}}
+
+
+def write_arm3d(packs, p) -> list:
+    """Analyse every pack of ``packs`` whose per-pack file is missing and write it (atomically): the paths
+    written."""
+    import json
+    ARM3D.mkdir(parents=True, exist_ok=True)
+    done = []
+    for sp, net in packs:
+        if float(sp["stiffness"]) not in {float(k) for k in p["packs3d"]["stiffness"]}:
+            continue                      # the continuation's first stage (kappa 1e4) is not in the arm
+        f = arm3d_file(sp["seed"], sp["stiffness"])
+        if f.exists():
+            continue
+        C._atomic_text(f, json.dumps(analyse_pack_3d(net, p), indent=1) + "\n")
+        done.append(f)
+    return done
+
+
+def missing_3d_seeds(p) -> list:
+    """The seeds of [*.packs3d] with at least one kappa not yet analysed (no per-pack file)."""
+    t3 = p["packs3d"]
+    return [s for s in t3["seed"] if not all(arm3d_file(s, k).exists() for k in t3["stiffness"])]
+
+
+def read_arm3d(p) -> dict:
+    """``kappa -> [per-pack dict]`` from the committed per-pack files of the 3D arm, seeds in order; a file made
+    with other analysis parameters (heights, sources, annuli) than the spec's is an error."""
+    import json
+    t3 = p["packs3d"]
+    want_h = sorted(f"{float(h):g}" for h in t3["heights3d"])
+    out = {}
+    for k in t3["stiffness"]:
+        for s in t3["seed"]:
+            f = arm3d_file(s, k)
+            if not f.exists():
+                continue
+            d = json.loads(f.read_text())
+            if (sorted(d["heights"]) != want_h or d["sources"] != p["sources"]
+                    or not np.allclose(d["edges"], edges_3d(p))):
+                raise SystemExit(f"{f}: analysed with other parameters than spec.toml's (heights {sorted(d['heights'])}, "
+                                 f"{d['sources']} sources): delete it and run pour_3d.py again")
+            out.setdefault(float(k), []).append(d)
+    return out
 
 
 def arm_3d(p, t0):
     """The 3D arm ([*.packs3d], full size): radial floor profiles, ring index and radius, rule R6.
 
-    Packs from a campaign on ``np`` MPI ranks each (one job at a time); stiffness responses of ``sources``
-    grains per height; per pack the mean radial profile (``response.bin_profile``, annuli of 0.1 h); ring
-    index (first annulus over the maximum) and ring radius of the mean over packs, bootstrap over packs.
+    Reads the per-pack files (:func:`read_arm3d`; pour_3d.py pours and analyses the packs): per pack the mean
+    radial profile over ``sources`` grains per height (annuli of 0.1 h); ring index (first annulus over the
+    maximum) and ring radius of the mean over packs, bootstrap over packs. ``n_packs`` against ``n_wanted``
+    (the table's seeds): R6 is decided only on the full set.
     """
-    hs3 = [float(h) for h in p["packs3d"]["heights3d"]]
-    packs = pour_3d(p)
-    log(f"3D packs: {len(packs)} ({time.time() - t0:.0f} s)")
-    edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / 0.1)) + 1)
-    centres = 0.5 * (edges[1:] + edges[:-1])
+    centres = 0.5 * (edges_3d(p)[1:] + edges_3d(p)[:-1])
     out = {}
-    for kap in sorted({float(sp["stiffness"]) for sp, _ in packs}):
-        nets = [n for sp, n in sorted(packs, key=lambda t: t[0]["seed"]) if float(sp["stiffness"]) == kap]
-        lam = np.array([rs.meanfield_lambda(n.without_rattlers()[0]) for n in nets])
-        sl = np.sqrt(lam[np.isfinite(lam)])
+    for kap, per in read_arm3d(p).items():
+        sl = np.sqrt(np.array([d["lambda"] for d in per if np.isfinite(d["lambda"])]))
         sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
                     float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
         rows = {}
-        Ks = [stiffness.build(n) for n in nets]  # one matrix per pack for every height
-        for h in hs3:
-            prof = []
-            for n, K in zip(nets, Ks):
-                R = rs.stiffness_responses(n, rs.choose_sources(n, p["sources"], height=h, seed=1), matrix=K)
-                prof.append(np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0))
-            prof = np.array(prof)
+        for hk in sorted(per[0]["heights"], key=float):
+            prof = np.array([d["heights"][hk]["profile"] for d in per])
 
             def fn(idx, prof=prof):
                 m = rs.profile_metrics(centres, prof[idx].mean(0), dim=3)
                 return {"ring_index": m["two_peak_index"], "r_peak": m["peaks_over_h"]}
-            rows[h] = LC.bootstrap_packs(fn, len(prof), p["n_boot"])
-        out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(nets)}
-        log(f"3D kappa={kap:g} done ({time.time() - t0:.0f} s)")
+            rows[float(hk)] = LC.bootstrap_packs(fn, len(prof), p["n_boot"])
+        out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(per),
+                    "n_wanted": len(p["packs3d"]["seed"]), "seeds": [d["seed"] for d in per],
+                    "sum_rule": max(v["sum_rule"] for d in per for v in d["heights"].values())}
+        log(f"3D kappa={kap:g}: {len(per)} packs ({time.time() - t0:.0f} s)")
     return out
 
 
-def ring_claim(res3d):
-    """Rule R6 on the 3D arm: one claim row (all kappas)."""
+def ring_claim(res3d, kappas=()):
+    """Rule R6 on the 3D arm: one claim row (all kappas). Decided only when every kappa of ``kappas`` (the
+    table's) has all its packs (``n_wanted``); with fewer it is inconclusive and says how many are there."""
     if not res3d:
         return None
     notes, on_all, against_all = [], True, True
@@ -302,6 +385,13 @@ def ring_claim(res3d):
     kap = max(res3d)
     hd = max(res3d[kap]["rows"])
     e = res3d[kap]["rows"][hd]["ring_index"]
+    short = [f"kappa={k:g}: {res3d[k]['n_packs'] if k in res3d else 0} of "
+             f"{next(iter(res3d.values()))['n_wanted']} packs" for k in (kappas or res3d)
+             if k not in res3d or res3d[k]["n_packs"] < res3d[k]["n_wanted"]]
+    if short:
+        on_all = against_all = False
+        notes.insert(0, "not decided: the arm is incomplete (" + ", ".join(short)
+                     + "; studies/light_cone/pour_3d.py makes the rest)")
     return C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                    f"ring index of the mean radial floor profile, kappa = {kap:g}, h = {hd:g} d "
                    f"({res3d[kap]['n_packs']} packs)", e.value, e.sem,
@@ -437,7 +527,7 @@ def main():
                 log(f"LAMMPS check kappa={kap:g} failed: {str(exc).splitlines()[0][:200]}")
             checks[kap] = d
             log(f"LAMMPS check kappa={kap:g}: {d:.3g} ({time.time() - t:.0f} s)")
-    res3d = arm_3d(p, t0) if p.get("packs3d") and p.get("arm3d", True) else {}
+    res3d = arm_3d(p, t0) if p.get("packs3d") else {}   # the committed per-pack files (pour_3d.py makes them)
     return finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d)
 
 
@@ -574,14 +664,14 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                                     for k, i in zip(kappas, inv))
                           + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d",
                           packs=min(len(dz[k]) for k in kappas), source=SRC_LSTAR))
-    ring = ring_claim(res3d)
+    ring = ring_claim(res3d, [float(k) for k in p['packs3d']['stiffness']] if p.get('packs3d') else ())
     claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                                   "ring index and radius of the mean radial floor profile (3D arm)", None, None,
                                   "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
                                   "inconclusive", source=SRC_CONE, note= "not run at the quick size (the 3D arm is [full.packs3d])"
-                                  if p["size"] == "quick" else "not run: the 3D arm at the stated size (~2e4 "
-                                  "spheres per pack, 4 seeds, kappa 1e5 and 1e6) costs more than this machine's "
-                                  "budget for the study; see spec.toml [full.packs3d]"))
+                                  if p["size"] == "quick" else "not decided: no 3D pack analysed yet (results/arm3d/; "
+                                  "~2e4 spheres per pack, 4 seeds, kappa 1e5 and 1e6, more than one session of "
+                                  "this machine: studies/light_cone/pour_3d.py makes them over several sittings)"))
     # verification rows
     fs = max(abs(r.floor_sum - 1) for a in arms.values() if a.kind != "control-" or "elastic" not in a.name
              for R in a.resp.values() for P in R for r in P if hasattr(r, "floor_sum"))
