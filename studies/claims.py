@@ -183,18 +183,18 @@ def write_results(study_dir: Path, name: str, claims: list, sections: str, figur
     size = doc["size"] or "?"
     body = (f"Size: **{size}** ({doc['seconds']} s, {when}); regenerate with `python studies/{name}/run.py"
             f"{' --quick' if size == 'quick' else ''}`.\n\n{summary}\n\n{notes}\n\n{sections}\n\n{figs}\n")
-    _atomic_text(res / "results.json", json.dumps(doc, indent=1) + "\n")
-    _atomic_text(res / "results.md", f"# {name}: results\n\n" + body.replace("](results/", "]("))
+    atomic_text(res / "results.json", json.dumps(doc, indent=1) + "\n")
+    atomic_text(res / "results.md", f"# {name}: results\n\n" + body.replace("](results/", "]("))
     readme = study_dir / "README.md"
     text = readme.read_text()
     if START in text and END in text:
         head, rest = text.split(START, 1)
         _, tail = rest.split(END, 1)
-        _atomic_text(readme, f"{head}{START}\n{body}{END}{tail}")
+        atomic_text(readme, f"{head}{START}\n{body}{END}{tail}")
     return doc
 
 
-def _atomic_text(path: Path, text: str) -> None:
+def atomic_text(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
@@ -335,7 +335,7 @@ def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pac
     # changed spec must not reuse results made with other parameters
     directory = res / f"campaign_{name}_{hashlib.sha1(text.encode()).hexdigest()[:8]}"
     spec_path = res / f"campaign_{name}.toml"
-    _atomic_text(spec_path, text)
+    atomic_text(spec_path, text)
     camp.init_campaign(spec_path, directory)
     if run:
         camp.run_campaign(directory, parallel=parallel, progress=False)
@@ -382,7 +382,7 @@ def update_readme(path: Path, text: str, start="<!-- claims -->", end="<!-- /cla
         raise SystemExit(f"{path}: markers {start} ... {end} not found; add them where the table goes")
     head, rest = doc.split(start, 1)
     _, tail = rest.split(end, 1)
-    _atomic_text(Path(path), f"{head}{start}\n{text}\n{end}{tail}")
+    atomic_text(Path(path), f"{head}{start}\n{text}\n{end}{tail}")
 
 
 if __name__ == "__main__":

@@ -303,7 +303,7 @@ def write_arm3d(packs, p) -> list:
         f = arm3d_file(sp["seed"], sp["stiffness"])
         if f.exists():
             continue
-        C._atomic_text(f, json.dumps(analyse_pack_3d(net, p), indent=1) + "\n")
+        C.atomic_text(f, json.dumps(analyse_pack_3d(net, p), indent=1) + "\n")
         done.append(f)
     return done
 

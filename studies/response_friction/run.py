@@ -278,7 +278,7 @@ def sliding_push(q, log_prefix="push", partial=None):
             log(f"{log_prefix} mu={mu} seed={seed}: {time.perf_counter() - t:.0f} s, Σ|p| push "
                 f"{out[-1]['abs_push']:.3f}, stuck {out[-1]['abs_stuck']:.3f}")
             if partial is not None:
-                C._atomic_text(Path(partial), json.dumps({"config": q, "rows": out}, indent=1) + "\n")
+                C.atomic_text(Path(partial), json.dumps({"config": q, "rows": out}, indent=1) + "\n")
     return out
 
 
@@ -427,7 +427,7 @@ def table(rows):
 def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
     res = {"study": "response_friction", "size": size, "params": cfg, "seconds": round(wall, 1), "claims": cl,
            "table": rows, "push": push}
-    C._atomic_text(outdir / "results.json", json.dumps(res, indent=1, default=float))
+    C.atomic_text(outdir / "results.json", json.dumps(res, indent=1, default=float))
     cost = f"{wall:.0f} s of analysis here"
     if cfg.get("pour_seconds"):
         cost += f"; the pours {cfg['pour_seconds']:.0f} s of LAMMPS, two at a time, in a resumable campaign"
@@ -444,7 +444,7 @@ def write_outputs(rows, cl, cfg, size, wall, outdir, push=None):
     md += ["", table(rows), "", "Figures: " + ", ".join(f"`figures/{p.name}`" for p in
                                                        sorted((outdir / "figures").glob("*.png")))]
     text = "\n".join(md) + "\n"
-    C._atomic_text(outdir / "results.md", text)
+    C.atomic_text(outdir / "results.md", text)
     C.update_readme(HERE / "README.md", text.rstrip("\n"), start="<!-- results -->", end="<!-- /results -->")
 
 
@@ -504,7 +504,7 @@ def main(argv=None):
         try:
             rows = sliding_push(pq, partial=partial)
             res = {"config": pq, "rows": rows, "seconds": push_cost(rows)}
-            C._atomic_text(push_file, json.dumps(res, indent=1) + "\n")
+            C.atomic_text(push_file, json.dumps(res, indent=1) + "\n")
             partial.unlink(missing_ok=True)   # push_<size>.json has every row
         finally:
             lock.unlink()
