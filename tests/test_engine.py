@@ -138,3 +138,20 @@ def test_softer_contacts_resettle_with_larger_overlaps(tmp_path):
     assert np.allclose(a.normal_forces, kn0 * a.overlaps, rtol=1e-4)
     assert np.allclose(b.normal_forces, kn1 * b.overlaps, rtol=1e-4)
     assert np.isclose(b.overlaps.mean() / a.overlaps.mean(), 2.0, rtol=0.2)
+
+
+@pytest.mark.lammps
+def test_extract_checks_that_the_two_contact_computes_name_the_same_pairs(settled):
+    """extract pairs compute property/local's ids with pair/local's forces row by row; the row check must see
+    aligned rows as aligned (0) and a shift of the rows by one as misaligned (every row of a disordered pack)."""
+    sim, *_ = settled
+    lm, L = sim._mod, sim.lmp
+    sim.extract()                         # evaluated now, by extract itself
+    prop = np.array(L.numpy.extract_compute("cprop", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)).reshape(-1, 2)
+    pl = np.array(L.numpy.extract_compute("cpl", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)).reshape(-1, 9)
+    ids, _, get = sim._atoms()
+    x = get("x")[:, :2]
+    dx = x[np.searchsorted(ids, prop[:, 0].astype(np.int64))] - x[np.searchsorted(ids, prop[:, 1].astype(np.int64))]
+    assert len(pl) > 100
+    assert engine._misaligned(L, dx, pl[:, 6:8]) == 0
+    assert engine._misaligned(L, np.roll(dx, 1, axis=0), pl[:, 6:8]) == len(pl)

@@ -56,6 +56,7 @@ import shutil
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,6 +75,30 @@ if not (INPUTS / "pour.lmp").exists():  # a non-editable install ships them as n
 
 #: wall fix ids the pack scripts define, in label order (``wall_names`` of the network)
 WALL_FIXES = ("floor", "xlo", "xhi", "ylo", "yhi")
+
+
+def _misaligned(L, dx, dxij) -> int:
+    """How many rows of ``dx = x_i - x_j`` (the ids of compute property/local) differ, after the minimum image
+    of the periodic box, from pair/local's ``x_i - x_j`` (``dxij``)."""
+    bx = L.extract_box()
+    d = dx.shape[1]
+    span = np.array(bx[1][:d], float) - np.array(bx[0][:d], float)
+    per = np.array(bx[5][:d], bool)
+    dx = dx.copy()
+    dx[:, per] -= span[per] * np.round(dx[:, per] / span[per])
+    return int((np.abs(dx - dxij).max(axis=1) > 1e-9 * (1.0 + span.max())).sum()) if len(dx) else 0
+
+
+def _contact_computes() -> dict:
+    """``{id: command}`` of the two contact computes (cprop, cpl) as physics.lmp defines them (the one place)."""
+    out = {}
+    for line in (INPUTS / "physics.lmp").read_text().splitlines():
+        m = re.match(r"^compute\s+(cprop|cpl)\s", line)
+        if m:
+            out[m[1]] = " ".join(line.split("#")[0].split())
+    if set(out) != {"cprop", "cpl"}:
+        raise RuntimeError(f"{INPUTS / 'physics.lmp'}: expected the computes cprop and cpl, found {sorted(out)}")
+    return out
 
 _LAMMPS = None
 
@@ -426,17 +451,35 @@ class Simulation:
         body = np.zeros((len(ids), d))
         body[:, -1] = -mass * g
         body += self._applied(ids, d)
-        # grain-grain contacts: local rows of the two computes line up (both `cutoff radius`)
-        self.command("run 0 post no", "extract")  # make the local computes current for this state
-        prop = L.numpy.extract_compute("cprop", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)
-        pl = L.numpy.extract_compute("cpl", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)
-        prop = np.zeros((0, 2)) if prop is None else np.array(prop).reshape(-1, 2)
-        pl = np.zeros((0, 9)) if pl is None else np.array(pl).reshape(-1, 9)
+        # grain-grain contacts: local rows of the two computes line up (both `cutoff radius`) only if both are
+        # evaluated now, on the same neighbour list: checked row by row (x_i - x_j of the ids, minimum image, is
+        # pair/local's p10..p12). Once, in CI (2026-12-22, after a restart), the rows named different pairs (65
+        # "contacts" of wrong pairs instead of 152; not reproduced in 14 reruns): so the two computes are
+        # re-created and evaluated again, at most twice, before extract gives up
+        for attempt in range(3):
+            if attempt:
+                for cid, cmd in _contact_computes().items():
+                    if L.has_id("compute", cid):
+                        self.command(f"uncompute {cid}", "extract")
+                    self.command(cmd, "extract")
+            self.command("run 0 post no", "extract")  # make the local computes current for this state
+            prop = L.numpy.extract_compute("cprop", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)
+            pl = L.numpy.extract_compute("cpl", lm.LMP_STYLE_LOCAL, lm.LMP_TYPE_ARRAY)
+            prop = np.zeros((0, 2)) if prop is None else np.array(prop).reshape(-1, 2)
+            pl = np.zeros((0, 9)) if pl is None else np.array(pl).reshape(-1, 9)
+            ii = np.searchsorted(ids, prop[:, 0].astype(np.int64))
+            jj = np.searchsorted(ids, prop[:, 1].astype(np.int64))
+            misaligned = _misaligned(L, x[ii] - x[jj], pl[:, 6:9][:, :d]) if len(prop) == len(pl) else len(pl)
+            if not misaligned:
+                break
+            warnings.warn(f"extract: {misaligned} of {len(pl)} rows of compute property/local and pair/local named "
+                          f"different pairs (attempt {attempt + 1}); re-creating both", RuntimeWarning, stacklevel=2)
+        else:
+            raise RuntimeError(f"extract: compute property/local and pair/local name different pairs ({misaligned} "
+                               f"of {len(pl)} rows) three times; nothing extracted")
         Fn, Ft, dxij = pl[:, 0:3][:, :d], pl[:, 3:6][:, :d], pl[:, 6:9][:, :d]
         branch = -dxij  # x_j - x_i (LAMMPS gives x_i - x_j, minimum image)
         r = np.linalg.norm(branch, axis=1)
-        ii = np.searchsorted(ids, prop[:, 0].astype(np.int64))
-        jj = np.searchsorted(ids, prop[:, 1].astype(np.int64))
         ok = r > 0
         nrm = np.zeros_like(branch)
         nrm[ok] = branch[ok] / r[ok, None]
