@@ -155,3 +155,24 @@ def test_extract_checks_that_the_two_contact_computes_name_the_same_pairs(settle
     assert len(pl) > 100
     assert engine._misaligned(L, dx, pl[:, 6:8]) == 0
     assert engine._misaligned(L, np.roll(dx, 1, axis=0), pl[:, 6:8]) == len(pl)
+
+
+@pytest.mark.lammps
+def test_extract_recreates_the_contact_computes_when_their_rows_disagree(settled, monkeypatch):
+    """The retry path: a first check that reports misaligned rows makes extract re-create both computes (from
+    physics.lmp's argument variables) and extract again, with a warning; the network is the same as before."""
+    sim, *_ = settled
+    ref = sim.extract()
+    real, calls = engine._misaligned, []
+
+    def once(L, dx, dxij):
+        calls.append(1)
+        return 3 if len(calls) == 1 else real(L, dx, dxij)
+    monkeypatch.setattr(engine, "_misaligned", once)
+    with pytest.warns(RuntimeWarning, match="re-creating both"):
+        again = sim.extract()
+    assert len(calls) == 2
+    assert np.array_equal(again.pairs, ref.pairs) and np.array_equal(again.normal_forces, ref.normal_forces)
+    monkeypatch.setattr(engine, "_misaligned", lambda L, dx, dxij: 1)
+    with pytest.raises(RuntimeError, match="three times"):
+        sim.extract()

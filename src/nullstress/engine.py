@@ -89,16 +89,9 @@ def _misaligned(L, dx, dxij) -> int:
     return int((np.abs(dx - dxij).max(axis=1) > 1e-9 * (1.0 + span.max())).sum()) if len(dx) else 0
 
 
-def _contact_computes() -> dict:
-    """``{id: command}`` of the two contact computes (cprop, cpl) as physics.lmp defines them (the one place)."""
-    out = {}
-    for line in (INPUTS / "physics.lmp").read_text().splitlines():
-        m = re.match(r"^compute\s+(cprop|cpl)\s", line)
-        if m:
-            out[m[1]] = " ".join(line.split("#")[0].split())
-    if set(out) != {"cprop", "cpl"}:
-        raise RuntimeError(f"{INPUTS / 'physics.lmp'}: expected the computes cprop and cpl, found {sorted(out)}")
-    return out
+#: the two contact computes, re-created from physics.lmp's own argument variables (extract)
+_CONTACT_COMPUTES = {"cprop": "compute cprop all property/local ${cprop_args}",
+                     "cpl": "compute cpl all pair/local ${cpl_args}"}
 
 _LAMMPS = None
 
@@ -370,7 +363,6 @@ class Simulation:
         if max_steps is not None:
             self.command("variable max_steps delete", stage)
             self.command(f"variable max_steps equal {int(max_steps)}", stage)
-        budget = int(self._num("max_steps"))
         ftol = self._num("ftol")
         t0 = time.perf_counter()
         hist = []
@@ -458,7 +450,7 @@ class Simulation:
         # re-created and evaluated again, at most twice, before extract gives up
         for attempt in range(3):
             if attempt:
-                for cid, cmd in _contact_computes().items():
+                for cid, cmd in _CONTACT_COMPUTES.items():
                     if L.has_id("compute", cid):
                         self.command(f"uncompute {cid}", "extract")
                     self.command(cmd, "extract")

@@ -343,7 +343,8 @@ def arm_3d(p, t0):
     maximum) and ring radius of the mean over packs, bootstrap over packs. ``n_packs`` against ``n_wanted``
     (the table's seeds): R6 is decided only on the full set.
     """
-    centres = 0.5 * (edges_3d(p)[1:] + edges_3d(p)[:-1])
+    edges = edges_3d(p)
+    centres = 0.5 * (edges[1:] + edges[:-1])
     out = {}
     for kap, per in read_arm3d(p).items():
         sl = np.sqrt(np.array([d["lambda"] for d in per if np.isfinite(d["lambda"])]))
