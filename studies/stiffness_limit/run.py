@@ -28,7 +28,7 @@ from nullstress import isostatic as I  # noqa: E402
 from nullstress import response as rs  # noqa: E402
 from nullstress.errors import NullstressError  # noqa: E402
 from nullstress.io import read_network, write_network  # noqa: E402
-from nullstress.packing.pour import PourParams, pour  # noqa: E402
+from nullstress.packing.pour import PourParams, pour, stiffness_ladder  # noqa: E402
 
 
 def log(*a):
@@ -39,23 +39,48 @@ def log(*a):
 
 
 
-def get_pack(p, kappa, seed):
-    """Pour (or read the cached pour of) one frictionless pack; the cache key is every pour parameter."""
-    pp = PourParams(dim=p["dim"], grains=p["grains"], width=p["width"], sides="periodic", stiffness=kappa,
-                    seed=seed, radii=p["radii"], friction=0.0, ftol=p["ftol"], max_steps=p["max_steps"])
+def ladder_params(p, seed):
+    """The one pour per seed: a direct pour at the softest kappa, then stiffness continuation through every
+    kappa of the spec (``PourParams.from_stiffness``; issue 12's protocol), each stage static before the next."""
+    ks = sorted(float(k) for k in p["kappa"])
+    pp = PourParams(dim=p["dim"], grains=p["grains"], width=p["width"], sides="periodic", stiffness=ks[-1],
+                    from_stiffness=ks[0], continuation_factor=p["factor"], settle=p["settle"], seed=seed,
+                    radii=p["radii"], friction=0.0, ftol=p["ftol"], max_steps=p["max_steps"])
+    if stiffness_ladder(pp) != ks:
+        raise SystemExit(f"spec kappa {ks}: expected the stages of a continuation from {ks[0]:g} by factor "
+                         f"{p['factor']:g} (got {stiffness_ladder(pp)}); fix kappa or factor in spec.toml")
+    return pp
+
+
+def get_packs(p, seed):
+    """The static pack of every kappa of one seed's continuation, ``{kappa: ContactNetwork}``.
+
+    Each stage is cached in ``results/packs/`` (not committed) as soon as it is static, keyed by every pour
+    parameter; a run stopped inside a ladder continues from its stiffest cached stage (``pour(start=...)``).
+    """
+    pp = ladder_params(p, seed)
     cache = HERE / "results" / "packs"
     cache.mkdir(parents=True, exist_ok=True)
-    f = cache / (f"d{p['dim']}_N{p['grains']}_W{p['width']:g}_k{kappa:g}_s{seed}_ftol{p['ftol']:g}"
-                 f"_{p['radii'].replace(':', '')}.h5")
-    if f.exists():                                   # the pour's own wall time is in its metadata
-        net = read_network(f)
-        return net, -float(net.metadata.get("wall_time_s", 0.0))   # negative: cached, not spent now
-    t = time.perf_counter()
-    net = pour(pp)
-    wall = time.perf_counter() - t
-    write_network(f, net)
-    log(f"pour kappa={kappa:g} N={p['grains']} seed={seed}: {wall:.0f} s, {net.metadata['lammps_steps']} steps")
-    return net, wall
+    ks = stiffness_ladder(pp)
+
+    def path(k):
+        return cache / (f"d{p['dim']}_N{p['grains']}_W{p['width']:g}_k{k:g}_s{seed}_ftol{p['ftol']:g}"
+                        f"_{p['radii'].replace(':', '')}_{p['settle']}_from{ks[0]:g}x{p['factor']:g}.h5")
+
+    have = [k for k in ks if path(k).exists()]
+    if len(have) < len(ks):
+        start = read_network(path(have[-1])) if have else None
+        t = time.perf_counter()
+
+        def keep(k, net):
+            write_network(path(k), net)
+            log(f"  seed {seed}: kappa={k:g} static ({net.metadata['lammps_steps']} steps, "
+                f"{time.perf_counter() - t:.0f} s)")
+        net = pour(pp, stage_networks=keep, start=start)
+        write_network(path(ks[-1]), net)
+        log(f"pour seed={seed} N={p['grains']} kappa {ks[0]:g}..{ks[-1]:g}: {time.perf_counter() - t:.0f} s, "
+            f"{net.metadata['lammps_steps']} steps" + (f" (continued from {have[-1]:g})" if have else ""))
+    return {k: read_network(path(k)) for k in ks}, len(have) == len(ks)
 
 
 def measure(raw, p):
@@ -102,16 +127,18 @@ def main():
     p = C.load_spec(HERE, args.quick)
     t0 = time.time()
     recs, pour_s, cached_s = [], {}, 0.0
-    for k in p["kappa"]:
-        for s in p["seeds"]:
-            raw, wall = get_pack(p, k, s)
-            pour_s[k] = pour_s.get(k, 0.0) + abs(wall)
-            cached_s += max(0.0, -wall)
+    for s in p["seeds"]:
+        packs, cached = get_packs(p, s)
+        if cached:   # the seed's recorded ladder time counts in the run time (the cost of a fresh run)
+            cached_s += float(packs[max(packs)].metadata.get("wall_time_s", 0.0))
+        for k in sorted(packs):
+            raw = packs[k]
+            # LAMMPS wall time of the ladder up to this stage, as recorded when it was made
+            pour_s[k] = pour_s.get(k, 0.0) + float(raw.metadata.get("wall_time_s", 0.0))
             recs.append(measure(raw, p))
             r = recs[-1]
-            log(f"kappa={k:g}: excess {r['excess']:.4g} ({r['excess_total']} contacts), overlap {r['overlap']:.3g}, "
-                f"bulk dZ {r['dZ_bulk']:.3g}, solver diff {r['diff']:.3g}, "
-                + f"λ {r['lambda']:.3g}")
+            log(f"seed {s} kappa={k:g}: excess {r['excess']:.4g} ({r['excess_total']} contacts), overlap "
+                f"{r['overlap']:.3g}, bulk dZ {r['dZ_bulk']:.3g}, solver diff {r['diff']:.3g}, λ {r['lambda']:.3g}")
     kap = sorted({r["kappa"] for r in recs})
     by = {k: [r for r in recs if r["kappa"] == k] for k in kap}
     hs = sorted(p["heights"])
@@ -157,67 +184,63 @@ def main():
 
     # ---------------------------------------------------------------- claims
     claims = []
-    b, be = C.fit_power([r["overlap"] for r in recs], [r["excess"] for r in recs])
-    bb, bbe = C.fit_power([r["overlap"] for r in recs], [r["dZ_bulk"] for r in recs])
-    # the same fit over the packs whose excess is not integer-limited (at least 5 excess contacts)
-    big = [r for r in recs if r["excess_total"] >= 5]
-    b5, b5e = C.fit_power([r["overlap"] for r in big], [r["excess"] for r in big])
-    ex = [agg[k]["excess"][0] for k in kap]
-    mono = all(x2 <= x1 for x1, x2 in zip(ex, ex[1:]))
+    npk = len(p["seeds"])
+    # b per seed (one continuation = one history), fitted across the kappa whose packs are not integer-limited
+    # (every seed >= min_excess excess contacts there); mean ± s.e. over seeds (README, rule stated before the run)
+    kfit = [k for k in kap if min(r["excess_total"] for r in by[k]) >= p["min_excess"]]
+    bper = [C.fit_power([r["overlap"] for r in recs if r["seed"] == s and r["kappa"] in kfit],
+                        [r["excess"] for r in recs if r["seed"] == s and r["kappa"] in kfit])[0] for s in p["seeds"]]
+    bm, bme = mean_sem(bper) if len(kfit) >= 3 else (float("nan"), None)
+    bb = [C.fit_power([r["overlap"] for r in recs if r["seed"] == s], [r["dZ_bulk"] for r in recs if r["seed"] == s])[0]
+          for s in p["seeds"]]
     n_hi = agg[kap[-1]]["excess_total"]
-    ok_b = np.isfinite(b) and abs(b - 0.5) < 2 * be + 0.1
     claims.append(C.claim(
-        "§2 rigid limit: a frictionless pack tends to isostatic, excess ∝ overlap^b with b = 1/2",
-        f"exponent b of (N_c+N_w-dM)/M ∝ (mean overlap/d)^b over kappa {kap[0]:g}..{kap[-1]:g} (rattlers removed)",
-        b, be, "excess → 0 monotonically; b = 0.5",
-        ("supported" if mono and ok_b else ("partly" if mono else "not supported")) if n_hi > 3 else
-        ("partly" if mono else "not supported"),
-        "excess by kappa: " + ", ".join(f"{k:g}: {agg[k]['excess'][0]:.4g} ({agg[k]['excess_total']:.3g} contacts)"
-                                        for k in kap)
-        + f"; over the {len(big)} packs with >= 5 excess contacts b = {b5:.3g} ± {b5e:.2g}"
-        + f"; bulk Z - 4 gives b = {bb:.3g} ± {bbe:.2g} over the packs where it is positive "
-        f"({sum(r['dZ_bulk'] > 0 for r in recs)} of {len(recs)}). At the stiffest kappa the pack is "
-        f"hyperstatic by only {n_hi:.3g} contacts: integer-limited, so the top of the kappa range does not test the law "
-        "at this size. Bulk Z - 4 does not vanish at fixed pack size: the global count is isostatic, and the "
-        "bulk's excess balances the under-coordinated free surface (a boundary effect, O(height^-1))"
-        + ("" if mono else "; the excess is not monotonic in kappa")))
-    d = [agg[k]["diff"][0] for k in kap]
-    dfin = [x for x in d if np.isfinite(x)]
-    dec = len(dfin) == len(d) and all(x2 <= x1 for x1, x2 in zip(d, d[1:]))
+        "§2 rigid limit along a stiffness continuation: the frictionless excess vanishes like sqrt(overlap)",
+        f"exponent b of (N_c+N_w-dM)/M ∝ (mean overlap/d)^b, fitted per seed across kappa "
+        f"{', '.join(f'{k:g}' for k in kfit)} (rattlers removed)", bm, bme, "b in [0.4, 0.6]",
+        "inconclusive" if len(kfit) < 3 else C.window_verdict(bm, bme, 0.4, 0.6),
+        "per seed b = " + ", ".join(f"{x:.3g}" for x in bper) + "; excess by kappa: "
+        + ", ".join(f"{k:g}: {agg[k]['excess'][0]:.4g} ({agg[k]['excess_total']:.3g} contacts)" for k in kap)
+        + f"; fitted where every pack has >= {p['min_excess']} excess contacts ({len(kfit)} kappa; at the stiffest "
+        f"kappa {n_hi:.3g} contacts per pack); bulk Z - 4 per seed gives b = "
+        + ", ".join(f"{x:.3g}" for x in bb) + ". One pour per seed at the softest kappa, each stiffer pack the "
+        "same pack re-minimised at the higher kappa (issue 12's continuation), so b is the exponent of one history "
+        "unloading towards the rigid limit; studies/isostaticity measures it on direct pours",
+        packs=npk, source="the jamming literature: O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003), "
+        "z - z_c ∝ Δφ^(1/2) with the overlap ∝ Δφ; not the paper",
+        rule="window_verdict(0.4, 0.6) on the mean over seeds, k = 3 standard errors"))
+    d = [agg[k]["diff"] for k in kap]
     claims.append(C.claim(
-        "§2: the forces follow from the geometry alone (solver → LAMMPS as kappa → ∞)",
-        f"Σ|f_solver - f_LAMMPS| / Σ f_LAMMPS at kappa = {kap[-1]:g}", d[-1], agg[kap[-1]]["diff"][1],
-        "decreases with kappa towards 0",
-        ("supported" if d[-1] < 0.05 else "partly") if dec else ("inconclusive" if not dfin else "not supported"),
-        "by kappa: " + ", ".join(f"{k:g}: {x:.3g}" for k, x in zip(kap, d)) + " (median relative difference: "
+        "§2: the forces follow from the geometry alone (solver = LAMMPS in the rigid limit, along a continuation)",
+        f"Σ|f_solver - f_LAMMPS| / Σ f_LAMMPS at kappa = {kap[-1]:g}", d[-1][0], d[-1][1], "≤ 0.05 at the stiffest kappa",
+        C.window_verdict(d[-1][0], d[-1][1], hi=0.05),
+        "by kappa: " + ", ".join(f"{k:g}: {C.fmt(*x)}" for k, x in zip(kap, d)) + " (median relative difference: "
         + ", ".join(f"{k:g}: {agg[k]['diff_median'][0]:.3g}" for k in kap) + "); solver status: "
         + ", ".join(sorted({str(r.get('solver')) for r in recs}))
         + ". A pack hyperstatic by n contacts has an n-parameter family of balanced forces; the solver's "
-        "min-norm member differs from LAMMPS's elastic one unless n = 0"))
+        "min-norm member differs from LAMMPS's elastic one unless n = 0",
+        packs=npk, source="paper §2 (0 in the limit); 0.05 is this project's threshold, as in studies/isostaticity",
+        rule="window_verdict(hi=0.05) on the mean over seeds, k = 3 standard errors"))
     sabs = {h: [agg[k]["resp"][h]["floor_abs_sum"] for k in kap] for h in hs}
     tpi = {h: [agg[k]["resp"][h]["two_peak_index"] for k in kap] for h in hs}
     hi = kap[-1]
-    cone = all(agg[hi]["resp"][h]["two_peak_index"][0] < 0.7 and agg[hi]["resp"][h]["floor_abs_sum"][0] < 1.5
-               for h in hs)
-    falls = all(sabs[h][-1][0] < sabs[h][0][0] for h in hs)
-    grows = any(sabs[h][-1][0] > sabs[h][0][0] + 2 * np.hypot(np.nan_to_num(sabs[h][-1][1] or 0),
-                                                              np.nan_to_num(sabs[h][0][1] or 0)) for h in hs)
     claims.append(C.claim(
         "§6.2/§6.4: as kappa → ∞ the frictionless response approaches the null-stress shape (two peaks at "
         "±√λ h, positive, Σ|p| → 1)",
         f"Σ|p| of the mean floor profile at h ≈ {hs[0]:g} d, kappa = {hi:g}", sabs[hs[0]][-1][0], sabs[hs[0]][-1][1],
-        "Σ|p| falls to 1, two-peak index < 1, peaks at √λ",
-        "supported" if cone and falls else ("not supported" if grows or not falls else "partly"),
+        "Σ|p| falls to 1, two-peak index < 1, peaks at √λ", "superseded",
         "; ".join(f"h={h:g}: Σ|p| " + ", ".join(f"{k:g}: {v:.3g}±{e:.2g}" for k, (v, e) in zip(kap, sabs[h]))
                   + "; two-peak index " + ", ".join(f"{k:g}: {v:.3g}" for k, (v, _) in zip(kap, tpi[h]))
                   + "; peak/h " + ", ".join(f"{k:g}: {agg[k]['resp'][h]['peaks_over_h'][0]:.2g}" for k in kap)
                   for h in hs)
         + f"; mean-field √λ ≈ {np.sqrt(np.nanmean([r['lambda'] for r in recs])):.2g}"
-        + ". Σ|p| > 1 means the mean response alternates in sign (not a positive light cone)"))
+        + ". Reported, not decided here: the light-cone statistics, controls and rules are studies/light_cone's "
+        "(errors here are bootstrap over the pooled sources)",
+        packs=npk, superseded_by="light_cone"))
     fs = max(abs(agg[k]["resp"][h]["floor_sum"][0] - 1) for k in kap for h in hs)
     claims.append(C.claim("sum rule: the floor receives exactly the applied force (sanity of the response)",
                           "max |Σ p - 1| over all kappa and heights", fs, None, "< 1e-9",
-                          "supported" if fs < 1e-9 else "not supported"))
+                          "supported" if fs < 1e-9 else "not supported", kind="verification"))
 
     # ---------------------------------------------------------------- figures
     figs = []
@@ -253,7 +276,7 @@ def main():
 
     sec = ("### Counting and forces (rattlers removed; one row per kappa, mean ± s.e. over seeds)\n\n"
            + C.md_table(["kappa", "M", "(N_c+N_w-dM)/M", "excess contacts", "mean overlap/d", "bulk Z - 4",
-                         "solver vs LAMMPS Σ|Δf|/Σf", "median rel.", "pour s"], rows)
+                         "solver vs LAMMPS Σ|Δf|/Σf", "median rel.", "ladder s to here (Σ seeds)"], rows)
            + "\n\n### Floor response (stiffness matrix, sources pooled; ± bootstrap s.e.)\n\n"
            + C.md_table(["kappa", "h (d)", "FWHM/h", "two-peak index", "Σ|p|", "peak/h", "√λ (mean field)",
                          "1/δZ bulk (d)", "1/(2·excess) (d)", "Σp"], rrows))
