@@ -254,6 +254,56 @@ def lstar_estimate(cut_profiles: dict, n_boot=400, seed=0) -> Estimate:
     return est
 
 
+def lstar_depth_fractions(h, depths) -> tuple:
+    """The cut fractions ``z/h`` a source at height ``h`` needs for ℓ* at the cut ``depths`` (those above the
+    floor) and the usual quarter cuts (``response.stiffness_responses(depth_fractions=...)``)."""
+    return tuple(sorted({float(z / h) for z in depths if z < h} | {0.25, 0.5, 0.75}))
+
+
+def cut_profiles(per_pack, depths, smooth, X, frac=0.1) -> dict:
+    """``z -> [(n_src, nX) per pack]``: smoothed single-source cut profiles at depth ``z`` below each source.
+
+    ``per_pack``: one list of :class:`~nullstress.response.SourceResponse` per pack (with ``cuts`` at the
+    fractions of :func:`lstar_depth_fractions`). Each profile is in units of the cut depth (``X = x/z``) and
+    coarse-grained at ``max(smooth, frac z)``: at a fixed absolute width the norm of uncorrelated grain-scale
+    noise grows like √z against a smooth mean by construction. A depth is kept only if every pack has it.
+    """
+    out = {}
+    for z in depths:
+        rows = []
+        for R in per_pack:
+            if not z < R[0].h:
+                continue
+            pr = []
+            for r in R:
+                key = min(r.cuts, key=lambda k: abs(k - z / r.h))
+                if abs(key * r.h - z) > 0.25 * z + 0.3:
+                    continue
+                o, L = r.cuts[key]
+                pr.append(smooth_profile(o, L, key * r.h, X, max(smooth, frac * z)))
+            if pr:
+                rows.append(np.array(pr))
+        if len(rows) == len(per_pack):
+            out[float(z)] = rows
+    return out
+
+
+def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=400, seed=0):
+    """ℓ* of one set of packs: :func:`cut_profiles` at the cut ``depths`` below the sources, the floor (depth
+    h, from the floor profiles of the same sources), then :func:`lstar_estimate`, bootstrap over packs.
+
+    Returns ``(Estimate of ℓ*, {z: Estimate of D(z)})``.
+    """
+    X = profile_grid(3.0, 301) if X is None else X
+    hs = [r.h for R in per_pack for r in R]
+    cp = cut_profiles(per_pack, [z for z in depths if z < min(hs)], smooth, X, frac)
+    cp[float(np.mean(hs))] = [np.array([smooth_profile(r.floor_offsets, r.floor_loads, r.h, X, max(smooth, frac * r.h))
+                                        for r in R]) for R in per_pack]
+    cp = {z: v for z, v in cp.items() if len(v) == len(per_pack)}
+    est = lstar_estimate(cp, n_boot, seed)
+    return est["lstar"], {z: est[f"D_{z:g}"] for z in sorted(cp)}
+
+
 # ------------------------------------------------------------------------------------------- bulk
 def excess_coordination_bulk(network, margin=3.0) -> float:
     """``δZ = Z_bulk − 2d``: mean contacts (walls included) of the bulk grains after removing rattlers

@@ -128,16 +128,12 @@ def pour_arm(p, table, parameters=None, **kw):
 LADDER_CHECK = []
 
 
-def depth_fractions(h, depths):
-    return tuple(sorted({float(z / h) for z in depths if z < h} | {0.25, 0.5, 0.75}))
-
-
 def respond_lammps_arm(arm, nets, p, hs, lstar_store=None):
     for net in nets:
         K = stiffness.build(net)  # one matrix (and factorisation) per pack for every height
         for h in hs:
             src = rs.choose_sources(net, p["sources"], height=h, seed=int(net.metadata.get("seed", 0) or 0))
-            fr = depth_fractions(h, p["lstar_depths"]) if h == max(hs) else (0.25, 0.5, 0.75)
+            fr = LC.lstar_depth_fractions(h, p["lstar_depths"]) if h == max(hs) else (0.25, 0.5, 0.75)
             R = rs.stiffness_responses(net, src, depth_fractions=fr, matrix=K)
             for r in R:
                 r.above_norm = r.above_fraction / LC.above_share(net, r.source)
@@ -153,29 +149,6 @@ def green(net, sources, support):
         r = rs.green_function_response(net, int(s), rs.push_vector(net, int(s), 1e-2), support=support)
         r.above_norm = r.above_fraction / LC.above_share(net, r.source)
         out.append(r)
-    return out
-
-
-def cut_profiles(per_pack, depths, smooth, X, frac=0.1):
-    """``z -> [ (n_src, nX) per pack ]`` smoothed single-source cut profiles in units of the cut depth z."""
-    out = {}
-    for z in depths:
-        rows = []
-        for R in per_pack:
-            fr = float(z / R[0].h) if z < R[0].h else None
-            pr = []
-            for r in R:
-                key = min(r.cuts, key=lambda k: abs(k - z / r.h)) if fr is not None else None
-                if key is None or abs(key * r.h - z) > 0.25 * z + 0.3:
-                    continue
-                o, L = r.cuts[key]
-                # coarse-grained at a fixed fraction of the depth (at least `smooth`): at a fixed absolute width
-                # the norm of uncorrelated grain-scale noise grows like √z against a smooth mean by construction
-                pr.append(LC.smooth_profile(o, L, key * r.h, X, max(smooth, frac * z)))
-            if pr:
-                rows.append(np.array(pr))
-        if len(rows) == len(per_pack):
-            out[float(z)] = rows
     return out
 
 
@@ -491,17 +464,8 @@ def main():
     # ℓ*: single-source cut profiles below the deepest sources, bootstrap over packs
     ls, lsD = {}, {}
     for key, per_pack in lstar_resp.items():
-        fz = p["lstar_smooth"]
-        cp = cut_profiles(per_pack, [z for z in p["lstar_depths"] if z < max(hs)], p["smooth"], Xcut, fz) \
-            if per_pack else {}
-        # the floor (depth h) from the floor profile of the same sources
-        cp[float(np.mean([r.h for R in per_pack for r in R]))] = [
-            np.array([LC.smooth_profile(r.floor_offsets, r.floor_loads, r.h, Xcut, max(p["smooth"], fz * r.h))
-                      for r in R]) for R in per_pack]
-        cp = {z: v for z, v in cp.items() if len(v) == len(per_pack)}
-        est = LC.lstar_estimate(cp, p["n_boot"])
-        ls[key] = est["lstar"]
-        lsD[key] = {z: est[f"D_{z:g}"] for z in sorted(cp)}
+        ls[key], lsD[key] = LC.lstar_from_responses(per_pack, p["lstar_depths"], p["smooth"], p["lstar_smooth"],
+                                                    Xcut, p["n_boot"])
     # ---------------------------------------------------------------- LAMMPS check (one source per kappa)
     checks = {}
     if p.get("lammps_check"):
