@@ -1,12 +1,15 @@
-"""Response to a point load in 3D (paper §6.4, Fig. 1): a ring at √λ h (frictionless) or Boussinesq (frictional)?
+"""Response to a point load in 3D (paper §6.4, Fig. 1): a ring at √λ h (frictionless) or one central peak (frictional)?
 
-``python studies/response_3d/run.py [--quick]``. See README.md.
+``python studies/response_3d/run.py [--quick] [--cached]``. See README.md: the verdict rules are stated there
+before the full run.
 
-Pours sphere packs in LAMMPS (periodic sides, flat floor) at mu = 0 and mu > 0, measures the stiffness-matrix
-linear response (``nullstress.response.respond(method="stiffness")``) of many sources at one height h, bins
-the floor load radially in r/h, and compares it with the Boussinesq half-space profile and with the
-mean-field ring at r = √λ h (λ of the geometric tensor of the §6.1 ``lowest`` support graph, §4.2). One
-source per friction is checked against LAMMPS ``fix addforce`` (``response.lammps_responses``).
+Pours sphere packs in LAMMPS (periodic sides, flat floor; resumable campaigns, frictionless by FIRE, frictional
+by damped dynamics) at mu = 0 and mu = 0.5, measures the stiffness-matrix linear response of ``sources`` grains
+at one height h per pack, bins each pack's mean floor load radially in r/h, and decides on the mean over packs
+with errors by bootstrap over packs: rule R6 of studies/light_cone (ring index and ring radius against √λ of
+the packs' own geometry) for the frictionless packs, its converse for the frictional ones. The mean-field ring
+(§4.2) and the Boussinesq profile, binned on the same annuli, are the exact positive and negative controls of
+the ring index. One source per friction is checked against LAMMPS ``fix addforce``.
 """
 
 import math
@@ -24,42 +27,46 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from nullstress import isostatic as I, meanfield as MF, response as rs  # noqa: E402
-from nullstress.io import read_network, write_network  # noqa: E402
-from nullstress.packing.pour import PourParams, pour  # noqa: E402
+from nullstress import lightcone as LC, meanfield as MF, response as rs, stiffness  # noqa: E402
 
 #: Boussinesq FWHM/h of the continuous profile: (1+ρ²)^(-5/2) = 1/2 at ρ² = 2^(2/5) - 1 (twice the radius).
 BOUSSINESQ_FWHM = 2.0 * math.sqrt(2.0 ** 0.4 - 1.0)
+#: rule R6 of studies/light_cone (README "Verdict rules"): a ring if ring index + 3 sem < RING, at r/(√λ h)
+#: within 1 ± WINDOW (the ±2 sem interval)
+RING, WINDOW = LC.DIP_TWO_PEAKS, LC.CONE_WINDOW
+SRC = "paper §4.2, §6.4"
 
 
 def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def get_pack(p, mu, seed):
-    """Pour (or reuse from results/packs/, not committed) one pack; returns (network, pour seconds)."""
-    name = f"mu{mu:g}_N{p['grains']}_W{p['width']:g}_k{p['kappa']:g}_s{seed}.h5"
-    path = HERE / "results" / "packs" / name
-    if path.exists():
-        net = read_network(path)
-        return net, float(net.metadata.get("wall_time_s", float("nan"))), True
-    t = time.perf_counter()
-    net = pour(PourParams(dim=p["dim"], grains=p["grains"], width=p["width"], sides=p["sides"], friction=mu,
-                          stiffness=p["kappa"], seed=seed, radii=p["radii"]))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_network(path, net, overwrite=True)
-    return net, time.perf_counter() - t, False
+def packs(p, mu):
+    """The packs of one friction from a resumable campaign (frictionless: FIRE; frictional: damped dynamics)."""
+    par = {"dim": 3, "grains": p["grains"], "width": p["width"], "sides": p["sides"], "radii": p["radii"],
+           "friction": float(mu), "stiffness": p["kappa"], "seed": p["seeds"]}
+    if float(mu) == 0.0 and p.get("settle"):
+        par["settle"] = p["settle"]
+    got = C.campaign_packs(HERE, f"mu{mu:g}_{p['size']}", par, timeout=int(p["pack_timeout"]),
+                           run=not p.get("cached"))
+    return [n for _, n in sorted(got, key=lambda t: t[0]["seed"])]
 
 
-def geometric_lambda(net):
-    """λ = τ^011/τ^000 (§4.2) of the geometric tensor on the ``lowest`` support graph; purely geometric, so
-    it exists even where the support graph has loops and the forces are not the isostatic ones."""
-    try:
-        sup = I.support_graph(net, rule="lowest")
-        return float(MF.axial(MF.geometric_tensor(net, sup).tau).lam), ""
-    except Exception as exc:  # noqa: BLE001 -- a reference only; say why it is missing
-        lam = rs.meanfield_lambda(net)
-        return lam, f"geometric tensor failed ({str(exc).splitlines()[0][:100]}); meanfield_lambda: {lam:.3g}"
+def analyse_pack(net, p, edges):
+    """One pack: its mean radial floor profile over ``sources`` stiffness responses, Σ|p|, λ of its own geometry."""
+    K = stiffness.build(net)
+    R = rs.stiffness_responses(net, rs.choose_sources(net, p["sources"], height=p["height"],
+                                                      seed=int(net.metadata.get("seed", 1))), p["eps"], matrix=K)
+    prof = np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0)
+    z = net.coordination()
+    ok = (~net.fixed) & (z >= net.dim + 1)
+    return {"seed": int(net.metadata.get("seed", 0)), "profile": prof, "sources": len(R),
+            "h": float(np.mean([r.h for r in R])), "abs_sum": float(np.mean([r.floor_abs_sum for r in R])),
+            "sum_rule": float(max(abs(r.floor_sum - 1) for r in R)),
+            "above": float(np.mean([r.above_fraction for r in R])),
+            "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "Z": float(z[ok].mean()),
+            "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"]),
+            "residual": float(net.max_residual()), "wall_s": float(net.metadata.get("wall_time_s", float("nan")))}
 
 
 def boussinesq_bins(edges):
@@ -87,117 +94,116 @@ def lammps_check(net, k, p):
     return out, time.perf_counter() - t
 
 
-def mv(m, key):
-    return m[key]["value"], m[key]["sem"]
+def arm(per, centres, n_boot):
+    """Statistics of one friction's packs: the mean profile over packs and its metrics, bootstrap over packs."""
+    prof = np.array([d["profile"] for d in per])
+
+    def fn(idx):
+        m = rs.profile_metrics(centres, prof[idx].mean(0), dim=3)
+        return {"ring_index": m["two_peak_index"], "r_peak": m["peaks_over_h"], "fwhm": m["fwhm_over_h"]}
+    est = LC.bootstrap_packs(fn, len(prof), n_boot)
+    sl = np.sqrt([d["lambda"] for d in per])
+    return {"est": est, "mean": prof.mean(0), "sem": prof.std(0, ddof=1) / np.sqrt(len(prof)) if len(prof) > 1 else
+            np.zeros(prof.shape[1]), "sqrt_lambda": (float(sl.mean()), float(sl.std(ddof=1) / np.sqrt(len(sl)))
+                                                     if len(sl) > 1 else 0.0),
+            "abs_sum": C.mean_sem([d["abs_sum"] for d in per]), "above": C.mean_sem([d["above"] for d in per]),
+            "packs": len(per), "h": float(np.mean([d["h"] for d in per])), "Z": float(np.mean([d["Z"] for d in per])),
+            "top_over_h": float(np.mean([d["top_over_h"] for d in per])), "sum_rule": max(d["sum_rule"] for d in per),
+            "residual": max(d["residual"] for d in per), "wall_s": float(np.nansum([d["wall_s"] for d in per])),
+            "sources": sum(d["sources"] for d in per)}
+
+
+def ring_rule(ri, ri_se, rp, rp_se, sl, sl_se):
+    """R6 at one height against the reference radius ``sl`` (± ``sl_se``): ``(ring, against, r_peak/sl, its sem)``."""
+    r = rp / sl if sl else float("nan")
+    rse = float(np.hypot(rp_se / sl, rp * sl_se / sl ** 2)) if sl else float("nan")
+    ring = ri + 3 * ri_se < RING and np.isfinite(r) and abs(r - 1) + 2 * rse < WINDOW
+    against = ri - 3 * ri_se > RING or not (np.isfinite(r) and abs(r - 1) - 2 * rse <= WINDOW)
+    return bool(ring), bool(against), r, rse
+
+
+def _se(e):
+    return float(e.sem) if np.isfinite(e.sem) else 0.0
 
 
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
+    p["cached"] = bool(args.cached)
     t0 = time.time()
-    edges = None
-    rows, ens, checks, notes = [], {}, [], []
-    for mu in p["friction"]:
-        Rs, lams, infos = [], [], []
-        for seed in p["seeds"]:
-            net, tp, reused = get_pack(p, mu, seed)
-            log(f"pack mu={mu:g} seed={seed}: {net.n_grains} spheres, {net.n_contacts} contacts, "
-                f"top {(net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter:.1f} d, "
-                f"pour {tp:.0f} s{' (reused)' if reused else ''}")
-            # the stiffness path of response.respond (choose_sources + stiffness_responses), kept per
-            # source so that the sources of every seed pool into one ensemble
-            src = rs.choose_sources(net, p["sources"], height=p["height"], seed=seed)
-            Rs += rs.stiffness_responses(net, src, p["eps"])
-            lam, note = geometric_lambda(net)
-            lams.append(lam)
-            if note:
-                notes.append(f"mu={mu:g} seed {seed}: {note}")
-            z = net.coordination()
-            ok = (~net.fixed) & (z >= net.dim + 1)
-            infos.append({"seed": seed, "pour_s": tp, "reused": reused, "Z": float(z[ok].mean()),
-                          "rattlers": int(((~net.fixed) & (z < net.dim + 1)).sum()),
-                          "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net))
-                                              / net.mean_diameter / p["height"])})
-            if p["lammps_check"] and seed == p["seeds"][0]:
-                ch, tl = lammps_check(net, int(p["lammps_check"]), p)
-                log(f"  LAMMPS check mu={mu:g}: {ch} ({tl:.0f} s)")
-                checks += [{"mu": mu, "seconds": tl, **c} for c in ch]
-        # pool every source of every seed into one ensemble (bootstrap errors over sources)
-        E = rs.ensemble(Rs, bin_width=p["bin"], x_max=p["x_max"])
-        edges = E.edges
-        m = E.metrics
-        row = {"mu": mu, "packs": len(infos), "n_sources": len(E.floor), "h": m["h"]["value"],
-               "lambda_geometric": float(np.nanmean(lams)), "sqrt_lambda": float(np.sqrt(np.nanmean(lams))),
-               "Z": float(np.mean([i["Z"] for i in infos])), "top_over_h": infos[0]["top_over_h"],
-               "pour_s": [i["pour_s"] for i in infos], "reused_packs": any(i["reused"] for i in infos)}
-        for key in ("peaks_over_h", "two_peak_index", "fwhm_over_h", "floor_abs_sum", "floor_sum",
-                    "above_fraction", "width_exponent"):
-            row[key], row[key + "_sem"] = mv(m, key)
-        # the floor sum rule per source (the ensemble only gives the mean): worst |Σp - 1|
-        row["max_sum_error"] = float(np.max(np.abs(E.per_source["floor_sum"] - 1.0)))
-        # share of the net floor load inside the light cone r < √λ h (per source, then mean ± sem)
-        inside = [float(r.floor_loads[np.linalg.norm(np.asarray(r.floor_offsets).reshape(len(r.floor_loads), -1),
-                                                     axis=1) < row["sqrt_lambda"] * r.h].sum()) for r in Rs]
-        row["inside_cone"], row["inside_cone_sem"] = float(np.mean(inside)), float(np.std(inside, ddof=1) / np.sqrt(len(inside)))
-        # Boussinesq: load within ρ is 1 - (1 + ρ²)^-3/2
-        row["inside_cone_boussinesq"] = float(1 - (1 + row["lambda_geometric"]) ** -1.5)
-        rows.append(row)
-        ens[mu] = E
-        log(f"mu={mu:g}: peak/h {row['peaks_over_h']:.3g} ± {row['peaks_over_h_sem']:.2g}, ring index "
-            f"{row['two_peak_index']:.3g}, FWHM/h {row['fwhm_over_h']:.3g}, Σ|p| {row['floor_abs_sum']:.3g}, "
-            f"√λ {row['sqrt_lambda']:.3g}")
+    edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / p["bin"])) + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
+    res, checks = {}, []
+    for mu in p["friction"]:
+        nets = packs(p, mu)
+        log(f"mu={mu:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
+        per = [analyse_pack(n, p, edges) for n in nets]
+        res[float(mu)] = arm(per, centres, p["n_boot"])
+        if p["lammps_check"] and nets:
+            ch, tl = lammps_check(nets[0], int(p["lammps_check"]), p)
+            log(f"  LAMMPS check mu={mu:g}: {ch} ({tl:.0f} s)")
+            checks += [{"mu": mu, "seconds": tl, **c} for c in ch]
     pb = boussinesq_bins(edges)
-    bq = rs.profile_metrics(centres, pb, 3)   # Boussinesq binned like the data (same first-bin index)
-    cl = make_claims(rows, checks, bq, p)
-    figs = [figure(ens, rows, edges, pb, p)]
-    sections = tables(rows, checks, bq, notes)
+    bq = rs.profile_metrics(centres, pb, 3)
+    lam0 = res[0.0]["sqrt_lambda"][0] ** 2
+    h0 = res[0.0]["h"]
+    # the mean-field ring (§4.2) of the frictionless packs' λ, smoothed over one grain diameter, binned like the data
+    rf = np.linspace(0, edges[-1], 2001)
+    pm = MF.floor_profile_3d(lam0, 1.0, rf, 1.0 / h0)
+    mfb = np.array([np.trapezoid(pm[(rf >= a) & (rf <= b)] * 2 * np.pi * rf[(rf >= a) & (rf <= b)],
+                                 rf[(rf >= a) & (rf <= b)]) / (np.pi * (b * b - a * a)) for a, b in zip(edges[:-1], edges[1:])])
+    mf = rs.profile_metrics(centres, mfb, 3)
+    controls = {"mean-field ring (§4.2), smoothed d, binned": mf, "Boussinesq half-space, binned": bq}
+    cl = make_claims(res, checks, controls, p)
+    figs = [figure(res, edges, pb, lam0, h0, p)]
+    sections = tables(res, checks, controls, lam0)
     C.write_results(HERE, "response_3d", cl, sections, figs, params=p, seconds=time.time() - t0)
-    for c in cl:
-        print(f"- {c['verdict']}: {c['claim']}\n    {c['measured']}: {C.fmt(c['value'], c['error'])}")
+    print(C.tables([{"study": "response_3d", "claims": cl}]))
 
 
-def make_claims(rows, checks, bq, p):
-    r0 = next(r for r in rows if r["mu"] == 0)
-    rf = [r for r in rows if r["mu"] > 0][-1]
+def make_claims(res, checks, controls, p):
+    r0 = res[0.0]
+    rf = res[max(res)]
+    mu_f = max(res)
     out = []
-    # 1. frictionless: a ring at √λ h (the null-stress light cone in 3D, §4.2 / §6.4)
-    c = r0["sqrt_lambda"]
-    tol = max(2 * (r0["peaks_over_h_sem"] or 0), p["bin"])
-    at_ring = r0["peaks_over_h"] > 0 and abs(r0["peaks_over_h"] - c) <= tol
-    dip = r0["two_peak_index"] + 2 * (r0["two_peak_index_sem"] or 0) < 0.7
-    verdict = "supported" if at_ring and dip else ("partly" if at_ring or dip else "not supported")
+    e0 = r0["est"]
+    sl, ss = r0["sqrt_lambda"]
+    # the radius window is centred on the positive control processed like the data: the mean-field ring of
+    # the packs' λ smoothed over one grain diameter and binned on the same annuli peaks outside √λ h (by about
+    # one smoothing width: 0.95 h against √λ h = 0.78 h at h = 4 d), so bare √λ h would reject an exact ring
+    mf = controls["mean-field ring (§4.2), smoothed d, binned"]
+    r_ref, r_ref_se = mf["peaks_over_h"], mf["peaks_over_h"] * ss / sl if sl else 0.0
+    ring, against, r, rse = ring_rule(e0["ring_index"].value, _se(e0["ring_index"]), e0["r_peak"].value,
+                                      _se(e0["r_peak"]), r_ref, r_ref_se)
+    ctl = "; ".join(f"{k}: ring index {v['two_peak_index']:.3g}, r_peak/h {v['peaks_over_h']:.3g}" for k, v in controls.items())
     out.append(C.claim(
-        "§6.4 in 3D: a frictionless pack carries a point load on a light cone: a floor ring at r = √λ h",
-        f"mu=0: radial peak r/h (√λ = {c:.3g}); ring index p(0)/p(peak) {C.fmt(r0['two_peak_index'], r0['two_peak_index_sem'])}; "
-        f"Σ|p| {C.fmt(r0['floor_abs_sum'], r0['floor_abs_sum_sem'])}",
-        r0["peaks_over_h"], r0["peaks_over_h_sem"],
-        f"peak at √λ = {c:.3g} (± max(2 sem, one bin)), ring index well below 1",
-        verdict,
-        f"h = {r0['h']:.2f} d, {r0['n_sources']} sources; FWHM/h {C.fmt(r0['fwhm_over_h'], r0['fwhm_over_h_sem'])} "
-        f"(Boussinesq binned {bq['fwhm_over_h']:.3g}); Σ|p| = {r0['floor_abs_sum']:.2f} means the response "
-        "alternates in sign (the mean-field 3D ring has a negative interior too, so Σ|p| = 1 is not required). "
-        f"Net load inside r < √λ h: {C.fmt(r0['inside_cone'], r0['inside_cone_sem'])} (Boussinesq "
-        f"{r0['inside_cone_boussinesq']:.3f}; mean-field ring: the whole load at the rim)."))
-    # 2. frictional: one broad Boussinesq-like peak
-    # the 2D study's criterion (response_friction): index > 0.8 and Σ|p| < 1.3
-    single = rf["two_peak_index"] > 0.8 and rf["floor_abs_sum"] < 1.3
-    close = abs(rf["fwhm_over_h"] - bq["fwhm_over_h"]) <= max(0.3 * bq["fwhm_over_h"], 2 * (rf["fwhm_over_h_sem"] or 0))
+        f"§6.4 in 3D at kappa = {p['kappa']:g}, h = {p['height']:g} d: a frictionless pack carries a point load on a floor ring r = √λ h",
+        f"ring index of the mean radial floor profile over packs (mu = 0, h = {r0['h']:.2f} d)", e0["ring_index"].value,
+        e0["ring_index"].sem, f"ring index + 3 sem < {RING} and r_peak/r_ring ± 2 sem inside 1 ± {WINDOW} (R6 of "
+        "studies/light_cone, the radius against the smoothed mean-field ring r_ring)",
+        "supported" if ring else ("not supported" if against else "inconclusive"),
+        f"r_peak/r_ring = {C.fmt(r, rse)} (r_ring/h = {r_ref:.3g}, √λ = {C.fmt(sl, ss)}); FWHM/h "
+        f"{C.fmt(e0['fwhm'].value, e0['fwhm'].sem)}; "
+        f"Σ|p| per pack {C.fmt(*r0['abs_sum'])}; controls of the ring index: {ctl}. The light-cone study's 3D arm "
+        "(kappa 1e5, 1e6, h up to 8 d) is the deeper test", packs=r0["packs"], source=SRC,
+        rule="R6 of studies/light_cone at one height, the radius window centred on the smoothed mean-field ring; "
+             "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window"))
+    ef = rf["est"]
+    ri, rise = ef["ring_index"].value, _se(ef["ring_index"])
     out.append(C.claim(
-        f"§6.4 in 3D: a frictional (mu={rf['mu']:g}) pack spreads the load into one broad peak (Boussinesq)",
-        f"mu={rf['mu']:g}: FWHM/h; ring index {C.fmt(rf['two_peak_index'], rf['two_peak_index_sem'])}, "
-        f"peak r/h {C.fmt(rf['peaks_over_h'], rf['peaks_over_h_sem'])}, Σ|p| {C.fmt(rf['floor_abs_sum'], rf['floor_abs_sum_sem'])}",
-        rf["fwhm_over_h"], rf["fwhm_over_h_sem"],
-        f"one central peak (index ≈ 1), FWHM/h within 30% of Boussinesq {bq['fwhm_over_h']:.3g} (binned; "
-        f"continuous {BOUSSINESQ_FWHM:.3f})",
-        "supported" if single and close else ("partly" if single or close else "not supported"),
-        f"h = {rf['h']:.2f} d, {rf['n_sources']} sources"))
-    # 3. sum rule
-    fs = max(r["max_sum_error"] for r in rows)
+        f"§6.2/§6.4 in 3D: a frictional (mu={mu_f:g}) pack spreads the load into one central peak (elastic)",
+        f"ring index of the mean radial floor profile over packs (mu = {mu_f:g}, h = {rf['h']:.2f} d)", ri,
+        ef["ring_index"].sem, f"one central peak: ring index - 3 sem > {RING} (the converse of R6)",
+        "supported" if ri - 3 * rise > RING else ("not supported" if ri + 3 * rise < RING else "inconclusive"),
+        f"FWHM/h {C.fmt(ef['fwhm'].value, ef['fwhm'].sem)} (Boussinesq half-space binned "
+        f"{controls['Boussinesq half-space, binned']['fwhm_over_h']:.3g}, continuous {BOUSSINESQ_FWHM:.3f}: a surface "
+        f"load on a half-space, reported, not a test); peak r/h {C.fmt(ef['r_peak'].value, ef['r_peak'].sem)}; Σ|p| per pack "
+        f"{C.fmt(*rf['abs_sum'])}", packs=rf["packs"], source="paper §6.2, §6.4",
+        rule="supported if ring index - 3 sem > 0.75, not supported if ring index + 3 sem < 0.75, else inconclusive"))
+    fs = max(v["sum_rule"] for v in res.values())
     out.append(C.claim("sum rule: the floor receives exactly the applied force (every source, both frictions)",
                        "max over sources |Σ p − 1|", fs, None, "< 1e-9 (the stiffness response is balanced to round-off)",
-                       "supported" if fs < 1e-9 else "not supported"))
-    # 4. stiffness response = LAMMPS linear response
+                       "supported" if fs < 1e-9 else "not supported", kind="verification"))
     if checks:
         worst = max(c["rel_L1"] for c in checks)
         out.append(C.claim(
@@ -206,25 +212,30 @@ def make_claims(rows, checks, bq, p):
             "supported" if worst < 1e-2 else ("partly" if worst < 0.1 else "not supported"),
             "; ".join(f"mu={c['mu']:g} source {c['source']} (h={c['h']:.2f}): rel {c['rel_L1']:.2g}, "
                       f"LAMMPS linearity {c['lammps_linearity']:.2g}, contacts changed {c['contacts_changed']}"
-                      for c in checks)))
+                      for c in checks), kind="verification"))
     return out
 
 
-def tables(rows, checks, bq, notes):
-    hdr = ["mu", "packs", "sources", "h (d)", "pile top / h", "Z", "√λ", "peak r/h", "ring index p(0)/p(peak)",
-           "FWHM/h", "Σ|p|", "load inside r<√λh (Boussinesq)", "above frac.", "max |Σp−1|"]
-    body = [[f"{r['mu']:g}", r["packs"], r["n_sources"], f"{r['h']:.2f}", f"{r['top_over_h']:.2f}", f"{r['Z']:.2f}",
-             f"{r['sqrt_lambda']:.3f}", C.fmt(r["peaks_over_h"], r["peaks_over_h_sem"]),
-             C.fmt(r["two_peak_index"], r["two_peak_index_sem"]), C.fmt(r["fwhm_over_h"], r["fwhm_over_h_sem"]),
-             C.fmt(r["floor_abs_sum"], r["floor_abs_sum_sem"]),
-             f"{C.fmt(r['inside_cone'], r['inside_cone_sem'])} ({r['inside_cone_boussinesq']:.3f})", C.fmt(r["above_fraction"], r["above_fraction_sem"]),
-             f"{r['max_sum_error']:.1e}"] for r in rows]
-    body.append(["Boussinesq (binned)", "", "", "", "", "", "", C.fmt(bq["peaks_over_h"]), C.fmt(bq["two_peak_index"]),
-                 f"{bq['fwhm_over_h']:.3g} (continuous {BOUSSINESQ_FWHM:.3f})", "1", "", "", ""])
-    out = "### Floor profiles\n\n" + C.md_table(hdr, body)
-    out += ("\n\nErrors: bootstrap over sources (profile metrics) or standard error over sources (Σ|p|, above "
-            "fraction). Ring index = mean load density in the first radial bin over its maximum. √λ: geometric "
-            "tensor of the `lowest` support graph (§4.2), both frictions.")
+def tables(res, checks, controls, lam0):
+    hdr = ["set", "packs", "sources", "h (d)", "pile top / h", "Z", "√λ", "ring index", "peak r/h", "FWHM/h", "Σ|p|",
+           "above frac.", "max |Σp−1|", "max residual (m g)", "pour s (Σ packs)"]
+    body = []
+    for mu, v in res.items():
+        e = v["est"]
+        body.append([f"mu={mu:g}", v["packs"], v["sources"], f"{v['h']:.2f}", f"{v['top_over_h']:.2f}", f"{v['Z']:.2f}",
+                     C.fmt(*v["sqrt_lambda"]) if np.isfinite(v["sqrt_lambda"][0]) else "–",
+                     C.fmt(e["ring_index"].value, e["ring_index"].sem),
+                     C.fmt(e["r_peak"].value, e["r_peak"].sem), C.fmt(e["fwhm"].value, e["fwhm"].sem),
+                     C.fmt(*v["abs_sum"]), C.fmt(*v["above"]), f"{v['sum_rule']:.1e}", f"{v['residual']:.1e}",
+                     f"{v['wall_s']:.0f}"])
+    for name, m in controls.items():
+        body.append([name, "", "", "", "", "", f"{math.sqrt(lam0):.3f}" if "ring" in name else "",
+                     f"{m['two_peak_index']:.3g}", f"{m['peaks_over_h']:.3g}", f"{m['fwhm_over_h']:.3g}", "", "", "", "", ""])
+    out = "### Floor profiles (mean over packs; ± bootstrap over packs)\n\n" + C.md_table(hdr, body)
+    out += ("\n\nRing index = mean load density in the first radial annulus (0.1 h) over its maximum. √λ: "
+            "`response.meanfield_lambda` of each pack without rattlers, mean ± s.e. over packs. The two control rows are "
+            "exact profiles on the same annuli: the mean-field ring of the frictionless packs' λ (§4.2, smoothed over one "
+            "grain diameter; its interior is negative) and the Boussinesq half-space.")
     if checks:
         out += "\n\n### Stiffness response against LAMMPS fix addforce\n\n" + C.md_table(
             ["mu", "source", "h (d)", "rel. L1 difference", "Σ|p| stiffness", "Σ|p| LAMMPS", "LAMMPS linearity",
@@ -232,25 +243,21 @@ def tables(rows, checks, bq, notes):
             [[f"{c['mu']:g}", c["source"], f"{c['h']:.2f}", f"{c['rel_L1']:.2g}", f"{c['sum_abs_stiffness']:.3f}",
               f"{c['sum_abs_lammps']:.3f}", f"{c['lammps_linearity']:.2g}", c["contacts_changed"],
               f"{c['seconds']:.0f}"] for c in checks])
-    if notes:
-        out += "\n\nNotes: " + "; ".join(notes)
     return out
 
 
-def figure(ens, rows, edges, pb, p):
+def figure(res, edges, pb, lam0, h0, p):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     rf = np.linspace(0, edges[-1], 400)
-    lam0 = next(r for r in rows if r["mu"] == 0)["lambda_geometric"]
-    h = next(r for r in rows if r["mu"] == 0)["h"]
-    for mu, E in ens.items():
-        c = E.centres
+    c = 0.5 * (edges[1:] + edges[:-1])
+    for mu, v in res.items():
         for ax, w in ((axes[0], np.ones_like(c)), (axes[1], 2 * np.pi * c)):
-            ax.errorbar(c, w * E.floor_mean, yerr=w * E.floor_sem, fmt="o-", ms=2, lw=1, capsize=1, label=f"mu={mu:g}")
+            ax.errorbar(c, w * v["mean"], yerr=w * v["sem"], fmt="o-", ms=2, lw=1, capsize=1,
+                        label=f"mu={mu:g} ({v['packs']} packs, ± s.e. over packs)")
     for ax, w in ((axes[0], np.ones_like(rf)), (axes[1], 2 * np.pi * rf)):
-        ax.plot(rf, w * rs.boussinesq(rf), "k--", lw=1, label="Boussinesq")
+        ax.plot(rf, w * rs.boussinesq(rf), "k--", lw=1, label="Boussinesq half-space")
         if np.isfinite(lam0):
-            # mean-field ring (§4.2, 2+1 wave equation) smoothed over one grain diameter (d/h in units of h)
-            ax.plot(rf, w * MF.floor_profile_3d(lam0, 1.0, rf, 1.0 / h), ":", color="tab:gray", lw=1,
+            ax.plot(rf, w * MF.floor_profile_3d(lam0, 1.0, rf, 1.0 / h0), ":", color="tab:gray", lw=1,
                     label="mean-field ring, smoothed d")
             ax.axvline(np.sqrt(lam0), color="tab:gray", lw=0.8, ls="-.", label="r = √λ h")
         ax.axhline(0, color="0.7", lw=0.5)
@@ -259,7 +266,7 @@ def figure(ens, rows, edges, pb, p):
     axes[1].set_ylabel("load per unit r/h:  2π (r/h) p h² / F")
     axes[0].legend(fontsize=7)
     fig.suptitle(f"3D floor response, {p['grains']} spheres, width {p['width']:g} d, kappa {p['kappa']:g}, "
-                 f"h ≈ {h:.1f} d (stiffness-matrix response)", fontsize=9)
+                 f"h ≈ {h0:.1f} d (stiffness-matrix response)", fontsize=9)
     fig.tight_layout()
     return C.savefig(fig, HERE, "profiles_3d.png")
 
