@@ -101,6 +101,43 @@ def test_crossing_depth_closed_form():
     assert LC.crossing_depth(z, 50.0 / z) == np.inf
 
 
+def _paired_sources(h, depths, a, smooth, frac):
+    """Two sources of one pack whose cut profiles at depth z are the same unit load at x = 0 plus and minus a
+    dipole (+η at +s, −η at −s), far apart against the smoothing width w, with η = (a/z)/√2: their mean is the
+    unit load alone and each deviates from it by ‖η(G_s − G_−s)‖/‖G‖ = √2 η = a/z, so D(z) = a/z and ℓ* = a."""
+    from types import SimpleNamespace
+    out = []
+    for sign in (+1.0, -1.0):
+        cuts = {}
+        for fr in LC.lstar_depth_fractions(h, depths):
+            z = fr * h
+            w = max(smooth, frac * z)
+            s, eta = 6.0 * w, (a / z) / np.sqrt(2.0)
+            cuts[fr] = (np.array([0.0, s, -s]), np.array([1.0, sign * eta, -sign * eta]))
+        w = max(smooth, frac * h)
+        s, eta = 6.0 * w, (a / h) / np.sqrt(2.0)
+        out.append(SimpleNamespace(h=h, cuts=cuts, floor_offsets=np.array([0.0, s, -s]),
+                                   floor_loads=np.array([1.0, sign * eta, -sign * eta])))
+    return out
+
+
+def test_lstar_from_responses_closed_form():
+    """ℓ* of cut profiles built so that D(z) = a/z exactly (up to Gaussian overlaps ~e^-36): ℓ* = a, D at every
+    depth, every bootstrap resample of the packs the same (each pack holds both signs), so the error is 0."""
+    depths, h, a = [1.0, 2.0, 4.0, 8.0, 12.0], 16.0, 5.0
+    per_pack = [_paired_sources(h, depths, a, 0.5, 0.1) for _ in range(3)]
+    ls, D = LC.lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=LC.profile_grid(8.0, 1601), n_boot=50)
+    assert ls.value == pytest.approx(a, rel=1e-6)
+    assert ls.sem == pytest.approx(0.0, abs=1e-9)
+    assert sorted(D) == depths + [h]                      # every cut depth above the floor, and the floor itself
+    for z, d in D.items():
+        assert d.value == pytest.approx(a / z, rel=1e-6)
+    # a depth that one pack lacks (its source below the cut) is left out, not filled with the others
+    short = per_pack[:2] + [_paired_sources(10.0, depths, a, 0.5, 0.1)]
+    _, D2 = LC.lstar_from_responses(short, depths, smooth=0.5, frac=0.1, X=LC.profile_grid(8.0, 1601), n_boot=10)
+    assert 12.0 not in D2 and 8.0 in D2
+
+
 def test_triangular_crystal_has_two_rays_at_tan30():
     net, sup = LT.triangular_lattice(40, 20)
     X = LC.profile_grid(2.0, 401)
