@@ -138,6 +138,19 @@ def test_lstar_from_responses_closed_form():
     assert 12.0 not in D2 and 8.0 in D2
 
 
+def test_ring_reference_tends_to_the_bare_ring_and_is_a_ring():
+    """The smoothed, binned mean-field ring: in the fine limit (annuli of 0.01 h, smoothing 0.005 h) its peak is
+    at √λ within one annulus; smoothed over a grain at h = 4 d it is still a ring (negative interior: index < 0)
+    but peaks outside √λ (what the 3D rules' radius window is centred on)."""
+    lam = 0.61
+    _, fine = LC.ring_reference(lam, 40.0, np.linspace(0.0, 2.0, 201), smooth=0.2)
+    assert abs(fine["peaks_over_h"] - np.sqrt(lam)) <= 0.01
+    _, m = LC.ring_reference(lam, 4.0, np.linspace(0.0, 2.0, 21), smooth=1.0)
+    assert m["two_peak_index"] < 0 < m["peaks_over_h"] - np.sqrt(lam)
+    with pytest.raises(InputError):
+        LC.ring_reference(-1.0, 4.0, np.linspace(0.0, 2.0, 21))
+
+
 def test_triangular_crystal_has_two_rays_at_tan30():
     net, sup = LT.triangular_lattice(40, 20)
     X = LC.profile_grid(2.0, 401)

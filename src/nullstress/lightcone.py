@@ -162,6 +162,29 @@ def above_share(network, source) -> float:
     return float(np.count_nonzero((y[:, 0] > ys) & (y[:, 1] > ys)) / n) if n else float("nan")
 
 
+def ring_reference(lam, h, edges, smooth=1.0):
+    """The positive control of the 3D ring statistics: the mean-field floor ring of §4.2 for ``lam`` under a
+    source at height ``h`` (:func:`nullstress.meanfield.floor_profile_3d`, smoothed by a Gaussian of ``smooth``
+    mean diameters), averaged over the radial annuli ``edges`` (units of h) like a pack's binned profile.
+
+    Returns ``(binned profile, metrics)`` (:func:`nullstress.response.profile_metrics`, ``dim=3``): its
+    ``peaks_over_h`` is where a pack with an exact ring smeared over ``smooth`` would put its peak, which is
+    outside ``√λ`` by about one smoothing width (0.95 against 0.78 at h = 4 d, smooth = 1 d).
+    """
+    from .meanfield import floor_profile_3d
+    from .response import profile_metrics
+    e = np.asarray(edges, float)
+    if not (np.isfinite(lam) and lam > 0 and h > 0 and smooth > 0):
+        raise InputError(f"ring_reference: lam={lam!r}, h={h!r}, smooth={smooth!r}; expected positive numbers")
+    out = []
+    for a, b in zip(e[:-1], e[1:]):
+        r = np.linspace(a, b, 41)
+        p = floor_profile_3d(float(lam), 1.0, r, smooth / h)
+        out.append(np.trapezoid(p * 2 * np.pi * r, r) / (np.pi * (b * b - a * a)))
+    prof = np.array(out)
+    return prof, profile_metrics(0.5 * (e[1:] + e[:-1]), prof, 3)
+
+
 # ------------------------------------------------------------------------------------------- errors
 def bootstrap_packs(fn, n_packs, n_boot=400, seed=0):
     """Bootstrap over packs (:func:`nullstress.stats.bootstrap` over the pack indices): ``fn(indices) -> dict

@@ -331,7 +331,9 @@ def arm_3d(p, t0):
                 m = rs.profile_metrics(centres, prof[idx].mean(0), dim=3)
                 return {"ring_index": m["two_peak_index"], "r_peak": m["peaks_over_h"]}
             rows[float(hk)] = LC.bootstrap_packs(fn, len(prof), p["n_boot"])
-        out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(per),
+        out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(per), "edges": edges,
+                    "h_mean": {float(hk): float(np.mean([d["heights"][hk]["h_mean"] for d in per]))
+                               for hk in per[0]["heights"]},
                     "n_wanted": len(p["packs3d"]["seed"]), "seeds": [d["seed"] for d in per],
                     "sum_rule": max(v["sum_rule"] for d in per for v in d["heights"].values())}
         log(f"3D kappa={kap:g}: {len(per)} packs ({time.time() - t0:.0f} s)")
@@ -343,34 +345,46 @@ def ring_claim(res3d, kappas=()):
     table's) has all its packs (``n_wanted``); with fewer it is inconclusive and says how many are there."""
     if not res3d:
         return None
-    notes, on_all, against_all = [], True, True
+    notes, on_all, against_all, tested = [], True, True, 0
     for kap, v in res3d.items():
         sl, ss = v["sqrt_lambda"]
         for h, e in v["rows"].items():
             ri, rp = e["ring_index"], e["r_peak"]
             ring = ri.value + 3 * _s(ri) < DIP_TWO_PEAKS
-            r = rp.value / sl if sl else float("nan")
-            rse = float(np.hypot(_s(rp) / sl, rp.value * ss / sl ** 2)) if sl else float("nan")
+            # the radius against the positive control processed like the data: the mean-field ring of the
+            # packs' λ smoothed over one grain diameter and binned on the same annuli (it peaks ~one smoothing
+            # width outside √λ h; response_3d's quick run showed it before any 3D arm pack existed)
+            ctl = LC.ring_reference(sl ** 2, v["h_mean"].get(h, h), v["edges"], smooth=1.0)[1] if sl else None
+            if ctl is None or not (ctl["peaks_over_h"] > 0 and ctl["two_peak_index"] < DIP_TWO_PEAKS):
+                # at h of about one grain diameter the smoothed ring is itself one central peak: h cannot test it
+                notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}; not tested (the smoothed "
+                             "mean-field ring is no ring at this h)")
+                continue
+            tested += 1
+            sr = ctl["peaks_over_h"]
+            r = rp.value / sr
+            rse = float(np.hypot(_s(rp) / sr, rp.value * ss / (sl * sr)))
             inside = np.isfinite(r) and abs(r - 1) + 2 * rse < CONE_WINDOW
             against = ri.value - 3 * _s(ri) > DIP_TWO_PEAKS or not (np.isfinite(r) and abs(r - 1) - 2 * rse <= CONE_WINDOW)
             on_all &= bool(ring and inside)
             against_all &= bool(against)
-            notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}, r_peak/(√λ h) {C.fmt(r, rse)}")
+            notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}, r_peak/r_ring {C.fmt(r, rse)} "
+                         f"(r_ring/h {sr:.3g}, √λ {sl:.3g})")
     kap = max(res3d)
     hd = max(res3d[kap]["rows"])
     e = res3d[kap]["rows"][hd]["ring_index"]
     short = [f"kappa={k:g}: {res3d[k]['n_packs'] if k in res3d else 0} of "
              f"{next(iter(res3d.values()))['n_wanted']} packs" for k in (kappas or res3d)
              if k not in res3d or res3d[k]["n_packs"] < res3d[k]["n_wanted"]]
-    if short:
+    if short or not tested:
         on_all = against_all = False
         notes.insert(0, "not decided: the arm is incomplete (" + ", ".join(short)
                      + "; studies/light_cone/pour_3d.py makes the rest)")
     return C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                    f"ring index of the mean radial floor profile, kappa = {kap:g}, h = {hd:g} d "
                    f"({res3d[kap]['n_packs']} packs)", e.value, e.sem,
-                   f"rule R6: ring index + 3 sem < {DIP_TWO_PEAKS} and r_peak/(√λ h) ± 2 sem inside 1 ± {CONE_WINDOW} "
-                   "at every h and kappa", "supported" if on_all else ("not supported" if against_all else "inconclusive"),
+                   f"rule R6: ring index + 3 sem < {DIP_TWO_PEAKS} and r_peak/r_ring ± 2 sem inside 1 ± {CONE_WINDOW} "
+                   "at every h and kappa (r_ring: the mean-field ring smoothed over d, binned like the data)", "supported" if on_all else ("not supported" if against_all else "inconclusive"),
                    "; ".join(notes), packs=min(v["n_packs"] for v in res3d.values()), source=SRC_CONE)
 
 
@@ -632,7 +646,7 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
     ring = ring_claim(res3d, [float(k) for k in p['packs3d']['stiffness']] if p.get('packs3d') else ())
     claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                                   "ring index and radius of the mean radial floor profile (3D arm)", None, None,
-                                  "rule R6: ring index + 3 sem < 0.75 and r_peak/(√λ h) ± 2 sem inside 1 ± 0.15",
+                                  "rule R6: ring index + 3 sem < 0.75 and r_peak/r_ring ± 2 sem inside 1 ± 0.15",
                                   "inconclusive", source=SRC_CONE, note= "not run at the quick size (the 3D arm is [full.packs3d])"
                                   if p["size"] == "quick" else "not decided: no 3D pack analysed yet (results/arm3d/; "
                                   "~2e4 spheres per pack, 4 seeds, kappa 1e5 and 1e6, more than one session of "

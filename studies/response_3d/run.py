@@ -148,11 +148,7 @@ def main():
     lam0 = res[0.0]["sqrt_lambda"][0] ** 2
     h0 = res[0.0]["h"]
     # the mean-field ring (§4.2) of the frictionless packs' λ, smoothed over one grain diameter, binned like the data
-    rf = np.linspace(0, edges[-1], 2001)
-    pm = MF.floor_profile_3d(lam0, 1.0, rf, 1.0 / h0)
-    mfb = np.array([np.trapezoid(pm[(rf >= a) & (rf <= b)] * 2 * np.pi * rf[(rf >= a) & (rf <= b)],
-                                 rf[(rf >= a) & (rf <= b)]) / (np.pi * (b * b - a * a)) for a, b in zip(edges[:-1], edges[1:])])
-    mf = rs.profile_metrics(centres, mfb, 3)
+    _, mf = LC.ring_reference(lam0, h0, edges, smooth=1.0)
     controls = {"mean-field ring (§4.2), smoothed d, binned": mf, "Boussinesq half-space, binned": bq}
     cl = make_claims(res, checks, controls, p)
     figs = [figure(res, edges, pb, lam0, h0, p)]
