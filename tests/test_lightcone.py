@@ -99,6 +99,13 @@ def test_crossing_depth_closed_form():
     assert LC.crossing_depth(z, 5.0 / z) == pytest.approx(5.0)        # D = z0 / z crosses 1 at z0
     assert LC.crossing_depth(z, 0.5 / z) == 0.0
     assert LC.crossing_depth(z, 50.0 / z) == np.inf
+    # D starting just below 1 and rising above it before it falls for good: the first crossing is 0, the last
+    # the fall after the deepest D >= 1 (log-linear between 4 and 8: D = 2 -> 0.5 crosses 1 at sqrt(32))
+    Dr = np.array([0.95, 1.5, 2.0, 0.5, 0.25])
+    assert LC.crossing_depth(z, Dr) == 0.0
+    assert LC.crossing_depth(z, Dr, last=True) == pytest.approx(np.sqrt(32.0))
+    assert LC.crossing_depth(z, 0.5 / z, last=True) == 0.0 and LC.crossing_depth(z, 50.0 / z, last=True) == np.inf
+    assert LC.crossing_depth(z, 5.0 / z, last=True) == pytest.approx(5.0)
 
 
 def _paired_sources(h, depths, a, smooth, frac):
@@ -126,15 +133,16 @@ def test_lstar_from_responses_closed_form():
     depth, every bootstrap resample of the packs the same (each pack holds both signs), so the error is 0."""
     depths, h, a = [1.0, 2.0, 4.0, 8.0, 12.0], 16.0, 5.0
     per_pack = [_paired_sources(h, depths, a, 0.5, 0.1) for _ in range(3)]
-    ls, D = LC.lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=LC.profile_grid(8.0, 1601), n_boot=50)
-    assert ls.value == pytest.approx(a, rel=1e-6)
+    ls, D, other = LC.lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=LC.profile_grid(8.0, 1601),
+                                           n_boot=50)
+    assert ls.value == pytest.approx(a, rel=1e-6) and other.value == pytest.approx(a, rel=1e-6)   # one crossing
     assert ls.sem == pytest.approx(0.0, abs=1e-9)
     assert sorted(D) == depths + [h]                      # every cut depth above the floor, and the floor itself
     for z, d in D.items():
         assert d.value == pytest.approx(a / z, rel=1e-6)
     # a depth that one pack lacks (its source below the cut) is left out, not filled with the others
     short = per_pack[:2] + [_paired_sources(10.0, depths, a, 0.5, 0.1)]
-    _, D2 = LC.lstar_from_responses(short, depths, smooth=0.5, frac=0.1, X=LC.profile_grid(8.0, 1601), n_boot=10)
+    _, D2, _ = LC.lstar_from_responses(short, depths, smooth=0.5, frac=0.1, X=LC.profile_grid(8.0, 1601), n_boot=10)
     assert 12.0 not in D2 and 8.0 in D2
 
 

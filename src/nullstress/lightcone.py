@@ -238,29 +238,43 @@ def relative_deviation(single, mean) -> np.ndarray:
     return np.linalg.norm(single - mean[None, :], axis=1) / nm
 
 
-def crossing_depth(depths, D, level=1.0) -> float:
-    """Depth at which ``D(z)`` first falls below ``level`` going down (log-linear interpolation).
+def crossing_depth(depths, D, level=1.0, last=False) -> float:
+    """Depth at which ``D(z)`` falls below ``level`` going down (log-linear interpolation).
 
-    ``0`` if ``D < level`` already at the shallowest depth (ℓ* below the resolution), ``inf`` if never.
+    ``last=False``: the first such fall; ``0`` if ``D < level`` already at the shallowest depth (ℓ* below the
+    resolution). ``last=True``: the fall after the deepest depth with ``D >= level``, i.e. the depth beyond which
+    D stays below ``level``; ``0`` if D is below ``level`` at every depth. Both give ``inf`` if D never falls
+    below ``level``, and agree when D crosses once. They differ where D starts near ``level`` and rises first
+    (the rigidity_length study's kappa = 1e3 packs: D(1 d) = 1.05, then 1.7 at 5 d): there a resample with
+    D(1 d) < 1 gives the first crossing 0.
     """
     z, D = np.asarray(depths, float), np.asarray(D, float)
+
+    def interp(a):
+        la, lb = np.log(D[a]), np.log(D[a + 1])
+        t = (la - np.log(level)) / (la - lb)
+        return float(np.exp(np.log(z[a]) + t * (np.log(z[a + 1]) - np.log(z[a]))))
+    if last:
+        above = np.flatnonzero(D >= level)
+        if not len(above):
+            return 0.0
+        return float("inf") if above[-1] == len(D) - 1 else interp(int(above[-1]))
     if D[0] < level:
         return 0.0
     for a in range(len(z) - 1):
         if D[a] >= level > D[a + 1]:
-            la, lb = np.log(D[a]), np.log(D[a + 1])
-            t = (la - np.log(level)) / (la - lb)
-            return float(np.exp(np.log(z[a]) + t * (np.log(z[a + 1]) - np.log(z[a]))))
+            return interp(a)
     return float("inf")
 
 
-def lstar_estimate(cut_profiles: dict, n_boot=400, seed=0) -> Estimate:
+def lstar_estimate(cut_profiles: dict, n_boot=400, seed=0, last=False) -> Estimate:
     """ℓ* from single-source cut profiles, bootstrap over packs.
 
     ``cut_profiles`` maps a depth ``z`` (below the source, mean diameters) to a list over packs of
     ``(n_sources, nX)`` smoothed single-source profiles on that cut (absolute offsets, the same grid at every
     depth is not needed). For a resample of packs: the ensemble mean at each depth, then the root-mean-square
-    over sources of :func:`relative_deviation`, then :func:`crossing_depth` of ``D(z) = 1``.
+    over sources of :func:`relative_deviation`, then :func:`crossing_depth` of ``D(z) = 1`` (its first or, with
+    ``last``, its last fall through 1). Both are returned, as ``lstar`` (the one asked for) and ``lstar_other``.
     """
     zs = sorted(cut_profiles)
     n_packs = {len(cut_profiles[z]) for z in zs}
@@ -272,7 +286,8 @@ def lstar_estimate(cut_profiles: dict, n_boot=400, seed=0) -> Estimate:
         for z in zs:
             rows = np.concatenate([cut_profiles[z][i] for i in idx])
             D.append(float(np.sqrt(np.mean(relative_deviation(rows, rows.mean(axis=0)) ** 2))))
-        return {"lstar": crossing_depth(zs, D), **{f"D_{z:g}": d for z, d in zip(zs, D)}}
+        return {"lstar": crossing_depth(zs, D, last=last), "lstar_other": crossing_depth(zs, D, last=not last),
+                **{f"D_{z:g}": d for z, d in zip(zs, D)}}
     est = bootstrap_packs(fn, n_packs.pop(), n_boot, seed)
     return est
 
@@ -311,11 +326,12 @@ def cut_profiles(per_pack, depths, smooth, X, frac=0.1) -> dict:
     return out
 
 
-def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=400, seed=0):
+def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=400, seed=0, last=False):
     """ℓ* of one set of packs: :func:`cut_profiles` at the cut ``depths`` below the sources, the floor (depth
     h, from the floor profiles of the same sources), then :func:`lstar_estimate`, bootstrap over packs.
 
-    Returns ``(Estimate of ℓ*, {z: Estimate of D(z)})``.
+    Returns ``(Estimate of ℓ*, {z: Estimate of D(z)}, Estimate of ℓ* by the other definition)``; ``last``: ℓ*
+    is the last fall of D through 1, else the first (:func:`crossing_depth`).
     """
     X = profile_grid(3.0, 301) if X is None else X
     hs = [r.h for R in per_pack for r in R]
@@ -323,8 +339,8 @@ def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=
     cp[float(np.mean(hs))] = [np.array([smooth_profile(r.floor_offsets, r.floor_loads, r.h, X, max(smooth, frac * r.h))
                                         for r in R]) for R in per_pack]
     cp = {z: v for z, v in cp.items() if len(v) == len(per_pack)}
-    est = lstar_estimate(cp, n_boot, seed)
-    return est["lstar"], {z: est[f"D_{z:g}"] for z in sorted(cp)}
+    est = lstar_estimate(cp, n_boot, seed, last=last)
+    return est["lstar"], {z: est[f"D_{z:g}"] for z in sorted(cp)}, est["lstar_other"]
 
 
 # ------------------------------------------------------------------------------------------- bulk

@@ -478,8 +478,8 @@ def main():
     # ℓ*: single-source cut profiles below the deepest sources, bootstrap over packs
     ls, lsD = {}, {}
     for key, per_pack in lstar_resp.items():
-        ls[key], lsD[key] = LC.lstar_from_responses(per_pack, p["lstar_depths"], p["smooth"], p["lstar_smooth"],
-                                                    Xcut, p["n_boot"])
+        ls[key], lsD[key], _ = LC.lstar_from_responses(per_pack, p["lstar_depths"], p["smooth"], p["lstar_smooth"],
+                                                       Xcut, p["n_boot"])
     # ---------------------------------------------------------------- LAMMPS check (one source per kappa)
     checks = {}
     if p.get("lammps_check"):

@@ -94,9 +94,11 @@ def main():
         for net in by[k]:
             per_pack.append(respond(net, p))
         dz = [LC.excess_coordination_bulk(n, p["bulk_margin"]) for n in by[k]]
-        ls, D = LC.lstar_from_responses(per_pack, p["depths"], p["smooth"], p["lstar_smooth"], Xcut, p["n_boot"])
+        ls, D, ls2 = LC.lstar_from_responses(per_pack, p["depths"], p["smooth"], p["lstar_smooth"], Xcut,
+                                             p["n_boot"], last=p["crossing"] == "last")
         fs = max(abs(float(r.floor_sum) - 1) for R in per_pack for r in R)
-        res[k] = {"packs": len(by[k]), "dz": C.mean_sem(dz), "dz_each": dz, "lstar": ls, "D": D, "floor_sum": fs,
+        res[k] = {"packs": len(by[k]), "dz": C.mean_sem(dz), "dz_each": dz, "lstar": ls, "lstar_other": ls2, "D": D,
+                  "floor_sum": fs,
                   "h": float(np.mean([r.h for R in per_pack for r in R])),
                   "residual": max(n.max_residual() for n in by[k])}
         log(f"kappa={k:g}: δZ = {res[k]['dz'][0]:.4g}, ℓ* = {ls.value:.3g} ± {ls.sem:.2g} d ({time.time() - t0:.0f} s)")
@@ -124,19 +126,26 @@ def finish(p, t0, ks, res):
         f"h = {p['height']:g} d", s, se, f"slope ± 2 sem inside [{lo}, {hi}]", verdict,
         "; ".join(f"kappa={k:g}: ℓ* = {C.fmt(e.value, e.sem)} d, 1/δZ = {i:.3g} d, ℓ* δZ = {e.value / i:.3g}"
                   for k, e, i in zip(ks, ls, inv))
-        + ("" if bracketed else "; ℓ* not bracketed by the cuts (0 < ℓ* < h) at every kappa: inconclusive by the rule"),
+        + ("" if bracketed else "; ℓ* not bracketed by the cuts (0 < ℓ* < h) at every kappa: inconclusive by the rule")
+        + f". ℓ* is the {p['crossing']} fall of D(z) through 1 (lightcone.crossing_depth); by the "
+        + ("first" if p["crossing"] == "last" else "last") + " fall, for the record: "
+        + ", ".join(f"{k:g}: {C.fmt(res[k]['lstar_other'].value, res[k]['lstar_other'].sem)} d" for k in ks)
+        + (f"; slope {C.fmt(*slope(inv, [res[k]['lstar_other'] for k in ks]))}"),
         packs=npk, source=SRC,
         rule=f"R4 of studies/light_cone: slope ± 2 sem inside [{lo}, {hi}] supported, wholly outside not supported, "
-             "else inconclusive; inconclusive if ℓ* is not bracketed at some kappa")]
+             f"else inconclusive; inconclusive if ℓ* is not bracketed at some kappa; ℓ* the {p['crossing']} fall of D "
+             "through 1")]
     fs = max(res[k]["floor_sum"] for k in ks)
     claims.append(C.claim("sum rule: the floor receives exactly the applied force (every source)",
                           "max |Σ p - 1| over every source", fs, None, "< 1e-9",
                           "supported" if fs < 1e-9 else "not supported", kind="verification"))
     rows = [[f"{k:g}", res[k]["packs"], C.fmt(*res[k]["dz"]), f"{1 / res[k]['dz'][0]:.3g}",
-             C.fmt(res[k]["lstar"].value, res[k]["lstar"].sem), f"{res[k]['h']:.2f}", f"{res[k]['residual']:.2g}",
+             C.fmt(res[k]["lstar"].value, res[k]["lstar"].sem),
+             C.fmt(res[k]["lstar_other"].value, res[k]["lstar_other"].sem), f"{res[k]['h']:.2f}", f"{res[k]['residual']:.2g}",
              ", ".join(f"{z:g}: {d.value:.2f}" for z, d in res[k]["D"].items())] for k in ks]
     sec = ("### ℓ* per kappa (bootstrap over packs)\n\n" + C.md_table(
-        ["kappa", "packs", "δZ_bulk", "1/δZ (d)", "ℓ* (d)", "source h (d)", "max residual (m g)",
+        ["kappa", "packs", "δZ_bulk", "1/δZ (d)", f"ℓ* (d, {p['crossing']} fall)",
+         f"ℓ* (d, {'first' if p['crossing'] == 'last' else 'last'} fall)", "source h (d)", "max residual (m g)",
          "D(z) at the cut depths z (d)"], rows))
     figs = [plot(p, ks, res, s)]
     C.write_results(HERE, "rigidity_length", claims, sec, figs, p, time.time() - t0)
