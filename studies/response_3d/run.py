@@ -82,7 +82,9 @@ def lammps_check(net, k, p):
     t = time.perf_counter()
     sim, base = rs.lammps_session(net)
     with sim:
-        lam = rs.lammps_responses(sim, base, src, p["eps"])
+        # re-settles to 1e-7 m g: at the packs' own 1e-6 the re-settle's stopping error is ~1e-2 of the
+        # ε = 1e-2 response (studies/light_cone/check_tolerance.py), the size of the difference being checked
+        lam = rs.lammps_responses(sim, base, src, p["eps"], resettle_ftol=1e-7)
     st = rs.stiffness_responses(base, src, p["eps"])
     out = []
     for a, b in zip(st, lam):
@@ -102,15 +104,20 @@ def arm(per, centres, n_boot):
         m = rs.profile_metrics(centres, prof[idx].mean(0), dim=3)
         return {"ring_index": m["two_peak_index"], "r_peak": m["peaks_over_h"], "fwhm": m["fwhm_over_h"]}
     est = LC.bootstrap_packs(fn, len(prof), n_boot)
-    sl = np.sqrt([d["lambda"] for d in per])
+    # √λ over the packs whose λ exists (meanfield_lambda is nan where the pack's τ is degenerate, e.g. a
+    # frictional pack whose grains all have fewer than d + 1 contacts), as light_cone's 3D arm
+    lam = np.array([d["lambda"] for d in per], float)
+    sl = np.sqrt(lam[np.isfinite(lam) & (lam > 0)])
     return {"est": est, "mean": prof.mean(0), "sem": prof.std(0, ddof=1) / np.sqrt(len(prof)) if len(prof) > 1 else
-            np.zeros(prof.shape[1]), "sqrt_lambda": (float(sl.mean()), float(sl.std(ddof=1) / np.sqrt(len(sl)))
-                                                     if len(sl) > 1 else 0.0),
+            np.zeros(prof.shape[1]),
+            "sqrt_lambda": (float(sl.mean()) if len(sl) else float("nan"),
+                            float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0),
             "abs_sum": C.mean_sem([d["abs_sum"] for d in per]), "above": C.mean_sem([d["above"] for d in per]),
             "packs": len(per), "h": float(np.mean([d["h"] for d in per])), "Z": float(np.mean([d["Z"] for d in per])),
             "top_over_h": float(np.mean([d["top_over_h"] for d in per])), "sum_rule": max(d["sum_rule"] for d in per),
             "residual": max(d["residual"] for d in per), "wall_s": float(np.nansum([d["wall_s"] for d in per])),
-            "sources": sum(d["sources"] for d in per)}
+            "sources": sum(d["sources"] for d in per), "lambda_packs": int(len(sl)),
+            "lambda_each": [float(x) for x in lam]}
 
 
 def ring_rule(ri, ri_se, rp, rp_se, sl, sl_se):
@@ -178,7 +185,9 @@ def make_claims(res, checks, controls, p):
         e0["ring_index"].sem, f"ring index + 3 sem < {RING} and r_peak/r_ring ± 2 sem inside 1 ± {WINDOW} (R6 of "
         "studies/light_cone, the radius against the smoothed mean-field ring r_ring)",
         "supported" if ring else ("not supported" if against else "inconclusive"),
-        f"r_peak/r_ring = {C.fmt(r, rse)} (r_ring/h = {r_ref:.3g}, √λ = {C.fmt(sl, ss)}); FWHM/h "
+        f"r_peak/r_ring = {C.fmt(r, rse)} (r_ring/h = {r_ref:.3g}, √λ = {C.fmt(sl, ss)} over the "
+        f"{r0['lambda_packs']} of {r0['packs']} packs whose λ exists: " + ", ".join(f"{x:.3g}" for x in r0["lambda_each"])
+        + "); FWHM/h "
         f"{C.fmt(e0['fwhm'].value, e0['fwhm'].sem)}; "
         f"Σ|p| per pack {C.fmt(*r0['abs_sum'])}; controls of the ring index: {ctl}. The light-cone study's 3D arm "
         "(kappa 1e5, 1e6, h up to 8 d) is the deeper test", packs=r0["packs"], source=SRC,
