@@ -354,7 +354,8 @@ def ring_claim(res3d, kappas=()):
             # the radius against the positive control processed like the data: the mean-field ring of the
             # packs' λ smoothed over one grain diameter and binned on the same annuli (it peaks ~one smoothing
             # width outside √λ h; response_3d's quick run showed it before any 3D arm pack existed)
-            ctl = LC.ring_reference(sl ** 2, v["h_mean"].get(h, h), v["edges"], smooth=1.0)[1] if sl else None
+            ctl = LC.ring_reference(sl ** 2, v["h_mean"].get(h, h), v["edges"], smooth=1.0)[1] \
+                if np.isfinite(sl) and sl > 0 else None
             if ctl is None or not (ctl["peaks_over_h"] > 0 and ctl["two_peak_index"] < DIP_TWO_PEAKS):
                 # at h of about one grain diameter the smoothed ring is itself one central peak: h cannot test it
                 notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}; not tested (the smoothed "
@@ -376,10 +377,13 @@ def ring_claim(res3d, kappas=()):
     short = [f"kappa={k:g}: {res3d[k]['n_packs'] if k in res3d else 0} of "
              f"{next(iter(res3d.values()))['n_wanted']} packs" for k in (kappas or res3d)
              if k not in res3d or res3d[k]["n_packs"] < res3d[k]["n_wanted"]]
-    if short or not tested:
-        on_all = against_all = False
+    if short:
         notes.insert(0, "not decided: the arm is incomplete (" + ", ".join(short)
                      + "; studies/light_cone/pour_3d.py makes the rest)")
+    elif not tested:
+        notes.insert(0, "not decided: no height could test the ring (no λ, or the smoothed control is no ring)")
+    if short or not tested:
+        on_all = against_all = False
     return C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                    f"ring index of the mean radial floor profile, kappa = {kap:g}, h = {hd:g} d "
                    f"({res3d[kap]['n_packs']} packs)", e.value, e.sem,
