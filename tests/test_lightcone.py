@@ -159,6 +159,30 @@ def test_ring_reference_tends_to_the_bare_ring_and_is_a_ring():
         LC.ring_reference(-1.0, 4.0, np.linspace(0.0, 2.0, 21))
 
 
+def test_lstar_slope_closed_form_and_error_propagation():
+    """ℓ* = A (1/δZ)^s exactly gives slope s; with relative errors e of every ℓ*, the propagated error of a
+    three-point least-squares slope is e sqrt(Σ w²)/Σ w² = e / sqrt(Σ w²), w = log x − mean(log x)."""
+    from nullstress.stats import Estimate
+    x = np.array([1.0, 3.0, 9.0])
+    ls = [Estimate(2.0 * v ** 0.8, 0.1 * 2.0 * v ** 0.8, 8) for v in x]
+    s, se = LC.lstar_slope(x, ls)
+    w = np.log(x) - np.log(x).mean()
+    assert s == pytest.approx(0.8) and se == pytest.approx(0.1 / np.sqrt(np.sum(w ** 2)))
+    s2, se2 = LC.lstar_slope(x, ls[:2] + [Estimate(np.inf, np.nan, 8)])   # one ℓ* not bracketed
+    assert s2 == pytest.approx(0.8) and np.isnan(se2)
+
+
+def test_rule_ring_on_the_window_edges():
+    """R6 at one height: a ring at r_ring is on; a central peak or a ring at half the radius is against; an
+    interval that reaches into the window is neither."""
+    from nullstress.stats import Estimate
+    E = lambda v, e: Estimate(v, e, 5)   # noqa: E731
+    assert LC.rule_ring(E(0.2, 0.05), E(0.75, 0.02), 0.75)[:2] == (True, False)
+    assert LC.rule_ring(E(1.0, 0.05), E(0.0, 0.05), 0.75)[:2] == (False, True)
+    assert LC.rule_ring(E(0.2, 0.05), E(0.375, 0.02), 0.75)[:2] == (False, True)
+    assert LC.rule_ring(E(0.2, 0.05), E(0.75, 0.1), 0.75)[:2] == (False, False)
+
+
 def test_triangular_crystal_has_two_rays_at_tan30():
     net, sup = LT.triangular_lattice(40, 20)
     X = LC.profile_grid(2.0, 401)

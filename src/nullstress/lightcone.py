@@ -343,6 +343,21 @@ def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=
     return est["lstar"], {z: est[f"D_{z:g}"] for z in sorted(cp)}, est["lstar_other"]
 
 
+def lstar_slope(inv_dz, lstars):
+    """Slope of log ℓ* against log(1/δZ) over kappa (rule R4) and its error: the bootstrap sems of log ℓ*
+    (independent packs per kappa) propagated through the least-squares fit. ``(nan, nan)``-safe: the error is
+    nan unless every ℓ* is finite and positive and there are at least two kappa."""
+    lv = np.array([e.value for e in lstars], float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se = np.array([e.sem / e.value if np.isfinite(e.value) and e.value > 0 else np.nan for e in lstars], float)
+    s = slope_fit(inv_dz, lv)
+    x = np.log(np.asarray(inv_dz, float))
+    if len(x) < 2 or not (np.all(np.isfinite(se)) and np.all(np.isfinite(lv)) and lv.min() > 0):
+        return s, float("nan")
+    w = x - x.mean()
+    return s, float(np.sqrt(np.sum((w / np.sum(w ** 2)) ** 2 * se ** 2)))
+
+
 # ------------------------------------------------------------------------------------------- bulk
 def excess_coordination_bulk(network, margin=3.0) -> float:
     """``δZ = Z_bulk − 2d``: mean contacts (walls included) of the bulk grains after removing rattlers
@@ -390,6 +405,21 @@ MIN_RESOLVED_DEPTHS = 3
 
 def _sem(e):
     return e.sem if np.isfinite(e.sem) else 0.0
+
+
+def rule_ring(ring_index: Estimate, r_peak: Estimate, r_ring, r_ring_sem=0.0):
+    """Rule R6 (3D ring) at one height: ``(ring, against, r_peak / r_ring, its sem)``.
+
+    A ring if ``ring index + 3 sem < DIP_TWO_PEAKS`` and ``r_peak/r_ring ± 2 sem`` lies inside
+    ``1 ± CONE_WINDOW``; against if ``ring index − 3 sem > DIP_TWO_PEAKS`` or that interval lies wholly outside.
+    ``r_ring`` is the positive control's peak radius (:func:`ring_reference`), not bare √λ.
+    """
+    ri, rp = ring_index, r_peak
+    r = rp.value / r_ring if r_ring else float("nan")
+    rse = float(np.hypot(_sem(rp) / r_ring, rp.value * r_ring_sem / r_ring ** 2)) if r_ring else float("nan")
+    ring = ri.value + 3 * _sem(ri) < DIP_TWO_PEAKS and np.isfinite(r) and abs(r - 1) + 2 * rse < CONE_WINDOW
+    against = ri.value - 3 * _sem(ri) > DIP_TWO_PEAKS or not (np.isfinite(r) and abs(r - 1) - 2 * rse <= CONE_WINDOW)
+    return bool(ring), bool(against), r, rse
 
 
 def profile_resolution(profiles) -> float:

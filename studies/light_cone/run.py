@@ -350,7 +350,6 @@ def ring_claim(res3d, kappas=()):
         sl, ss = v["sqrt_lambda"]
         for h, e in v["rows"].items():
             ri, rp = e["ring_index"], e["r_peak"]
-            ring = ri.value + 3 * _s(ri) < DIP_TWO_PEAKS
             # the radius against the positive control processed like the data: the mean-field ring of the
             # packs' λ smoothed over one grain diameter and binned on the same annuli (it peaks ~one smoothing
             # width outside √λ h; response_3d's quick run showed it before any 3D arm pack existed)
@@ -363,12 +362,9 @@ def ring_claim(res3d, kappas=()):
                 continue
             tested += 1
             sr = ctl["peaks_over_h"]
-            r = rp.value / sr
-            rse = float(np.hypot(_s(rp) / sr, rp.value * ss / (sl * sr)))
-            inside = np.isfinite(r) and abs(r - 1) + 2 * rse < CONE_WINDOW
-            against = ri.value - 3 * _s(ri) > DIP_TWO_PEAKS or not (np.isfinite(r) and abs(r - 1) - 2 * rse <= CONE_WINDOW)
-            on_all &= bool(ring and inside)
-            against_all &= bool(against)
+            ring, against, r, rse = LC.rule_ring(ri, rp, sr, sr * ss / sl)
+            on_all &= ring
+            against_all &= against
             notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}, r_peak/r_ring {C.fmt(r, rse)} "
                          f"(r_ring/h {sr:.3g}, √λ {sl:.3g})")
     kap = max(res3d)
@@ -535,7 +531,6 @@ def save_profiles(X, stats):
 
 
 def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, kappas, H, W, aniso, res3d=None):
-    # ℓ* slope over kappa: joint bootstrap is in lightcone.lstar_slope; here from the estimates
     claims = []
     figs = plots(p, hs, X, arms, stats, ls, lsD, dz, kappas)
     save_profiles(X, stats)
@@ -625,17 +620,7 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                               packs=len(rr), source="paper §4.2"))
     # ℓ* against 1/δZ
     inv = [1.0 / np.mean(dz[k]) for k in kappas]
-    lv = [ls[k].value for k in kappas]
-    sl_ = LC.slope_fit(inv, lv)
-    # error: the bootstrap sems of log ℓ* propagated through the two-or-more-point fit (independent packs per kappa)
-    lse = [ls[k].sem / ls[k].value if ls[k].value and np.isfinite(ls[k].value) and ls[k].value > 0 else np.nan
-           for k in kappas]
-    xl = np.log(inv)
-    if len(kappas) >= 2 and np.all(np.isfinite(lse)) and np.all(np.isfinite(lv)) and min(lv) > 0:
-        wts = xl - xl.mean()
-        sem_s = float(np.sqrt(np.sum((wts / np.sum(wts ** 2)) ** 2 * np.asarray(lse) ** 2)))
-    else:
-        sem_s = float("nan")
+    sl_, sem_s = LC.lstar_slope(inv, [ls[k] for k in kappas])
     lo, hi = LSTAR_WINDOW
     ok_l = np.isfinite(sl_) and np.isfinite(sem_s) and sl_ - 2 * sem_s > lo and sl_ + 2 * sem_s < hi
     bad_l = np.isfinite(sl_) and np.isfinite(sem_s) and (sl_ + 2 * sem_s < lo or sl_ - 2 * sem_s > hi)

@@ -31,8 +31,8 @@ from nullstress import lightcone as LC, meanfield as MF, response as rs, stiffne
 
 #: Boussinesq FWHM/h of the continuous profile: (1+ρ²)^(-5/2) = 1/2 at ρ² = 2^(2/5) - 1 (twice the radius).
 BOUSSINESQ_FWHM = 2.0 * math.sqrt(2.0 ** 0.4 - 1.0)
-#: rule R6 of studies/light_cone (README "Verdict rules"): a ring if ring index + 3 sem < RING, at r/(√λ h)
-#: within 1 ± WINDOW (the ±2 sem interval)
+#: rule R6 of studies/light_cone (README "Verdict rules", lightcone.rule_ring): a ring if ring index + 3 sem <
+#: RING, at r_peak/r_ring within 1 ± WINDOW (the ±2 sem interval)
 RING, WINDOW = LC.DIP_TWO_PEAKS, LC.CONE_WINDOW
 SRC = "paper §4.2, §6.4"
 
@@ -120,19 +120,6 @@ def arm(per, centres, n_boot):
             "lambda_each": [float(x) for x in lam]}
 
 
-def ring_rule(ri, ri_se, rp, rp_se, sl, sl_se):
-    """R6 at one height against the reference radius ``sl`` (± ``sl_se``): ``(ring, against, r_peak/sl, its sem)``."""
-    r = rp / sl if sl else float("nan")
-    rse = float(np.hypot(rp_se / sl, rp * sl_se / sl ** 2)) if sl else float("nan")
-    ring = ri + 3 * ri_se < RING and np.isfinite(r) and abs(r - 1) + 2 * rse < WINDOW
-    against = ri - 3 * ri_se > RING or not (np.isfinite(r) and abs(r - 1) - 2 * rse <= WINDOW)
-    return bool(ring), bool(against), r, rse
-
-
-def _se(e):
-    return float(e.sem) if np.isfinite(e.sem) else 0.0
-
-
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -176,8 +163,7 @@ def make_claims(res, checks, controls, p):
     # one smoothing width: 0.95 h against √λ h = 0.78 h at h = 4 d), so bare √λ h would reject an exact ring
     mf = controls["mean-field ring (§4.2), smoothed d, binned"]
     r_ref, r_ref_se = mf["peaks_over_h"], mf["peaks_over_h"] * ss / sl if sl else 0.0
-    ring, against, r, rse = ring_rule(e0["ring_index"].value, _se(e0["ring_index"]), e0["r_peak"].value,
-                                      _se(e0["r_peak"]), r_ref, r_ref_se)
+    ring, against, r, rse = LC.rule_ring(e0["ring_index"], e0["r_peak"], r_ref, r_ref_se)
     ctl = "; ".join(f"{k}: ring index {v['two_peak_index']:.3g}, r_peak/h {v['peaks_over_h']:.3g}" for k, v in controls.items())
     out.append(C.claim(
         f"§6.4 in 3D at kappa = {p['kappa']:g}, h = {p['height']:g} d: a frictionless pack carries a point load on a floor ring r = √λ h",
@@ -194,7 +180,8 @@ def make_claims(res, checks, controls, p):
         rule="R6 of studies/light_cone at one height, the radius window centred on the smoothed mean-field ring; "
              "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window"))
     ef = rf["est"]
-    ri, rise = ef["ring_index"].value, _se(ef["ring_index"])
+    ri = ef["ring_index"].value
+    rise = float(ef["ring_index"].sem) if np.isfinite(ef["ring_index"].sem) else 0.0
     out.append(C.claim(
         f"§6.2/§6.4 in 3D: a frictional (mu={mu_f:g}) pack spreads the load into one central peak (elastic)",
         f"ring index of the mean radial floor profile over packs (mu = {mu_f:g}, h = {rf['h']:.2f} d)", ri,

@@ -28,6 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from nullstress import lightcone as LC, response as rs, stiffness  # noqa: E402
+from nullstress.packing.pour import PourParams, stiffness_ladder  # noqa: E402
 
 #: rule R4 (README "Verdict rule"): the ±2 sem interval of the slope inside this window; the window of
 #: studies/light_cone's R4, unchanged
@@ -42,6 +43,11 @@ def log(*a):
 def packs(p):
     """``{kappa: [network per seed, by seed]}`` from one continuation per seed (every stage kept)."""
     ks = sorted(float(k) for k in p["kappa"])
+    # the campaign's continuation steps kappa by x10 (nullstress pack --from-stiffness), the last capped
+    ladder = stiffness_ladder(PourParams(stiffness=ks[-1], from_stiffness=ks[0], continuation_factor=p["factor"]))
+    if ladder != ks:
+        raise SystemExit(f"spec kappa {ks}: expected the stages of a continuation from {ks[0]:g} by factor "
+                         f"{p['factor']:g}, {ladder}; fix kappa in spec.toml")
     par = {"dim": 2, "grains": p["grains"], "width": p["width"], "sides": "periodic", "friction": 0.0,
            "stiffness": [ks[-1]], "from_stiffness": ks[0], "stages": "all", "settle": "fire", "seed": p["seeds"]}
     got = C.campaign_packs(HERE, f"ladder_{p['size']}", par, timeout=int(p["pack_timeout"]),
@@ -51,10 +57,6 @@ def packs(p):
         k = float(net.metadata["stiffness"])
         if k in out:
             out[k].append(net)
-    ladder = [float(k) for k in (got[0][1].metadata.get("stiffness_stages") or [])] if got else []
-    if got and sorted(set(ladder) | {ks[-1]}) != ks and len(ladder) >= len(ks):
-        raise SystemExit(f"spec kappa {ks}: the continuation's stages are {ladder}; make kappa the stages of a "
-                         f"continuation from {ks[0]:g} by factor {p['factor']:g}")
     return out
 
 
@@ -64,19 +66,6 @@ def respond(net, p):
     src = rs.choose_sources(net, p["sources"], height=p["height"], seed=int(net.metadata.get("seed", 0) or 0))
     return rs.stiffness_responses(net, src, depth_fractions=LC.lstar_depth_fractions(p["height"], p["depths"]),
                                   matrix=K)
-
-
-def slope(inv, ls):
-    """Slope of log ℓ* against log 1/δZ and its error: the bootstrap sems of log ℓ* (independent packs per
-    kappa) propagated through the least-squares fit, as studies/light_cone's R4."""
-    lv = np.array([e.value for e in ls], float)
-    se = np.array([e.sem / e.value if np.isfinite(e.value) and e.value > 0 else np.nan for e in ls], float)
-    s = LC.slope_fit(inv, lv)
-    x = np.log(np.asarray(inv, float))
-    if len(x) < 2 or not (np.all(np.isfinite(se)) and np.all(np.isfinite(lv)) and lv.min() > 0):
-        return s, float("nan")
-    w = x - x.mean()
-    return s, float(np.sqrt(np.sum((w / np.sum(w ** 2)) ** 2 * se ** 2)))
 
 
 def main():
@@ -108,7 +97,7 @@ def main():
 def finish(p, t0, ks, res):
     inv = [1.0 / res[k]["dz"][0] for k in ks]
     ls = [res[k]["lstar"] for k in ks]
-    s, se = slope(inv, ls)
+    s, se = LC.lstar_slope(inv, ls)
     bracketed = all(np.isfinite(e.value) and 0 < e.value < res[k]["h"] for e, k in zip(ls, ks))
     lo, hi = LSTAR_WINDOW
     if not bracketed or not (np.isfinite(s) and np.isfinite(se)):
@@ -130,7 +119,7 @@ def finish(p, t0, ks, res):
         + f". ℓ* is the {p['crossing']} fall of D(z) through 1 (lightcone.crossing_depth); by the "
         + ("first" if p["crossing"] == "last" else "last") + " fall, for the record: "
         + ", ".join(f"{k:g}: {C.fmt(res[k]['lstar_other'].value, res[k]['lstar_other'].sem)} d" for k in ks)
-        + (f"; slope {C.fmt(*slope(inv, [res[k]['lstar_other'] for k in ks]))}"),
+        + (f"; slope {C.fmt(*LC.lstar_slope(inv, [res[k]['lstar_other'] for k in ks]))}"),
         packs=npk, source=SRC,
         rule=f"R4 of studies/light_cone: slope ± 2 sem inside [{lo}, {hi}] supported, wholly outside not supported, "
              f"else inconclusive; inconclusive if ℓ* is not bracketed at some kappa; ℓ* the {p['crossing']} fall of D "
