@@ -1,6 +1,6 @@
 """Stiffness limit (paper §2, §6.2, §6.4): frictionless packs as kappa -> infinity, counting, forces, response.
 
-``python studies/stiffness_limit/run.py [--quick]``. See README.md.
+``python studies/stiffness_limit/run.py [--quick] [--cached]``. See README.md.
 
 For each contact stiffness kappa = k_n d/(m g) one (or a few) frictionless 2D periodic pours; per pack the
 isostatic excess (N_c + N_w - dM)/M (``ContactNetwork.counts``, rattlers removed), the mean overlap / contact
@@ -27,8 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from nullstress import isostatic as I  # noqa: E402
 from nullstress import response as rs  # noqa: E402
 from nullstress.errors import NullstressError  # noqa: E402
-from nullstress.io import read_network, write_network  # noqa: E402
-from nullstress.packing.pour import PourParams, pour, stiffness_ladder  # noqa: E402
+from nullstress.packing.pour import PourParams, stiffness_ladder  # noqa: E402
 
 
 def log(*a):
@@ -39,48 +38,46 @@ def log(*a):
 
 
 
-def ladder_params(p, seed):
-    """The one pour per seed: a direct pour at the softest kappa, then stiffness continuation through every
-    kappa of the spec (``PourParams.from_stiffness``; issue 12's protocol), each stage static before the next."""
+def ladder(p):
+    """The kappa of one seed's pour: a direct pour at the softest kappa, then stiffness continuation through
+    every kappa of the spec (``PourParams.from_stiffness``; issue 12's protocol), each stage static before the
+    next. Refuses a spec whose kappa are not the stages of that continuation."""
     ks = sorted(float(k) for k in p["kappa"])
-    pp = PourParams(dim=p["dim"], grains=p["grains"], width=p["width"], sides="periodic", stiffness=ks[-1],
-                    from_stiffness=ks[0], continuation_factor=p["factor"], settle=p["settle"], seed=seed,
-                    radii=p["radii"], friction=0.0, ftol=p["ftol"], max_steps=p["max_steps"])
+    pp = PourParams(stiffness=ks[-1], from_stiffness=ks[0], continuation_factor=p["factor"])
     if stiffness_ladder(pp) != ks:
         raise SystemExit(f"spec kappa {ks}: expected the stages of a continuation from {ks[0]:g} by factor "
                          f"{p['factor']:g} (got {stiffness_ladder(pp)}); fix kappa or factor in spec.toml")
-    return pp
+    # the campaign pours with the package's continuation factor and static criterion (nullstress pack)
+    for key, have, want in (("factor", p["factor"], PourParams.continuation_factor), ("ftol", p["ftol"], PourParams.ftol)):
+        if float(have) != float(want):
+            raise SystemExit(f"spec {key} = {have:g}: the campaign's pours use {want:g} (nullstress pack); "
+                             f"set {key} = {want:g} in spec.toml")
+    return ks
 
 
-def get_packs(p, seed):
-    """The static pack of every kappa of one seed's continuation, ``{kappa: ContactNetwork}``.
+def get_packs(p):
+    """``({seed: {kappa: ContactNetwork}}, pour seconds)``: one continuation per seed, every stage kept.
 
-    Each stage is cached in ``results/packs/`` (not committed) as soon as it is static, keyed by every pour
-    parameter; a run stopped inside a ladder continues from its stiffest cached stage (``pour(start=...)``).
+    The pours are one resumable campaign (``results/campaign_ladder_<size>_*``, not committed; ``nullstress
+    pack --from-stiffness K0 --stages all --settle fire``), two seeds at a time; a rerun only redoes the
+    analysis, a run stopped inside a ladder redoes that seed. ``--cached`` pours nothing.
     """
-    pp = ladder_params(p, seed)
-    cache = HERE / "results" / "packs"
-    cache.mkdir(parents=True, exist_ok=True)
-    ks = stiffness_ladder(pp)
-
-    def path(k):
-        return cache / (f"d{p['dim']}_N{p['grains']}_W{p['width']:g}_k{k:g}_s{seed}_ftol{p['ftol']:g}"
-                        f"_{p['radii'].replace(':', '')}_{p['settle']}_from{ks[0]:g}x{p['factor']:g}.h5")
-
-    have = [k for k in ks if path(k).exists()]
-    if len(have) < len(ks):
-        start = read_network(path(have[-1])) if have else None
-        t = time.perf_counter()
-
-        def keep(k, net):
-            write_network(path(k), net)
-            log(f"  seed {seed}: kappa={k:g} static ({net.metadata['lammps_steps']} steps, "
-                f"{time.perf_counter() - t:.0f} s)")
-        net = pour(pp, stage_networks=keep, start=start)
-        write_network(path(ks[-1]), net)
-        log(f"pour seed={seed} N={p['grains']} kappa {ks[0]:g}..{ks[-1]:g}: {time.perf_counter() - t:.0f} s, "
-            f"{net.metadata['lammps_steps']} steps" + (f" (continued from {have[-1]:g})" if have else ""))
-    return {k: read_network(path(k)) for k in ks}, len(have) == len(ks)
+    ks = ladder(p)
+    par = {"dim": p["dim"], "grains": p["grains"], "width": p["width"], "sides": "periodic", "friction": 0.0,
+           "radii": p["radii"], "stiffness": [ks[-1]], "from_stiffness": ks[0], "stages": "all",
+           "settle": p["settle"], "max_steps": int(p["max_steps"]), "seed": list(p["seeds"])}
+    name = f"ladder_{p['size']}"
+    got = C.campaign_packs(HERE, name, par, timeout=int(p["pack_timeout"]), run=not p.get("cached"))
+    out = {}
+    for sp, net in got:
+        k = float(net.metadata["stiffness"])
+        if k in ks:
+            out.setdefault(int(sp["seed"]), {})[k] = net
+    missing = [s for s in p["seeds"] if len(out.get(s, {})) < len(ks)]
+    if missing:
+        log(f"warning: seeds {missing} have not every kappa of {ks} yet (campaign {name}): left out")
+    done = {s: out[s] for s in p["seeds"] if s not in missing}
+    return done, C.campaign_seconds(HERE, name, par, timeout=int(p["pack_timeout"]))
 
 
 def measure(raw, p):
@@ -126,11 +123,10 @@ def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
     t0 = time.time()
-    recs, pour_s, cached_s = [], {}, 0.0
-    for s in p["seeds"]:
-        packs, cached = get_packs(p, s)
-        if cached:   # the seed's recorded ladder time counts in the run time (the cost of a fresh run)
-            cached_s += float(packs[max(packs)].metadata.get("wall_time_s", 0.0))
+    p["cached"] = bool(args.cached)
+    recs, pour_s = [], {}
+    by_seed, campaign_s = get_packs(p)
+    for s, packs in sorted(by_seed.items()):
         for k in sorted(packs):
             raw = packs[k]
             # LAMMPS wall time of the ladder up to this stage, as recorded when it was made
@@ -280,10 +276,11 @@ def main():
            + "\n\n### Floor response (stiffness matrix, sources pooled; ± bootstrap s.e.)\n\n"
            + C.md_table(["kappa", "h (d)", "FWHM/h", "two-peak index", "Σ|p|", "peak/h", "√λ (mean field)",
                          "1/δZ bulk (d)", "1/(2·excess) (d)", "Σp"], rrows))
-    # seconds: this run plus the recorded wall time of the cached pours it reused (the cost of a fresh run)
-    C.write_results(HERE, "stiffness_limit", claims, sec + f"\n\nPours reused from results/packs/: {cached_s:.0f} s "
-                    "of their recorded LAMMPS time is included in the run time above.", figs, p,
-                    time.time() - t0 + cached_s)
+    # seconds: the analysis of this run plus the campaign's recorded pour time (the cost of a fresh run,
+    # however many sittings the pours took)
+    C.write_results(HERE, "stiffness_limit", claims, sec + f"\n\nThe run time above includes the campaign's "
+                    f"recorded pour time, {campaign_s:.0f} s (results/campaign_ladder_{p['size']}_*).", figs, p,
+                    time.time() - t0 + campaign_s)
     print(C.tables([{"study": "stiffness_limit", "claims": claims}]))
     print(sec)
 
