@@ -28,6 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from nullstress import lightcone as LC, meanfield as MF, response as rs, stiffness  # noqa: E402
+from nullstress.packing.pour import PourParams, stiffness_ladder  # noqa: E402
 
 #: Boussinesq FWHM/h of the continuous profile: (1+ρ²)^(-5/2) = 1/2 at ρ² = 2^(2/5) - 1 (twice the radius).
 BOUSSINESQ_FWHM = 2.0 * math.sqrt(2.0 ** 0.4 - 1.0)
@@ -41,15 +42,43 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def packs(p, mu):
-    """The packs of one friction from a resumable campaign (frictionless: FIRE; frictional: damped dynamics)."""
+def packs_parameters(p, mu):
+    """The campaign parameters of one friction's packs (frictionless: FIRE; frictional: damped dynamics)."""
     par = {"dim": 3, "grains": p["grains"], "width": p["width"], "sides": p["sides"], "radii": p["radii"],
            "friction": float(mu), "stiffness": p["kappa"], "seed": p["seeds"]}
     if float(mu) == 0.0 and p.get("settle"):
         par["settle"] = p["settle"]
-    got = C.campaign_packs(HERE, f"mu{mu:g}_{p['size']}", par, timeout=int(p["pack_timeout"]),
+    return par
+
+
+def packs(p, mu):
+    """The packs of one friction from a resumable campaign (frictionless: FIRE; frictional: damped dynamics)."""
+    got = C.campaign_packs(HERE, f"mu{mu:g}_{p['size']}", packs_parameters(p, mu), timeout=int(p["pack_timeout"]),
                            run=not p.get("cached"))
     return [n for _, n in sorted(got, key=lambda t: t[0]["seed"])]
+
+
+def ladder_parameters(p):
+    """The stiffness arm's campaign parameters (README): the frictionless seeds poured as :func:`packs` pours
+    them, then continued to every kappa of ``ladder_kappa`` (stages x10, ``--stages all``)."""
+    ks = [float(p["kappa"])] + sorted(float(k) for k in p["ladder_kappa"])
+    got = stiffness_ladder(PourParams(stiffness=ks[-1], from_stiffness=ks[0]))
+    if got != ks:
+        raise SystemExit(f"spec ladder_kappa {ks[1:]}: expected the stages of a continuation from kappa = {ks[0]:g} "
+                         f"by factor 10, {got[1:]}; fix ladder_kappa in spec.toml")
+    return {"dim": 3, "grains": p["grains"], "width": p["width"], "sides": p["sides"], "radii": p["radii"],
+            "friction": 0.0, "stiffness": [ks[-1]], "from_stiffness": ks[0], "stages": "all",
+            "settle": p["settle"], "seed": p["seeds"]}
+
+
+def ladder_packs(p):
+    """``{kappa: [network per seed, by seed]}`` of the stiffness arm, its kappa = ``p["kappa"]`` stage included."""
+    got = C.campaign_packs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]),
+                           run=not p.get("cached"))
+    out = {}
+    for sp, net in sorted(got, key=lambda t: t[0]["seed"]):
+        out.setdefault(float(net.metadata["stiffness"]), []).append(net)
+    return out
 
 
 def analyse_pack(net, p, edges):
@@ -127,9 +156,11 @@ def main():
     t0 = time.time()
     edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / p["bin"])) + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
-    res, checks = {}, []
+    res, checks, direct0 = {}, [], []
     for mu in p["friction"]:
         nets = packs(p, mu)
+        if float(mu) == 0.0:
+            direct0 = nets
         log(f"mu={mu:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
         per = [analyse_pack(n, p, edges) for n in nets]
         res[float(mu)] = arm(per, centres, p["n_boot"])
@@ -137,6 +168,14 @@ def main():
             ch, tl = lammps_check(nets[0], int(p["lammps_check"]), p)
             log(f"  LAMMPS check mu={mu:g}: {ch} ({tl:.0f} s)")
             checks += [{"mu": mu, "seconds": tl, **c} for c in ch]
+    # the stiffness arm (README): the frictionless seeds continued to stiffer kappa
+    lad = ladder_packs(p) if p.get("ladder_kappa") else {}
+    stiff = {}
+    for k in sorted(float(x) for x in p.get("ladder_kappa", [])):
+        if lad.get(k):
+            stiff[k] = arm([analyse_pack(n, p, edges) for n in lad[k]], centres, p["n_boot"])
+            log(f"kappa={k:g}: {len(lad[k])} packs ({time.time() - t0:.0f} s)")
+    same = identical_stage(direct0, lad.get(float(p["kappa"]), []))
     pb = boussinesq_bins(edges)
     bq = rs.profile_metrics(centres, pb, 3)
     lam0 = res[0.0]["sqrt_lambda"][0] ** 2
@@ -144,29 +183,43 @@ def main():
     # the mean-field ring (§4.2) of the frictionless packs' λ, smoothed over one grain diameter, binned like the data
     _, mf = LC.ring_reference(lam0, h0, edges, smooth=1.0)
     controls = {"mean-field ring (§4.2), smoothed d, binned": mf, "Boussinesq half-space, binned": bq}
-    cl = make_claims(res, checks, controls, p)
-    figs = [figure(res, edges, pb, lam0, h0, p)]
-    sections = tables(res, checks, controls, lam0)
-    C.write_results(HERE, "response_3d", cl, sections, figs, params=p, seconds=time.time() - t0)
+    # each stiffer kappa's own positive control (its packs' λ)
+    stiff_ctl = {k: LC.ring_reference(v["sqrt_lambda"][0] ** 2, v["h"], edges, smooth=1.0)[1] for k, v in stiff.items()}
+    cl = make_claims(res, checks, controls, p, stiff, stiff_ctl, same)
+    figs = [figure(res, edges, pb, lam0, h0, p, stiff)]
+    sections = tables(res, checks, controls, lam0, stiff, stiff_ctl, same, p)
+    pour_s = sum(C.campaign_seconds(HERE, f"mu{mu:g}_{p['size']}", packs_parameters(p, mu), timeout=int(p["pack_timeout"]))
+                 for mu in p["friction"])
+    if p.get("ladder_kappa"):
+        pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]))
+    sections += (f"\n\nRun time: {time.time() - t0:.0f} s of analysis here plus {pour_s:.0f} s of pours recorded by "
+                 "the campaigns (however many sittings they took); the seconds above are their sum.")
+    C.write_results(HERE, "response_3d", cl, sections, figs, params=p, seconds=time.time() - t0 + pour_s)
     print(C.tables([{"study": "response_3d", "claims": cl}]))
 
 
-def make_claims(res, checks, controls, p):
-    r0 = res[0.0]
-    rf = res[max(res)]
-    mu_f = max(res)
-    out = []
+def identical_stage(direct, stage):
+    """``(identical, compared)``: how many of the ladder's kappa = ``kappa`` stages are bit-identical (positions
+    and contact forces) to the direct pack of the same seed (README: the verification of the shared history)."""
+    by = {int(n.metadata["seed"]): n for n in direct}
+    pairs = [(by[int(n.metadata["seed"])], n) for n in stage if int(n.metadata["seed"]) in by]
+    same = sum(np.array_equal(a.positions, b.positions) and np.array_equal(a.normal_forces, b.normal_forces)
+               for a, b in pairs)
+    return int(same), len(pairs)
+
+
+def ring_claim(r0, mf, kappa, p, ctl, note=""):
+    """The frictionless ring row at one kappa (README: R6 at one height, the radius against the smoothed
+    mean-field ring of these packs' own λ); the same rule at every kappa."""
     e0 = r0["est"]
     sl, ss = r0["sqrt_lambda"]
     # the radius window is centred on the positive control processed like the data: the mean-field ring of
     # the packs' λ smoothed over one grain diameter and binned on the same annuli peaks outside √λ h (by about
     # one smoothing width: 0.95 h against √λ h = 0.78 h at h = 4 d), so bare √λ h would reject an exact ring
-    mf = controls["mean-field ring (§4.2), smoothed d, binned"]
     r_ref, r_ref_se = mf["peaks_over_h"], mf["peaks_over_h"] * ss / sl if sl else 0.0
     ring, against, r, rse = LC.rule_ring(e0["ring_index"], e0["r_peak"], r_ref, r_ref_se)
-    ctl = "; ".join(f"{k}: ring index {v['two_peak_index']:.3g}, r_peak/h {v['peaks_over_h']:.3g}" for k, v in controls.items())
-    out.append(C.claim(
-        f"§6.4 in 3D at kappa = {p['kappa']:g}, h = {p['height']:g} d: a frictionless pack carries a point load on a floor ring r = √λ h",
+    return C.claim(
+        f"§6.4 in 3D at kappa = {kappa:g}, h = {p['height']:g} d: a frictionless pack carries a point load on a floor ring r = √λ h",
         f"ring index of the mean radial floor profile over packs (mu = 0, h = {r0['h']:.2f} d)", e0["ring_index"].value,
         e0["ring_index"].sem, f"ring index + 3 sem < {RING} and r_peak/r_ring ± 2 sem inside 1 ± {WINDOW} (R6 of "
         "studies/light_cone, the radius against the smoothed mean-field ring r_ring)",
@@ -175,10 +228,25 @@ def make_claims(res, checks, controls, p):
         f"{r0['lambda_packs']} of {r0['packs']} packs whose λ exists: " + ", ".join(f"{x:.3g}" for x in r0["lambda_each"])
         + "); FWHM/h "
         f"{C.fmt(e0['fwhm'].value, e0['fwhm'].sem)}; "
-        f"Σ|p| per pack {C.fmt(*r0['abs_sum'])}; controls of the ring index: {ctl}. The light-cone study's 3D arm "
-        "(kappa 1e5, 1e6, h up to 8 d) is the deeper test", packs=r0["packs"], source=SRC,
+        f"Σ|p| per pack {C.fmt(*r0['abs_sum'])}; controls of the ring index: {ctl}{note}", packs=r0["packs"], source=SRC,
         rule="R6 of studies/light_cone at one height, the radius window centred on the smoothed mean-field ring; "
-             "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window"))
+             "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window")
+
+
+def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0)):
+    stiff, stiff_ctl = stiff or {}, stiff_ctl or {}
+    rf = res[max(res)]
+    mu_f = max(res)
+    mf = controls["mean-field ring (§4.2), smoothed d, binned"]
+    ctl = "; ".join(f"{k}: ring index {v['two_peak_index']:.3g}, r_peak/h {v['peaks_over_h']:.3g}" for k, v in controls.items())
+    out = [ring_claim(res[0.0], mf, p["kappa"], p, ctl, ". The stiffness arm (kappa "
+                      + ", ".join(f"{k:g}" for k in p.get("ladder_kappa", [])) + ", the same seeds continued) and the "
+                      "light-cone study's 3D arm (kappa 1e5, 1e6, h up to 8 d) are the deeper tests")]
+    for k, v in stiff.items():
+        c = stiff_ctl[k]
+        out.append(ring_claim(v, c, k, p, f"mean-field ring of these packs' λ, smoothed d, binned: ring index "
+                              f"{c['two_peak_index']:.3g}, r_peak/h {c['peaks_over_h']:.3g}",
+                              f". The same {v['packs']} seeds as kappa = {p['kappa']:g}, continued (README: the stiffness arm)"))
     ef = rf["est"]
     ri = ef["ring_index"].value
     rise = float(ef["ring_index"].sem) if np.isfinite(ef["ring_index"].sem) else 0.0
@@ -192,8 +260,14 @@ def make_claims(res, checks, controls, p):
         f"load on a half-space, reported, not a test); peak r/h {C.fmt(ef['r_peak'].value, ef['r_peak'].sem)}; Σ|p| per pack "
         f"{C.fmt(*rf['abs_sum'])}", packs=rf["packs"], source="paper §6.2, §6.4",
         rule="supported if ring index - 3 sem > 0.75, not supported if ring index + 3 sem < 0.75, else inconclusive"))
-    fs = max(v["sum_rule"] for v in res.values())
-    out.append(C.claim("sum rule: the floor receives exactly the applied force (every source, both frictions)",
+    if same[1]:
+        out.append(C.claim(
+            f"the stiffness arm shares the kappa = {p['kappa']:g} packs' history (each ladder's first stage is the direct pack)",
+            "ladder stages bit-identical to the direct pack of their seed (positions and contact forces)", same[0],
+            None, f"all {same[1]}", "supported" if same[0] == same[1] else "not supported", f"{same[0]} of {same[1]}",
+            kind="verification"))
+    fs = max(v["sum_rule"] for v in list(res.values()) + list(stiff.values()))
+    out.append(C.claim("sum rule: the floor receives exactly the applied force (every source, both frictions, every kappa)",
                        "max over sources |Σ p − 1|", fs, None, "< 1e-9 (the stiffness response is balanced to round-off)",
                        "supported" if fs < 1e-9 else "not supported", kind="verification"))
     if checks:
@@ -208,13 +282,20 @@ def make_claims(res, checks, controls, p):
     return out
 
 
-def tables(res, checks, controls, lam0):
+def sets(res, p, stiff):
+    """Every measured set, labelled, in table order: both frictions at kappa, then the stiffness arm."""
+    out = {f"mu={mu:g}" + (f", kappa={p['kappa']:g}" if stiff and mu == 0 else ""): v for mu, v in res.items()}
+    out.update({f"mu=0, kappa={k:g}": v for k, v in (stiff or {}).items()})
+    return out
+
+
+def tables(res, checks, controls, lam0, stiff=None, stiff_ctl=None, same=(0, 0), p=None):
     hdr = ["set", "packs", "sources", "h (d)", "pile top / h", "Z", "√λ", "ring index", "peak r/h", "FWHM/h", "Σ|p|",
            "above frac.", "max |Σp−1|", "max residual (m g)", "pour s (Σ packs)"]
     body = []
-    for mu, v in res.items():
+    for name, v in sets(res, p, stiff).items():
         e = v["est"]
-        body.append([f"mu={mu:g}", v["packs"], v["sources"], f"{v['h']:.2f}", f"{v['top_over_h']:.2f}", f"{v['Z']:.2f}",
+        body.append([name, v["packs"], v["sources"], f"{v['h']:.2f}", f"{v['top_over_h']:.2f}", f"{v['Z']:.2f}",
                      C.fmt(*v["sqrt_lambda"]) if np.isfinite(v["sqrt_lambda"][0]) else "–",
                      C.fmt(e["ring_index"].value, e["ring_index"].sem),
                      C.fmt(e["r_peak"].value, e["r_peak"].sem), C.fmt(e["fwhm"].value, e["fwhm"].sem),
@@ -223,11 +304,19 @@ def tables(res, checks, controls, lam0):
     for name, m in controls.items():
         body.append([name, "", "", "", "", "", f"{math.sqrt(lam0):.3f}" if "ring" in name else "",
                      f"{m['two_peak_index']:.3g}", f"{m['peaks_over_h']:.3g}", f"{m['fwhm_over_h']:.3g}", "", "", "", "", ""])
+    for k, m in (stiff_ctl or {}).items():
+        body.append([f"mean-field ring of the kappa={k:g} packs' λ, smoothed d, binned", "", "", "", "", "",
+                     C.fmt(*stiff[k]["sqrt_lambda"]), f"{m['two_peak_index']:.3g}", f"{m['peaks_over_h']:.3g}",
+                     f"{m['fwhm_over_h']:.3g}", "", "", "", "", ""])
     out = "### Floor profiles (mean over packs; ± bootstrap over packs)\n\n" + C.md_table(hdr, body)
     out += ("\n\nRing index = mean load density in the first radial annulus (0.1 h) over its maximum. √λ: "
             "`response.meanfield_lambda` of each pack without rattlers, mean ± s.e. over packs. The two control rows are "
             "exact profiles on the same annuli: the mean-field ring of the frictionless packs' λ (§4.2, smoothed over one "
             "grain diameter; its interior is negative) and the Boussinesq half-space.")
+    if stiff:
+        out += (f" The stiffness arm's rows (kappa {', '.join(f'{k:g}' for k in stiff)}) are the same seeds continued "
+                f"from kappa = {p['kappa']:g} (README); their pour seconds are each ladder's time up to that stage, summed "
+                f"over packs; {same[0]} of {same[1]} ladders' kappa = {p['kappa']:g} stages are bit-identical to the direct packs.")
     if checks:
         out += "\n\n### Stiffness response against LAMMPS fix addforce\n\n" + C.md_table(
             ["mu", "source", "h (d)", "rel. L1 difference", "Σ|p| stiffness", "Σ|p| LAMMPS", "LAMMPS linearity",
@@ -238,26 +327,27 @@ def tables(res, checks, controls, lam0):
     return out
 
 
-def figure(res, edges, pb, lam0, h0, p):
+def figure(res, edges, pb, lam0, h0, p, stiff=None):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     rf = np.linspace(0, edges[-1], 400)
     c = 0.5 * (edges[1:] + edges[:-1])
-    for mu, v in res.items():
+    for name, v in sets(res, p, stiff).items():
         for ax, w in ((axes[0], np.ones_like(c)), (axes[1], 2 * np.pi * c)):
             ax.errorbar(c, w * v["mean"], yerr=w * v["sem"], fmt="o-", ms=2, lw=1, capsize=1,
-                        label=f"mu={mu:g} ({v['packs']} packs, ± s.e. over packs)")
+                        label=f"{name} ({v['packs']} packs, ± s.e. over packs)")
     for ax, w in ((axes[0], np.ones_like(rf)), (axes[1], 2 * np.pi * rf)):
         ax.plot(rf, w * rs.boussinesq(rf), "k--", lw=1, label="Boussinesq half-space")
         if np.isfinite(lam0):
             ax.plot(rf, w * MF.floor_profile_3d(lam0, 1.0, rf, 1.0 / h0), ":", color="tab:gray", lw=1,
-                    label="mean-field ring, smoothed d")
+                    label=f"mean-field ring (kappa {p['kappa']:g} packs' λ), smoothed d")
             ax.axvline(np.sqrt(lam0), color="tab:gray", lw=0.8, ls="-.", label="r = √λ h")
         ax.axhline(0, color="0.7", lw=0.5)
         ax.set_xlabel("r / h")
     axes[0].set_ylabel("floor load density  p h² / F")
     axes[1].set_ylabel("load per unit r/h:  2π (r/h) p h² / F")
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"3D floor response, {p['grains']} spheres, width {p['width']:g} d, kappa {p['kappa']:g}, "
+    fig.suptitle(f"3D floor response, {p['grains']} spheres, width {p['width']:g} d, kappa {p['kappa']:g}"
+                 + (f" (frictionless also {', '.join(f'{k:g}' for k in stiff)})" if stiff else "") + ", "
                  f"h ≈ {h0:.1f} d (stiffness-matrix response)", fontsize=9)
     fig.tight_layout()
     return C.savefig(fig, HERE, "profiles_3d.png")
