@@ -244,9 +244,14 @@ def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0
                       "light-cone study's 3D arm (kappa 1e5, 1e6, h up to 8 d) are the deeper tests")]
     for k, v in stiff.items():
         c = stiff_ctl[k]
-        out.append(ring_claim(v, c, k, p, f"mean-field ring of these packs' λ, smoothed d, binned: ring index "
-                              f"{c['two_peak_index']:.3g}, r_peak/h {c['peaks_over_h']:.3g}",
-                              f". The same {v['packs']} seeds as kappa = {p['kappa']:g}, continued (README: the stiffness arm)"))
+        row = ring_claim(v, c, k, p, f"mean-field ring of these packs' λ, smoothed d, binned: ring index "
+                         f"{c['two_peak_index']:.3g}, r_peak/h {c['peaks_over_h']:.3g}",
+                         f". The same {v['packs']} seeds as kappa = {p['kappa']:g}, continued (README: the stiffness arm)")
+        if v["packs"] < len(p["seeds"]):   # README: decided on every seed of the spec, not on the first to finish
+            row["note"] = (f"kappa={k:g}: {v['packs']} of {len(p['seeds'])} packs so far: not decided (the rule "
+                           f"needs every seed; rerun to finish the campaign); would read {row['verdict']}; " + row["note"])
+            row["verdict"] = "inconclusive"
+        out.append(row)
     ef = rf["est"]
     ri = ef["ring_index"].value
     rise = float(ef["ring_index"].sem) if np.isfinite(ef["ring_index"].sem) else 0.0
