@@ -192,10 +192,31 @@ def main():
                  for mu in p["friction"])
     if p.get("ladder_kappa"):
         pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]))
+    if p.get("ladder_kappa"):
+        sections += ladder_failures(p)
     sections += (f"\n\nRun time: {time.time() - t0:.0f} s of analysis here plus {pour_s:.0f} s of pours recorded by "
                  "the campaigns (however many sittings they took); the seconds above are their sum.")
     C.write_results(HERE, "response_3d", cl, sections, figs, params=p, seconds=time.time() - t0 + pour_s)
     print(C.tables([{"study": "response_3d", "claims": cl}]))
+
+
+def ladder_failures(p) -> str:
+    """The stiffness arm's campaign jobs without a final pack, with the reason their job document records
+    (the last line of the error), as a results section; "" when every ladder finished."""
+    rows = []
+    for sp, path, doc in C.campaign_jobs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), ("pack",),
+                                         timeout=int(p["ladder_timeout"]), run=False):
+        if (path / "pack.h5").exists():
+            continue
+        fail = doc.get("failures", {}).get("pack", {})
+        why = str(fail.get("error", "not run yet")).strip().splitlines()[-1]
+        stages = sorted(float(f.name[len("pack.kappa"):-len(".h5")]) for f in path.glob("pack.kappa*.h5"))
+        rows.append([sp["seed"], ", ".join(f"{k:g}" for k in stages) or "none", fail.get("count", 0),
+                     f"{float(fail.get('seconds', 0.0)):.0f}", why])
+    if not rows:
+        return ""
+    return ("\n\n### Stiffness-arm ladders without a final pack\n\n"
+            + C.md_table(["seed", "finished stages (kappa)", "failed attempts", "seconds of the last attempt", "reason"], rows))
 
 
 def identical_stage(direct, stage):
@@ -248,8 +269,9 @@ def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0
                          f"{c['two_peak_index']:.3g}, r_peak/h {c['peaks_over_h']:.3g}",
                          f". The same {v['packs']} seeds as kappa = {p['kappa']:g}, continued (README: the stiffness arm)")
         if v["packs"] < len(p["seeds"]):   # README: decided on every seed of the spec, not on the first to finish
-            row["note"] = (f"kappa={k:g}: {v['packs']} of {len(p['seeds'])} packs so far: not decided (the rule "
-                           f"needs every seed; rerun to finish the campaign); would read {row['verdict']}; " + row["note"])
+            row["note"] = (f"kappa={k:g}: {v['packs']} of {len(p['seeds'])} packs: not decided (the rule needs every "
+                           f"seed; the missing seeds' campaign jobs failed or are unfinished, their reasons on run.py's "
+                           f"stderr and in the study README); would read {row['verdict']}; " + row["note"])
             row["verdict"] = "inconclusive"
         out.append(row)
     ef = rf["est"]
