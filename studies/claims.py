@@ -357,7 +357,9 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
         if (path / "pack.h5").exists():
             out.append((sp, read_network(path / "pack.h5")))
         else:
-            print(f"warning: campaign {name}: job {sp} has no pack ({doc or 'not run yet'})", file=sys.stderr)
+            err = str(doc.get("failures", {}).get("pack", {}).get("error", "")).strip()
+            why = err.splitlines()[-1] if err else "not run yet"    # the reason, not the job's whole stderr
+            print(f"warning: campaign {name}: job {sp} has no pack ({why})", file=sys.stderr)
         # `stages = "all"`: the earlier stages of a continuation (nullstress pack --stages all), each with the
         # state point of the pour it is (its own stiffness; `stage_of` the job's final kappa). A stage file is
         # a finished static pack (written whole) even while, or if, the later stages are still running or fail
