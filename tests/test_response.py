@@ -215,3 +215,16 @@ def test_stiffness_matches_lammps_3d_frictional(lammps_pack_3d):
         assert len(below) >= 2
         np.testing.assert_allclose(below, 1.0, atol=2e-3)
         np.testing.assert_allclose(above, 0.0, atol=2e-3)
+
+
+def test_meanfield_lambda_of_a_network_without_grains_is_nan_without_warnings():
+    """A frictional pack loses every grain to ``without_rattlers`` (fewer than d + 1 contacts each): its λ is
+    nan, and no numpy warning about an empty mean reaches the study's stderr (response_3d printed dozens)."""
+    import warnings
+    from nullstress.network import ContactNetwork
+    empty = ContactNetwork.from_arrays(np.zeros((0, 3)), np.zeros(0), gravity=1.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lam = rs.meanfield_lambda(empty)
+    assert np.isnan(lam)
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]

@@ -517,7 +517,12 @@ def green_function_response(network: ContactNetwork, source: int, push, *, suppo
 
 
 def meanfield_lambda(network: ContactNetwork, support=None) -> float:
-    """Mean-field ``λ = τ^011 / τ^000`` of the bulk (paper §4.2; :mod:`nullstress.meanfield`), or nan."""
+    """Mean-field ``λ = τ^011 / τ^000`` of the bulk (paper §4.2; :mod:`nullstress.meanfield`), or nan.
+
+    nan, quietly, for a network without grains (e.g. a frictional pack after ``without_rattlers()``, whose
+    grains mostly have fewer than d + 1 contacts)."""
+    if network.n_grains == 0:
+        return float("nan")
     try:
         from . import isostatic, meanfield
         if support is None:
