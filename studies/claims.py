@@ -344,6 +344,13 @@ def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pac
     return [(dict(j.statepoint()), Path(j.path), dict(j.doc)) for j in jobs]
 
 
+def job_failure(doc: dict, operation: str = "pack") -> str:
+    """Why a campaign job has no output: the last line of its recorded error (not its whole stderr), else
+    "not run yet"."""
+    err = str(doc.get("failures", {}).get(operation, {}).get("error", "")).strip()
+    return err.splitlines()[-1] if err else "not run yet"
+
+
 def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int = 2, timeout: int = 900,
                    run: bool = True):
     """Pour LAMMPS packs through :func:`campaign_jobs` (operation ``pack``): ``[(state_point, ContactNetwork)]``.
@@ -357,9 +364,7 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
         if (path / "pack.h5").exists():
             out.append((sp, read_network(path / "pack.h5")))
         else:
-            err = str(doc.get("failures", {}).get("pack", {}).get("error", "")).strip()
-            why = err.splitlines()[-1] if err else "not run yet"    # the reason, not the job's whole stderr
-            print(f"warning: campaign {name}: job {sp} has no pack ({why})", file=sys.stderr)
+            print(f"warning: campaign {name}: job {sp} has no pack ({job_failure(doc)})", file=sys.stderr)
         # `stages = "all"`: the earlier stages of a continuation (nullstress pack --stages all), each with the
         # state point of the pour it is (its own stiffness; `stage_of` the job's final kappa). A stage file is
         # a finished static pack (written whole) even while, or if, the later stages are still running or fail

@@ -326,19 +326,27 @@ def cut_profiles(per_pack, depths, smooth, X, frac=0.1) -> dict:
     return out
 
 
-def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=400, seed=0, last=False):
-    """ℓ* of one set of packs: :func:`cut_profiles` at the cut ``depths`` below the sources, the floor (depth
-    h, from the floor profiles of the same sources), then :func:`lstar_estimate`, bootstrap over packs.
-
-    Returns ``(Estimate of ℓ*, {z: Estimate of D(z)}, Estimate of ℓ* by the other definition)``; ``last``: ℓ*
-    is the last fall of D through 1, else the first (:func:`crossing_depth`).
-    """
+def lstar_profile_sets(per_pack, depths, smooth=0.5, frac=0.1, X=None) -> dict:
+    """The single-source profiles ℓ* is measured on, ``{z: [(n_sources, nX) per pack]}`` (the input of
+    :func:`lstar_estimate`): :func:`cut_profiles` at the cut ``depths`` above the shallowest source's floor, and
+    the floor itself (depth = the mean source height, the floor profiles of the same sources); a depth that
+    some pack lacks is left out."""
     X = profile_grid(3.0, 301) if X is None else X
     hs = [r.h for R in per_pack for r in R]
     cp = cut_profiles(per_pack, [z for z in depths if z < min(hs)], smooth, X, frac)
     cp[float(np.mean(hs))] = [np.array([smooth_profile(r.floor_offsets, r.floor_loads, r.h, X, max(smooth, frac * r.h))
                                         for r in R]) for R in per_pack]
-    cp = {z: v for z, v in cp.items() if len(v) == len(per_pack)}
+    return {z: v for z, v in cp.items() if len(v) == len(per_pack)}
+
+
+def lstar_from_responses(per_pack, depths, smooth=0.5, frac=0.1, X=None, n_boot=400, seed=0, last=False):
+    """ℓ* of one set of packs: :func:`lstar_profile_sets` (the cuts below the sources and the floor), then
+    :func:`lstar_estimate`, bootstrap over packs.
+
+    Returns ``(Estimate of ℓ*, {z: Estimate of D(z)}, Estimate of ℓ* by the other definition)``; ``last``: ℓ*
+    is the last fall of D through 1, else the first (:func:`crossing_depth`).
+    """
+    cp = lstar_profile_sets(per_pack, depths, smooth, frac, X)
     est = lstar_estimate(cp, n_boot, seed, last=last)
     return est["lstar"], {z: est[f"D_{z:g}"] for z in sorted(cp)}, est["lstar_other"]
 

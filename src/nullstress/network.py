@@ -266,6 +266,10 @@ class ContactNetwork:
 
     @property
     def mean_diameter(self) -> float:
+        """Mean diameter of the free grains (of all grains if every grain is fixed); nan, without a numpy
+        warning, for a network with no grains (e.g. a frictional pack after :meth:`without_rattlers`)."""
+        if not len(self.radii):
+            return float("nan")
         free = ~self.fixed
         return float(2 * self.radii[free].mean()) if free.any() else float(2 * self.radii.mean())
 

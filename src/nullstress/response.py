@@ -517,12 +517,8 @@ def green_function_response(network: ContactNetwork, source: int, push, *, suppo
 
 
 def meanfield_lambda(network: ContactNetwork, support=None) -> float:
-    """Mean-field ``λ = τ^011 / τ^000`` of the bulk (paper §4.2; :mod:`nullstress.meanfield`), or nan.
-
-    nan, quietly, for a network without grains (e.g. a frictional pack after ``without_rattlers()``, whose
-    grains mostly have fewer than d + 1 contacts)."""
-    if network.n_grains == 0:
-        return float("nan")
+    """Mean-field ``λ = τ^011 / τ^000`` of the bulk (paper §4.2; :mod:`nullstress.meanfield`), or nan (also,
+    quietly, for a network without grains: a frictional pack after ``without_rattlers()``)."""
     try:
         from . import isostatic, meanfield
         if support is None:

@@ -209,7 +209,7 @@ def ladder_failures(p) -> str:
         if (path / "pack.h5").exists():
             continue
         fail = doc.get("failures", {}).get("pack", {})
-        why = str(fail.get("error", "not run yet")).strip().splitlines()[-1]
+        why = C.job_failure(doc)
         stages = sorted(float(f.name[len("pack.kappa"):-len(".h5")]) for f in path.glob("pack.kappa*.h5"))
         rows.append([sp["seed"], ", ".join(f"{k:g}" for k in stages) or "none", fail.get("count", 0),
                      f"{float(fail.get('seconds', 0.0)):.0f}", why])

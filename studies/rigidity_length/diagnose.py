@@ -110,18 +110,6 @@ BAND = 2.0
 
 
 # ------------------------------------------------------------------------------------------- ℓ*
-def cut_sets(per_pack, p, X):
-    """The ``{z: [(n_src, nX) per pack]}`` profiles ``lightcone.lstar_from_responses`` builds (its cuts via
-    ``lightcone.cut_profiles`` and its floor row), kept so that resamples of seeds can be re-evaluated by
-    ``lightcone.lstar_estimate`` without re-smoothing. ``main`` checks that this gives the library's ℓ* and D."""
-    hs = [r.h for R_ in per_pack for r in R_]
-    cp = LC.cut_profiles(per_pack, [z for z in p["depths"] if z < min(hs)], p["smooth"], X, p["lstar_smooth"])
-    cp[float(np.mean(hs))] = [np.array([LC.smooth_profile(r.floor_offsets, r.floor_loads, r.h, X,
-                                                          max(p["smooth"], p["lstar_smooth"] * r.h)) for r in R_])
-                              for R_ in per_pack]
-    return {z: v for z, v in cp.items() if len(v) == len(per_pack)}
-
-
 def lstar_of(cp, idx, last):
     sub = {z: [v[i] for i in idx] for z, v in cp.items()}
     return float(LC.lstar_estimate(sub, 0, last=last)["lstar"].value)
@@ -231,14 +219,10 @@ def main():
     lst, cps = {}, {}
     for k in ks:
         for h in hs:
-            ls, D, ls2 = LC.lstar_from_responses(resp[(k, h)], p["depths"], p["smooth"], p["lstar_smooth"], X,
-                                                 nb, last=last)
-            cps[(k, h)] = cp = cut_sets(resp[(k, h)], p, X)
-            chk = LC.lstar_estimate(cp, 0, last=last)
-            if not (np.isclose(chk["lstar"].value, ls.value, rtol=1e-12, equal_nan=True)
-                    and all(np.isclose(chk[f"D_{z:g}"].value, D[z].value, rtol=1e-12) for z in D)):
-                raise SystemExit(f"diagnose.py: kappa {k:g}, h {h:g}: the kept cut profiles do not reproduce "
-                                 "lightcone.lstar_from_responses; the library changed, update cut_sets")
+            # the profile sets of lightcone.lstar_from_responses, kept for the joint resamples of (c)
+            cps[(k, h)] = cp = LC.lstar_profile_sets(resp[(k, h)], p["depths"], p["smooth"], p["lstar_smooth"], X)
+            e = LC.lstar_estimate(cp, nb, last=last)
+            ls, D, ls2 = e["lstar"], {z: e[f"D_{z:g}"] for z in sorted(cp)}, e["lstar_other"]
             hm = float(np.mean([r.h for R_ in resp[(k, h)] for r in R_]))
             lst[(k, h)] = {"lstar": ls, "first": ls2, "D": D, "h_mean": hm}
             # δZ where this ℓ* was measured: the band from the source down to ℓ* (all-seed ℓ*), and ±2 d at the
