@@ -240,6 +240,19 @@ def test_continue_from_a_direct_pour(start_packs, tmp_path, capsys):
     assert b.max_residual() < FTOL
 
 
+@pytest.mark.lammps
+def test_continue_takes_a_fire_budget(start_packs, tmp_path, capsys):
+    """--fire-maxiter is a budget, which a continuation may change: with --continue of a FIRE pack it needs no
+    --settle (the settle is the file's) and is the budget of the new stages (too small here: refused)."""
+    capsys.readouterr()
+    out = tmp_path / "c.h5"
+    assert main(["pack", "--continue", str(start_packs / "soft.h5"), "--stiffness", "1e4", "--fire-maxiter", "20",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("nullstress pack: error: FIRE stopped after 20 iterations at kappa 10000 ")
+    assert not out.exists()
+
+
 BAD = [
     (["--stages", "all"], "give --from-stiffness KAPPA0"),
     (["--settle", "fire", "--friction", "0.5"], "needs frictionless contacts"),

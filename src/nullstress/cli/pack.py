@@ -192,9 +192,10 @@ def run_pack(args):
     if args.periodic_only and args.protocol != "isotropic":
         from ..errors import InputError
         raise InputError("--periodic-only applies to --protocol isotropic: add --protocol isotropic or drop it")
-    if args.fire_maxiter is not None and args.settle != "fire":
+    if args.fire_maxiter is not None and params.settle != "fire":   # with --continue, the settle is FILE's
         from ..errors import InputError
-        raise InputError("--fire-maxiter is the iteration budget of --settle fire: add --settle fire or drop it")
+        raise InputError("--fire-maxiter is the iteration budget of --settle fire: add --settle fire (or "
+                         "--continue a pack made with it) or drop it")
     if args.protocol != "bulk" and (args.settle != "md" or args.from_stiffness is not None):
         from ..errors import InputError
         raise InputError(f"--settle fire and --from-stiffness apply to --protocol bulk; --protocol "
