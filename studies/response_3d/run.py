@@ -71,14 +71,62 @@ def ladder_parameters(p):
             "settle": p["settle"], "seed": p["seeds"]}
 
 
+def ladder_jobs(p):
+    """The stiffness arm's campaign jobs as they are (runs nothing): ``[(state_point, path, doc)]``."""
+    return C.campaign_jobs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), ("pack",),
+                           timeout=int(p["ladder_timeout"]), run=False)
+
+
+def retry_parameters(p, seeds):
+    """The retry of the ladders that stopped (README amendment): the same parameters, the failed ``seeds``
+    only, FIRE budget ``ladder_retry_maxiter``."""
+    return {**ladder_parameters(p), "seed": sorted(int(s) for s in seeds), "fire_maxiter": int(p["ladder_retry_maxiter"])}
+
+
+def failed_seeds(p):
+    """Seeds whose ladder job ran and failed (a recorded failure, no final pack); an unfinished job is not one."""
+    return sorted(int(sp["seed"]) for sp, path, doc in ladder_jobs(p)
+                  if not (path / "pack.h5").exists() and doc.get("failures", {}).get("pack"))
+
+
 def ladder_packs(p):
-    """``{kappa: [network per seed, by seed]}`` of the stiffness arm, its kappa = ``p["kappa"]`` stage included."""
+    """``{kappa: [network per seed, by seed]}`` of the stiffness arm, its kappa = ``p["kappa"]`` stage included;
+    a retried seed's every stage from its retry (README amendment), which runs after the first campaign."""
     got = C.campaign_packs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]),
                            run=not p.get("cached"))
+    failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
+    if failed:
+        got = [t for t in got if int(t[0]["seed"]) not in failed]
+        got += C.campaign_packs(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed),
+                                timeout=int(p["ladder_timeout"]), run=not p.get("cached"))
     out = {}
     for sp, net in sorted(got, key=lambda t: t[0]["seed"]):
         out.setdefault(float(net.metadata["stiffness"]), []).append(net)
     return out
+
+
+def retry_jobs(p):
+    """The retry campaign's jobs (runs nothing), ``[]`` when no ladder failed."""
+    failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
+    return C.campaign_jobs(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed), ("pack",),
+                           timeout=int(p["ladder_timeout"]), run=False) if failed else []
+
+
+def retry_stages_identical(p):
+    """``(identical, compared)``: the retried ladders' stage files against the stages their failed job kept
+    (README amendment: the budget changes nothing before the stage that hit it), bit for bit."""
+    from nullstress.io import read_network
+    kept = {int(sp["seed"]): path for sp, path, _ in ladder_jobs(p)}
+    same = n = 0
+    for sp, path, _ in retry_jobs(p):
+        for f in sorted(path.glob("pack.kappa*.h5")):
+            g = kept[int(sp["seed"])] / f.name
+            if g.exists():
+                a, b = read_network(f), read_network(g)
+                n += 1
+                same += bool(np.array_equal(a.positions, b.positions) and np.array_equal(a.pairs, b.pairs)
+                             and np.array_equal(a.normal_forces, b.normal_forces))
+    return same, n
 
 
 def analyse_pack(net, p, edges):
@@ -176,6 +224,7 @@ def main():
             stiff[k] = arm([analyse_pack(n, p, edges) for n in lad[k]], centres, p["n_boot"])
             log(f"kappa={k:g}: {len(lad[k])} packs ({time.time() - t0:.0f} s)")
     same = identical_stage(direct0, lad.get(float(p["kappa"]), []))
+    rsame = retry_stages_identical(p) if p.get("ladder_kappa") else (0, 0)
     pb = boussinesq_bins(edges)
     bq = rs.profile_metrics(centres, pb, 3)
     lam0 = res[0.0]["sqrt_lambda"][0] ** 2
@@ -185,13 +234,14 @@ def main():
     controls = {"mean-field ring (§4.2), smoothed d, binned": mf, "Boussinesq half-space, binned": bq}
     # each stiffer kappa's own positive control (its packs' λ)
     stiff_ctl = {k: LC.ring_reference(v["sqrt_lambda"][0] ** 2, v["h"], edges, smooth=1.0)[1] for k, v in stiff.items()}
-    cl = make_claims(res, checks, controls, p, stiff, stiff_ctl, same)
+    cl = make_claims(res, checks, controls, p, stiff, stiff_ctl, same, rsame)
     figs = [figure(res, edges, pb, lam0, h0, p, stiff)]
     sections = tables(res, checks, controls, lam0, stiff, stiff_ctl, same, p)
     pour_s = sum(C.campaign_seconds(HERE, f"mu{mu:g}_{p['size']}", packs_parameters(p, mu), timeout=int(p["pack_timeout"]))
                  for mu in p["friction"])
     if p.get("ladder_kappa"):
         pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]))
+        pour_s += sum(float(d.get("results", {}).get("pack", {}).get("seconds", 0.0)) for _, _, d in retry_jobs(p))
     if p.get("ladder_kappa"):
         sections += ladder_failures(p)
     sections += (f"\n\nRun time: {time.time() - t0:.0f} s of analysis here plus {pour_s:.0f} s of pours recorded by "
@@ -202,21 +252,36 @@ def main():
 
 def ladder_failures(p) -> str:
     """The stiffness arm's campaign jobs without a final pack, with the reason their job document records
-    (the last line of the error), as a results section; "" when every ladder finished."""
+    (the last line of the error) and what their retry (README amendment) gave, as a results section; "" when
+    every ladder finished at the first try."""
+    retried = {int(sp["seed"]): (path, doc) for sp, path, doc in retry_jobs(p)}
     rows = []
-    for sp, path, doc in C.campaign_jobs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), ("pack",),
-                                         timeout=int(p["ladder_timeout"]), run=False):
+    for sp, path, doc in ladder_jobs(p):
         if (path / "pack.h5").exists():
             continue
         fail = doc.get("failures", {}).get("pack", {})
         why = C.job_failure(doc)
         stages = sorted(float(f.name[len("pack.kappa"):-len(".h5")]) for f in path.glob("pack.kappa*.h5"))
+        retry = "not retried"
+        if int(sp["seed"]) in retried:
+            rpath, rdoc = retried[int(sp["seed"])]
+            if (rpath / "pack.h5").exists():
+                from nullstress.io import read_network
+                md = read_network(rpath / "pack.h5").metadata
+                retry = (f"final pack (fire_maxiter {int(p['ladder_retry_maxiter'])}): FIRE iterations per stage "
+                         + ", ".join(str(int(i)) for i in md.get("stage_fire_iterations", []))
+                         + f"; {float(rdoc.get('results', {}).get('pack', {}).get('seconds', 0.0)):.0f} s")
+            elif rdoc.get("failures", {}).get("pack"):
+                retry = f"failed too (fire_maxiter {int(p['ladder_retry_maxiter'])}): {C.job_failure(rdoc)}"
+            else:
+                retry = "not finished yet"
         rows.append([sp["seed"], ", ".join(f"{k:g}" for k in stages) or "none", fail.get("count", 0),
-                     f"{float(fail.get('seconds', 0.0)):.0f}", why])
+                     f"{float(fail.get('seconds', 0.0)):.0f}", why, retry])
     if not rows:
         return ""
-    return ("\n\n### Stiffness-arm ladders without a final pack\n\n"
-            + C.md_table(["seed", "finished stages (kappa)", "failed attempts", "seconds of the last attempt", "reason"], rows))
+    return ("\n\n### Stiffness-arm ladders without a final pack at the first try\n\n"
+            + C.md_table(["seed", "finished stages (kappa)", "failed attempts", "seconds of the last attempt", "reason",
+                          "retry (README amendment)"], rows))
 
 
 def identical_stage(direct, stage):
@@ -254,7 +319,7 @@ def ring_claim(r0, mf, kappa, p, ctl, note=""):
              "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window")
 
 
-def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0)):
+def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0), rsame=(0, 0)):
     stiff, stiff_ctl = stiff or {}, stiff_ctl or {}
     rf = res[max(res)]
     mu_f = max(res)
@@ -293,6 +358,12 @@ def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0
             "ladder stages bit-identical to the direct pack of their seed (positions and contact forces)", same[0],
             None, f"all {same[1]}", "supported" if same[0] == same[1] else "not supported", f"{same[0]} of {same[1]}",
             kind="verification"))
+    if rsame[1]:
+        out.append(C.claim(
+            "a retried ladder (README amendment: a larger FIRE budget) repeats the stages its failed try kept",
+            "retried ladders' earlier stages bit-identical to the failed job's kept stages (positions, pairs, normal forces)",
+            rsame[0], None, f"all {rsame[1]}", "supported" if rsame[0] == rsame[1] else "not supported",
+            f"{rsame[0]} of {rsame[1]}", kind="verification"))
     fs = max(v["sum_rule"] for v in list(res.values()) + list(stiff.values()))
     out.append(C.claim("sum rule: the floor receives exactly the applied force (every source, both frictions, every kappa)",
                        "max over sources |Σ p − 1|", fs, None, "< 1e-9 (the stiffness response is balanced to round-off)",
