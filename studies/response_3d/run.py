@@ -92,8 +92,12 @@ def failed_seeds(p):
 def ladder_packs(p):
     """``{kappa: [network per seed, by seed]}`` of the stiffness arm, its kappa = ``p["kappa"]`` stage included;
     a retried seed's every stage from its retry (README amendment), which runs after the first campaign."""
+    # with a retry configured and every ladder run once, a failed one goes to the retry, not to the campaign's second attempt at
+    # the same budget (FIRE on one rank is deterministic: it would stop again, after as long)
+    unfinished = any(not (path / "pack.h5").exists() and not doc.get("failures", {}).get("pack")
+                     for _, path, doc in ladder_jobs(p))
     got = C.campaign_packs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]),
-                           run=not p.get("cached"))
+                           run=not p.get("cached") and (unfinished or not p.get("ladder_retry_maxiter")))
     failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
     if failed:
         got = [t for t in got if int(t[0]["seed"]) not in failed]
