@@ -34,6 +34,46 @@ def test_lammps_error_carries_message_script_and_stage(tmp_path):
     assert "LAMMPS" in (tmp_path / "x.log").read_text()
 
 
+_SIGNAL_DURING_MINIMIZE = """
+import os, signal, threading
+from nullstress import engine
+from nullstress.errors import Terminated, sigterm_unwinds
+SETUP = ["units lj", "atom_style atomic", "lattice fcc 0.8", "region b block 0 6 0 6 0 6", "create_box 1 b",
+         "create_atoms 1 box", "mass 1 1.0", "displace_atoms all random 0.05 0.05 0.05 1234",
+         "pair_style lj/cut 2.5", "pair_coeff 1 1 1.0 1.0", "thermo 1000000", "variable st equal step",
+         "min_style fire"]
+with sigterm_unwinds(), engine.Simulation() as sim:
+    sim.commands(SETUP)
+    stop = sim._stop
+    threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+    try:
+        sim.minimize("0.0 0.0 {maxiter} {maxeval}")   # tolerances 0: only the budget (or the signal) ends it
+        print("not terminated", int(sim.number("st")))
+    except Terminated:
+        print("terminated", int(sim.number("st")))
+    s0 = int(sim.number("st"))
+    sim.minimize("0.0 0.0 300 600")                 # usable again: the whole budget, the stop file gone
+    print("after", int(sim.number("st")) - s0, stop.exists())
+print("closed", stop.exists())
+"""
+
+
+@pytest.mark.lammps
+def test_a_signal_ends_a_long_minimisation_promptly():
+    """Python runs a signal handler only when LAMMPS returns; a SIGTERM during a FIRE minimisation (one call of
+    up to its whole budget in settle fire) ends it within 100 iterations, raises Terminated there, and leaves
+    the simulation usable and no stop file behind. Budget 100 000 iterations (minutes); the signal after 1 s."""
+    import subprocess
+    import sys
+    code = _SIGNAL_DURING_MINIMIZE.format(maxiter=100_000, maxeval=200_000)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.split("\n")
+    kind, step = lines[0].split()
+    assert kind == "terminated" and 0 < int(step) < 50_000, out.stdout
+    assert lines[1] == "after 300 False" and lines[2] == "closed False", out.stdout
+
+
 @pytest.fixture(scope="module")
 def settled(tmp_path_factory):
     """A settled frictional 2D pack kept open: (simulation, network, params)."""

@@ -19,6 +19,8 @@ Methods
     ``command(cmd, stage)`` / ``commands(list, stage)``  run LAMMPS commands.
     ``set_variables(dict)``  define index variables *before* a script, so they win over its defaults.
     ``run_file(path, variables, stage)``  run one of ``lammps_inputs/*.lmp``.
+    ``minimize(args, stage)``  ``minimize args`` that SIGTERM or Ctrl-C ends within 100 iterations (a signal
+        otherwise waits for LAMMPS to return; settle_fire.lmp does the same for the FIRE settle).
     ``settle(progress, max_steps)`` -> :class:`SettleReport`  loop ``settle_chunk.lmp`` until LAMMPS says
         static, then check the residual recomputed in Python from the extracted forces; raises SettleError.
     ``restart_settle(phase=2)``  set the settle state machine back (2: viscous first, 3: static test only)
@@ -55,6 +57,8 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -233,6 +237,56 @@ def write_data_file(net: ContactNetwork, path) -> dict:
     return v
 
 
+# ------------------------------------------------------------------------------ signals during a LAMMPS call
+# Python runs a signal's handler only between bytecodes of the main thread, so a SIGTERM or Ctrl-C that comes
+# while LAMMPS computes in this process (one `minimize` of a FIRE settle can take up to its whole iteration
+# budget, tens of minutes) would wait for the call to return. Python's C-level handler also writes the signal's
+# number to the wakeup fd (``signal.set_wakeup_fd``), from whichever thread the kernel chose, and ctypes
+# releases the GIL during LAMMPS calls: a watcher thread reading that pipe creates each open Simulation's stop
+# file, whose existence ends LAMMPS's minimisation within 100 iterations (``fix halt`` on ``is_file``, in
+# settle_fire.lmp and every minimize here), and the pending handler then runs as soon as LAMMPS returns.
+_STOP_FILES: set = set()
+_STOP_LOCK = threading.Lock()
+_WATCHING = []
+
+
+def _watch_signals() -> bool:
+    """Start the watcher once (from the main thread; only if no one else's wakeup fd, e.g. an asyncio loop's,
+    is set). True if it runs."""
+    import signal
+    if _WATCHING:
+        return True
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        old = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):
+        os.close(r), os.close(w)
+        return False
+    if old != -1:   # someone else's: leave it theirs
+        signal.set_wakeup_fd(old)
+        os.close(r), os.close(w)
+        return False
+    stopping = {int(signal.SIGTERM), int(signal.SIGINT)}
+
+    def watch():
+        while True:
+            data = os.read(r, 64)
+            if not data:
+                return
+            if stopping & set(data):
+                with _STOP_LOCK:
+                    for f in list(_STOP_FILES):
+                        with contextlib.suppress(OSError):
+                            f.touch()
+
+    threading.Thread(target=watch, name="nullstress-signal-watch", daemon=True).start()
+    _WATCHING.append(w)
+    return True
+
+
 class Simulation:
     """One LAMMPS instance (this process, one rank) and the operations nullstress needs on it.
 
@@ -264,6 +318,14 @@ class Simulation:
         self._forces = {}
         self._law = None
         self.version = f"{self.lmp.version()}"
+        # a signal during a LAMMPS call ends its minimisation early (see _watch_signals): the stop file is
+        # created only then, and removed when the call returns (the pending handler raises right after)
+        self._stop = None
+        if _watch_signals():
+            self._stop = Path(tempfile.gettempdir()) / f"nullstress-stop-{os.getpid()}-{id(self):x}"
+            with _STOP_LOCK:
+                _STOP_FILES.add(self._stop)
+            self.commands([f"variable stop_file index {self._stop}", "variable stop_halt index 1"], "start")
 
     # -- context manager
     def __enter__(self):
@@ -277,6 +339,16 @@ class Simulation:
         if getattr(self, "lmp", None) is not None:
             self.lmp.close()
             self.lmp = None
+        if getattr(self, "_stop", None) is not None:
+            with _STOP_LOCK:
+                _STOP_FILES.discard(self._stop)
+            self._stop.unlink(missing_ok=True)
+            self._stop = None
+
+    def _returned(self):
+        """After every LAMMPS call: a stop file made during it has done its work (the handler raises next)."""
+        if self._stop is not None:
+            self._stop.unlink(missing_ok=True)
 
     # -- commands
     def command(self, cmd: str, stage: str = "command"):
@@ -285,10 +357,25 @@ class Simulation:
             self.lmp.command(cmd)
         except Exception as exc:
             raise LammpsError(exc, script=self.script, stage=stage) from None
+        finally:
+            self._returned()
 
     def commands(self, cmds, stage: str = "command"):
         for c in cmds:
             self.command(c, stage)
+
+    def minimize(self, args: str, stage: str = "minimize"):
+        """``minimize args`` that a SIGTERM or Ctrl-C ends within 100 iterations (fix halt on the stop file,
+        as settle_fire.lmp does; see :func:`_watch_signals`)."""
+        halt = self._stop is not None
+        if halt:
+            self.commands([f"variable nullstress_halt equal is_file({self._stop})",
+                           "fix nullstress_halt all halt 100 v_nullstress_halt > 0 error continue message no"], stage)
+        try:
+            self.command(f"minimize {args}", stage)
+        finally:
+            if halt and self.lmp is not None:
+                self.command("unfix nullstress_halt", stage)
 
     def set_variables(self, variables: dict, stage: str = "variables"):
         """Define index variables before a script runs, so they override the script's defaults."""
@@ -310,6 +397,7 @@ class Simulation:
         except Exception as exc:
             raise LammpsError(exc, script=str(path), stage=stage or path.stem) from None
         finally:
+            self._returned()
             self.script = old if old else str(path)
 
     def variable(self, name: str):

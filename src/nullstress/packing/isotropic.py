@@ -366,8 +366,9 @@ def _fire(sim, p, maxiter, fscale=None):
         fscale = float(np.mean(net.normal_forces)) if net.n_contacts else 0.0
     s0 = sim.step
     if fscale > 0 and net.n_contacts:
-        sim.commands(["velocity all set 0 0 0", f"minimize 0.0 {0.1 * p.ftol * fscale!r} {int(maxiter)} "
-                      f"{2 * int(maxiter)}", "velocity all set 0 0 0"], "isotropic")
+        sim.command("velocity all set 0 0 0", "isotropic")
+        sim.minimize(f"0.0 {0.1 * p.ftol * fscale!r} {int(maxiter)} {2 * int(maxiter)}", "isotropic")
+        sim.command("velocity all set 0 0 0", "isotropic")
         net = _periodic_net(sim)
     V = float(np.prod(net.box_hi - net.box_lo))
     vol = np.pi * net.radii ** 2 if p.dim == 2 else 4 / 3 * np.pi * net.radii ** 3
