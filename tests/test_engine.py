@@ -74,6 +74,22 @@ def test_a_signal_ends_a_long_minimisation_promptly():
     assert lines[1] == "after 300 False" and lines[2] == "closed False", out.stdout
 
 
+@pytest.mark.lammps
+def test_a_signal_ends_a_long_minimisation_in_a_forked_child_too():
+    """Campaign workers are forked from a process whose watcher thread does not come along: the child starts
+    its own, so the same SIGTERM ends its minimisation early too."""
+    import subprocess
+    import sys
+    body = _SIGNAL_DURING_MINIMIZE.format(maxiter=100_000, maxeval=200_000)
+    code = ("import os\nfrom nullstress import engine\nengine.Simulation().close()   # the parent's watcher\n"
+            "pid = os.fork()\nif pid == 0:\n" + "".join(f"    {line}\n" for line in body.splitlines())
+            + "    os._exit(0)\nos.waitpid(pid, 0)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    kind, step = out.stdout.split("\n")[0].split()
+    assert kind == "terminated" and 0 < int(step) < 50_000, out.stdout
+
+
 @pytest.fixture(scope="module")
 def settled(tmp_path_factory):
     """A settled frictional 2D pack kept open: (simulation, network, params)."""

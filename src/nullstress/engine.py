@@ -287,6 +287,19 @@ def _watch_signals() -> bool:
     return True
 
 
+def _forget_watcher():
+    """In a forked child (campaign workers): the watcher thread did not come along; start afresh if needed."""
+    import signal
+    if _WATCHING:
+        _WATCHING.clear()
+        _STOP_FILES.clear()
+        with contextlib.suppress(ValueError, OSError):
+            signal.set_wakeup_fd(-1)
+
+
+os.register_at_fork(after_in_child=_forget_watcher)
+
+
 class Simulation:
     """One LAMMPS instance (this process, one rank) and the operations nullstress needs on it.
 
