@@ -298,6 +298,22 @@ def identical_stage(direct, stage):
     return int(same), len(pairs)
 
 
+def disordered_control(p) -> str:
+    """The disordered positive control's R6 outcome (sequential_control.py, committed results of this size and
+    height), as a sentence for the frictionless rows; "" when there is none."""
+    f = HERE / "results" / "sequential_control.json"
+    if not f.exists():
+        return ""
+    import json
+    d = json.loads(f.read_text())
+    if d.get("size") != p["size"] or float(d.get("height", -1)) != float(p["height"]):
+        return ""
+    word = "passes" if d["R6"] == "supported" else "fails"
+    return (f"; disordered positive control ({d['packs']} 3D sequential packs, isostatic Green function, README): "
+            f"R6 {d['R6']}, r_peak/r_ring = {C.fmt(*d['r_peak_over_r_ring'])}: the rule {word} it"
+            + ("" if word == "passes" else ", so a 'not supported' here lacks a passing disordered positive control"))
+
+
 def ring_claim(r0, mf, kappa, p, ctl, note=""):
     """The frictionless ring row at one kappa (README: R6 at one height, the radius against the smoothed
     mean-field ring of these packs' own λ); the same rule at every kappa."""
@@ -318,7 +334,8 @@ def ring_claim(r0, mf, kappa, p, ctl, note=""):
         f"{r0['lambda_packs']} of {r0['packs']} packs whose λ exists: " + ", ".join(f"{x:.3g}" for x in r0["lambda_each"])
         + "); FWHM/h "
         f"{C.fmt(e0['fwhm'].value, e0['fwhm'].sem)}; "
-        f"Σ|p| per pack {C.fmt(*r0['abs_sum'])}; controls of the ring index: {ctl}{note}", packs=r0["packs"], source=SRC,
+        f"Σ|p| per pack {C.fmt(*r0['abs_sum'])}; controls of the ring index: {ctl}{disordered_control(p)}{note}",
+        packs=r0["packs"], source=SRC,
         rule="R6 of studies/light_cone at one height, the radius window centred on the smoothed mean-field ring; "
              "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window")
 

@@ -1,0 +1,112 @@
+"""A disordered positive control for rule R6: would R6 find a ring in the mean of disordered 3D packs at h = 4 d?
+
+``python studies/response_3d/sequential_control.py [--quick] [--packs N]``. README "A disordered positive
+control for R6" states the size and what it decides before it ran: only R6's power (no row is re-decided).
+
+Geometric sequential packs (``packing.sequential``, 3D, seeds 1..N, the spec's grains on the rough triangular
+floor, periodic width), the isostatic Green function on each pack's recorded supports, ``sources`` per pack at
+h = ``height`` chosen as run.py chooses them, binned radially on run.py's annuli; the mean over packs and its
+bootstrap over packs are :func:`run.arm`'s, R6 is ``lightcone.rule_ring`` with r_ring from the smoothed
+mean-field ring of these packs' own λ, exactly as :func:`run.ring_claim` applies it to the LAMMPS packs.
+Writes ``results/sequential_control.{json,md,png}``; no LAMMPS.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import run as R  # noqa: E402
+
+from tqdm import tqdm  # noqa: E402
+
+from nullstress.packing import sequential as SQ  # noqa: E402
+
+LC, C, rs = R.LC, R.C, R.rs
+
+
+def analyse_sequential(seed, p, edges):
+    """One sequential pack in run.analyse_pack's format (profile, Σ|p|, λ of its own supports, ...)."""
+    net, sup = SQ.sequential(3, p["grains"], p["width"], sides="periodic", seed=seed)
+    src = rs.choose_sources(net, p["sources"], height=p["height"], seed=seed)
+    G = [rs.green_function_response(net, int(s), rs.push_vector(net, int(s), p["eps"]), support=sup) for s in src]
+    z = net.coordination()
+    free = ~net.fixed
+    return {"seed": seed, "profile": np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in G], 0),
+            "sources": len(G), "h": float(np.mean([r.h for r in G])),
+            "abs_sum": float(np.mean([r.floor_abs_sum for r in G])),
+            "sum_rule": float(max(abs(r.floor_sum - 1) for r in G)),
+            "above": float(np.mean([r.above_fraction for r in G])),
+            "lambda": float(rs.meanfield_lambda(net, sup)), "Z": float(z[free].mean()),
+            "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"]),
+            "residual": float("nan"), "wall_s": float("nan")}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="the quick size of spec.toml, 12 packs (a minute)")
+    ap.add_argument("--packs", type=int, default=None, help="packs (seeds 1..N); default 192 (README), 12 --quick")
+    a = ap.parse_args(argv)
+    p = C.load_spec(HERE, a.quick)
+    n = a.packs or (12 if a.quick else 192)
+    if n < 2:
+        raise SystemExit("sequential_control.py: error: --packs N: expected N >= 2 (errors are over packs)")
+    t0 = time.time()
+    edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / p["bin"])) + 1)   # run.py's annuli
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    per = [analyse_sequential(s, p, edges) for s in tqdm(range(1, n + 1), desc="sequential packs", file=sys.stderr)]
+    res = R.arm(per, centres, p["n_boot"])
+    e0 = res["est"]
+    sl, ss = res["sqrt_lambda"]
+    _, mf = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
+    r_ref, r_ref_se = mf["peaks_over_h"], mf["peaks_over_h"] * ss / sl if sl else 0.0
+    ring, against, r, rse = LC.rule_ring(e0["ring_index"], e0["r_peak"], r_ref, r_ref_se)
+    verdict = "supported" if ring else ("not supported" if against else "inconclusive")
+    out = {"size": p["size"], "packs": n, "grains": p["grains"], "width": p["width"], "height": p["height"],
+           "sources_per_pack": p["sources"], "h": res["h"], "Z": res["Z"], "top_over_h": res["top_over_h"],
+           "sqrt_lambda": [sl, ss], "ring_index": [float(e0["ring_index"].value), float(e0["ring_index"].sem)],
+           "r_peak_over_h": [float(e0["r_peak"].value), float(e0["r_peak"].sem)],
+           "fwhm_over_h": [float(e0["fwhm"].value), float(e0["fwhm"].sem)],
+           "r_ring_over_h": float(r_ref), "r_peak_over_r_ring": [float(r), float(rse)],
+           "control_ring_index": float(mf["two_peak_index"]), "abs_sum": list(map(float, res["abs_sum"])),
+           "sum_rule": float(res["sum_rule"]), "R6": verdict,
+           "rule": f"ring index + 3 sem < {R.RING} and r_peak/r_ring ± 2 sem inside 1 ± {R.WINDOW} (run.ring_claim)",
+           "centres": centres.tolist(), "mean_profile": res["mean"].tolist(), "sem_profile": res["sem"].tolist()}
+    out["seconds"] = round(time.time() - t0, 1)
+    md = (f"# A disordered positive control for R6 at {n} packs ({p['size']} size; README \"A disordered positive "
+          f"control for R6\")\n\n"
+          + C.md_table(["packs", "sources", "h (d)", "Z (free grains)", "√λ", "ring index", "r_peak/h", "r_ring/h",
+                        "r_peak/r_ring", "FWHM/h", "Σ|p| per pack", "max |Σp−1|", "R6"],
+                       [[n, n * p["sources"], f"{res['h']:.2f}", f"{res['Z']:.3g}", C.fmt(sl, ss),
+                         C.fmt(*out["ring_index"]), C.fmt(*out["r_peak_over_h"]), f"{r_ref:.3g}", C.fmt(r, rse),
+                         C.fmt(*out["fwhm_over_h"]), C.fmt(*out["abs_sum"]), f"{out['sum_rule']:.1e}", f"**{verdict}**"]])
+          + f"\n\nRule: {out['rule']}; the smoothed mean-field ring of these packs' λ has ring index "
+          f"{out['control_ring_index']:.3g}.\n\nRun time: {out['seconds']:.0f} s.\n")
+    stem = "sequential_control" if p["size"] == "full" and a.packs is None else f"sequential_control_{p['size']}_{n}"
+    C.atomic_text(HERE / "results" / f"{stem}.json", json.dumps(out, indent=1) + "\n")
+    C.atomic_text(HERE / "results" / f"{stem}.md", md)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.fill_between(centres, res["mean"] - res["sem"], res["mean"] + res["sem"], color="C0", alpha=0.3, lw=0)
+    ax.plot(centres, res["mean"], "o-", ms=3, color="C0", label=f"sequential packs (mean ± s.e., {n} packs)")
+    pmf, _ = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
+    ax.plot(centres, pmf, "--", color="C1", label="mean-field ring of their λ, smoothed d")
+    ax.axvline(sl, color="0.5", lw=0.6, ls=":")
+    ax.axhline(0, color="0.7", lw=0.5)
+    ax.set_xlabel("r / h")
+    ax.set_ylabel("floor load density p(r) h² / F")
+    ax.set_title(f"3D sequential packs, h = {res['h']:.1f} d: R6 {verdict}", fontsize=9)
+    ax.legend(fontsize=7)
+    C.savefig(fig, HERE, f"{stem}.png")
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
