@@ -316,10 +316,17 @@ def arm_3d(p, t0):
     maximum) and ring radius of the mean over packs, bootstrap over packs. ``n_packs`` against ``n_wanted``
     (the table's seeds): R6 is decided only on the full set.
     """
+    return arm_3d_from(read_arm3d(p), p, t0)
+
+
+def arm_3d_from(per_by_kappa, p, t0=None, n_wanted=None):
+    """:func:`arm_3d` on per-pack dicts in :func:`analyse_pack_3d`'s format (``kappa -> [dict]``); also the
+    disordered positive control's (sequential_control_3d.py), through the same statistics."""
+    t0 = time.time() if t0 is None else t0
     edges = edges_3d(p)
     centres = 0.5 * (edges[1:] + edges[:-1])
     out = {}
-    for kap, per in read_arm3d(p).items():
+    for kap, per in per_by_kappa.items():
         sl = np.sqrt(np.array([d["lambda"] for d in per if np.isfinite(d["lambda"])]))
         sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
                     float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
@@ -334,7 +341,8 @@ def arm_3d(p, t0):
         out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(per), "edges": edges,
                     "h_mean": {float(hk): float(np.mean([d["heights"][hk]["h_mean"] for d in per]))
                                for hk in per[0]["heights"]},
-                    "n_wanted": len(p["packs3d"]["seed"]), "seeds": [d["seed"] for d in per],
+                    "n_wanted": len(p["packs3d"]["seed"]) if n_wanted is None else int(n_wanted),
+                    "seeds": [d["seed"] for d in per],
                     "sum_rule": max(v["sum_rule"] for d in per for v in d["heights"].values())}
         log(f"3D kappa={kap:g}: {len(per)} packs ({time.time() - t0:.0f} s)")
     return out
