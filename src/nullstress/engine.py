@@ -359,13 +359,16 @@ class Simulation:
             self._stop = None
 
     def _returned(self):
-        """After every LAMMPS call: a stop file made during it has done its work (the handler raises next)."""
+        """Before and after every LAMMPS call: a stop file made during a call has done its work (the pending
+        handler raises as soon as the call returns); one left from a signal between calls (whose exception a
+        caller caught) must not stop the next minimisation."""
         if self._stop is not None:
             self._stop.unlink(missing_ok=True)
 
     # -- commands
     def command(self, cmd: str, stage: str = "command"):
         """Run one LAMMPS command; failures become :class:`LammpsError`."""
+        self._returned()
         try:
             self.lmp.command(cmd)
         except Exception as exc:
@@ -405,6 +408,7 @@ class Simulation:
             raise InputError(f"LAMMPS input {path} does not exist")
         self.set_variables({"inputs": str(path.parent), **(variables or {})})
         old, self.script = self.script, str(path)
+        self._returned()
         try:
             self.lmp.file(str(path))
         except Exception as exc:
