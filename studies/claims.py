@@ -51,6 +51,23 @@ def options(description: str) -> argparse.Namespace:
     return ap.parse_args()
 
 
+def control_options(doc: str, study_dir: Path, packs: int, quick_packs: int, argv=None):
+    """The flags of a control script over N independent packs (seeds 1..N): ``--quick`` (spec's quick size)
+    and ``--packs N`` (default ``packs``, or ``quick_packs`` with --quick; the README states the default).
+    Returns ``(spec, N, stem_suffix)``: the suffix is "" at the README's size, else ``_<size>_<N>``, so that
+    another size never overwrites the committed results."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help=f"the quick size of spec.toml, {quick_packs} packs")
+    ap.add_argument("--packs", type=int, default=None, metavar="N",
+                    help=f"packs (seeds 1..N); default {packs} (the README's), {quick_packs} with --quick")
+    a = ap.parse_args(argv)
+    if a.packs is not None and a.packs < 2:
+        ap.error(f"--packs {a.packs}: expected N >= 2 (errors are over packs)")
+    p = load_spec(study_dir, a.quick)
+    n = a.packs or (quick_packs if a.quick else packs)
+    return p, n, "" if (p["size"] == "full" and a.packs is None) else f"_{p['size']}_{n}"
+
+
 def load_spec(study_dir: Path, quick: bool) -> dict:
     """The ``[quick]`` or ``[full]`` table of the study's ``spec.toml`` (plus ``size``)."""
     spec = tomllib.loads((Path(study_dir) / "spec.toml").read_text())

@@ -11,7 +11,6 @@ over packs, resolution, gated depth exponents) and the rules (:func:`run.cone_pa
 Writes ``results/sequential_control.{json,md,png}``; pours nothing (no LAMMPS).
 """
 
-import argparse
 import json
 import sys
 import time
@@ -95,14 +94,7 @@ def figure(st, X, name):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="the quick size of spec.toml, 12 packs (a minute)")
-    ap.add_argument("--packs", type=int, default=None, help="packs (seeds 1..N); default 192 (README), 12 --quick")
-    a = ap.parse_args(argv)
-    p = C.load_spec(HERE, a.quick)
-    n = a.packs or (12 if a.quick else 192)
-    if n < 2:
-        raise SystemExit("sequential_control.py: error: --packs N: expected N >= 2 (errors are over packs)")
+    p, n, suffix = C.control_options(__doc__, HERE, 192, 12, argv)
     t0 = time.time()
     X = LC.profile_grid(p["x_max"], int(round(p["x_max"] * 100)) * 2 + 1)   # run.py's grid
     arm = control_arm(p, n)
@@ -121,7 +113,7 @@ def main(argv=None):
                                f" (threshold {res[k]['threshold']:g}): **{res[k]['verdict']}**" for k in ("R2", "R3"))
           + f"\n\nRun time: {res['seconds']:.0f} s.\n")
     out = HERE / "results"
-    stem = "sequential_control" if p["size"] == "full" and a.packs is None else f"sequential_control_{p['size']}_{n}"
+    stem = "sequential_control" + suffix
     C.atomic_text(out / f"{stem}.json", json.dumps(res, indent=1) + "\n")
     C.atomic_text(out / f"{stem}.md", md)
     figure(st, X, f"{stem}.png")

@@ -11,7 +11,6 @@ mean-field ring of these packs' own λ, exactly as :func:`run.ring_claim` applie
 Writes ``results/sequential_control.{json,md,png}``; no LAMMPS.
 """
 
-import argparse
 import json
 import sys
 import time
@@ -48,14 +47,7 @@ def analyse_sequential(seed, p, edges):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="the quick size of spec.toml, 12 packs (a minute)")
-    ap.add_argument("--packs", type=int, default=None, help="packs (seeds 1..N); default 192 (README), 12 --quick")
-    a = ap.parse_args(argv)
-    p = C.load_spec(HERE, a.quick)
-    n = a.packs or (12 if a.quick else 192)
-    if n < 2:
-        raise SystemExit("sequential_control.py: error: --packs N: expected N >= 2 (errors are over packs)")
+    p, n, suffix = C.control_options(__doc__, HERE, 192, 12, argv)
     t0 = time.time()
     edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / p["bin"])) + 1)   # run.py's annuli
     centres = 0.5 * (edges[1:] + edges[:-1])
@@ -87,7 +79,7 @@ def main(argv=None):
                          C.fmt(*out["fwhm_over_h"]), C.fmt(*out["abs_sum"]), f"{out['sum_rule']:.1e}", f"**{verdict}**"]])
           + f"\n\nRule: {out['rule']}; the smoothed mean-field ring of these packs' λ has ring index "
           f"{out['control_ring_index']:.3g}.\n\nRun time: {out['seconds']:.0f} s.\n")
-    stem = "sequential_control" if p["size"] == "full" and a.packs is None else f"sequential_control_{p['size']}_{n}"
+    stem = "sequential_control" + suffix
     C.atomic_text(HERE / "results" / f"{stem}.json", json.dumps(out, indent=1) + "\n")
     C.atomic_text(HERE / "results" / f"{stem}.md", md)
     import matplotlib
