@@ -147,7 +147,9 @@ def analyse_pack(net, p, edges):
             "above": float(np.mean([r.above_fraction for r in R])),
             "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "Z": float(z[ok].mean()),
             "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"]),
-            "residual": float(net.max_residual()), "wall_s": float(net.metadata.get("wall_time_s", float("nan")))}
+            "residual": float(net.max_residual()), "wall_s": float(net.metadata.get("wall_time_s", float("nan"))),
+            "fire_iterations": [int(i) for i in net.metadata.get("stage_fire_iterations",
+                                                                 [net.metadata.get("fire_iterations", 0)])]}
 
 
 def boussinesq_bins(edges):
@@ -198,6 +200,7 @@ def arm(per, centres, n_boot):
             "top_over_h": float(np.mean([d["top_over_h"] for d in per])), "sum_rule": max(d["sum_rule"] for d in per),
             "residual": max(d["residual"] for d in per), "wall_s": float(np.nansum([d["wall_s"] for d in per])),
             "sources": sum(d["sources"] for d in per), "lambda_packs": int(len(sl)),
+            "fire_each": [(d["seed"], d.get("fire_iterations", [])) for d in per],
             "lambda_each": [float(x) for x in lam]}
 
 
@@ -436,6 +439,12 @@ def tables(res, checks, controls, lam0, stiff=None, stiff_ctl=None, same=(0, 0),
         out += (f" The stiffness arm's rows (kappa {', '.join(f'{k:g}' for k in stiff)}) are the same seeds continued "
                 f"from kappa = {p['kappa']:g} (README); their pour seconds are each ladder's time up to that stage, summed "
                 f"over packs; {same[0]} of {same[1]} ladders' kappa = {p['kappa']:g} stages are bit-identical to the direct packs.")
+    fire = [[name, ", ".join(f"{sd}: " + " / ".join(str(i) for i in it) for sd, it in v["fire_each"])]
+            for name, v in sets(res, p, stiff).items() if any(it and any(it) for _, it in v["fire_each"])]
+    if fire:
+        out += ("\n\n### FIRE iterations per pack (issue 12: what a frictionless 3D pack costs)\n\n"
+                "Per seed, the FIRE iterations of each stage of its pour (`/metadata/stage_fire_iterations`: the first "
+                "stage after the fall, then one per tenfold kappa).\n\n" + C.md_table(["set", "seed: iterations per stage"], fire))
     if checks:
         out += "\n\n### Stiffness response against LAMMPS fix addforce\n\n" + C.md_table(
             ["mu", "source", "h (d)", "rel. L1 difference", "Σ|p| stiffness", "Σ|p| LAMMPS", "LAMMPS linearity",
