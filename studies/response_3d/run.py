@@ -248,7 +248,10 @@ def main():
                  for mu in p["friction"])
     if p.get("ladder_kappa"):
         pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]))
-        pour_s += sum(float(d.get("results", {}).get("pack", {}).get("seconds", 0.0)) for _, _, d in retry_jobs(p))
+        failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
+        if failed:
+            pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed),
+                                         timeout=int(p["ladder_timeout"]))
     if p.get("ladder_kappa"):
         sections += ladder_failures(p)
     sections += (f"\n\nRun time: {time.time() - t0:.0f} s of analysis here plus {pour_s:.0f} s of pours recorded by "
