@@ -238,3 +238,17 @@ def test_above_share_on_the_crystal_closed_form():
         src = k * nx + 3                        # grain 3 of layer k (layer 0: the fixed floor)
         # contacts join layers m and m - 1; both above the source when m - 1 > k
         assert LC.above_share(net, src) == pytest.approx((ny - k - 1) / ny)
+
+
+def test_interior_share_of_boussinesq_is_its_closed_form():
+    """Boussinesq's load on each annulus, as a density, summed back within r_in = 0.5 h: 1 - (1 + r_in²)^(-3/2)
+    exactly (an exact profile has no spread over packs); two packs ± δ average back to it."""
+    e = np.linspace(0.0, 2.0, 21)
+    load = (1 + e[:-1] ** 2) ** -1.5 - (1 + e[1:] ** 2) ** -1.5
+    dens = load / (np.pi * np.diff(e ** 2))
+    s = LC.interior_share(dens[None, :], e, 0.5)
+    assert abs(s.value - LC.boussinesq_share(0.5)) < 1e-12 and abs(LC.boussinesq_share(0.5) - (1 - 1.25 ** -1.5)) < 1e-15
+    two = LC.interior_share(np.stack([dens + 0.1, dens - 0.1]), e, 0.5, n_boot=200)
+    assert abs(two.value - LC.boussinesq_share(0.5)) < 1e-12 and two.sem > 0
+    with pytest.raises(InputError):
+        LC.interior_share(dens[None, :-1], e, 0.5)

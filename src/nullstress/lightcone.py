@@ -430,6 +430,40 @@ def rule_ring(ring_index: Estimate, r_peak: Estimate, r_ring, r_ring_sem=0.0):
     return bool(ring), bool(against), r, rse
 
 
+def boussinesq_share(r_in: float) -> float:
+    """Share of a point load on a half-space surface (Boussinesq) that lands within ``r < r_in`` (units of the
+    depth h): ``1 − (1 + r_in²)^(−3/2)``."""
+    return float(1.0 - (1.0 + float(r_in) ** 2) ** -1.5)
+
+
+def interior_edge(edges, r_in: float) -> float:
+    """The outer edge of the last annulus of ``edges`` within ``r_in``: where :func:`interior_share` stops."""
+    e = np.asarray(edges, float)[1:]
+    inside = e[e <= float(r_in) * (1 + 1e-9)]
+    if not len(inside):
+        raise InputError(f"interior_share: no annulus of the edges lies within r_in = {float(r_in):g}")
+    return float(inside.max())
+
+
+def interior_share(profiles, edges, r_in: float, n_boot: int = 1000, seed: int = 0) -> Estimate:
+    """The signed share of the push that lands on the floor within ``r < r_in`` (units of h), from radial load
+    densities ``profiles`` (n_packs, n_annuli; ``p h² / F`` on the annuli ``edges``, as ``response.bin_profile``
+    gives), over the annuli whose outer edge is within ``r_in``: the mean over packs, bootstrap over packs.
+
+    A candidate statistic for the 3D ring (README of studies/light_cone): the mean-field ring of §4.2 puts a
+    negative load inside its radius, an elastic half-space :func:`boussinesq_share`; unlike the ring index
+    (first annulus over the maximum), it integrates over annuli, so a few noisy inner annuli do not decide it.
+    """
+    P = np.asarray(profiles, float)
+    e = np.asarray(edges, float)
+    if P.ndim != 2 or P.shape[1] != len(e) - 1 or not len(P):
+        raise InputError(f"interior_share: expected (n_packs, {len(e) - 1}) profiles on {len(e)} edges, "
+                         f"got shape {P.shape}")
+    inside = e[1:] <= interior_edge(e, r_in) * (1 + 1e-12)
+    L = P[:, inside] * (np.pi * (e[1:] ** 2 - e[:-1] ** 2))[inside]
+    return bootstrap_packs(lambda idx: {"s": float(L[idx].mean(0).sum())}, len(P), n_boot, seed)["s"]
+
+
 def profile_resolution(profiles) -> float:
     """``E = ‖s‖₂ / ‖p̄‖₂``: the relative standard error of the mean over packs of ``profiles`` (n_packs, nX),
     with ``s`` the pointwise standard error of the mean over packs, ``std(ddof=1) / √n``.

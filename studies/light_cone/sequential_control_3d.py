@@ -63,13 +63,28 @@ def main(argv=None):
                                "mean_profile": np.mean([d["heights"][f"{h:g}"]["profile"] for d in per], 0).tolist()}
                     for h, e in v["rows"].items()},
            "sum_rule": float(v["sum_rule"])}
+    # the candidate for R6's amendment (README): the signed share landing within r_ring / 2, per height
+    edges = np.asarray(R.edges_3d(p))
+    for hk, r in out["rows"].items():
+        _, mf = LC.ring_reference(v["sqrt_lambda"][0] ** 2, r["h_mean"], edges, smooth=1.0)
+        pmf, _ = LC.ring_reference(v["sqrt_lambda"][0] ** 2, r["h_mean"], edges, smooth=1.0)
+        r_in = 0.5 * mf["peaks_over_h"]
+        f = LC.interior_share(np.array([d["heights"][hk]["profile"] for d in per]), edges, r_in, p["n_boot"])
+        r["interior_share"] = {"r_in_over_h": float(r_in), "value": float(f.value), "sem": float(f.sem),
+                               "meanfield_ring": float(LC.interior_share(pmf[None, :], edges, r_in).value),
+                               "r_edge_over_h": LC.interior_edge(edges, r_in),
+                               "boussinesq": LC.boussinesq_share(LC.interior_edge(edges, r_in))}
     out["seconds"] = round(time.time() - t0, 1)
     md = (f"# R6's disordered positive control at the 3D arm's geometry: {n} sequential packs of "
           f"{out['grains']} spheres, W = {out['width']:g} d ({p['size']} size)\n\n"
           f"√λ = {C.fmt(*out['sqrt_lambda'])}; R6 (`run.ring_claim`): **{out['R6']}**.\n\n"
-          + C.md_table(["h (d)", "ring index", "r_peak/h", "Σ|p| per source"],
+          + C.md_table(["h (d)", "ring index", "r_peak/h", "Σ|p| per source", "interior share (annuli within r_ring/2)",
+                        "its mean-field ring", "its Boussinesq"],
                        [[f"{r['h_mean']:.2f}", C.fmt(*r["ring_index"]), C.fmt(*r["r_peak_over_h"]),
-                         f"{r['abs_sum_per_source']:.4g}"] for r in out["rows"].values()])
+                         f"{r['abs_sum_per_source']:.4g}",
+                         C.fmt(r["interior_share"]["value"], r["interior_share"]["sem"]),
+                         f"{r['interior_share']['meanfield_ring']:.3g}", f"{r['interior_share']['boussinesq']:.3g}"]
+                        for r in out["rows"].values()])
           + f"\n\nR6's notes: {out['note']}\n\nmax |Σp − 1| = {out['sum_rule']:.1e}. Run time: {out['seconds']:.0f} s.\n")
     stem = "sequential_control_3d" + suffix
     C.atomic_text(HERE / "results" / f"{stem}.json", json.dumps(out, indent=1) + "\n")

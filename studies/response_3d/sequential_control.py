@@ -58,6 +58,11 @@ def main(argv=None):
     _, mf = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
     r_ref, r_ref_se = mf["peaks_over_h"], mf["peaks_over_h"] * ss / sl if sl else 0.0
     ring, against, r, rse = LC.rule_ring(e0["ring_index"], e0["r_peak"], r_ref, r_ref_se)
+    # the candidate for R6's amendment (light_cone README): the signed share landing within r_ring / 2
+    r_in = 0.5 * r_ref
+    pmf, _ = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
+    f_in = LC.interior_share(np.array([d["profile"] for d in per]), edges, r_in, p["n_boot"])
+    f_mf = LC.interior_share(pmf[None, :], edges, r_in).value
     verdict = "supported" if ring else ("not supported" if against else "inconclusive")
     out = {"size": p["size"], "packs": n, "grains": p["grains"], "width": p["width"], "height": p["height"],
            "sources_per_pack": p["sources"], "h": res["h"], "Z": res["Z"], "top_over_h": res["top_over_h"],
@@ -67,6 +72,9 @@ def main(argv=None):
            "r_ring_over_h": float(r_ref), "r_peak_over_r_ring": [float(r), float(rse)],
            "control_ring_index": float(mf["two_peak_index"]), "abs_sum": list(map(float, res["abs_sum"])),
            "sum_rule": float(res["sum_rule"]), "R6": verdict,
+           "interior_share": {"r_in_over_h": float(r_in), "value": float(f_in.value), "sem": float(f_in.sem),
+                              "meanfield_ring": float(f_mf), "r_edge_over_h": LC.interior_edge(edges, r_in),
+                              "boussinesq": LC.boussinesq_share(LC.interior_edge(edges, r_in))},
            "rule": f"ring index + 3 sem < {R.RING} and r_peak/r_ring ± 2 sem inside 1 ± {R.WINDOW} (run.ring_claim)",
            "centres": centres.tolist(), "mean_profile": res["mean"].tolist(), "sem_profile": res["sem"].tolist()}
     out["seconds"] = round(time.time() - t0, 1)
@@ -78,7 +86,12 @@ def main(argv=None):
                          C.fmt(*out["ring_index"]), C.fmt(*out["r_peak_over_h"]), f"{r_ref:.3g}", C.fmt(r, rse),
                          C.fmt(*out["fwhm_over_h"]), C.fmt(*out["abs_sum"]), f"{out['sum_rule']:.1e}", f"**{verdict}**"]])
           + f"\n\nRule: {out['rule']}; the smoothed mean-field ring of these packs' λ has ring index "
-          f"{out['control_ring_index']:.3g}.\n\nRun time: {out['seconds']:.0f} s.\n")
+          f"{out['control_ring_index']:.3g}.\n\nCandidate for R6's amendment (decides nothing here): the signed share of "
+          f"the push landing on the annuli within r_ring/2 = {out['interior_share']['r_in_over_h']:.3g} h (out to "
+          f"{out['interior_share']['r_edge_over_h']:.3g} h): "
+          f"{C.fmt(out['interior_share']['value'], out['interior_share']['sem'])} (bootstrap over packs); the smoothed "
+          f"mean-field ring {out['interior_share']['meanfield_ring']:.3g}, Boussinesq "
+          f"{out['interior_share']['boussinesq']:.3g}.\n\nRun time: {out['seconds']:.0f} s.\n")
     stem = "sequential_control" + suffix
     C.atomic_text(HERE / "results" / f"{stem}.json", json.dumps(out, indent=1) + "\n")
     C.atomic_text(HERE / "results" / f"{stem}.md", md)
