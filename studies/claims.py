@@ -395,7 +395,11 @@ def campaign_packs(study_dir: Path, name: str, parameters: dict, parallel: int =
 def campaign_seconds(study_dir: Path, name: str, parameters: dict, operation: str = "pack", timeout: int = 900) -> float:
     """The recorded wall seconds of ``operation`` summed over a campaign's jobs (what the pours cost, however
     many sittings and parallel slots they took); runs nothing."""
-    jobs = campaign_jobs(study_dir, name, parameters, (operation,), timeout=timeout, run=False)
+    return jobs_seconds(campaign_jobs(study_dir, name, parameters, (operation,), timeout=timeout, run=False), operation)
+
+
+def jobs_seconds(jobs, operation: str = "pack") -> float:
+    """The recorded wall seconds of ``operation`` summed over ``jobs`` (:func:`campaign_jobs`' list)."""
     return float(sum(doc.get("results", {}).get(operation, {}).get("seconds", 0.0) for _, _, doc in jobs))
 
 

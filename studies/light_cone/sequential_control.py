@@ -60,8 +60,7 @@ def summarise(arm, st, X):
         per_h.append({"h": float(v["h_mean"]), "packs": int(v["n_packs"]), "sources": int(v["n_sources"]),
                       "resolution_E": float(v["resolution"]), "resolved": bool(v["resolution"] < LC.RESOLVED),
                       "R1": R.r1_mark(v, (on, against)), "x_peak_over_sqrt_lambda_h": [float(ratio), float(rse)],
-                      "dip_index": [float(s["dip_index"].value), float(s["dip_index"].sem)]
-                      if "dip_index" in s else None})
+                      "dip_index": [float(s["dip_index"].value), float(s["dip_index"].sem)]})
     out = {"sqrt_lambda": list(map(float, sl)), "resolved_h": [float(h) for h in arm.extra.get("resolved", [])],
            "per_h": per_h}
     for key, name, thr, below in (("width_exp", "R2", LC.WIDTH_EXPONENT, True),
@@ -103,7 +102,7 @@ def main(argv=None):
            "sources_per_h": p["sources"], "gate_E": LC.RESOLVED, **summarise(arm, st, X)}
     res["seconds"] = round(time.time() - t0, 1)
     rows = [[f"{r['h']:.2f}", r["packs"], r["sources"], f"{r['resolution_E']:.3g}", r["R1"],
-             C.fmt(*r["x_peak_over_sqrt_lambda_h"]), C.fmt(*r["dip_index"]) if r["dip_index"] else "–"]
+             C.fmt(*r["x_peak_over_sqrt_lambda_h"]), C.fmt(*r["dip_index"])]
             for r in res["per_h"]]
     md = (f"# Sequential positive control at {n} packs ({p['size']} size; README \"The sequential positive "
           f"control at 192 packs\")\n\n√λ = {C.fmt(*res['sqrt_lambda'])} (the packs' own supports); gate E < "

@@ -66,14 +66,12 @@ def main(argv=None):
     # the candidate for R6's amendment (README): the signed share landing within r_ring / 2, per height
     edges = np.asarray(R.edges_3d(p))
     for hk, r in out["rows"].items():
-        _, mf = LC.ring_reference(v["sqrt_lambda"][0] ** 2, r["h_mean"], edges, smooth=1.0)
-        pmf, _ = LC.ring_reference(v["sqrt_lambda"][0] ** 2, r["h_mean"], edges, smooth=1.0)
-        r_in = 0.5 * mf["peaks_over_h"]
+        pmf, mf = LC.ring_reference(v["sqrt_lambda"][0] ** 2, r["h_mean"], edges, smooth=1.0)
+        r_in, r_edge = 0.5 * mf["peaks_over_h"], LC.interior_edge(edges, 0.5 * mf["peaks_over_h"])
         f = LC.interior_share(np.array([d["heights"][hk]["profile"] for d in per]), edges, r_in, p["n_boot"])
         r["interior_share"] = {"r_in_over_h": float(r_in), "value": float(f.value), "sem": float(f.sem),
                                "meanfield_ring": float(LC.interior_share(pmf[None, :], edges, r_in).value),
-                               "r_edge_over_h": LC.interior_edge(edges, r_in),
-                               "boussinesq": LC.boussinesq_share(LC.interior_edge(edges, r_in))}
+                               "r_edge_over_h": r_edge, "boussinesq": LC.boussinesq_share(r_edge)}
     out["seconds"] = round(time.time() - t0, 1)
     md = (f"# R6's disordered positive control at the 3D arm's geometry: {n} sequential packs of "
           f"{out['grains']} spheres, W = {out['width']:g} d ({p['size']} size)\n\n"

@@ -83,22 +83,25 @@ def retry_parameters(p, seeds):
     return {**ladder_parameters(p), "seed": sorted(int(s) for s in seeds), "fire_maxiter": int(p["ladder_retry_maxiter"])}
 
 
-def failed_seeds(p):
-    """Seeds whose ladder job ran and failed (a recorded failure, no final pack); an unfinished job is not one."""
-    return sorted(int(sp["seed"]) for sp, path, doc in ladder_jobs(p)
+def failed_seeds(jobs):
+    """Seeds whose ladder job (of :func:`ladder_jobs`) ran and failed (a recorded failure, no final pack); an
+    unfinished job is not one."""
+    return sorted(int(sp["seed"]) for sp, path, doc in jobs
                   if not (path / "pack.h5").exists() and doc.get("failures", {}).get("pack"))
 
 
 def ladder_packs(p):
-    """``{kappa: [network per seed, by seed]}`` of the stiffness arm, its kappa = ``p["kappa"]`` stage included;
-    a retried seed's every stage from its retry (README amendment), which runs after the first campaign."""
-    # with a retry configured and every ladder run once, a failed one goes to the retry, not to the campaign's second attempt at
-    # the same budget (FIRE on one rank is deterministic: it would stop again, after as long)
+    """``({kappa: [network per seed, by seed]}, retried seeds, the ladder jobs)`` of the stiffness arm, its
+    kappa = ``p["kappa"]`` stage included; a retried seed's every stage from its retry (README amendment), which
+    runs after the first campaign."""
+    # with a retry configured and every ladder run once, a failed one goes to the retry, not to the campaign's
+    # second attempt at the same budget (FIRE on one rank is deterministic: it would stop again, after as long)
     unfinished = any(not (path / "pack.h5").exists() and not doc.get("failures", {}).get("pack")
                      for _, path, doc in ladder_jobs(p))
     got = C.campaign_packs(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]),
                            run=not p.get("cached") and (unfinished or not p.get("ladder_retry_maxiter")))
-    failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
+    jobs = ladder_jobs(p)   # as the run left them
+    failed = failed_seeds(jobs) if p.get("ladder_retry_maxiter") else []
     if failed:
         got = [t for t in got if int(t[0]["seed"]) not in failed]
         got += C.campaign_packs(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed),
@@ -106,23 +109,23 @@ def ladder_packs(p):
     out = {}
     for sp, net in sorted(got, key=lambda t: t[0]["seed"]):
         out.setdefault(float(net.metadata["stiffness"]), []).append(net)
-    return out
+    return out, failed, jobs
 
 
-def retry_jobs(p):
-    """The retry campaign's jobs (runs nothing), ``[]`` when no ladder failed."""
-    failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
+def retry_jobs(p, failed):
+    """The retry campaign's jobs for the ``failed`` seeds (runs nothing), ``[]`` when none failed."""
     return C.campaign_jobs(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed), ("pack",),
                            timeout=int(p["ladder_timeout"]), run=False) if failed else []
 
 
-def retry_stages_identical(p):
-    """``(identical, compared)``: the retried ladders' stage files against the stages their failed job kept
-    (README amendment: the budget changes nothing before the stage that hit it), bit for bit."""
+def retry_stages_identical(ljobs, rjobs):
+    """``(identical, compared)``: the retried ladders' stage files (``rjobs``) against the stages their failed
+    job (of ``ljobs``) kept (README amendment: the budget changes nothing before the stage that hit it), bit for
+    bit."""
     from nullstress.io import read_network
-    kept = {int(sp["seed"]): path for sp, path, _ in ladder_jobs(p)}
+    kept = {int(sp["seed"]): path for sp, path, _ in ljobs}
     same = n = 0
-    for sp, path, _ in retry_jobs(p):
+    for sp, path, _ in rjobs:
         for f in sorted(path.glob("pack.kappa*.h5")):
             g = kept[int(sp["seed"])] / f.name
             if g.exists():
@@ -133,20 +136,26 @@ def retry_stages_identical(p):
     return same, n
 
 
+def response_record(net, R, edges, p) -> dict:
+    """What :func:`arm` needs of one pack's responses ``R`` (stiffness or Green function): the mean radial floor
+    profile on ``edges``, Σ|p|, the sum rule, the share above the source, h and the pile's top over h."""
+    return {"profile": np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0),
+            "sources": len(R), "h": float(np.mean([r.h for r in R])),
+            "abs_sum": float(np.mean([r.floor_abs_sum for r in R])),
+            "sum_rule": float(max(abs(r.floor_sum - 1) for r in R)),
+            "above": float(np.mean([r.above_fraction for r in R])),
+            "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"])}
+
+
 def analyse_pack(net, p, edges):
     """One pack: its mean radial floor profile over ``sources`` stiffness responses, Σ|p|, λ of its own geometry."""
     K = stiffness.build(net)
     R = rs.stiffness_responses(net, rs.choose_sources(net, p["sources"], height=p["height"],
                                                       seed=int(net.metadata.get("seed", 1))), p["eps"], matrix=K)
-    prof = np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in R], 0)
     z = net.coordination()
     ok = (~net.fixed) & (z >= net.dim + 1)
-    return {"seed": int(net.metadata.get("seed", 0)), "profile": prof, "sources": len(R),
-            "h": float(np.mean([r.h for r in R])), "abs_sum": float(np.mean([r.floor_abs_sum for r in R])),
-            "sum_rule": float(max(abs(r.floor_sum - 1) for r in R)),
-            "above": float(np.mean([r.above_fraction for r in R])),
+    return {"seed": int(net.metadata.get("seed", 0)), **response_record(net, R, edges, p),
             "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "Z": float(z[ok].mean()),
-            "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"]),
             "residual": float(net.max_residual()), "wall_s": float(net.metadata.get("wall_time_s", float("nan"))),
             "fire_iterations": [int(i) for i in net.metadata.get("stage_fire_iterations",
                                                                  [net.metadata.get("fire_iterations", 0)])]}
@@ -224,14 +233,15 @@ def main():
             log(f"  LAMMPS check mu={mu:g}: {ch} ({tl:.0f} s)")
             checks += [{"mu": mu, "seconds": tl, **c} for c in ch]
     # the stiffness arm (README): the frictionless seeds continued to stiffer kappa
-    lad = ladder_packs(p) if p.get("ladder_kappa") else {}
+    lad, failed, ljobs = ladder_packs(p) if p.get("ladder_kappa") else ({}, [], [])
+    rjobs = retry_jobs(p, failed)
     stiff = {}
     for k in sorted(float(x) for x in p.get("ladder_kappa", [])):
         if lad.get(k):
             stiff[k] = arm([analyse_pack(n, p, edges) for n in lad[k]], centres, p["n_boot"])
             log(f"kappa={k:g}: {len(lad[k])} packs ({time.time() - t0:.0f} s)")
     same = identical_stage(direct0, lad.get(float(p["kappa"]), []))
-    rsame = retry_stages_identical(p) if p.get("ladder_kappa") else (0, 0)
+    rsame = retry_stages_identical(ljobs, rjobs)
     pb = boussinesq_bins(edges)
     bq = rs.profile_metrics(centres, pb, 3)
     lam0 = res[0.0]["sqrt_lambda"][0] ** 2
@@ -246,27 +256,22 @@ def main():
     sections = tables(res, checks, controls, lam0, stiff, stiff_ctl, same, p)
     pour_s = sum(C.campaign_seconds(HERE, f"mu{mu:g}_{p['size']}", packs_parameters(p, mu), timeout=int(p["pack_timeout"]))
                  for mu in p["friction"])
+    pour_s += C.jobs_seconds(ljobs) + C.jobs_seconds(rjobs)
     if p.get("ladder_kappa"):
-        pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}", ladder_parameters(p), timeout=int(p["ladder_timeout"]))
-        failed = failed_seeds(p) if p.get("ladder_retry_maxiter") else []
-        if failed:
-            pour_s += C.campaign_seconds(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed),
-                                         timeout=int(p["ladder_timeout"]))
-    if p.get("ladder_kappa"):
-        sections += ladder_failures(p)
+        sections += ladder_failures(p, ljobs, rjobs)
     sections += (f"\n\nRun time: {time.time() - t0:.0f} s of analysis here plus {pour_s:.0f} s of pours recorded by "
                  "the campaigns (however many sittings they took); the seconds above are their sum.")
     C.write_results(HERE, "response_3d", cl, sections, figs, params=p, seconds=time.time() - t0 + pour_s)
     print(C.tables([{"study": "response_3d", "claims": cl}]))
 
 
-def ladder_failures(p) -> str:
+def ladder_failures(p, ljobs, rjobs) -> str:
     """The stiffness arm's campaign jobs without a final pack, with the reason their job document records
     (the last line of the error) and what their retry (README amendment) gave, as a results section; "" when
     every ladder finished at the first try."""
-    retried = {int(sp["seed"]): (path, doc) for sp, path, doc in retry_jobs(p)}
+    retried = {int(sp["seed"]): (path, doc) for sp, path, doc in rjobs}
     rows = []
-    for sp, path, doc in ladder_jobs(p):
+    for sp, path, doc in ljobs:
         if (path / "pack.h5").exists():
             continue
         fail = doc.get("failures", {}).get("pack", {})

@@ -35,15 +35,8 @@ def analyse_sequential(seed, p, edges):
     src = rs.choose_sources(net, p["sources"], height=p["height"], seed=seed)
     G = [rs.green_function_response(net, int(s), rs.push_vector(net, int(s), p["eps"]), support=sup) for s in src]
     z = net.coordination()
-    free = ~net.fixed
-    return {"seed": seed, "profile": np.mean([rs.bin_profile(r.floor_offsets, r.floor_loads, r.h, 3, edges) for r in G], 0),
-            "sources": len(G), "h": float(np.mean([r.h for r in G])),
-            "abs_sum": float(np.mean([r.floor_abs_sum for r in G])),
-            "sum_rule": float(max(abs(r.floor_sum - 1) for r in G)),
-            "above": float(np.mean([r.above_fraction for r in G])),
-            "lambda": float(rs.meanfield_lambda(net, sup)), "Z": float(z[free].mean()),
-            "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"]),
-            "residual": float("nan"), "wall_s": float("nan")}
+    return {"seed": seed, **R.response_record(net, G, edges, p), "lambda": float(rs.meanfield_lambda(net, sup)),
+            "Z": float(z[~net.fixed].mean()), "residual": float("nan"), "wall_s": float("nan")}
 
 
 def main(argv=None):
@@ -55,14 +48,14 @@ def main(argv=None):
     res = R.arm(per, centres, p["n_boot"])
     e0 = res["est"]
     sl, ss = res["sqrt_lambda"]
-    _, mf = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
+    pmf, mf = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
     r_ref, r_ref_se = mf["peaks_over_h"], mf["peaks_over_h"] * ss / sl if sl else 0.0
     ring, against, r, rse = LC.rule_ring(e0["ring_index"], e0["r_peak"], r_ref, r_ref_se)
     # the candidate for R6's amendment (light_cone README): the signed share landing within r_ring / 2
     r_in = 0.5 * r_ref
-    pmf, _ = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
     f_in = LC.interior_share(np.array([d["profile"] for d in per]), edges, r_in, p["n_boot"])
     f_mf = LC.interior_share(pmf[None, :], edges, r_in).value
+    r_edge = LC.interior_edge(edges, r_in)
     verdict = "supported" if ring else ("not supported" if against else "inconclusive")
     out = {"size": p["size"], "packs": n, "grains": p["grains"], "width": p["width"], "height": p["height"],
            "sources_per_pack": p["sources"], "h": res["h"], "Z": res["Z"], "top_over_h": res["top_over_h"],
@@ -73,8 +66,8 @@ def main(argv=None):
            "control_ring_index": float(mf["two_peak_index"]), "abs_sum": list(map(float, res["abs_sum"])),
            "sum_rule": float(res["sum_rule"]), "R6": verdict,
            "interior_share": {"r_in_over_h": float(r_in), "value": float(f_in.value), "sem": float(f_in.sem),
-                              "meanfield_ring": float(f_mf), "r_edge_over_h": LC.interior_edge(edges, r_in),
-                              "boussinesq": LC.boussinesq_share(LC.interior_edge(edges, r_in))},
+                              "meanfield_ring": float(f_mf), "r_edge_over_h": r_edge,
+                              "boussinesq": LC.boussinesq_share(r_edge)},
            "rule": f"ring index + 3 sem < {R.RING} and r_peak/r_ring ± 2 sem inside 1 ± {R.WINDOW} (run.ring_claim)",
            "centres": centres.tolist(), "mean_profile": res["mean"].tolist(), "sem_profile": res["sem"].tolist()}
     out["seconds"] = round(time.time() - t0, 1)
@@ -101,7 +94,6 @@ def main(argv=None):
     fig, ax = plt.subplots(figsize=(5, 3.4))
     ax.fill_between(centres, res["mean"] - res["sem"], res["mean"] + res["sem"], color="C0", alpha=0.3, lw=0)
     ax.plot(centres, res["mean"], "o-", ms=3, color="C0", label=f"sequential packs (mean ± s.e., {n} packs)")
-    pmf, _ = LC.ring_reference(sl ** 2, res["h"], edges, smooth=1.0)
     ax.plot(centres, pmf, "--", color="C1", label="mean-field ring of their λ, smoothed d")
     ax.axvline(sl, color="0.5", lw=0.6, ls=":")
     ax.axhline(0, color="0.7", lw=0.5)
