@@ -69,3 +69,51 @@ def test_poisson_ratio_matters_and_the_profile_is_single_peaked():
 def test_bad_input(kw):
     with pytest.raises(InputError):
         E.layer_response(**kw)
+
+
+# ------------------------------------------------------------------ 3D: the axisymmetric layer
+@pytest.mark.parametrize("floor", ["stick", "slip"])
+def test_axisymmetric_floor_receives_the_force(floor):
+    # the nodal reactions sum to F to round-off; the binned traction (an L2 projection of the stress) over the
+    # whole floor converges to F with the mesh
+    e = np.linspace(0.0, 2.0, 21)                                    # the whole floor, r <= radius = 2 h
+    err = []
+    for cell in (1.0, 0.25):
+        r = E.axisymmetric_layer_response(12.0, 4.0, 8.0, poisson=0.3, floor=floor, cell=cell)
+        assert abs(r.floor_sum - 1.0) < 1e-10
+        err.append(abs(np.sum(r.floor_profile(e) * np.pi * np.diff(e ** 2)) - 1.0))
+    assert max(err) < 1e-2 and err[1] < 1e-3
+
+
+def test_boussinesq_limit_below_a_surface_force_on_a_deep_cylinder():
+    # force on the free top of a cylinder 30 deep, radius 40; 3 below it the floor and the side are far
+    H, D = 30.0, 3.0
+    r = E.axisymmetric_layer_response(H, H, 40.0, poisson=0.3, cell=1.0)
+    x = np.array([0.0, 1.5, 3.0, 4.5])
+    s = r.stress_at(np.array([x, np.full_like(x, H - D)]))
+    assert np.allclose(-s[1], E.boussinesq_stress(x, D), rtol=0.02)
+
+
+def test_axisymmetric_mesh_convergence_and_poisson_dependence():
+    e = np.linspace(0.0, 1.0, 11)
+    p1, p2 = (E.axisymmetric_layer_response(12.0, 4.0, 8.0, poisson=0.3, cell=c).floor_profile(e) for c in (1.0, 0.5))
+    assert 0 < np.max(np.abs(p1 - p2)) < 0.01 * p2.max()
+    lo = E.axisymmetric_layer_response(12.0, 4.0, 8.0, poisson=0.1, cell=1.0).floor_profile(e)
+    hi = E.axisymmetric_layer_response(12.0, 4.0, 8.0, poisson=0.45, cell=1.0).floor_profile(e)
+    for p in (lo, hi):
+        assert np.argmax(p) == 0 and np.all(np.diff(p) < 0)          # one central peak, falling outward
+    assert hi[0] > 1.2 * lo[0]                                       # stiffer in compression: more concentrated
+
+
+@pytest.mark.parametrize("kw", [dict(height=4.0, h=5.0, radius=10.0), dict(height=4.0, h=2.0, radius=-1.0),
+                                dict(height=4.0, h=2.0, radius=10.0, poisson=0.5),
+                                dict(height=4.0, h=2.0, radius=10.0, floor="glue")])
+def test_axisymmetric_bad_input(kw):
+    with pytest.raises(InputError):
+        E.axisymmetric_layer_response(**kw)
+
+
+def test_axisymmetric_profile_refuses_annuli_beyond_the_radius():
+    r = E.axisymmetric_layer_response(6.0, 2.0, 4.0, poisson=0.3)
+    with pytest.raises(InputError):
+        r.floor_profile(np.linspace(0.0, 3.0, 7))                    # beyond radius / h = 2

@@ -252,3 +252,27 @@ def test_interior_share_of_boussinesq_is_its_closed_form():
     assert abs(two.value - LC.boussinesq_share(0.5)) < 1e-12 and two.sem > 0
     with pytest.raises(InputError):
         LC.interior_share(dens[None, :-1], e, 0.5)
+
+
+def test_rule_share_and_r7_on_their_edges():
+    E = LC.Estimate
+    assert LC.rule_share(E(-0.1, 0.05, 5), 0.06) == "ring"              # -0.1 + 0.15 = 0.05 < 0.06
+    assert LC.rule_share(E(-0.1, 0.06, 5), 0.06) == "undecided"         # 0.08 >= 0.06
+    assert LC.rule_share(E(0.25, 0.05, 5), 0.09) == "elastic"           # 0.10 > 0.09
+    assert LC.rule_share(E(0.2, float("nan"), 1), 0.09) == "undecided"  # one pack: no error bar, no verdict
+    assert LC.r7_verdict(["ring", "undecided", "ring"]) == "supported"
+    assert LC.r7_verdict(["elastic", "undecided"]) == "not supported"
+    assert LC.r7_verdict(["ring", "elastic", "undecided"]) == "partly"  # the ring below, elastic deeper (§6.3)
+    assert LC.r7_verdict(["elastic", "ring"]) == "inconclusive"
+    assert LC.r7_verdict(["undecided"] * 3) == "inconclusive"
+
+
+def test_r7_references_ring_negative_inside_elastic_positive():
+    # the smoothed mean-field ring puts a net tension inside half its radius (paper §4.2's 3D solution is
+    # negative inside the cone); the elastic layer a positive one, its nodal sum rule exact
+    e = np.linspace(0.0, 2.0, 21)
+    r_in, r_edge, s_mf = LC.ring_interior(0.6, 4.0, e)
+    assert 0.3 < r_in < 0.6 and r_edge <= r_in and s_mf < 0
+    sh = LC.elastic_shares_3d(12.0, 4.0, 8.0, r_edge, poissons=(0.1, 0.45), cell=1.0)
+    assert set(sh) == {"ν=0.1 stick", "ν=0.45 stick", "ν=0.1 slip", "ν=0.45 slip"}
+    assert all(0 < v < 1 for v in sh.values())

@@ -33,7 +33,8 @@ import numpy as np
 from .errors import InputError
 from .network import ContactNetwork
 
-__all__ = ["LayerResponse", "isotropic_moduli", "affine_moduli", "layer_response", "flamant_stress"]
+__all__ = ["LayerResponse", "isotropic_moduli", "affine_moduli", "layer_response", "flamant_stress",
+           "AxisymmetricLayerResponse", "axisymmetric_layer_response", "boussinesq_stress"]
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,13 @@ def flamant_stress(x, depth, force=1.0):
     return 2.0 * force / np.pi * depth**3 / (x**2 + depth**2) ** 2
 
 
+def boussinesq_stress(r, depth, force=1.0):
+    """Boussinesq's ``σzz`` (compression positive) at depth ``depth`` and radius ``r`` below a surface point
+    force on an elastic half-space: ``(3F/2π) D³ / (r² + D²)^(5/2)``, independent of Poisson's ratio."""
+    r = np.asarray(r, float)
+    return 3.0 * force / (2 * np.pi) * depth**3 / (r**2 + depth**2) ** 2.5
+
+
 def _graded(lo, hi, centre, fine, coarse, growth=1.2):
     """Nodes on ``[lo, hi]`` including ``centre``, spacing ``fine`` there growing by ``growth`` up to ``coarse``."""
     def side(length):
@@ -262,3 +270,129 @@ def layer_response(height, h, width, *, poisson=0.3, moduli=None, floor="stick",
     tot = asm(Functional(lambda w: snorm(w, False)), ib, u=uh)
     up = asm(Functional(lambda w: snorm(w, True)), ib, u=uh)
     return LayerResponse(h, height, width, C, floor, offs, loads, float(up / tot), int(ib.N), u, ib)
+
+
+# ------------------------------------------------------------------------------------ 3D: axisymmetric
+@dataclass(frozen=True)
+class AxisymmetricLayerResponse:
+    """Floor response of a 3D elastic layer to a unit downward point force on its axis at height ``h``.
+
+    The layer is the cylinder ``0 <= r <= radius``, ``0 <= z <= height`` (see :func:`axisymmetric_layer_response`).
+
+    Attributes
+    ----------
+    h, height, radius : float
+    poisson : float
+    floor : str
+        ``"stick"`` or ``"slip"``.
+    floor_sum : float
+        The floor's total vertical reaction over ``F`` (1 up to round-off: the side carries no vertical force).
+    n_dofs : int
+    """
+
+    h: float
+    height: float
+    radius: float
+    poisson: float
+    floor: str
+    floor_sum: float
+    n_dofs: int
+    _u: np.ndarray = None
+    _basis: object = None
+
+    def stress_at(self, points) -> np.ndarray:
+        """``(σrr, σzz, σθθ, σrz)`` (4, n) at ``points`` (2, n) = ``(r, z)``, ``r >= 0``, from the L2
+        projection of the stress on P2 (per unit F; compression negative)."""
+        from skfem import Basis, BilinearForm, ElementTriP2, LinearForm, asm, solve
+        ib = self._basis
+        sb = Basis(ib.mesh, ElementTriP2(), intorder=4)
+        mass = asm(BilinearForm(lambda u, v, w: u * v), sb)
+        uh = ib.interpolate(self._u)
+        lam, mu = _lame(self.poisson)
+        out = []
+        for comp in range(4):
+            def rhs(v, w, comp=comp):
+                return _axi_stress(w["u"], w.x[0], lam, mu)[comp] * v
+            s_h = solve(mass, asm(LinearForm(rhs), sb, u=uh))
+            out.append(sb.probes(np.asarray(points, float)) @ s_h)
+        return np.array(out)
+
+    def floor_profile(self, edges, samples_per_annulus=40) -> np.ndarray:
+        """The floor traction ``-σzz(r, 0) h² / F`` averaged (area-weighted) over the radial annuli ``edges``
+        (units of ``h``): the units of a pack's radial profile (:func:`nullstress.response.bin_profile`,
+        3D), so ``Σ p π (b² − a²)`` is the share of the push on the annuli. Annuli beyond ``radius`` are
+        not allowed."""
+        e = np.asarray(edges, float)
+        if e.ndim != 1 or len(e) < 2 or e[0] < 0 or np.any(np.diff(e) <= 0):
+            raise InputError(f"edges: expected increasing radial edges >= 0 in units of h, got {edges!r}")
+        if e[-1] * self.h > self.radius * (1 + 1e-9):
+            raise InputError(f"edges reach r = {e[-1] * self.h:g}, beyond the radius {self.radius:g}: use edges "
+                             f"within radius/h = {self.radius / self.h:g}")
+        k = int(samples_per_annulus)
+        t = (np.arange(k) + 0.5) / k
+        R = (e[:-1, None] + np.diff(e)[:, None] * t[None, :])             # (n_annuli, k), units of h
+        p = -self.stress_at(np.vstack([R.ravel() * self.h, np.zeros(R.size)]))[1].reshape(R.shape)
+        return (p * R).mean(axis=1) * np.diff(e) * 2 / (e[1:] ** 2 - e[:-1] ** 2) * self.h ** 2
+
+
+def _lame(poisson):
+    nu = float(poisson)
+    if not 0.0 <= nu < 0.5:
+        raise InputError(f"poisson={poisson!r}: expected 0 <= ν < 0.5")
+    return nu / ((1 + nu) * (1 - 2 * nu)), 1.0 / (2 * (1 + nu))
+
+
+def _axi_stress(u, r, lam, mu):
+    """``(σrr, σzz, σθθ, σrz)`` of the axisymmetric displacement ``u = (u_r, u_z)`` at radius ``r``."""
+    g = u.grad
+    err, ezz, ett, grz = g[0][0], g[1][1], u[0] / r, g[0][1] + g[1][0]
+    tr = err + ezz + ett
+    return lam * tr + 2 * mu * err, lam * tr + 2 * mu * ezz, lam * tr + 2 * mu * ett, mu * grz
+
+
+def axisymmetric_layer_response(height, h, radius, *, poisson=0.3, floor="stick", cell=1.0, fine=None,
+                                growth=1.2) -> AxisymmetricLayerResponse:
+    """The 3D elastic reference of the light-cone ring: a unit downward point force on the axis of an
+    isotropic elastic cylinder ``r <= radius``, ``0 <= z <= height``, at ``z = h`` above a rigid floor; free
+    top; the side ``r = radius`` on rollers (``u_r = 0``, no shear traction), standing in for the mirror
+    planes of a periodic square cell of side ``W`` with ``radius = W/2`` (exact for the 2D strip,
+    :func:`layer_response`; for the square cell an approximation that matters only at ``r ≈ W/2``).
+
+    Axisymmetric P2 triangles on a graded ``(r, z)`` tensor mesh: the weak form ``∫ σ:ε r dr dz`` with the
+    hoop strain ``u_r/r``, ``u_r = 0`` on the axis; the point force enters as ``F/(2π)`` on the axis node.
+
+    Raises
+    ------
+    InputError
+        On non-positive lengths, ``h > height``, an unknown floor, or ``poisson`` outside ``[0, 1/2)``.
+    """
+    from skfem import Basis, BilinearForm, ElementTriP2, ElementVector, MeshTri, asm, condense, solve
+    height, h, radius, cell = float(height), float(h), float(radius), float(cell)
+    _check(height, h, 2 * radius, cell, floor)
+    lam, mu = _lame(poisson)
+    coarse = min(cell, h / 4.0)
+    fine = coarse / 20.0 if fine is None else float(fine)
+    mesh = MeshTri.init_tensor(_graded(0.0, radius, 0.0, fine, coarse, growth),
+                               _graded(0.0, height, h, fine, coarse, growth))
+    ib = Basis(mesh, ElementVector(ElementTriP2()), intorder=4)
+
+    @BilinearForm
+    def a(u, v, w):
+        r = w.x[0]
+        su, ev = _axi_stress(u, r, lam, mu), (v.grad[0][0], v.grad[1][1], v[0] / r, v.grad[0][1] + v.grad[1][0])
+        return (su[0] * ev[0] + su[1] * ev[1] + su[2] * ev[2] + su[3] * ev[3]) * r
+
+    K = asm(a, ib)
+    f = np.zeros(ib.N)
+    vtx = int(np.argmin(np.hypot(mesh.p[0], mesh.p[1] - h)))
+    f[ib.nodal_dofs[1, vtx]] = -1.0 / (2 * np.pi)
+    tol = 1e-9 * max(radius, height)
+    flo = ib.get_dofs(lambda x: np.abs(x[1]) < tol)
+    axis_side = ib.get_dofs(lambda x: (np.abs(x[0]) < tol) | (np.abs(x[0] - radius) < tol))
+    fixed_floor_z = flo.all("u^2")
+    fixed = np.unique(np.concatenate([fixed_floor_z, axis_side.all("u^1")]
+                                     + ([flo.all("u^1")] if floor == "stick" else [])))
+    u = solve(*condense(K, f, D=fixed))
+    reaction = K @ u - f
+    return AxisymmetricLayerResponse(h, height, radius, float(poisson), floor,
+                                     float(2 * np.pi * reaction[fixed_floor_z].sum()), int(ib.N), u, ib)

@@ -34,7 +34,8 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
            "crossing_depth", "lstar_estimate", "above_share", "slope_fit", "stress_ratio", "excess_coordination_bulk",
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
            "WIDTH_EXPONENT", "HEIGHT_EXPONENT", "RESOLVED", "MIN_RESOLVED_DEPTHS", "profile_resolution",
-           "resolved_heights", "gated_exponents", "rule_cone_resolved", "r1_verdict"]
+           "resolved_heights", "gated_exponents", "rule_cone_resolved", "r1_verdict", "SHARE_LEVEL", "POISSON_3D",
+           "ring_interior", "elastic_shares_3d", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -462,6 +463,66 @@ def interior_share(profiles, edges, r_in: float, n_boot: int = 1000, seed: int =
     inside = e[1:] <= interior_edge(e, r_in) * (1 + 1e-12)
     L = P[:, inside] * (np.pi * (e[1:] ** 2 - e[:-1] ** 2))[inside]
     return bootstrap_packs(lambda idx: {"s": float(L[idx].mean(0).sum())}, len(P), n_boot, seed)["s"]
+
+
+#: R7 (3D ring by the interior share): the threshold is this fraction of the least elastic layer's share.
+SHARE_LEVEL = 0.5
+#: R7's elastic references: Poisson ratios of the axisymmetric layer (each with a stick and a slip floor).
+POISSON_3D = (0.1, 0.2, 0.3, 0.45)
+
+
+def ring_interior(lam, h, edges, smooth=1.0):
+    """R7's interior of a 3D profile at height ``h`` for a pack of ``lam``: ``(r_in, r_edge, mean-field share)``,
+    with ``r_in`` half the positive control's peak radius (:func:`ring_reference`), ``r_edge`` the outer edge
+    of the last annulus within it (:func:`interior_edge`) and the smoothed mean-field ring's own interior share."""
+    pmf, mf = ring_reference(lam, h, edges, smooth)
+    r_in = 0.5 * mf["peaks_over_h"]
+    return float(r_in), interior_edge(edges, r_in), float(interior_share(pmf[None, :], edges, r_in).value)
+
+
+def elastic_shares_3d(height, h, radius, r_edge, poissons=POISSON_3D, floors=("stick", "slip"), cell=0.5) -> dict:
+    """R7's negative controls: the interior share (floor load within ``r < r_edge`` h, over F) of the
+    axisymmetric elastic layer (:func:`nullstress.elastic.axisymmetric_layer_response`) of height ``height``
+    and radius ``radius`` (d) under a point force at ``h``, for each Poisson ratio and floor:
+    ``{"ν=0.1 stick": share, ...}``."""
+    from .elastic import axisymmetric_layer_response
+    e = np.linspace(0.0, float(r_edge), max(2, int(round(float(r_edge) / 0.05))) + 1)
+    out = {}
+    for fl in floors:
+        for nu in poissons:
+            r = axisymmetric_layer_response(height, h, radius, poisson=nu, floor=fl, cell=cell)
+            out[f"ν={nu:g} {fl}"] = float(np.sum(r.floor_profile(e) * np.pi * np.diff(e ** 2)))
+    return out
+
+
+def rule_share(share: Estimate, threshold: float) -> str:
+    """Rule R7 at one height: ``"ring"`` if ``share + 3 sem < threshold``, ``"elastic"`` if ``share − 3 sem >
+    threshold``, ``"undecided"`` otherwise (also for a non-finite share or sem)."""
+    v, se = float(share.value), float(share.sem)
+    if not (np.isfinite(v) and np.isfinite(se) and np.isfinite(threshold)):
+        return "undecided"
+    if v + 3 * se < threshold:
+        return "ring"
+    if v - 3 * se > threshold:
+        return "elastic"
+    return "undecided"
+
+
+def r7_verdict(outcomes) -> str:
+    """Rule R7 over heights (``outcomes``: :func:`rule_share`'s words, one per height): ``"supported"`` if a
+    ring at one height at least and elastic at none, ``"not supported"`` if elastic at one at least and a ring
+    at none, ``"partly"`` if both occur and every ring height lies below every elastic one (``outcomes`` in
+    increasing h; §6.3's crossover), else ``"inconclusive"``."""
+    o = list(outcomes)
+    ring = [i for i, w in enumerate(o) if w == "ring"]
+    el = [i for i, w in enumerate(o) if w == "elastic"]
+    if ring and not el:
+        return "supported"
+    if el and not ring:
+        return "not supported"
+    if ring and el and max(ring) < min(el):
+        return "partly"
+    return "inconclusive"
 
 
 def profile_resolution(profiles) -> float:
