@@ -40,10 +40,13 @@ SUPERSEDED = STUDIES / "superseded.toml"
 START, END = "<!-- results -->", "<!-- /results -->"
 
 
-def options(description: str) -> argparse.Namespace:
+def options(description: str, extra=()) -> argparse.Namespace:
     """Parse the flags every study takes: ``--quick`` (the few-minute size) and ``--cached`` (analyse the
-    packs its campaigns have made so far, pouring nothing; studies without campaigns ignore it)."""
+    packs its campaigns have made so far, pouring nothing; studies without campaigns ignore it); ``extra``:
+    ``[(flag, help)]`` of a study's own switches."""
     ap = argparse.ArgumentParser(description=description)
+    for flag, text in extra:
+        ap.add_argument(flag, action="store_true", help=text)
     ap.add_argument("--quick", action="store_true", help="the quick size of spec.toml (a few minutes)")
     ap.add_argument("--cached", action="store_true",
                     help="pour nothing: analyse the packs the study's campaigns have finished so far (the "
@@ -186,7 +189,8 @@ def write_results(study_dir: Path, name: str, claims: list, sections: str, figur
     res = study_dir / "results"
     res.mkdir(exist_ok=True)
     doc = {"study": name, "size": (params or {}).get("size"), "params": params or {},
-           "seconds": None if seconds is None else round(seconds, 1), "claims": claims}
+           "seconds": None if seconds is None else round(seconds, 1), "claims": claims,
+           "sections": sections, "figures": list(figures)}
     summary = md_table(["claim", "kind", "packs", "measured", "value ± error", "expected (source)", "verdict"],
                        [[c["claim"], c.get("kind", "claim"), "" if c.get("packs") is None else c["packs"],
                          c["measured"], fmt(c["value"], c["error"]),
@@ -209,6 +213,42 @@ def write_results(study_dir: Path, name: str, claims: list, sections: str, figur
         _, tail = rest.split(END, 1)
         atomic_text(readme, f"{head}{START}\n{body}{END}{tail}")
     return doc
+
+
+def _sections_of(study_dir: Path, doc: dict) -> tuple:
+    """``(sections, figures)`` of a written results file: stored in results.json since 2026-12-24; for an
+    older one, read back from results/results.md (its body is the summary table, the notes, the sections, the
+    figures, in that order, as :func:`write_results` writes them)."""
+    if "sections" in doc:
+        return doc["sections"], doc.get("figures", [])
+    body = (Path(study_dir) / "results" / "results.md").read_text()
+    blocks = body.split("\n\n")
+    i = next(k for k, b in enumerate(blocks) if b.startswith("| claim |"))
+    j = i + 1
+    if j < len(blocks) and blocks[j].startswith("- *"):
+        j += 1
+    rest = blocks[j:]
+    figs = []
+    if rest and all(line.startswith("![") for line in rest[-1].strip().splitlines()):
+        figs = [line.split("](", 1)[1].rstrip(")") for line in rest[-1].strip().splitlines()]
+        rest = rest[:-1]
+    return "\n\n".join(rest).strip("\n"), figs
+
+
+def replace_rows(study_dir: Path, match, rows: list, extra_seconds: float = 0.0) -> dict:
+    """Rewrite a study's committed results with the claim rows for which ``match(row)`` is true replaced by
+    ``rows`` (at the first matched row's place), everything else as it was: for a part of a study re-decided
+    from its own committed files when the rest's packs are not on this disk (the light cone's 3D arm). Writes
+    like :func:`write_results`; ``extra_seconds`` is added to the recorded run time."""
+    study_dir = Path(study_dir)
+    doc = json.loads((study_dir / "results" / "results.json").read_text())
+    old = doc["claims"]
+    at = next((k for k, c in enumerate(old) if match(c)), len(old))
+    kept = [c for c in old if not match(c)]
+    claims = kept[:at] + list(rows) + kept[at:]
+    sections, figs = _sections_of(study_dir, doc)
+    sec = None if doc.get("seconds") is None else doc["seconds"] + extra_seconds
+    return write_results(study_dir, doc["study"], claims, sections, figs, params=doc["params"], seconds=sec)
 
 
 def atomic_text(path: Path, text: str) -> None:

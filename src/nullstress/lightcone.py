@@ -35,7 +35,7 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
            "WIDTH_EXPONENT", "HEIGHT_EXPONENT", "RESOLVED", "MIN_RESOLVED_DEPTHS", "profile_resolution",
            "resolved_heights", "gated_exponents", "rule_cone_resolved", "r1_verdict", "SHARE_LEVEL", "POISSON_3D",
-           "ring_interior", "elastic_shares_3d", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
+           "ring_interior", "elastic_shares_3d", "r7_height", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -523,6 +523,22 @@ def r7_verdict(outcomes) -> str:
     if ring and el and max(ring) < min(el):
         return "partly"
     return "inconclusive"
+
+
+def r7_height(profiles, edges, lam, h, height, radius, n_boot=1000, seed=0) -> dict:
+    """Rule R7 at one height (README of studies/light_cone): the interior share of ``profiles`` (n_packs,
+    n_annuli; ``p h² / F`` on the radial ``edges``, units of h) within half the smoothed mean-field ring's radius
+    for ``lam`` (:func:`ring_interior`), against :data:`SHARE_LEVEL` times the least elastic layer's share
+    (:func:`elastic_shares_3d`: a layer of ``height`` and ``radius``, d, source at ``h``, d).
+
+    Returns ``{"r_in", "r_edge", "share" (Estimate, bootstrap over packs), "meanfield", "boussinesq",
+    "elastic" (per case), "threshold", "outcome"}`` (``outcome``: :func:`rule_share`'s word)."""
+    r_in, r_edge, s_mf = ring_interior(lam, h, edges)
+    S = interior_share(profiles, edges, r_in, n_boot, seed)
+    el = elastic_shares_3d(height, h, radius, r_edge)
+    T = SHARE_LEVEL * min(el.values())
+    return {"r_in": r_in, "r_edge": r_edge, "share": S, "meanfield": s_mf, "boussinesq": boussinesq_share(r_edge),
+            "elastic": el, "threshold": float(T), "outcome": rule_share(S, T)}
 
 
 def profile_resolution(profiles) -> float:

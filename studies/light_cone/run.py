@@ -257,11 +257,16 @@ def analyse_pack_3d(net, p) -> dict:
     keep = ("seed", "stiffness", "stiffness_protocol", "from_stiffness", "settle", "fire_iterations", "steps",
             "wall_time_s", "nprocs", "width", "grains", "friction", "nullstress_version", "git_commit")
     return {"seed": int(md["seed"]), "stiffness": float(md["stiffness"]),
-            "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])),
+            "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "top": pile_top(net),
             "edges": [float(e) for e in edges], "sources": int(p["sources"]), "heights": rows,
             "pack": {**{k: (v.item() if hasattr(v, "item") else v) for k, v in md.items() if k in keep},
                      "n_grains": int(net.n_grains), "Z_bulk": float(s["Z_bulk"]),
                      "max_residual_mg": float(s["max_residual_mg"])}}
+
+
+def pile_top(net) -> float:
+    """The pile's height above the floor in mean diameters (highest free grain centre): rule R7's layer height."""
+    return float((net.positions[~net.fixed, -1].max() - rs.floor_level(net)) / net.mean_diameter)
 
 
 def write_arm3d(packs, p) -> list:
@@ -330,7 +335,7 @@ def arm_3d_from(per_by_kappa, p, t0=None, n_wanted=None):
         sl = np.sqrt(np.array([d["lambda"] for d in per if np.isfinite(d["lambda"])]))
         sqrt_lam = (float(sl.mean()) if len(sl) else float("nan"),
                     float(sl.std(ddof=1) / np.sqrt(len(sl))) if len(sl) > 1 else 0.0)
-        rows = {}
+        rows, r7 = {}, {}
         for hk in sorted(per[0]["heights"], key=float):
             prof = np.array([d["heights"][hk]["profile"] for d in per])
 
@@ -338,7 +343,12 @@ def arm_3d_from(per_by_kappa, p, t0=None, n_wanted=None):
                 m = rs.profile_metrics(centres, prof[idx].mean(0), dim=3)
                 return {"ring_index": m["two_peak_index"], "r_peak": m["peaks_over_h"]}
             rows[float(hk)] = LC.bootstrap_packs(fn, len(prof), p["n_boot"])
-        out[kap] = {"rows": rows, "sqrt_lambda": sqrt_lam, "n_packs": len(per), "edges": edges,
+            # rule R7 (README, amended before the arm's first pour): the interior share against the elastic layer
+            if np.isfinite(sqrt_lam[0]) and sqrt_lam[0] > 0 and all("top" in d for d in per):
+                h_m = float(np.mean([d["heights"][hk]["h_mean"] for d in per]))
+                r7[float(hk)] = LC.r7_height(prof, edges, sqrt_lam[0] ** 2, h_m, float(np.mean([d["top"] for d in per])),
+                                             float(p["packs3d"]["width"]) / 2, p["n_boot"])
+        out[kap] = {"rows": rows, "r7": r7, "sqrt_lambda": sqrt_lam, "n_packs": len(per), "edges": edges,
                     "h_mean": {float(hk): float(np.mean([d["heights"][hk]["h_mean"] for d in per]))
                                for hk in per[0]["heights"]},
                     "n_wanted": len(p["packs3d"]["seed"]) if n_wanted is None else int(n_wanted),
@@ -396,12 +406,70 @@ def ring_claim(res3d, kappas=()):
                    "; ".join(notes), packs=min(v["n_packs"] for v in res3d.values()), source=SRC_CONE)
 
 
+def r7_outcomes(v) -> list:
+    """Rule R7's words per height (increasing h) of one kappa of :func:`arm_3d_from`'s result."""
+    return [v["r7"][h]["outcome"] for h in sorted(v["r7"])]
+
+
+def r7_note(v) -> str:
+    return "; ".join(f"h={h:g}: share {C.fmt(e['share'].value, e['share'].sem)} within {e['r_edge']:.3g} h against "
+                     f"{e['threshold']:.3g} (half the least elastic layer's, {min(e['elastic'].values()):.3g}; "
+                     f"mean-field ring {e['meanfield']:.3g}, Boussinesq {e['boussinesq']:.3g}): {e['outcome']}"
+                     for h, e in sorted(v["r7"].items()))
+
+
+def ring_claims_r7(res3d, kappas, r6=None) -> list:
+    """Rule R7 on the 3D arm (README, amended before its first pour): one claim row per kappa of ``kappas``,
+    decided only when that kappa has all its packs; R6's outcome (``r6``, :func:`ring_claim`) is kept in the
+    note, for the record."""
+    rows = []
+    for kap in kappas:
+        v = (res3d or {}).get(float(kap))
+        name = f"§4.2 in 3D at kappa = {kap:g}: a frictionless pack carries a point force on a floor ring r = √λ h"
+        rule = (f"rule R7: ring at a height if the interior share (within half the smoothed mean-field ring's "
+                f"radius) + 3 sem < {LC.SHARE_LEVEL:g} x the least elastic layer's share (axisymmetric FEM, "
+                f"ν {min(LC.POISSON_3D):g}-{max(LC.POISSON_3D):g}, stick/slip floor), elastic if − 3 sem > it; "
+                "supported if a ring at one height or more and elastic at none (paper §4.2, §6.4)")
+        if v is None or not v["r7"]:
+            rows.append(C.claim(name, "interior share of the mean radial floor profile (3D arm)", None, None, rule,
+                                "inconclusive", source=SRC_CONE,
+                                note="not decided: no 3D pack analysed yet (results/arm3d/; ~2e4 spheres per pack, "
+                                     "4 seeds, kappa 1e5 and 1e6; studies/light_cone/pour_3d.py makes them over "
+                                     "several sittings)" if v is None else "not decided: no λ for these packs"))
+            continue
+        h0 = min(v["r7"])
+        e = v["r7"][h0]["share"]
+        full = v["n_packs"] >= v["n_wanted"]
+        verdict = LC.r7_verdict(r7_outcomes(v)) if full else "inconclusive"
+        note = ("" if full else f"not decided: {v['n_packs']} of {v['n_wanted']} packs (pour_3d.py makes the rest); ") \
+            + r7_note(v) + (f"; R6 (superseded for this arm before its first pour): {r6['verdict']}" if r6 else "")
+        rows.append(C.claim(name, f"interior share of the mean radial floor profile, h = {h0:g} d ({v['n_packs']} packs)",
+                            e.value, e.sem, rule, verdict, note, packs=v["n_packs"], source=SRC_CONE))
+    return rows
+
+
 def verdict3(ok, bad):
     return "supported" if ok else ("not supported" if bad else "inconclusive")
 
 
+def arm3d_only(p, t0):
+    """``run.py --arm3d``: re-decide only the 3D arm's rows (rule R7) from the committed per-pack files
+    (results/arm3d/) and rewrite the committed results with every other row as it was (the 2D arms' packs need
+    not be on this disk)."""
+    k3 = [float(k) for k in p["packs3d"]["stiffness"]]
+    res3d = arm_3d(p, t0) if any(arm3d_file(s, k).exists() for s in p["packs3d"]["seed"] for k in k3) else None
+    rows = ring_claims_r7(res3d, k3, ring_claim(res3d, k3))
+    C.replace_rows(HERE, lambda c: c["claim"].startswith("§4.2 in 3D"), rows)
+    print(C.tables([{"study": "light_cone", "claims": rows}]))
+
+
 def main():
-    args = C.options(__doc__)
+    args = C.options(__doc__, [("--arm3d", "re-decide only the 3D arm's rows (rule R7) from the committed "
+                                "results/arm3d/*.json and rewrite results/ with every other row unchanged (full size)")])
+    if args.arm3d:
+        if args.quick:
+            raise SystemExit("run.py: error: --arm3d is the full size's 3D arm; drop --quick")
+        return arm3d_only(C.load_spec(HERE, False), time.time())
     p = C.load_spec(HERE, args.quick)
     p["cached"] = bool(args.cached)   # campaigns read as they are, nothing poured (recorded in results.json)
     t0 = time.time()
@@ -640,14 +708,14 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                                     for k, i in zip(kappas, inv))
                           + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d",
                           packs=min(len(dz[k]) for k in kappas), source=SRC_LSTAR))
-    ring = ring_claim(res3d, [float(k) for k in p['packs3d']['stiffness']] if p.get('packs3d') else ())
-    claims.append(ring or C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
-                                  "ring index and radius of the mean radial floor profile (3D arm)", None, None,
-                                  "rule R6: ring index + 3 sem < 0.75 and r_peak/r_ring ± 2 sem inside 1 ± 0.15",
-                                  "inconclusive", source=SRC_CONE, note= "not run at the quick size (the 3D arm is [full.packs3d])"
-                                  if p["size"] == "quick" else "not decided: no 3D pack analysed yet (results/arm3d/; "
-                                  "~2e4 spheres per pack, 4 seeds, kappa 1e5 and 1e6, more than one session of "
-                                  "this machine: studies/light_cone/pour_3d.py makes them over several sittings)"))
+    k3 = [float(k) for k in p["packs3d"]["stiffness"]] if p.get("packs3d") else []
+    if k3:
+        claims += ring_claims_r7(res3d, k3, ring_claim(res3d, k3))
+    else:
+        claims.append(C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
+                              "interior share of the mean radial floor profile (3D arm)", None, None,
+                              "rule R7 (README)", "inconclusive", source=SRC_CONE,
+                              note="not run at the quick size (the 3D arm is [full.packs3d])"))
     # verification rows
     fs = max(abs(r.floor_sum - 1) for a in arms.values() if a.kind != "control-" or "elastic" not in a.name
              for R in a.resp.values() for P in R for r in P if hasattr(r, "floor_sum"))

@@ -57,6 +57,17 @@ def main(argv=None):
     f_mf = LC.interior_share(pmf[None, :], edges, r_in).value
     r_edge = LC.interior_edge(edges, r_in)
     verdict = "supported" if ring else ("not supported" if against else "inconclusive")
+    # rule R7 (README "Rule R7"): the interior share against half the least elastic layer's, at this control's
+    # own ring radius and, for the LAMMPS sets whose λ puts the interior edge nearer, at 0.3 h and 0.4 h
+    prof = np.array([d["profile"] for d in per])
+    H, rad = res["top_over_h"] * res["h"], p["width"] / 2
+    r7 = LC.r7_height(prof, edges, sl ** 2, res["h"], H, rad, p["n_boot"])
+    r7_at = {}
+    for r_e in (0.3, 0.4):
+        S = LC.interior_share(prof, edges, r_e + 0.05, p["n_boot"])
+        T = LC.SHARE_LEVEL * min(LC.elastic_shares_3d(H, res["h"], rad, r_e).values())
+        r7_at[f"{r_e:g}"] = {"value": float(S.value), "sem": float(S.sem), "threshold": float(T),
+                             "outcome": LC.rule_share(S, T)}
     out = {"size": p["size"], "packs": n, "grains": p["grains"], "width": p["width"], "height": p["height"],
            "sources_per_pack": p["sources"], "h": res["h"], "Z": res["Z"], "top_over_h": res["top_over_h"],
            "sqrt_lambda": [sl, ss], "ring_index": [float(e0["ring_index"].value), float(e0["ring_index"].sem)],
@@ -68,6 +79,10 @@ def main(argv=None):
            "interior_share": {"r_in_over_h": float(r_in), "value": float(f_in.value), "sem": float(f_in.sem),
                               "meanfield_ring": float(f_mf), "r_edge_over_h": r_edge,
                               "boussinesq": LC.boussinesq_share(r_edge)},
+           "R7": {"r_edge_over_h": r7["r_edge"], "value": float(r7["share"].value), "sem": float(r7["share"].sem),
+                  "threshold": r7["threshold"], "elastic": r7["elastic"], "meanfield_ring": r7["meanfield"],
+                  "layer_height": float(H), "layer_radius": float(rad), "outcome": r7["outcome"],
+                  "verdict": LC.r7_verdict([r7["outcome"]]), "at_edges": r7_at},
            "rule": f"ring index + 3 sem < {R.RING} and r_peak/r_ring ± 2 sem inside 1 ± {R.WINDOW} (run.ring_claim)",
            "centres": centres.tolist(), "mean_profile": res["mean"].tolist(), "sem_profile": res["sem"].tolist()}
     out["seconds"] = round(time.time() - t0, 1)
@@ -84,7 +99,15 @@ def main(argv=None):
           f"{out['interior_share']['r_edge_over_h']:.3g} h): "
           f"{C.fmt(out['interior_share']['value'], out['interior_share']['sem'])} (bootstrap over packs); the smoothed "
           f"mean-field ring {out['interior_share']['meanfield_ring']:.3g}, Boussinesq "
-          f"{out['interior_share']['boussinesq']:.3g}.\n\nRun time: {out['seconds']:.0f} s.\n")
+          f"{out['interior_share']['boussinesq']:.3g}.\n\n"
+          f"Rule R7 (README \"Rule R7\"): the share out to {r7['r_edge']:.3g} h, "
+          f"{C.fmt(r7['share'].value, r7['share'].sem)}, against the threshold {r7['threshold']:.3g} (half the least "
+          f"elastic layer's share: layer {H:.3g} d high, radius {rad:g} d; cases "
+          + ", ".join(f"{k} {v:.3g}" for k, v in r7["elastic"].items())
+          + f"): **{r7['outcome']}**, R7 **{LC.r7_verdict([r7['outcome']])}**. At the interior edges of stiffer-λ "
+          "sets: " + "; ".join(f"out to {k} h {C.fmt(v['value'], v['sem'])} against {v['threshold']:.3g}: {v['outcome']}"
+                               for k, v in r7_at.items())
+          + f".\n\nRun time: {out['seconds']:.0f} s.\n")
     stem = "sequential_control" + suffix
     C.atomic_text(HERE / "results" / f"{stem}.json", json.dumps(out, indent=1) + "\n")
     C.atomic_text(HERE / "results" / f"{stem}.md", md)
