@@ -179,7 +179,7 @@ def md_table(header, rows) -> str:
 
 
 def write_results(study_dir: Path, name: str, claims: list, sections: str, figures=(), params=None,
-                  seconds: float | None = None) -> dict:
+                  seconds: float | None = None, when: str | None = None) -> dict:
     """Write ``results/results.json``, ``results/results.md`` and the README's results section.
 
     ``sections`` is Markdown (the study's own tables); ``figures`` are file names inside ``results/``.
@@ -200,7 +200,7 @@ def write_results(study_dir: Path, name: str, claims: list, sections: str, figur
         f"Rule: {c['rule']}." if c.get("rule") else "", c["note"]) if x) for c in claims
         if c["note"] or c.get("rule"))
     figs = "\n".join(f"![{f}](results/{f})" for f in figures)
-    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    when = when or time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     size = doc["size"] or "?"
     body = (f"Size: **{size}** ({doc['seconds']} s, {when}); regenerate with `python studies/{name}/run.py"
             f"{' --quick' if size == 'quick' else ''}`.\n\n{summary}\n\n{notes}\n\n{sections}\n\n{figs}\n")
@@ -235,11 +235,12 @@ def _sections_of(study_dir: Path, doc: dict) -> tuple:
     return "\n\n".join(rest).strip("\n"), figs
 
 
-def replace_rows(study_dir: Path, match, rows: list, extra_seconds: float = 0.0) -> dict:
+def replace_rows(study_dir: Path, match, rows: list, extra_seconds: float = 0.0, label: str = "") -> dict:
     """Rewrite a study's committed results with the claim rows for which ``match(row)`` is true replaced by
     ``rows`` (at the first matched row's place), everything else as it was: for a part of a study re-decided
     from its own committed files when the rest's packs are not on this disk (the light cone's 3D arm). Writes
-    like :func:`write_results`; ``extra_seconds`` is added to the recorded run time."""
+    like :func:`write_results`; ``extra_seconds`` is added to the recorded run time, and the results' date keeps
+    the full run's and adds when the ``label``-led rows were rewritten."""
     study_dir = Path(study_dir)
     doc = json.loads((study_dir / "results" / "results.json").read_text())
     old = doc["claims"]
@@ -248,7 +249,12 @@ def replace_rows(study_dir: Path, match, rows: list, extra_seconds: float = 0.0)
     claims = kept[:at] + list(rows) + kept[at:]
     sections, figs = _sections_of(study_dir, doc)
     sec = None if doc.get("seconds") is None else doc["seconds"] + extra_seconds
-    return write_results(study_dir, doc["study"], claims, sections, figs, params=doc["params"], seconds=sec)
+    import re
+    head = (study_dir / "results" / "results.md").read_text()
+    m = re.search(r"^Size: \*\*[^*]+\*\* \([^,]+, ([^)]+)\)", head, re.M)
+    now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    when = f"{m.group(1).split('; ')[0]}; rows {label} rewritten {now}" if m else now
+    return write_results(study_dir, doc["study"], claims, sections, figs, params=doc["params"], seconds=sec, when=when)
 
 
 def atomic_text(path: Path, text: str) -> None:

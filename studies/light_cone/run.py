@@ -429,7 +429,7 @@ def ring_claims_r7(res3d, kappas, r6=None) -> list:
         rule = (f"rule R7: ring at a height if the interior share (within half the smoothed mean-field ring's "
                 f"radius) + 3 sem < {LC.SHARE_LEVEL:g} x the least elastic layer's share (axisymmetric FEM, "
                 f"ν {min(LC.POISSON_3D):g}-{max(LC.POISSON_3D):g}, stick/slip floor), elastic if − 3 sem > it; "
-                "supported if a ring at one height or more and elastic at none (paper §4.2, §6.4)")
+                "supported if a ring at one height or more and elastic at none")
         if v is None or not v["r7"]:
             rows.append(C.claim(name, "interior share of the mean radial floor profile (3D arm)", None, None, rule,
                                 "inconclusive", source=SRC_CONE,
@@ -459,7 +459,7 @@ def arm3d_only(p, t0):
     k3 = [float(k) for k in p["packs3d"]["stiffness"]]
     res3d = arm_3d(p, t0) if any(arm3d_file(s, k).exists() for s in p["packs3d"]["seed"] for k in k3) else None
     rows = ring_claims_r7(res3d, k3, ring_claim(res3d, k3))
-    C.replace_rows(HERE, lambda c: c["claim"].startswith("§4.2 in 3D"), rows)
+    C.replace_rows(HERE, lambda c: c["claim"].startswith("§4.2 in 3D"), rows, label="§4.2 in 3D (run.py --arm3d)")
     print(C.tables([{"study": "light_cone", "claims": rows}]))
 
 

@@ -351,6 +351,70 @@ def ring_claim(r0, mf, kappa, p, ctl, note=""):
              "not supported if ring index - 3 sem > 0.75 or the r interval lies wholly outside the window")
 
 
+R7_MIN_PACKS = 5   # README "Rule R7 here": fewer packs in a blind row -> inconclusive
+
+
+def r7_claims(p) -> list:
+    """The R7 rows of the blind set (README "Rule R7 here, on a blind set of packs"), from the committed
+    ``results/blind_r7.json`` (blind_r7.py): one row per kappa; ``[]`` when the file is not there."""
+    import json
+    f = HERE / "results" / "blind_r7.json"
+    if not f.exists():
+        return []
+    d = json.loads(f.read_text())
+    neg, pos = d["negative_control"], d["positive_control"]
+    out = []
+    for k, v in d["kappas"].items():
+        name = (f"§6.4 in 3D at kappa = {float(k):g}, h = {p['height']:g} d, blind seeds: a frictionless pack carries "
+                "a point load on a floor ring (rule R7, interior share)")
+        rule = ("R7 of studies/light_cone at one height: ring (supported) if S + 3 sem < T, elastic (not supported) if "
+                "S - 3 sem > T, else inconclusive; inconclusive with fewer than 5 packs or unless the positive control "
+                "reads ring and the frictional negative control elastic")
+        expected = ("S + 3 sem < T = ½ × the least elastic layer's interior share (axisymmetric FEM, ν 0.1-0.45, "
+                    "stick/slip floor); ring interior ≤ 0 (mean-field ring §4.2)")
+        if not v.get("packs"):
+            out.append(C.claim(name, "interior share within r_ring/2", None, None, expected, "inconclusive",
+                               "not decided: no blind pack at this kappa yet (blind_r7.py)", packs=0, source=SRC, rule=rule))
+            continue
+        word = {"ring": "supported", "elastic": "not supported"}.get(v["outcome"], "inconclusive")
+        why = []
+        if v["packs"] < R7_MIN_PACKS:
+            why.append(f"{v['packs']} packs (< {R7_MIN_PACKS})")
+        if pos["outcome"] != "ring":
+            why.append(f"the positive control reads {pos['outcome']}")
+        if neg["outcome"] != "elastic":
+            why.append(f"the frictional negative control reads {neg['outcome']} (R7 did not separate it)")
+        at = pos.get("at_edges", {}).get(f"{v['r_edge_over_h']:g}")
+        note = ((f"not decided: {'; '.join(why)}; would read {word}; " if why else "")
+                + f"seeds {', '.join(str(x) for x in v['seeds'])}; S out to {v['r_edge_over_h']:.3g} h "
+                f"(r_ring/2 = {v['r_in_over_h']:.3g} h, √λ = {C.fmt(*v['sqrt_lambda'])}); T = {v['threshold']:.3g} "
+                f"(elastic layers {min(v['elastic'].values()):.3g}-{max(v['elastic'].values()):.3g}, layer "
+                f"{v['layer_height']:.3g} d high; Boussinesq {v['boussinesq']:.3g}; mean-field ring {v['meanfield_ring']:.3g}); "
+                f"negative control (frictional, seeds 1-5): S = {C.fmt(*neg['share'])} against T = {neg['threshold']:.3g}: "
+                f"{neg['outcome']}; positive control (192 sequential packs) at its own radius: {C.fmt(pos['value'], pos['sem'])} "
+                f"against {pos['threshold']:.3g}: {pos['outcome']}"
+                + (f"; at this interior edge it reads {C.fmt(at['value'], at['sem'])} against {at['threshold']:.3g}: "
+                   f"{at['outcome']}" + (" (R7's power to find a disordered ring is not shown at this edge)"
+                                          if at["outcome"] != "ring" else "") if at else "")
+                + f"; ring index {C.fmt(*v['ring_index'])}; Σ|p| per pack {C.fmt(*v['abs_sum'])}")
+        out.append(C.claim(name, f"interior share S of the mean radial floor profile over packs (mu = 0, h = {v['h']:.2f} d)",
+                           v["share"][0], v["share"][1], expected, "inconclusive" if why else word, note,
+                           packs=v["packs"], source=SRC, rule=rule))
+    return out
+
+
+def supersede_r6(rows, r7) -> list:
+    """README: once the blind R7 row of a kappa has its packs, the first set's R6 row at that kappa is
+    superseded by it (numbers kept)."""
+    done = {r["claim"].split(",")[0] for r in r7 if (r.get("packs") or 0) >= R7_MIN_PACKS}
+    for r in rows:
+        if "floor ring r = √λ h" in r["claim"] and r["claim"].split(",")[0] in done:
+            r["note"] = f"superseded by the blind R7 row at this kappa (README \"Rule R7 here\"); by R6 it read {r['verdict']}; " + r["note"]
+            r["verdict"] = "superseded"
+            r["superseded_by"] = "response_3d"
+    return rows
+
+
 def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0), rsame=(0, 0)):
     stiff, stiff_ctl = stiff or {}, stiff_ctl or {}
     rf = res[max(res)]
@@ -371,6 +435,8 @@ def make_claims(res, checks, controls, p, stiff=None, stiff_ctl=None, same=(0, 0
                            f"stderr and in the study README); would read {row['verdict']}; " + row["note"])
             row["verdict"] = "inconclusive"
         out.append(row)
+    r7 = r7_claims(p) if p["size"] == "full" else []
+    out = supersede_r6(out, r7) + r7
     ef = rf["est"]
     ri = ef["ring_index"].value
     rise = float(ef["ring_index"].sem) if np.isfinite(ef["ring_index"].sem) else 0.0

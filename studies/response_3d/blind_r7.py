@@ -1,0 +1,118 @@
+"""Rule R7 on a blind set of 3D frictionless packs (README "Rule R7 here, on a blind set of packs").
+
+``python studies/response_3d/blind_r7.py [--cached]``. Pours ``[full.blind]``'s seeds as the stiffness arm's
+ladder (FIRE at kappa = 1e4, continued to 1e5; resumable campaign ``mu0_ladder_blind``, a stage stopped at
+its FIRE budget retried once as run.py retries it), analyses every pack as run.py does (``sources``
+stiffness responses at h = ``height``, the radial annuli), and applies R7 (``lightcone.r7_height``) per kappa,
+with its controls: the positive one from ``results/sequential_control.json`` (committed), the negative one
+the first set's frictional packs (seeds 1-5, read from their campaign, poured by run.py). R7 on the first
+set's frictionless packs (seeds 1-5, seen before R7 was written) is reported as a post hoc description.
+Writes ``results/blind_r7.{json,md}``; run.py turns them into the R7 claim rows.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import run as R  # noqa: E402
+
+LC, C, rs = R.LC, R.C, R.rs
+RESULT = HERE / "results" / "blind_r7.json"
+
+
+def blind_params(p) -> dict:
+    """The blind set's parameters: ``[full]`` with ``[full.blind]``'s seeds and ladder, size ``blind``."""
+    if "blind" not in p:
+        raise SystemExit("blind_r7.py: error: spec.toml [full] has no blind table; add [full.blind] (seeds, ladder_kappa)")
+    q = {k: v for k, v in p.items() if k != "blind"}
+    q.update(p["blind"])
+    q["size"] = "blind"
+    return q
+
+
+def r7_of(nets, p, edges, centres):
+    """R7 at h = ``height`` on ``nets`` (each analysed as run.py's :func:`run.analyse_pack`): JSON-ready."""
+    per = [R.analyse_pack(n, p, edges) for n in nets]
+    a = R.arm(per, centres, p["n_boot"])
+    H, rad = a["top_over_h"] * a["h"], float(p["width"]) / 2
+    e = LC.r7_height(np.array([d["profile"] for d in per]), edges, a["sqrt_lambda"][0] ** 2, a["h"], H, rad,
+                     p["n_boot"])
+    return {"seeds": [d["seed"] for d in per], "packs": len(per), "h": a["h"], "sqrt_lambda": list(a["sqrt_lambda"]),
+            "lambda_each": a["lambda_each"], "layer_height": float(H), "layer_radius": rad,
+            "r_in_over_h": e["r_in"], "r_edge_over_h": e["r_edge"], "share": [float(e["share"].value), float(e["share"].sem)],
+            "threshold": e["threshold"], "elastic": e["elastic"], "meanfield_ring": e["meanfield"],
+            "boussinesq": e["boussinesq"], "outcome": e["outcome"],
+            "ring_index": [float(a["est"]["ring_index"].value), float(a["est"]["ring_index"].sem)],
+            "abs_sum": list(map(float, a["abs_sum"])), "sum_rule": float(a["sum_rule"]),
+            "residual": float(a["residual"]), "fire_iterations": [list(x) for x in a["fire_each"]],
+            "mean_profile": a["mean"].tolist()}
+
+
+def main():
+    args = C.options(__doc__)
+    if args.quick:
+        raise SystemExit("blind_r7.py: error: the blind set is full size only; drop --quick")
+    t0 = time.time()
+    p = C.load_spec(HERE, False)
+    q = blind_params(p)
+    q["cached"] = bool(args.cached)
+    edges = np.linspace(0.0, p["x_max"], int(round(p["x_max"] / p["bin"])) + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    lad, failed, jobs = R.ladder_packs(q)
+    rjobs = R.retry_jobs(q, failed)
+    out = {"seeds": q["seeds"], "kappas": {}, "failed_first_try": failed}
+    for k in [float(q["kappa"])] + sorted(float(x) for x in q["ladder_kappa"]):
+        nets = lad.get(k, [])
+        R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
+        out["kappas"][f"{k:g}"] = r7_of(nets, q, edges, centres) if nets else {"packs": 0}
+    first = {**p, "cached": True}
+    fr = R.packs(first, 0.5)
+    out["negative_control"] = r7_of(fr, first, edges, centres)
+    out["negative_control"]["what"] = "frictional packs mu = 0.5, seeds 1-5 (run.py's first set)"
+    seen = {f"{float(p['kappa']):g}": R.packs(first, 0.0)}
+    lad1, _, _ = R.ladder_packs(first)
+    for k, nets in lad1.items():
+        if float(k) != float(p["kappa"]):
+            seen[f"{float(k):g}"] = nets
+    out["post_hoc_first_set"] = {k: r7_of(v, first, edges, centres) for k, v in seen.items() if v}
+    sc = json.loads((HERE / "results" / "sequential_control.json").read_text())
+    out["positive_control"] = sc["R7"]
+    out["pour_seconds"] = C.jobs_seconds(jobs) + C.jobs_seconds(rjobs)
+    out["seconds"] = round(time.time() - t0, 1)
+    C.atomic_text(RESULT, json.dumps(out, indent=1) + "\n")
+    C.atomic_text(RESULT.with_suffix(".md"), markdown(out))
+    print(markdown(out))
+
+
+def _row(name, d):
+    return [name, d["packs"], f"{d['h']:.2f}", C.fmt(*d["sqrt_lambda"]), f"{d['r_edge_over_h']:.3g}",
+            C.fmt(*d["share"]), f"{d['threshold']:.3g}", f"{min(d['elastic'].values()):.3g}-{max(d['elastic'].values()):.3g}",
+            f"{d['meanfield_ring']:.3g}", f"**{d['outcome']}**"]
+
+
+def markdown(out) -> str:
+    rows = [_row(f"blind, kappa = {k}", d) for k, d in out["kappas"].items() if d.get("packs")]
+    rows.append(_row("negative control: frictional, seeds 1-5", out["negative_control"]))
+    rows += [_row(f"post hoc: first set, kappa = {k} (seen)", d) for k, d in out["post_hoc_first_set"].items()]
+    pc = out["positive_control"]
+    return ("# Rule R7 on the blind set (README \"Rule R7 here, on a blind set of packs\")\n\n"
+            + C.md_table(["set", "packs", "h (d)", "√λ", "interior out to (h)", "interior share S", "T",
+                          "elastic layers' shares", "mean-field ring's", "R7 at h"], rows)
+            + f"\n\nPositive control (192 sequential packs, `sequential_control.json`): S = {C.fmt(pc['value'], pc['sem'])} "
+            f"out to {pc['r_edge_over_h']:.3g} h against T = {pc['threshold']:.3g}: **{pc['outcome']}**; out to "
+            + "; ".join(f"{k} h {C.fmt(v['value'], v['sem'])} against {v['threshold']:.3g}: {v['outcome']}"
+                        for k, v in pc["at_edges"].items())
+            + ".\n\nS: the signed share of the push on the annuli within half the smoothed mean-field ring's radius "
+            "(bootstrap over packs); T: half the least concentrated elastic layer's share (axisymmetric FEM, ν 0.1-0.45, "
+            "bonded and frictionless floor, the set's pile height, radius W/2). Blind seeds whose first try stopped: "
+            f"{out['failed_first_try'] or 'none'}. Pours {out['pour_seconds']:.0f} s (campaign records); analysis "
+            f"{out['seconds']:.0f} s.\n")
+
+
+if __name__ == "__main__":
+    main()
