@@ -72,6 +72,15 @@ def main(argv=None):
         r["interior_share"] = {"r_in_over_h": float(r_in), "value": float(f.value), "sem": float(f.sem),
                                "meanfield_ring": float(LC.interior_share(pmf[None, :], edges, r_in).value),
                                "r_edge_over_h": r_edge, "boussinesq": LC.boussinesq_share(r_edge)}
+    # rule R7 (README "Rule R7", stated after this control's first run, on its numbers): per height and over them
+    r7 = v["r7"]
+    for h, e in r7.items():
+        out["rows"][f"{h:g}"]["R7"] = {"r_edge_over_h": e["r_edge"], "value": float(e["share"].value),
+                                      "sem": float(e["share"].sem), "threshold": e["threshold"], "elastic": e["elastic"],
+                                      "meanfield_ring": e["meanfield"], "boussinesq": e["boussinesq"],
+                                      "outcome": e["outcome"]}
+    out["R7"] = LC.r7_verdict(R.r7_outcomes(v)) if r7 else "inconclusive"
+    out["pile_top"] = float(np.mean([d["top"] for d in per]))
     out["seconds"] = round(time.time() - t0, 1)
     md = (f"# R6's disordered positive control at the 3D arm's geometry: {n} sequential packs of "
           f"{out['grains']} spheres, W = {out['width']:g} d ({p['size']} size)\n\n"
@@ -83,6 +92,8 @@ def main(argv=None):
                          C.fmt(r["interior_share"]["value"], r["interior_share"]["sem"]),
                          f"{r['interior_share']['meanfield_ring']:.3g}", f"{r['interior_share']['boussinesq']:.3g}"]
                         for r in out["rows"].values()])
+          + f"\n\nRule R7 (README \"Rule R7\"; pile top {out['pile_top']:.3g} d): **{out['R7']}**. "
+          + R.r7_note(v)
           + f"\n\nR6's notes: {out['note']}\n\nmax |Σp − 1| = {out['sum_rule']:.1e}. Run time: {out['seconds']:.0f} s.\n")
     stem = "sequential_control_3d" + suffix
     C.atomic_text(HERE / "results" / f"{stem}.json", json.dumps(out, indent=1) + "\n")
