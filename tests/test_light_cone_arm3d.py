@@ -1,7 +1,7 @@
 """The light-cone study's 3D arm grows over sittings: per-pack analysed files (studies/light_cone/run.py).
 
 One small real 3D LAMMPS pack stands for a pack of the arm; the study's functions analyse it into its
-committed per-pack file, read the files back, and decide rule R6 only on a complete arm.
+committed per-pack file, read the files back, and decide rules R6 and R7 only on a complete arm.
 """
 import importlib.util
 import json
@@ -30,7 +30,8 @@ def pack3d():
 
 def _spec():
     return {"size": "test", "sources": 4, "x_max": 2.0, "n_boot": 50,
-            "packs3d": {"dim": 3, "stiffness": [1e4], "seed": [1, 2], "heights3d": [1.0, 2.0], "np": 1}}
+            "packs3d": {"dim": 3, "stiffness": [1e4], "seed": [1, 2], "heights3d": [1.0, 2.0], "np": 1,
+                        "width": 5.0}}
 
 
 @pytest.mark.lammps
@@ -54,6 +55,10 @@ def test_per_pack_files_carry_the_arm_and_r6_waits_for_every_pack(pack3d, tmp_pa
     assert res[1e4]["n_packs"] == 1 and res[1e4]["n_wanted"] == 2 and res[1e4]["seeds"] == [1]
     c = R.ring_claim(res, [1e4])
     assert c["verdict"] == "inconclusive" and "1 of 2 packs" in c["note"]
+    assert d["top"] == pytest.approx(R.pile_top(pack3d)) and 2.0 < d["top"] < 8.0
+    (c7,) = R.ring_claims_r7(res, [1e4], c)
+    assert c7["verdict"] == "inconclusive" and "1 of 2 packs" in c7["note"] and "R6" in c7["note"]
+    assert [x["claim"] for x in R.ring_claims_r7(res, [1e4, 1e5])][1].startswith("§4.2 in 3D at kappa = 100000")
     # a kappa of the table with no pack at all is named too
     assert "kappa=100000: 0 of 2 packs" in R.ring_claim(res, [1e4, 1e5])["note"]
     # the complete arm (the second seed's file stands in for its pack) is decided by the rule alone
@@ -63,6 +68,16 @@ def test_per_pack_files_carry_the_arm_and_r6_waits_for_every_pack(pack3d, tmp_pa
     res = R.arm_3d(p, 0.0)
     assert res[1e4]["n_packs"] == 2
     assert "not decided" not in R.ring_claim(res, [1e4])["note"]
+    (c7,) = R.ring_claims_r7(res, [1e4])
+    assert "not decided" not in c7["note"] and c7["packs"] == 2
+    # R7 per height: the share of two identical packs has no spread, and its verdict follows its words
+    tested = [e for e in res[1e4]["r7"].values() if e["outcome"] != "untestable"]
+    assert tested and res[1e4]["r7"][1.0]["outcome"] == "untestable"      # h = 1 d: the smoothed ring is no ring
+    for e in tested:
+        assert e["share"].sem == pytest.approx(0.0, abs=1e-12) and e["threshold"] > 0
+    word = R.LC.r7_verdict(R.r7_outcomes(res[1e4]))
+    # two packs are fewer than claims.MIN_PACKS: a decided word is shown inconclusive, and the note says what it was
+    assert c7["verdict"] == "inconclusive" and (word == "inconclusive" or c7["note"].startswith(f"{word} on 2 pack(s)"))
     # the bootstrap over packs sees two identical packs: no spread
     assert res[1e4]["rows"][2.0]["ring_index"].sem == pytest.approx(0.0, abs=1e-12)
 

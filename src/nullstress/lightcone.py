@@ -532,7 +532,15 @@ def r7_height(profiles, edges, lam, h, height, radius, n_boot=1000, seed=0) -> d
     (:func:`elastic_shares_3d`: a layer of ``height`` and ``radius``, d, source at ``h``, d).
 
     Returns ``{"r_in", "r_edge", "share" (Estimate, bootstrap over packs), "meanfield", "boussinesq",
-    "elastic" (per case), "threshold", "outcome"}`` (``outcome``: :func:`rule_share`'s word)."""
+    "elastic" (per case), "threshold", "outcome"}`` (``outcome``: :func:`rule_share`'s word, or
+    ``"untestable"`` where the smoothed mean-field ring is itself no ring, h of about a grain diameter)."""
+    _, mf = ring_reference(lam, h, edges, 1.0)
+    if not (mf["peaks_over_h"] > 0 and mf["two_peak_index"] < DIP_TWO_PEAKS
+            and 0.5 * mf["peaks_over_h"] >= np.asarray(edges, float)[1]):
+        # at h of about one grain diameter the smoothed ring is itself one central peak (as for R6): h cannot test it
+        nan = float("nan")
+        return {"r_in": nan, "r_edge": nan, "share": Estimate(nan, nan, len(profiles)), "meanfield": nan,
+                "boussinesq": nan, "elastic": {}, "threshold": nan, "outcome": "untestable"}
     r_in, r_edge, s_mf = ring_interior(lam, h, edges)
     S = interior_share(profiles, edges, r_in, n_boot, seed)
     el = elastic_shares_3d(height, h, radius, r_edge)

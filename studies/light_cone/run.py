@@ -412,7 +412,8 @@ def r7_outcomes(v) -> list:
 
 
 def r7_note(v) -> str:
-    return "; ".join(f"h={h:g}: share {C.fmt(e['share'].value, e['share'].sem)} within {e['r_edge']:.3g} h against "
+    return "; ".join(f"h={h:g}: not tested (the smoothed mean-field ring is no ring at this h)" if e["outcome"] == "untestable"
+                     else f"h={h:g}: share {C.fmt(e['share'].value, e['share'].sem)} within {e['r_edge']:.3g} h against "
                      f"{e['threshold']:.3g} (half the least elastic layer's, {min(e['elastic'].values()):.3g}; "
                      f"mean-field ring {e['meanfield']:.3g}, Boussinesq {e['boussinesq']:.3g}): {e['outcome']}"
                      for h, e in sorted(v["r7"].items()))

@@ -2,7 +2,8 @@
 
 ``python studies/response_3d/blind_r7.py [--cached]``. Pours ``[full.blind]``'s seeds as the stiffness arm's
 ladder (FIRE at kappa = 1e4, continued to 1e5; resumable campaign ``mu0_ladder_blind``, a stage stopped at
-its FIRE budget retried once as run.py retries it), analyses every pack as run.py does (``sources``
+its FIRE budget retried once as run.py retries it) and the frictional seeds of ``friction`` (README addendum;
+campaign ``mu0.5_blind``, damped dynamics as run.py), analyses every pack as run.py does (``sources``
 stiffness responses at h = ``height``, the radial annuli), and applies R7 (``lightcone.r7_height``) per kappa,
 with its controls: the positive one from ``results/sequential_control.json`` (committed), the negative one
 the first set's frictional packs (seeds 1-5, read from their campaign, poured by run.py). R7 on the first
@@ -70,6 +71,12 @@ def main():
         nets = lad.get(k, [])
         R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
         out["kappas"][f"{k:g}"] = r7_of(nets, q, edges, centres) if nets else {"packs": 0}
+    # the blind frictional set (README addendum): the first set's pour, the blind seeds
+    for mu in q.get("friction", []):
+        if float(mu) > 0:
+            nets = R.packs(q, float(mu))
+            R.log(f"blind mu={float(mu):g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
+            out.setdefault("frictional", {})[f"{float(mu):g}"] = r7_of(nets, q, edges, centres) if nets else {"packs": 0}
     first = {**p, "cached": True}
     fr = R.packs(first, 0.5)
     out["negative_control"] = r7_of(fr, first, edges, centres)
@@ -82,7 +89,9 @@ def main():
     out["post_hoc_first_set"] = {k: r7_of(v, first, edges, centres) for k, v in seen.items() if v}
     sc = json.loads((HERE / "results" / "sequential_control.json").read_text())
     out["positive_control"] = sc["R7"]
-    out["pour_seconds"] = C.jobs_seconds(jobs) + C.jobs_seconds(rjobs)
+    out["pour_seconds"] = C.jobs_seconds(jobs) + C.jobs_seconds(rjobs) + sum(
+        C.campaign_seconds(HERE, f"mu{float(mu):g}_blind", R.packs_parameters(q, float(mu)), timeout=int(q["pack_timeout"]))
+        for mu in q.get("friction", []) if float(mu) > 0)
     out["seconds"] = round(time.time() - t0, 1)
     C.atomic_text(RESULT, json.dumps(out, indent=1) + "\n")
     C.atomic_text(RESULT.with_suffix(".md"), markdown(out))
@@ -97,6 +106,7 @@ def _row(name, d):
 
 def markdown(out) -> str:
     rows = [_row(f"blind, kappa = {k}", d) for k, d in out["kappas"].items() if d.get("packs")]
+    rows += [_row(f"blind, frictional mu = {k}", d) for k, d in out.get("frictional", {}).items() if d.get("packs")]
     rows.append(_row("negative control: frictional, seeds 1-5", out["negative_control"]))
     rows += [_row(f"post hoc: first set, kappa = {k} (seen)", d) for k, d in out["post_hoc_first_set"].items()]
     pc = out["positive_control"]

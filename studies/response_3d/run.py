@@ -400,6 +400,35 @@ def r7_claims(p) -> list:
         out.append(C.claim(name, f"interior share S of the mean radial floor profile over packs (mu = 0, h = {v['h']:.2f} d)",
                            v["share"][0], v["share"][1], expected, "inconclusive" if why else word, note,
                            packs=v["packs"], source=SRC, rule=rule))
+    for mu, v in d.get("frictional", {}).items():   # README addendum: the blind frictional set, R7's converse
+        name = (f"§6.2/§6.4 in 3D, blind seeds: a frictional (mu={float(mu):g}) pack spreads the load elastically "
+                "(rule R7's converse, interior share)")
+        rule = ("R7's converse at one height: elastic (supported) if S - 3 sem > T, ring (not supported) if S + 3 sem < "
+                "T, else inconclusive; inconclusive with fewer than 5 packs or unless the positive control reads ring "
+                "and the first set's frictional packs elastic")
+        expected = "S - 3 sem > T = ½ × the least elastic layer's interior share (axisymmetric FEM, ν 0.1-0.45)"
+        if not v.get("packs"):
+            out.append(C.claim(name, "interior share within r_ring/2", None, None, expected, "inconclusive",
+                               "not decided: no blind frictional pack yet (blind_r7.py)", packs=0, source="paper §6.2, §6.4",
+                               rule=rule))
+            continue
+        word = {"elastic": "supported", "ring": "not supported"}.get(v["outcome"], "inconclusive")
+        why = ([f"{v['packs']} packs (< {R7_MIN_PACKS})"] if v["packs"] < R7_MIN_PACKS else []) \
+            + ([f"the positive control reads {pos['outcome']}"] if pos["outcome"] != "ring" else []) \
+            + ([f"the first set's frictional packs read {neg['outcome']}"] if neg["outcome"] != "elastic" else [])
+        note = ((f"not decided: {'; '.join(why)}; would read {word}; " if why else "")
+                + f"seeds {', '.join(str(x) for x in v['seeds'])}; S out to {v['r_edge_over_h']:.3g} h "
+                f"(√λ = {C.fmt(*v['sqrt_lambda'])}); T = {v['threshold']:.3g} (elastic layers "
+                f"{min(v['elastic'].values()):.3g}-{max(v['elastic'].values()):.3g}, layer {v['layer_height']:.3g} d high; "
+                f"Boussinesq {v['boussinesq']:.3g}); first set's frictional packs: S = {C.fmt(*neg['share'])}: "
+                f"{neg['outcome']}"
+                + (f"; the positive control at this interior edge: {C.fmt(at['value'], at['sem'])} against "
+                   f"{at['threshold']:.3g}: {at['outcome']}" if (at := pos.get("at_edges", {}).get(f"{v['r_edge_over_h']:g}"))
+                   else "")
+                + f"; ring index {C.fmt(*v['ring_index'])}; Σ|p| per pack {C.fmt(*v['abs_sum'])}")
+        out.append(C.claim(name, f"interior share S of the mean radial floor profile over packs (mu = {float(mu):g}, "
+                           f"h = {v['h']:.2f} d)", v["share"][0], v["share"][1], expected,
+                           "inconclusive" if why else word, note, packs=v["packs"], source="paper §6.2, §6.4", rule=rule))
     return out
 
 
