@@ -276,3 +276,11 @@ def test_r7_references_ring_negative_inside_elastic_positive():
     sh = LC.elastic_shares_3d(12.0, 4.0, 8.0, r_edge, poissons=(0.1, 0.45), cell=1.0)
     assert set(sh) == {"ν=0.1 stick", "ν=0.45 stick", "ν=0.1 slip", "ν=0.45 slip"}
     assert all(0 < v < 1 for v in sh.values())
+
+
+def test_r7_does_not_test_a_height_where_the_smoothed_ring_is_no_ring():
+    # at h = 1 d the ring smoothed over one diameter is one central peak (as R6 skips it)
+    e = np.linspace(0.0, 2.0, 21)
+    assert LC.ring_interior(0.6, 1.0, e) is None
+    out = LC.r7_height(np.ones((3, 20)), e, 0.6, 1.0, 10.0, 8.0, n_boot=20)
+    assert out["outcome"] == "untestable" and LC.r7_verdict([out["outcome"]]) == "inconclusive"

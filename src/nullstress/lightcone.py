@@ -474,9 +474,13 @@ POISSON_3D = (0.1, 0.2, 0.3, 0.45)
 def ring_interior(lam, h, edges, smooth=1.0):
     """R7's interior of a 3D profile at height ``h`` for a pack of ``lam``: ``(r_in, r_edge, mean-field share)``,
     with ``r_in`` half the positive control's peak radius (:func:`ring_reference`), ``r_edge`` the outer edge
-    of the last annulus within it (:func:`interior_edge`) and the smoothed mean-field ring's own interior share."""
+    of the last annulus within it (:func:`interior_edge`) and the smoothed mean-field ring's own interior share;
+    ``None`` where the smoothed ring is itself no ring (h of about a grain diameter, as for R6) or its interior
+    holds no annulus."""
     pmf, mf = ring_reference(lam, h, edges, smooth)
     r_in = 0.5 * mf["peaks_over_h"]
+    if not (mf["peaks_over_h"] > 0 and mf["two_peak_index"] < DIP_TWO_PEAKS and r_in >= np.asarray(edges, float)[1]):
+        return None
     return float(r_in), interior_edge(edges, r_in), float(interior_share(pmf[None, :], edges, r_in).value)
 
 
@@ -534,14 +538,12 @@ def r7_height(profiles, edges, lam, h, height, radius, n_boot=1000, seed=0) -> d
     Returns ``{"r_in", "r_edge", "share" (Estimate, bootstrap over packs), "meanfield", "boussinesq",
     "elastic" (per case), "threshold", "outcome"}`` (``outcome``: :func:`rule_share`'s word, or
     ``"untestable"`` where the smoothed mean-field ring is itself no ring, h of about a grain diameter)."""
-    _, mf = ring_reference(lam, h, edges, 1.0)
-    if not (mf["peaks_over_h"] > 0 and mf["two_peak_index"] < DIP_TWO_PEAKS
-            and 0.5 * mf["peaks_over_h"] >= np.asarray(edges, float)[1]):
-        # at h of about one grain diameter the smoothed ring is itself one central peak (as for R6): h cannot test it
+    ri = ring_interior(lam, h, edges)
+    if ri is None:      # h cannot test a ring (as for R6)
         nan = float("nan")
         return {"r_in": nan, "r_edge": nan, "share": Estimate(nan, nan, len(profiles)), "meanfield": nan,
                 "boussinesq": nan, "elastic": {}, "threshold": nan, "outcome": "untestable"}
-    r_in, r_edge, s_mf = ring_interior(lam, h, edges)
+    r_in, r_edge, s_mf = ri
     S = interior_share(profiles, edges, r_in, n_boot, seed)
     el = elastic_shares_3d(height, h, radius, r_edge)
     T = SHARE_LEVEL * min(el.values())
