@@ -51,7 +51,7 @@ def r7_of(nets, p, edges, centres):
             "ring_index": [float(a["est"]["ring_index"].value), float(a["est"]["ring_index"].sem)],
             "abs_sum": list(map(float, a["abs_sum"])), "sum_rule": float(a["sum_rule"]),
             "residual": float(a["residual"]), "fire_iterations": [list(x) for x in a["fire_each"]],
-            "mean_profile": a["mean"].tolist()}
+            "mean_profile": a["mean"].tolist(), "sem_profile": [float(x) for x in a["sem"]]}
 
 
 def main():
@@ -93,9 +93,39 @@ def main():
         C.campaign_seconds(HERE, f"mu{float(mu):g}_blind", R.packs_parameters(q, float(mu)), timeout=int(q["pack_timeout"]))
         for mu in q.get("friction", []) if float(mu) > 0)
     out["seconds"] = round(time.time() - t0, 1)
+    out["figure"] = figure(out, edges, centres)
     C.atomic_text(RESULT, json.dumps(out, indent=1) + "\n")
     C.atomic_text(RESULT.with_suffix(".md"), markdown(out))
     print(markdown(out))
+
+
+def figure(out, edges, centres) -> str:
+    """The blind sets' mean radial profiles (± s.e. over packs) against the elastic layer and the smoothed
+    mean-field ring of each set's λ, with R7's interior edge: ``results/blind_r7.png``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from nullstress import elastic as EL
+    sets = [(f"frictionless kappa = {k}", d) for k, d in out["kappas"].items() if d.get("packs")]
+    sets += [(f"frictional mu = {k}", d) for k, d in out.get("frictional", {}).items() if d.get("packs")]
+    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 3.4), squeeze=False, sharey=True)
+    for ax, (name, d) in zip(axes[0], sets):
+        m, se = np.array(d["mean_profile"]), np.array(d["sem_profile"])
+        ax.fill_between(centres, m - se, m + se, color="C0", alpha=0.3, lw=0)
+        ax.plot(centres, m, "o-", ms=3, color="C0", label=f"{d['packs']} blind packs, mean ± s.e.")
+        if np.isfinite(d["sqrt_lambda"][0]):
+            ax.plot(centres, LC.ring_reference(d["sqrt_lambda"][0] ** 2, d["h"], edges)[0], "--", color="C1",
+                    label="mean-field ring (§4.2), smoothed d")
+        for nu, ls in ((0.1, ":"), (0.45, "-.")):
+            lay = EL.axisymmetric_layer_response(d["layer_height"], d["h"], d["layer_radius"], poisson=nu, cell=0.5)
+            ax.plot(centres, lay.floor_profile(edges), ls, color="k", lw=1, label=f"elastic layer ν = {nu:g} (stick)")
+        ax.axvline(d["r_edge_over_h"], color="0.5", lw=0.8)
+        ax.axhline(0, color="0.8", lw=0.5)
+        ax.set_title(f"{name}: R7 {d['outcome']}", fontsize=9)
+        ax.set_xlabel("r / h")
+    axes[0][0].set_ylabel("p h² / F (annulus mean)")
+    axes[0][0].legend(fontsize=6)
+    return C.savefig(fig, HERE, "blind_r7.png")
 
 
 def _row(name, d):
@@ -121,7 +151,7 @@ def markdown(out) -> str:
             "(bootstrap over packs); T: half the least concentrated elastic layer's share (axisymmetric FEM, ν 0.1-0.45, "
             "bonded and frictionless floor, the set's pile height, radius W/2). Blind seeds whose first try stopped: "
             f"{out['failed_first_try'] or 'none'}. Pours {out['pour_seconds']:.0f} s (campaign records); analysis "
-            f"{out['seconds']:.0f} s.\n")
+            f"{out['seconds']:.0f} s.\n\n![blind sets](blind_r7.png)\n\nGrey line: R7's interior edge.\n")
 
 
 if __name__ == "__main__":
