@@ -36,13 +36,17 @@ def blind_params(p) -> dict:
     return q
 
 
-def r7_of(nets, p, edges, centres):
-    """R7 at h = ``height`` on ``nets`` (each analysed as run.py's :func:`run.analyse_pack`): JSON-ready."""
-    per = [R.analyse_pack(n, p, edges) for n in nets]
+def r7_of(nets, p, edges, centres, window=None, per=None):
+    """R7 at h = ``height`` on ``nets`` (each analysed as run.py's :func:`run.analyse_pack`, or ``per`` already
+    analysed): JSON-ready. ``window``: another set's result whose λ (interior radius) and layer height are used
+    (README amendment: a frictional set has no λ)."""
+    per = per if per is not None else [R.analyse_pack(n, p, edges) for n in nets]
     a = R.arm(per, centres, p["n_boot"])
     H, rad = a["top_over_h"] * a["h"], float(p["width"]) / 2
-    e = LC.r7_height(np.array([d["profile"] for d in per]), edges, a["sqrt_lambda"][0] ** 2, a["h"], H, rad,
-                     p["n_boot"])
+    lam = a["sqrt_lambda"][0] ** 2
+    if window is not None:
+        lam, H = window["sqrt_lambda"][0] ** 2, window["layer_height"]
+    e = LC.r7_height(np.array([d["profile"] for d in per]), edges, lam, a["h"], H, rad, p["n_boot"])
     return {"seeds": [d["seed"] for d in per], "packs": len(per), "h": a["h"], "sqrt_lambda": list(a["sqrt_lambda"]),
             "lambda_each": a["lambda_each"], "layer_height": float(H), "layer_radius": rad,
             "r_in_over_h": e["r_in"], "r_edge_over_h": e["r_edge"], "share": [float(e["share"].value), float(e["share"].sem)],
@@ -51,7 +55,8 @@ def r7_of(nets, p, edges, centres):
             "ring_index": [float(a["est"]["ring_index"].value), float(a["est"]["ring_index"].sem)],
             "abs_sum": list(map(float, a["abs_sum"])), "sum_rule": float(a["sum_rule"]),
             "residual": float(a["residual"]), "fire_iterations": [list(x) for x in a["fire_each"]],
-            "mean_profile": a["mean"].tolist(), "sem_profile": [float(x) for x in a["sem"]]}
+            "mean_profile": a["mean"].tolist(), "sem_profile": [float(x) for x in a["sem"]],
+            "window_of": None if window is None else window.get("name")}
 
 
 def main():
@@ -70,17 +75,22 @@ def main():
     for k in [float(q["kappa"])] + sorted(float(x) for x in q["ladder_kappa"]):
         nets = lad.get(k, [])
         R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
-        out["kappas"][f"{k:g}"] = r7_of(nets, q, edges, centres) if nets else {"packs": 0}
+        out["kappas"][f"{k:g}"] = {**r7_of(nets, q, edges, centres), "name": f"the blind kappa = {k:g} set"} if nets else {"packs": 0}
+    w4 = out["kappas"].get(f"{float(q['kappa']):g}", {})   # the blind frictionless kappa = 1e4 set: the frictional window
     # the blind frictional set (README addendum): the first set's pour, the blind seeds
     for mu in q.get("friction", []):
         if float(mu) > 0:
             nets = R.packs(q, float(mu))
             R.log(f"blind mu={float(mu):g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
-            out.setdefault("frictional", {})[f"{float(mu):g}"] = r7_of(nets, q, edges, centres) if nets else {"packs": 0}
+            out.setdefault("frictional", {})[f"{float(mu):g}"] = (r7_of(nets, q, edges, centres, window=w4)
+                                                                 if nets and w4.get("packs") else {"packs": len(nets)})
     first = {**p, "cached": True}
     fr = R.packs(first, 0.5)
-    out["negative_control"] = r7_of(fr, first, edges, centres)
-    out["negative_control"]["what"] = "frictional packs mu = 0.5, seeds 1-5 (run.py's first set)"
+    per_fr = [R.analyse_pack(n, first, edges) for n in fr]
+    # the negative control at each blind frictionless row's own window (README amendment)
+    out["negative_control"] = {k: {**r7_of(fr, first, edges, centres, window=w, per=per_fr),
+                                   "what": "frictional packs mu = 0.5, seeds 1-5 (run.py's first set)"}
+                               for k, w in out["kappas"].items() if w.get("packs")}
     seen = {f"{float(p['kappa']):g}": R.packs(first, 0.0)}
     lad1, _, _ = R.ladder_packs(first)
     for k, nets in lad1.items():
@@ -118,7 +128,9 @@ def figure(out, edges, centres) -> str:
                     label="mean-field ring (§4.2), smoothed d")
         for nu, ls in ((0.1, ":"), (0.45, "-.")):
             lay = EL.axisymmetric_layer_response(d["layer_height"], d["h"], d["layer_radius"], poisson=nu, cell=0.5)
-            ax.plot(centres, lay.floor_profile(edges), ls, color="k", lw=1, label=f"elastic layer ν = {nu:g} (stick)")
+            e = edges[edges * d["h"] <= d["layer_radius"]]           # the layer ends at r = W/2
+            ax.plot(0.5 * (e[1:] + e[:-1]), lay.floor_profile(e), ls, color="k", lw=1,
+                    label=f"elastic layer ν = {nu:g} (stick)")
         ax.axvline(d["r_edge_over_h"], color="0.5", lw=0.8)
         ax.axhline(0, color="0.8", lw=0.5)
         ax.set_title(f"{name}: R7 {d['outcome']}", fontsize=9)
@@ -129,7 +141,8 @@ def figure(out, edges, centres) -> str:
 
 
 def _row(name, d):
-    return [name, d["packs"], f"{d['h']:.2f}", C.fmt(*d["sqrt_lambda"]), f"{d['r_edge_over_h']:.3g}",
+    sl = C.fmt(*d["sqrt_lambda"]) if np.isfinite(d["sqrt_lambda"][0]) else f"n/a (the window of {d.get('window_of') or 'another set'})"
+    return [name, d["packs"], f"{d['h']:.2f}", sl, f"{d['r_edge_over_h']:.3g}",
             C.fmt(*d["share"]), f"{d['threshold']:.3g}", f"{min(d['elastic'].values()):.3g}-{max(d['elastic'].values()):.3g}",
             f"{d['meanfield_ring']:.3g}", f"**{d['outcome']}**"]
 
@@ -137,8 +150,10 @@ def _row(name, d):
 def markdown(out) -> str:
     rows = [_row(f"blind, kappa = {k}", d) for k, d in out["kappas"].items() if d.get("packs")]
     rows += [_row(f"blind, frictional mu = {k}", d) for k, d in out.get("frictional", {}).items() if d.get("packs")]
-    rows.append(_row("negative control: frictional, seeds 1-5", out["negative_control"]))
-    rows += [_row(f"post hoc: first set, kappa = {k} (seen)", d) for k, d in out["post_hoc_first_set"].items()]
+    rows += [_row(f"negative control: frictional, seeds 1-5, at the kappa = {k} row's window", d)
+             for k, d in out["negative_control"].items()]
+    rows += [_row(f"post hoc: first set, kappa = {k} (seen)", d)
+             for k, d in sorted(out["post_hoc_first_set"].items(), key=lambda t: float(t[0]))]
     pc = out["positive_control"]
     return ("# Rule R7 on the blind set (README \"Rule R7 here, on a blind set of packs\")\n\n"
             + C.md_table(["set", "packs", "h (d)", "√λ", "interior out to (h)", "interior share S", "T",

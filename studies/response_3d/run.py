@@ -362,9 +362,10 @@ def r7_claims(p) -> list:
     if not f.exists():
         return []
     d = json.loads(f.read_text())
-    neg, pos = d["negative_control"], d["positive_control"]
+    pos = d["positive_control"]
     out = []
     for k, v in d["kappas"].items():
+        neg = d["negative_control"].get(k, {"outcome": "missing", "share": [float("nan")] * 2, "threshold": float("nan")})
         name = (f"§6.4 in 3D at kappa = {float(k):g}, h = {p['height']:g} d, blind seeds: a frictionless pack carries "
                 "a point load on a floor ring (rule R7, interior share)")
         rule = ("R7 of studies/light_cone at one height: ring (supported) if S + 3 sem < T, elastic (not supported) if "
@@ -400,6 +401,7 @@ def r7_claims(p) -> list:
         out.append(C.claim(name, f"interior share S of the mean radial floor profile over packs (mu = 0, h = {v['h']:.2f} d)",
                            v["share"][0], v["share"][1], expected, "inconclusive" if why else word, note,
                            packs=v["packs"], source=SRC, rule=rule))
+    neg = d["negative_control"].get(f"{float(p['kappa']):g}", {"outcome": "missing", "share": [float("nan")] * 2})
     for mu, v in d.get("frictional", {}).items():   # README addendum: the blind frictional set, R7's converse
         name = (f"§6.2/§6.4 in 3D, blind seeds: a frictional (mu={float(mu):g}) pack spreads the load elastically "
                 "(rule R7's converse, interior share)")
@@ -418,7 +420,7 @@ def r7_claims(p) -> list:
             + ([f"the first set's frictional packs read {neg['outcome']}"] if neg["outcome"] != "elastic" else [])
         note = ((f"not decided: {'; '.join(why)}; would read {word}; " if why else "")
                 + f"seeds {', '.join(str(x) for x in v['seeds'])}; S out to {v['r_edge_over_h']:.3g} h "
-                f"(√λ = {C.fmt(*v['sqrt_lambda'])}); T = {v['threshold']:.3g} (elastic layers "
+                f"(the window of the blind kappa = {float(p['kappa']):g} frictionless set, README amendment); T = {v['threshold']:.3g} (elastic layers "
                 f"{min(v['elastic'].values()):.3g}-{max(v['elastic'].values()):.3g}, layer {v['layer_height']:.3g} d high; "
                 f"Boussinesq {v['boussinesq']:.3g}); first set's frictional packs: S = {C.fmt(*neg['share'])}: "
                 f"{neg['outcome']}"
