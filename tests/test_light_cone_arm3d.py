@@ -55,7 +55,7 @@ def test_per_pack_files_carry_the_arm_and_r6_waits_for_every_pack(pack3d, tmp_pa
     assert res[1e4]["n_packs"] == 1 and res[1e4]["n_wanted"] == 2 and res[1e4]["seeds"] == [1]
     c = R.ring_claim(res, [1e4])
     assert c["verdict"] == "inconclusive" and "1 of 2 packs" in c["note"]
-    assert d["top"] == pytest.approx(R.pile_top(pack3d)) and 2.0 < d["top"] < 8.0
+    assert d["top"] == pytest.approx(R.rs.pile_height(pack3d)) and 2.0 < d["top"] < 8.0
     (c7,) = R.ring_claims_r7(res, [1e4], c)
     assert c7["verdict"] == "inconclusive" and "1 of 2 packs" in c7["note"] and "R6" in c7["note"]
     assert [x["claim"] for x in R.ring_claims_r7(res, [1e4, 1e5])][1].startswith("§4.2 in 3D at kappa = 100000")

@@ -97,26 +97,30 @@ class LayerResponse:
 
     def stress_at(self, points) -> np.ndarray:
         """``(σxx, σyy, σxy)`` (3, n) at ``points`` (2, n), from the L2 projection of the stress on P2 (per unit F)."""
-        from skfem import Basis, ElementTriP2, LinearForm, BilinearForm, asm, solve
         from skfem.helpers import sym_grad
-        ib = self._basis
-        sb = Basis(ib.mesh, ElementTriP2(), intorder=4)
-        mass = asm(BilinearForm(lambda u, v, w: u * v), sb)
-        uh = ib.interpolate(self._u)
         C11, C22, C12, C66 = self.moduli
-        out = []
-        for comp in range(3):
-            def rhs(v, w, comp=comp):
-                e = sym_grad(w["u"])
-                s = (C11 * e[0, 0] + C12 * e[1, 1], C12 * e[0, 0] + C22 * e[1, 1], 2 * C66 * e[0, 1])
-                return s[comp] * v
-            s_h = solve(mass, asm(LinearForm(rhs), sb, u=uh))
-            pts = np.asarray(points, float).copy()
-            neg = pts[0] < 0
-            pts[0] = np.abs(pts[0])                   # the solved half; σxy is odd under x -> -x
-            val = sb.probes(pts) @ s_h                # the full layer's field, restricted to x >= 0
-            out.append(np.where(neg, -val, val) if comp == 2 else val)
-        return np.array(out)
+
+        def stress(w):
+            e = sym_grad(w["u"])
+            return C11 * e[0, 0] + C12 * e[1, 1], C12 * e[0, 0] + C22 * e[1, 1], 2 * C66 * e[0, 1]
+        pts = np.asarray(points, float).copy()
+        neg = pts[0] < 0
+        pts[0] = np.abs(pts[0])                       # the solved half; σxy is odd under x -> -x
+        val = _projected(self._basis, self._u, stress, (0, 1, 2), pts)
+        val[2] = np.where(neg, -val[2], val[2])
+        return val
+
+
+def _projected(basis, u, stress, components, points) -> np.ndarray:
+    """The ``components`` of ``stress(w) -> tuple`` (a form of the displacement ``u`` on ``basis``), each L2
+    projected on P2 and probed at ``points`` (2, n): ``(len(components), n)``; one mass factorisation."""
+    from skfem import Basis, BilinearForm, ElementTriP2, LinearForm, asm
+    from scipy.sparse.linalg import splu
+    sb = Basis(basis.mesh, ElementTriP2(), intorder=4)
+    lu = splu(asm(BilinearForm(lambda a, v, w: a * v), sb).tocsc())
+    uh, probe = basis.interpolate(u), sb.probes(np.asarray(points, float))
+    return np.array([probe @ lu.solve(asm(LinearForm(lambda v, w, c=c: stress(w)[c] * v), sb, u=uh))
+                     for c in components])
 
 
 def isotropic_moduli(poisson: float, young: float = 1.0) -> np.ndarray:
@@ -300,22 +304,11 @@ class AxisymmetricLayerResponse:
     _u: np.ndarray = None
     _basis: object = None
 
-    def stress_at(self, points) -> np.ndarray:
-        """``(σrr, σzz, σθθ, σrz)`` (4, n) at ``points`` (2, n) = ``(r, z)``, ``r >= 0``, from the L2
-        projection of the stress on P2 (per unit F; compression negative)."""
-        from skfem import Basis, BilinearForm, ElementTriP2, LinearForm, asm, solve
-        ib = self._basis
-        sb = Basis(ib.mesh, ElementTriP2(), intorder=4)
-        mass = asm(BilinearForm(lambda u, v, w: u * v), sb)
-        uh = ib.interpolate(self._u)
+    def stress_at(self, points, components=(0, 1, 2, 3)) -> np.ndarray:
+        """``(σrr, σzz, σθθ, σrz)`` (or the ``components`` of it) at ``points`` (2, n) = ``(r, z)``, ``r >= 0``,
+        from the L2 projection of the stress on P2 (per unit F; compression negative)."""
         lam, mu = _lame(self.poisson)
-        out = []
-        for comp in range(4):
-            def rhs(v, w, comp=comp):
-                return _axi_stress(w["u"], w.x[0], lam, mu)[comp] * v
-            s_h = solve(mass, asm(LinearForm(rhs), sb, u=uh))
-            out.append(sb.probes(np.asarray(points, float)) @ s_h)
-        return np.array(out)
+        return _projected(self._basis, self._u, lambda w: _axi_stress(w["u"], w.x[0], lam, mu), components, points)
 
     def floor_profile(self, edges, samples_per_annulus=40) -> np.ndarray:
         """The floor traction ``-σzz(r, 0) h² / F`` averaged (area-weighted) over the radial annuli ``edges``
@@ -331,15 +324,15 @@ class AxisymmetricLayerResponse:
         k = int(samples_per_annulus)
         t = (np.arange(k) + 0.5) / k
         R = (e[:-1, None] + np.diff(e)[:, None] * t[None, :])             # (n_annuli, k), units of h
-        p = -self.stress_at(np.vstack([R.ravel() * self.h, np.zeros(R.size)]))[1].reshape(R.shape)
+        p = -self.stress_at(np.vstack([R.ravel() * self.h, np.zeros(R.size)]), components=(1,))[0].reshape(R.shape)
         return (p * R).mean(axis=1) * np.diff(e) * 2 / (e[1:] ** 2 - e[:-1] ** 2) * self.h ** 2
 
 
 def _lame(poisson):
-    nu = float(poisson)
-    if not 0.0 <= nu < 0.5:
-        raise InputError(f"poisson={poisson!r}: expected 0 <= ν < 0.5")
-    return nu / ((1 + nu) * (1 - 2 * nu)), 1.0 / (2 * (1 + nu))
+    """Lamé's ``(λ, μ)`` for Young's modulus 1 (those of :func:`isotropic_moduli`, whose plane-strain
+    ``C12 = λ``, ``C66 = μ``)."""
+    C = isotropic_moduli(poisson)
+    return float(C[2]), float(C[3])
 
 
 def _axi_stress(u, r, lam, mu):

@@ -35,7 +35,7 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
            "WIDTH_EXPONENT", "HEIGHT_EXPONENT", "RESOLVED", "MIN_RESOLVED_DEPTHS", "profile_resolution",
            "resolved_heights", "gated_exponents", "rule_cone_resolved", "r1_verdict", "SHARE_LEVEL", "POISSON_3D",
-           "ring_interior", "elastic_shares_3d", "r7_height", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
+           "ring_interior", "ring_testable", "elastic_shares_3d", "r7_height", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -451,18 +451,30 @@ def interior_share(profiles, edges, r_in: float, n_boot: int = 1000, seed: int =
     densities ``profiles`` (n_packs, n_annuli; ``p h² / F`` on the annuli ``edges``, as ``response.bin_profile``
     gives), over the annuli whose outer edge is within ``r_in``: the mean over packs, bootstrap over packs.
 
-    A candidate statistic for the 3D ring (README of studies/light_cone): the mean-field ring of §4.2 puts a
-    negative load inside its radius, an elastic half-space :func:`boussinesq_share`; unlike the ring index
-    (first annulus over the maximum), it integrates over annuli, so a few noisy inner annuli do not decide it.
+    Rule R7's statistic (:func:`r7_height`; README of studies/light_cone): the mean-field ring of §4.2 puts a
+    negative load inside its radius, an elastic layer a positive one; unlike the ring index (first annulus over
+    the maximum), it integrates over annuli, so a few noisy inner annuli do not decide it.
     """
+    L = _interior_loads(profiles, edges, r_in)
+    return bootstrap_packs(lambda idx: {"s": float(L[idx].mean(0).sum())}, len(L), n_boot, seed)["s"]
+
+
+def _interior_loads(profiles, edges, r_in) -> np.ndarray:
+    """(n_packs, n_inner): each pack's load on each annulus within ``r_in`` (density times area)."""
     P = np.asarray(profiles, float)
     e = np.asarray(edges, float)
     if P.ndim != 2 or P.shape[1] != len(e) - 1 or not len(P):
         raise InputError(f"interior_share: expected (n_packs, {len(e) - 1}) profiles on {len(e)} edges, "
                          f"got shape {P.shape}")
     inside = e[1:] <= interior_edge(e, r_in) * (1 + 1e-12)
-    L = P[:, inside] * (np.pi * (e[1:] ** 2 - e[:-1] ** 2))[inside]
-    return bootstrap_packs(lambda idx: {"s": float(L[idx].mean(0).sum())}, len(P), n_boot, seed)["s"]
+    return P[:, inside] * (np.pi * (e[1:] ** 2 - e[:-1] ** 2))[inside]
+
+
+def ring_testable(metrics) -> bool:
+    """Whether a smoothed mean-field ring (``ring_reference``'s metrics) is a ring at all: a peak off the axis
+    and a ring index below :data:`DIP_TWO_PEAKS` (at h of about a grain diameter it is one central peak, and
+    that h cannot test a ring; R6 and R7)."""
+    return bool(metrics["peaks_over_h"] > 0 and metrics["two_peak_index"] < DIP_TWO_PEAKS)
 
 
 #: R7 (3D ring by the interior share): the threshold is this fraction of the least elastic layer's share.
@@ -479,9 +491,9 @@ def ring_interior(lam, h, edges, smooth=1.0):
     holds no annulus."""
     pmf, mf = ring_reference(lam, h, edges, smooth)
     r_in = 0.5 * mf["peaks_over_h"]
-    if not (mf["peaks_over_h"] > 0 and mf["two_peak_index"] < DIP_TWO_PEAKS and r_in >= np.asarray(edges, float)[1]):
+    if not (ring_testable(mf) and r_in >= np.asarray(edges, float)[1]):
         return None
-    return float(r_in), interior_edge(edges, r_in), float(interior_share(pmf[None, :], edges, r_in).value)
+    return float(r_in), interior_edge(edges, r_in), float(_interior_loads(pmf[None, :], edges, r_in).sum())
 
 
 def elastic_shares_3d(height, h, radius, r_edge, poissons=POISSON_3D, floors=("stick", "slip"), cell=0.5) -> dict:

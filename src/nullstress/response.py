@@ -35,7 +35,7 @@ from .errors import InputError
 from .network import ContactNetwork
 from .stats import Estimate, bootstrap, mean_sem
 
-__all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "choose_sources", "push_vector",
+__all__ = ["flamant", "boussinesq", "floor_contacts", "floor_level", "pile_height", "choose_sources", "push_vector",
            "SourceResponse", "stiffness_responses", "lammps_responses", "lammps_session", "pour_session", "meanfield_lambda", "from_networks", "response_from_forces", "bin_profile",
            "profile_metrics", "Ensemble", "ensemble", "width_exponent", "meanfield_cone", "green_function_response",
            "plot_profiles", "FLAMANT_FWHM", "BOUSSINESQ_FWHM", "delta_network", "delta_stress", "cut_load",
@@ -104,6 +104,12 @@ def floor_level(network: ContactNetwork) -> float:
         f = network.fixed
         return float(np.median(network.positions[f, v] + network.radii[f]))
     return float(network.box_lo[v])
+
+
+def pile_height(network: ContactNetwork) -> float:
+    """The pile's height above :func:`floor_level` in mean diameters: its highest free grain centre."""
+    v = network.vertical
+    return float((network.positions[~network.fixed, v].max() - floor_level(network)) / network.mean_diameter)
 
 
 def choose_sources(network: ContactNetwork, k: int, *, height=None, margin=5.0, seed=0, tolerance=0.5):

@@ -257,16 +257,11 @@ def analyse_pack_3d(net, p) -> dict:
     keep = ("seed", "stiffness", "stiffness_protocol", "from_stiffness", "settle", "fire_iterations", "steps",
             "wall_time_s", "nprocs", "width", "grains", "friction", "nullstress_version", "git_commit")
     return {"seed": int(md["seed"]), "stiffness": float(md["stiffness"]),
-            "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "top": pile_top(net),
+            "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "top": rs.pile_height(net),
             "edges": [float(e) for e in edges], "sources": int(p["sources"]), "heights": rows,
             "pack": {**{k: (v.item() if hasattr(v, "item") else v) for k, v in md.items() if k in keep},
                      "n_grains": int(net.n_grains), "Z_bulk": float(s["Z_bulk"]),
                      "max_residual_mg": float(s["max_residual_mg"])}}
-
-
-def pile_top(net) -> float:
-    """The pile's height above the floor in mean diameters (highest free grain centre): rule R7's layer height."""
-    return float((net.positions[~net.fixed, -1].max() - rs.floor_level(net)) / net.mean_diameter)
 
 
 def write_arm3d(packs, p) -> list:
@@ -373,7 +368,7 @@ def ring_claim(res3d, kappas=()):
             # width outside √λ h; response_3d's quick run showed it before any 3D arm pack existed)
             ctl = LC.ring_reference(sl ** 2, v["h_mean"].get(h, h), v["edges"], smooth=1.0)[1] \
                 if np.isfinite(sl) and sl > 0 else None
-            if ctl is None or not (ctl["peaks_over_h"] > 0 and ctl["two_peak_index"] < DIP_TWO_PEAKS):
+            if ctl is None or not LC.ring_testable(ctl):
                 # at h of about one grain diameter the smoothed ring is itself one central peak: h cannot test it
                 notes.append(f"kappa={kap:g} h={h:g}: ring index {C.fmt(ri.value, ri.sem)}; not tested (the smoothed "
                              "mean-field ring is no ring at this h)")
@@ -431,12 +426,12 @@ def ring_claims_r7(res3d, kappas, r6=None) -> list:
                 f"radius) + 3 sem < {LC.SHARE_LEVEL:g} x the least elastic layer's share (axisymmetric FEM, "
                 f"ν {min(LC.POISSON_3D):g}-{max(LC.POISSON_3D):g}, stick/slip floor), elastic if − 3 sem > it; "
                 "supported if a ring at one height or more and elastic at none")
-        if v is None or not v["r7"]:
+        if not v or not v["r7"]:
             rows.append(C.claim(name, "interior share of the mean radial floor profile (3D arm)", None, None, rule,
                                 "inconclusive", source=SRC_CONE,
                                 note="not decided: no 3D pack analysed yet (results/arm3d/; ~2e4 spheres per pack, "
                                      "4 seeds, kappa 1e5 and 1e6; studies/light_cone/pour_3d.py makes them over "
-                                     "several sittings)" if v is None else "not decided: no λ for these packs"))
+                                     "several sittings)" if not v else "not decided: no λ for these packs"))
             continue
         h0 = min(v["r7"])
         e = v["r7"][h0]["share"]
@@ -458,7 +453,7 @@ def arm3d_only(p, t0):
     (results/arm3d/) and rewrite the committed results with every other row as it was (the 2D arms' packs need
     not be on this disk)."""
     k3 = [float(k) for k in p["packs3d"]["stiffness"]]
-    res3d = arm_3d(p, t0) if any(arm3d_file(s, k).exists() for s in p["packs3d"]["seed"] for k in k3) else None
+    res3d = arm_3d(p, t0)      # {} before any per-pack file exists: every row says so
     rows = ring_claims_r7(res3d, k3, ring_claim(res3d, k3))
     C.replace_rows(HERE, lambda c: c["claim"].startswith("§4.2 in 3D"), rows, label="§4.2 in 3D (run.py --arm3d)")
     print(C.tables([{"study": "light_cone", "claims": rows}]))

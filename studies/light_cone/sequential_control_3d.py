@@ -40,7 +40,7 @@ def analyse_sequential_3d(seed, p):
                           "h_mean": float(np.mean([r.h for r in G])),
                           "sum_rule": float(max(abs(r.floor_sum - 1) for r in G)),
                           "abs_sum": float(np.mean([r.floor_abs_sum for r in G]))}
-    return {"seed": seed, "lambda": float(rs.meanfield_lambda(net, sup)), "top": R.pile_top(net), "edges": [float(e) for e in edges],
+    return {"seed": seed, "lambda": float(rs.meanfield_lambda(net, sup)), "top": rs.pile_height(net), "edges": [float(e) for e in edges],
             "sources": int(p["sources"]), "heights": rows, "n_grains": int(net.n_grains)}
 
 

@@ -144,7 +144,7 @@ def response_record(net, R, edges, p) -> dict:
             "abs_sum": float(np.mean([r.floor_abs_sum for r in R])),
             "sum_rule": float(max(abs(r.floor_sum - 1) for r in R)),
             "above": float(np.mean([r.above_fraction for r in R])),
-            "top_over_h": float((net.positions[:, -1].max() - rs.floor_level(net)) / net.mean_diameter / p["height"])}
+            "top_over_h": rs.pile_height(net) / p["height"]}
 
 
 def analyse_pack(net, p, edges):
