@@ -36,6 +36,39 @@ def blind_params(p) -> dict:
     return q
 
 
+def extended_params(q) -> dict:
+    """The blind ladders continued to ``extend_kappa`` (README addendum "a blind kappa = 1e6 row"): the same
+    parameters, the ladder to the stiffest kappa, size ``blind_<kappa>`` (campaign ``mu0_ladder_blind_1e6``)."""
+    ks = sorted(float(k) for k in q["ladder_kappa"]) + sorted(float(k) for k in q["extend_kappa"])
+    return {**q, "ladder_kappa": ks, "size": f"blind_{ks[-1]:.0e}".replace("+0", "").replace("+", "")}
+
+
+def place_stages(new_jobs, old_jobs) -> list:
+    """Put each seed's finished packs of ``old_jobs`` (the blind ladder to 1e5: its 1e4 stage file and its final
+    pack; or a failed continued job: the stage files it kept) into the job of the same seed of ``new_jobs``
+    (the continued ladder, or its retry) as that job's finished stage files, which ``pack --resume`` continues
+    from (it checks each is a stage of this pour). Only into a job that has no stage file and no pack yet; each
+    copy is written whole (a temporary name, then a rename). Returns the seeds placed."""
+    import os
+    import shutil
+    from nullstress.cli.pack import stage_file
+    from nullstress.io import read_network
+    old = {int(sp["seed"]): sorted(path.glob("pack.kappa*.h5")) + [f for f in [path / "pack.h5"] if f.exists()]
+           for sp, path, _ in old_jobs}
+    placed = []
+    for sp, path, _ in new_jobs:
+        files = old.get(int(sp["seed"]))
+        if not files or (path / "pack.h5").exists() or any(path.glob("pack.kappa*.h5")):
+            continue
+        for f in files:
+            dst = stage_file(path / "pack", float(read_network(f).metadata["stiffness"]))
+            tmp = dst.with_name(dst.name + ".tmp")
+            shutil.copyfile(f, tmp)
+            os.replace(tmp, dst)
+        placed.append(int(sp["seed"]))
+    return placed
+
+
 def r7_of(nets, p, edges, centres, window=None, per=None):
     """R7 at h = ``height`` on ``nets`` (each analysed as run.py's :func:`run.analyse_pack`, or ``per`` already
     analysed): JSON-ready. ``window``: another set's result whose λ (interior radius) and layer height are used
@@ -76,6 +109,19 @@ def main():
         nets = lad.get(k, [])
         R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
         out["kappas"][f"{k:g}"] = {**r7_of(nets, q, edges, centres), "name": f"the blind kappa = {k:g} set"} if nets else {"packs": 0}
+    if q.get("extend_kappa"):   # README addendum: the blind ladders continued from their 1e5 packs
+        qx = extended_params(q)
+        out["placed_from_1e5_campaign"] = place_stages(R.ladder_jobs(qx), jobs) if not q["cached"] else []
+        R.log(f"blind ladders continued to {qx['ladder_kappa'][-1]:g}: stage files placed for seeds "
+              f"{out['placed_from_1e5_campaign'] or 'none'} ({time.time() - t0:.0f} s)")
+        ladx, failx, jobsx = R.ladder_packs(qx, before_retry=None if q["cached"] else place_stages)
+        rjobsx = R.retry_jobs(qx, failx)
+        out["failed_first_try_extended"] = failx
+        out["extended_pour_seconds"] = C.jobs_seconds(jobsx) + C.jobs_seconds(rjobsx)
+        for k in sorted(float(x) for x in q["extend_kappa"]):
+            nets = ladx.get(k, [])
+            R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
+            out["kappas"][f"{k:g}"] = {**r7_of(nets, q, edges, centres), "name": f"the blind kappa = {k:g} set"} if nets else {"packs": 0}
     w4 = out["kappas"].get(f"{float(q['kappa']):g}", {})   # the blind frictionless kappa = 1e4 set: the frictional window
     # the blind frictional set (README addendum): the first set's pour, the blind seeds
     for mu in q.get("friction", []):

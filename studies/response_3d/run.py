@@ -90,10 +90,11 @@ def failed_seeds(jobs):
                   if not (path / "pack.h5").exists() and doc.get("failures", {}).get("pack"))
 
 
-def ladder_packs(p):
+def ladder_packs(p, before_retry=None):
     """``({kappa: [network per seed, by seed]}, retried seeds, the ladder jobs)`` of the stiffness arm, its
     kappa = ``p["kappa"]`` stage included; a retried seed's every stage from its retry (README amendment), which
-    runs after the first campaign."""
+    runs after the first campaign. ``before_retry(retry jobs, ladder jobs)`` is called before the retry runs
+    (blind_r7.py: the failed jobs' kept stages placed in the retry's jobs)."""
     # with a retry configured and every ladder run once, a failed one goes to the retry, not to the campaign's
     # second attempt at the same budget (FIRE on one rank is deterministic: it would stop again, after as long)
     unfinished = any(not (path / "pack.h5").exists() and not doc.get("failures", {}).get("pack")
@@ -104,6 +105,8 @@ def ladder_packs(p):
     failed = failed_seeds(jobs) if p.get("ladder_retry_maxiter") else []
     if failed:
         got = [t for t in got if int(t[0]["seed"]) not in failed]
+        if before_retry is not None:
+            before_retry(retry_jobs(p, failed), jobs)
         got += C.campaign_packs(HERE, f"mu0_ladder_{p['size']}_retry", retry_parameters(p, failed),
                                 timeout=int(p["ladder_timeout"]), run=not p.get("cached"))
     out = {}
