@@ -111,10 +111,14 @@ def main():
         out["kappas"][f"{k:g}"] = {**r7_of(nets, q, edges, centres), "name": f"the blind kappa = {k:g} set"} if nets else {"packs": 0}
     if q.get("extend_kappa"):   # README addendum: the blind ladders continued from their 1e5 packs
         qx = extended_params(q)
-        out["placed_from_1e5_campaign"] = place_stages(R.ladder_jobs(qx), jobs) if not q["cached"] else []
-        R.log(f"blind ladders continued to {qx['ladder_kappa'][-1]:g}: stage files placed for seeds "
-              f"{out['placed_from_1e5_campaign'] or 'none'} ({time.time() - t0:.0f} s)")
+        placed = place_stages(R.ladder_jobs(qx), jobs) if not q["cached"] else []
+        R.log(f"blind ladders continued to {qx['ladder_kappa'][-1]:g}: stage files placed now for seeds "
+              f"{placed or 'none'} ({time.time() - t0:.0f} s)")
         ladx, failx, jobsx = R.ladder_packs(qx, before_retry=None if q["cached"] else place_stages)
+        # the continued ladders' earlier stages are the blind packs of the rows above (placed copies, or a pour
+        # of the same deterministic ladder): bit for bit, per kappa
+        out["extended_stages_identical"] = {f"{k:g}": R.identical_stage(lad.get(k, []), ladx.get(k, []))
+                                            for k in sorted(lad)}
         rjobsx = R.retry_jobs(qx, failx)
         out["failed_first_try_extended"] = failx
         out["extended_pour_seconds"] = C.jobs_seconds(jobsx) + C.jobs_seconds(rjobsx)
@@ -211,7 +215,13 @@ def markdown(out) -> str:
             + ".\n\nS: the signed share of the push on the annuli within half the smoothed mean-field ring's radius "
             "(bootstrap over packs); T: half the least concentrated elastic layer's share (axisymmetric FEM, ν 0.1-0.45, "
             "bonded and frictionless floor, the set's pile height, radius W/2). Blind seeds whose first try stopped: "
-            f"{out['failed_first_try'] or 'none'}. Pours {out['pour_seconds']:.0f} s (campaign records); analysis "
+            f"{out['failed_first_try'] or 'none'}. Pours {out['pour_seconds']:.0f} s (campaign records); "
+            + (f"the ladders continued from 1e5 (README addendum, campaign mu0_ladder_blind_1e6): "
+               f"{out['extended_pour_seconds']:.0f} s more, first try stopped for seeds "
+               f"{out['failed_first_try_extended'] or 'none'}; their earlier stages bit-identical to the blind packs "
+               + ", ".join(f"{s[0]} of {s[1]} at kappa = {k}" for k, s in out.get("extended_stages_identical", {}).items())
+               + "; " if "extended_pour_seconds" in out else "")
+            + f"analysis "
             f"{out['seconds']:.0f} s.\n\n![blind sets](blind_r7.png)\n\nGrey line: R7's interior edge.\n")
 
 
