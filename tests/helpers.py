@@ -4,6 +4,8 @@
 import mode inserts the folder of each rootless test module), while ``tests.<module>`` resolves only when the
 current directory is the checkout. So shared code lives here, never in a ``test_*.py`` file.
 """
+import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +22,17 @@ def netcheck_path():
         if p.exists():
             return p
     pytest.skip("shared/tools/netcheck.py is not beside the checkout")
+
+
+def study_script(study, script):
+    """A study's script (``studies/<study>/<script>.py``) as a module, its folder on ``sys.path`` (the scripts
+    import their siblings by name, as when run from there)."""
+    folder = Path(__file__).resolve().parents[1] / "studies" / study
+    sys.path.insert(0, str(folder))
+    spec = importlib.util.spec_from_file_location(f"{study}_{script}", folder / f"{script}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def triangular(nx, ny, kn=100.0, mu=0.0, floor="fixed"):

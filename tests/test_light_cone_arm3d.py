@@ -3,23 +3,16 @@
 One small real 3D LAMMPS pack stands for a pack of the arm; the study's functions analyse it into its
 committed per-pack file, read the files back, and decide rules R6 and R7 only on a complete arm.
 """
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import study_script
 
 
 def _study():
-    sys.path.insert(0, str(ROOT / "studies" / "light_cone"))
-    spec = importlib.util.spec_from_file_location("light_cone_run", ROOT / "studies" / "light_cone" / "run.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return study_script("light_cone", "run")
 
 
 @pytest.fixture(scope="module")

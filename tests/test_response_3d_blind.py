@@ -1,23 +1,13 @@
 """response_3d's blind ladders continued to a stiffer kappa start from the packs already poured
 (studies/response_3d/blind_r7.py place_stages): each seed's finished packs become the continued job's stage
 files, named by their own kappa, copied whole, and never over a job that has begun."""
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
-from helpers import triangular
-
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import study_script, triangular
 
 
 def _blind():
-    sys.path.insert(0, str(ROOT / "studies" / "response_3d"))
-    spec = importlib.util.spec_from_file_location("response_3d_blind_r7", ROOT / "studies" / "response_3d" / "blind_r7.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return study_script("response_3d", "blind_r7")
 
 
 def _net(kappa, shift):
