@@ -122,6 +122,9 @@ def main():
         rjobsx = R.retry_jobs(qx, failx)
         out["failed_first_try_extended"] = failx
         out["extended_pour_seconds"] = C.jobs_seconds(jobsx) + C.jobs_seconds(rjobsx)
+        # the first tries that stopped at their FIRE budget cost time too (job.doc failures, not in the above)
+        out["extended_failed_seconds"] = float(sum(doc.get("failures", {}).get("pack", {}).get("seconds", 0.0)
+                                                   for _, _, doc in jobsx))
         for k in sorted(float(x) for x in q["extend_kappa"]):
             nets = ladx.get(k, [])
             R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
@@ -217,8 +220,9 @@ def markdown(out) -> str:
             "bonded and frictionless floor, the set's pile height, radius W/2). Blind seeds whose first try stopped: "
             f"{out['failed_first_try'] or 'none'}. Pours {out['pour_seconds']:.0f} s (campaign records); "
             + (f"the ladders continued from 1e5 (README addendum, campaign mu0_ladder_blind_1e6): "
-               f"{out['extended_pour_seconds']:.0f} s more, first try stopped for seeds "
-               f"{out['failed_first_try_extended'] or 'none'}; their earlier stages bit-identical to the blind packs "
+               f"{out['extended_pour_seconds']:.0f} s more, and {out['extended_failed_seconds']:.0f} s in the first "
+               f"tries that stopped at their FIRE budget (seeds {out['failed_first_try_extended'] or 'none'}, retried); "
+               f"their earlier stages bit-identical to the blind packs "
                + ", ".join(f"{s[0]} of {s[1]} at kappa = {k}" for k, s in out.get("extended_stages_identical", {}).items())
                + "; " if "extended_pour_seconds" in out else "")
             + f"analysis "

@@ -58,12 +58,13 @@ def main(argv=None):
     r_edge = LC.interior_edge(edges, r_in)
     verdict = "supported" if ring else ("not supported" if against else "inconclusive")
     # rule R7 (README "Rule R7"): the interior share against half the least elastic layer's, at this control's
-    # own ring radius and, for the LAMMPS sets whose λ puts the interior edge nearer, at 0.3 h and 0.4 h
+    # own ring radius and, for the LAMMPS sets whose λ puts the interior edge elsewhere, at 0.3 h and 0.4 h (the
+    # first set's 1e4 and 1e5 packs) and 0.7 h (the blind 1e6 set's, README addendum "a blind kappa = 1e6 row")
     prof = np.array([d["profile"] for d in per])
     H, rad = res["top_over_h"] * res["h"], p["width"] / 2
     r7 = LC.r7_height(prof, edges, sl ** 2, res["h"], H, rad, p["n_boot"])
     r7_at = {}
-    for r_e in (0.3, 0.4):
+    for r_e in (0.3, 0.4, 0.7):
         S = LC.interior_share(prof, edges, r_e + 0.05, p["n_boot"])
         T = LC.SHARE_LEVEL * min(LC.elastic_shares_3d(H, res["h"], rad, r_e).values())
         r7_at[f"{r_e:g}"] = {"value": float(S.value), "sem": float(S.sem), "threshold": float(T),
