@@ -2,8 +2,10 @@
 
 ``python studies/response_3d/blind_r7.py [--cached]``. Pours ``[full.blind]``'s seeds as the stiffness arm's
 ladder (FIRE at kappa = 1e4, continued to 1e5; resumable campaign ``mu0_ladder_blind``, a stage stopped at
-its FIRE budget retried once as run.py retries it) and the frictional seeds of ``friction`` (README addendum;
-campaign ``mu0.5_blind``, damped dynamics as run.py), analyses every pack as run.py does (``sources``
+its FIRE budget retried once as run.py retries it), the same ladders continued to ``extend_kappa`` (README
+addendum "a blind kappa = 1e6 row"; campaign ``mu0_ladder_blind_1e6``, each job starting from its seed's
+packs of ``mu0_ladder_blind`` placed as its stage files, :func:`place_stages`) and the frictional seeds of
+``friction`` (README addendum; campaign ``mu0.5_blind``, damped dynamics as run.py), analyses every pack as run.py does (``sources``
 stiffness responses at h = ``height``, the radial annuli), and applies R7 (``lightcone.r7_height``) per kappa,
 with its controls: the positive one from ``results/sequential_control.json`` (committed), the negative one
 the first set's frictional packs (seeds 1-5, read from their campaign, poured by run.py). R7 on the first
@@ -124,7 +126,7 @@ def main():
         out["extended_pour_seconds"] = C.jobs_seconds(jobsx) + C.jobs_seconds(rjobsx)
         # the first tries that stopped at their FIRE budget cost time too (job.doc failures, not in the above)
         out["extended_failed_seconds"] = float(sum(doc.get("failures", {}).get("pack", {}).get("seconds", 0.0)
-                                                   for _, _, doc in jobsx))
+                                                   for _, _, doc in jobsx + rjobsx))
         for k in sorted(float(x) for x in q["extend_kappa"]):
             nets = ladx.get(k, [])
             R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
