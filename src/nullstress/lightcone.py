@@ -35,7 +35,7 @@ __all__ = ["Estimate", "profile_grid", "smooth_profile", "pack_mean_profiles", "
            "STATISTICS", "rule_cone", "rule_exponent", "compare_verdict", "DIP_TWO_PEAKS", "CONE_WINDOW",
            "WIDTH_EXPONENT", "HEIGHT_EXPONENT", "RESOLVED", "MIN_RESOLVED_DEPTHS", "profile_resolution",
            "resolved_heights", "gated_exponents", "rule_cone_resolved", "r1_verdict", "SHARE_LEVEL", "POISSON_3D",
-           "ring_interior", "ring_testable", "elastic_shares_3d", "r7_height", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
+           "ring_interior", "ring_testable", "elastic_shares_3d", "r7_height", "r7_at_radius", "rule_share", "r7_verdict", "interior_share", "boussinesq_share"]
 
 #: The statistics of :func:`profile_statistics`, in order.
 STATISTICS = ("x_peak", "dip_index", "peak_width", "width_over_separation", "peak_height")
@@ -556,11 +556,19 @@ def r7_height(profiles, edges, lam, h, height, radius, n_boot=1000, seed=0) -> d
         return {"r_in": nan, "r_edge": nan, "share": Estimate(nan, nan, len(profiles)), "meanfield": nan,
                 "boussinesq": nan, "elastic": {}, "threshold": nan, "outcome": "untestable"}
     r_in, r_edge, s_mf = ri
+    return {"r_in": r_in, **r7_at_radius(profiles, edges, r_in, h, height, radius, n_boot, seed), "meanfield": s_mf,
+            "boussinesq": boussinesq_share(r_edge)}
+
+
+def r7_at_radius(profiles, edges, r_in, h, height, radius, n_boot=1000, seed=0) -> dict:
+    """Rule R7's test of ``profiles`` (as :func:`r7_height`) with the interior out to a given ``r_in`` (units of
+    h) instead of the one a λ sets: ``{"r_edge", "share" (Estimate, bootstrap over packs), "elastic" (per case),
+    "threshold", "outcome"}``."""
+    r_edge = interior_edge(edges, r_in)
     S = interior_share(profiles, edges, r_in, n_boot, seed)
     el = elastic_shares_3d(height, h, radius, r_edge)
     T = SHARE_LEVEL * min(el.values())
-    return {"r_in": r_in, "r_edge": r_edge, "share": S, "meanfield": s_mf, "boussinesq": boussinesq_share(r_edge),
-            "elastic": el, "threshold": float(T), "outcome": rule_share(S, T)}
+    return {"r_edge": r_edge, "share": S, "elastic": el, "threshold": float(T), "outcome": rule_share(S, T)}
 
 
 def profile_resolution(profiles) -> float:

@@ -107,10 +107,12 @@ def main():
     lad, failed, jobs = R.ladder_packs(q)
     rjobs = R.retry_jobs(q, failed)
     out = {"seeds": q["seeds"], "kappas": {}, "failed_first_try": failed}
-    for k in [float(q["kappa"])] + sorted(float(x) for x in q["ladder_kappa"]):
-        nets = lad.get(k, [])
+
+    def decide(k, nets):   # R7 on one blind frictionless set, at its own window
         R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
         out["kappas"][f"{k:g}"] = {**r7_of(nets, q, edges, centres), "name": f"the blind kappa = {k:g} set"} if nets else {"packs": 0}
+    for k in [float(q["kappa"])] + sorted(float(x) for x in q["ladder_kappa"]):
+        decide(k, lad.get(k, []))
     if q.get("extend_kappa"):   # README addendum: the blind ladders continued from their 1e5 packs
         qx = extended_params(q)
         placed = place_stages(R.ladder_jobs(qx), jobs) if not q["cached"] else []
@@ -128,9 +130,7 @@ def main():
         out["extended_failed_seconds"] = float(sum(doc.get("failures", {}).get("pack", {}).get("seconds", 0.0)
                                                    for _, _, doc in jobsx + rjobsx))
         for k in sorted(float(x) for x in q["extend_kappa"]):
-            nets = ladx.get(k, [])
-            R.log(f"blind kappa={k:g}: {len(nets)} packs ({time.time() - t0:.0f} s)")
-            out["kappas"][f"{k:g}"] = {**r7_of(nets, q, edges, centres), "name": f"the blind kappa = {k:g} set"} if nets else {"packs": 0}
+            decide(k, ladx.get(k, []))
     w4 = out["kappas"].get(f"{float(q['kappa']):g}", {})   # the blind frictionless kappa = 1e4 set: the frictional window
     # the blind frictional set (README addendum): the first set's pour, the blind seeds
     for mu in q.get("friction", []):

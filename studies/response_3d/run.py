@@ -357,6 +357,10 @@ def ring_claim(r0, mf, kappa, p, ctl, note=""):
 R7_MIN_PACKS = 5   # README "Rule R7 here": fewer packs in a blind row -> inconclusive
 
 
+#: a negative control blind_r7.json lacks for a row: the row then says so and is not decided
+MISSING = {"outcome": "missing", "share": [float("nan")] * 2, "threshold": float("nan")}
+
+
 def r7_claims(p) -> list:
     """The R7 rows of the blind set (README "Rule R7 here, on a blind set of packs"), from the committed
     ``results/blind_r7.json`` (blind_r7.py): one row per kappa; ``[]`` when the file is not there."""
@@ -368,7 +372,7 @@ def r7_claims(p) -> list:
     pos = d["positive_control"]
     out = []
     for k, v in d["kappas"].items():
-        neg = d["negative_control"].get(k, {"outcome": "missing", "share": [float("nan")] * 2, "threshold": float("nan")})
+        neg = d["negative_control"].get(k, MISSING)
         name = (f"§6.4 in 3D at kappa = {float(k):g}, h = {p['height']:g} d, blind seeds: a frictionless pack carries "
                 "a point load on a floor ring (rule R7, interior share)")
         rule = ("R7 of studies/light_cone at one height: ring (supported) if S + 3 sem < T, elastic (not supported) if "
@@ -404,7 +408,7 @@ def r7_claims(p) -> list:
         out.append(C.claim(name, f"interior share S of the mean radial floor profile over packs (mu = 0, h = {v['h']:.2f} d)",
                            v["share"][0], v["share"][1], expected, "inconclusive" if why else word, note,
                            packs=v["packs"], source=SRC, rule=rule))
-    neg = d["negative_control"].get(f"{float(p['kappa']):g}", {"outcome": "missing", "share": [float("nan")] * 2})
+    neg = d["negative_control"].get(f"{float(p['kappa']):g}", MISSING)
     for mu, v in d.get("frictional", {}).items():   # README addendum: the blind frictional set, R7's converse
         name = (f"§6.2/§6.4 in 3D, blind seeds: a frictional (mu={float(mu):g}) pack spreads the load elastically "
                 "(rule R7's converse, interior share)")

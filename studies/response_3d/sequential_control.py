@@ -65,10 +65,9 @@ def main(argv=None):
     r7 = LC.r7_height(prof, edges, sl ** 2, res["h"], H, rad, p["n_boot"])
     r7_at = {}
     for r_e in (0.3, 0.4, 0.7):
-        S = LC.interior_share(prof, edges, r_e + 0.05, p["n_boot"])
-        T = LC.SHARE_LEVEL * min(LC.elastic_shares_3d(H, res["h"], rad, r_e).values())
-        r7_at[f"{r_e:g}"] = {"value": float(S.value), "sem": float(S.sem), "threshold": float(T),
-                             "outcome": LC.rule_share(S, T)}
+        t = LC.r7_at_radius(prof, edges, r_e, res["h"], H, rad, p["n_boot"])
+        r7_at[f"{r_e:g}"] = {"value": float(t["share"].value), "sem": float(t["share"].sem),
+                             "threshold": t["threshold"], "outcome": t["outcome"]}
     out = {"size": p["size"], "packs": n, "grains": p["grains"], "width": p["width"], "height": p["height"],
            "sources_per_pack": p["sources"], "h": res["h"], "Z": res["Z"], "top_over_h": res["top_over_h"],
            "sqrt_lambda": [sl, ss], "ring_index": [float(e0["ring_index"].value), float(e0["ring_index"].sem)],
