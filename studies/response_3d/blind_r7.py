@@ -125,6 +125,7 @@ def main():
                                             for k in sorted(lad)}
         rjobsx = R.retry_jobs(qx, failx)
         out["failed_first_try_extended"] = failx
+        out["extended_failures"] = {str(sp["seed"]): C.job_failure(doc) for sp, _, doc in jobsx if int(sp["seed"]) in failx}
         out["extended_pour_seconds"] = C.jobs_seconds(jobsx) + C.jobs_seconds(rjobsx)
         # the first tries that stopped at their FIRE budget cost time too (job.doc failures, not in the above)
         out["extended_failed_seconds"] = float(sum(doc.get("failures", {}).get("pack", {}).get("seconds", 0.0)
