@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from nullstress import InputError, io
-from nullstress.moduli import moduli
+from nullstress.moduli import moduli, periodic_excess
 from nullstress.packing.isotropic import IsotropicParams, isotropic, isotropic_series
 
 from helpers import netcheck_path
@@ -141,3 +141,87 @@ def test_cli_periodic_only_needs_isotropic(tmp_path):
     assert "--periodic-only applies to --protocol isotropic" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------- the Hertzian control (studies/jamming addendum)
+
+@pytest.fixture(scope="module")
+def hertz_series():
+    prm = IsotropicParams(dim=2, grains=200, seed=4, stiffness=KAPPA, radii="bidisperse:1.4", aspect=1.0,
+                          normal="hertz")
+    return isotropic_series(PRESSURES, params=prm)
+
+
+@pytest.mark.lammps
+def test_hertz_contact_forces_follow_the_hertz_law(hertz_series):
+    """Every contact force of the Hertzian pack is LAMMPS's ``k_N sqrt(R_eff δ) δ`` with ``k_N = 2 k_n / d``
+    (so ``k_n sqrt(δ/d) δ`` between two mean grains), δ and R_eff recomputed from the radii and the
+    minimum-image branch vectors; and the pack is static by the periodic criterion."""
+    for net in hertz_series:
+        md = net.metadata
+        assert md["normal_law"] == "hertz"
+        dmean = float(np.mean(np.unique(np.round(2 * net.radii, 12))))  # bidisperse: the two diameters' mean
+        assert md["k_n_lammps"] == pytest.approx(2 * md["k_n"] / dmean, rel=1e-12)
+        i, j = net.pairs.T
+        a, b = net.radii[i], net.radii[j]
+        delta = a + b - np.linalg.norm(net.branch_vectors, axis=1)
+        reff = a * b / (a + b)
+        np.testing.assert_allclose(net.normal_forces, md["k_n_lammps"] * np.sqrt(reff * delta) * delta, rtol=1e-8)
+        assert not np.allclose(net.normal_forces, md["k_n"] * delta, rtol=0.1)  # not the hooke law
+        assert balance(net.positions, net.pairs, net.normals, net.normal_forces, net.n_grains) < 1e-6
+
+
+@pytest.mark.lammps
+def test_hertz_pack_is_further_from_jamming_at_the_same_pressure(series, hertz_series):
+    """At p/k_n << 1 a Hertzian contact needs a larger overlap for the same force (δ/d = (f/(k_n d))^(2/3)
+    against f/(k_n d)), so at the same pressure the Hertzian pack is denser and has more contacts above the
+    isostatic count than the harmonic one of the same seed (O'Hern et al. 2003: z − z_c ∝ Δφ^(1/2) for both)."""
+    for h, k in zip(hertz_series, series):
+        assert 1 / 1.3 <= h.metadata["pressure_over_kn"] / k.metadata["pressure_over_kn"] <= 1.3 ** 2
+        assert h.metadata["iso_phi"] > k.metadata["iso_phi"]
+        _, zh, zih = periodic_excess(h)
+        _, zk, zik = periodic_excess(k)
+        assert zh - zih > zk - zik > 0
+
+
+@pytest.mark.lammps
+def test_stiffness_matrix_refuses_a_hertz_pack(hertz_series):
+    with pytest.raises(InputError, match="hooke"):
+        moduli(hertz_series[0])
+
+
+def test_periodic_excess_counts_the_rattler_free_network():
+    """periodic_excess is the count moduli() reports: a 4 x 4 periodic square lattice (every grain 4
+    contacts, N_c = 2N) has z = 4 and z_iso = 2 (2 (N − 1) + 1) / N."""
+    from nullstress.network import ContactNetwork
+    n = 4
+    x = np.array([[i, j] for j in range(n) for i in range(n)], float)
+    pairs = [(a, (a // n) * n + (a % n + 1) % n) for a in range(n * n)] + [(a, (a + n) % (n * n)) for a in range(n * n)]
+    net = ContactNetwork.from_arrays(x, np.full(n * n, 0.505), box_lo=[0, 0], box_hi=[n, n], periodic=[True, True],
+                                     pairs=np.array(pairs), metadata={"k_n": 1.0, "friction": 0.0})
+    core, z, z_iso = periodic_excess(net)
+    assert core.n_grains == 16 and z == 4.0 and z_iso == pytest.approx(2 * (2 * 15 + 1) / 16)
+
+
+def test_hertz_bad_input_one_line_before_lammps(tmp_path):
+    """A normal law that is not known, or hertz on a route that is hooke (the gravity settle), is refused
+    before LAMMPS starts, through the library and the CLI (one line, exit 2, nothing written)."""
+    with pytest.raises(InputError, match="expected one of hooke, hertz"):
+        IsotropicParams(normal="linear").validated()
+    with pytest.raises(InputError, match="periodic_only"):
+        isotropic(grains=50, normal="hertz")
+    out = tmp_path / "p.h5"
+    r = subprocess.run([sys.executable, "-m", "nullstress", "pack", "--protocol", "isotropic", "--normal", "hertz",
+                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--periodic-only" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+@pytest.mark.lammps
+def test_hand_run_refuses_hertz_with_gravity(tmp_path):
+    """By hand, ``lmp -in isotropic.lmp -var normal hertz`` without periodic_only stops with its ERROR line."""
+    from nullstress import engine
+    cmd = [str(engine.lmp_path()), "-in", str(engine.INPUTS / "isotropic.lmp"), "-var", "inputs", str(engine.INPUTS),
+           "-var", "normal", "hertz", "-var", "grains", "20", "-log", "none"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode != 0 and "ERROR: normal hertz is for the periodic jamming packs only" in r.stdout

@@ -47,7 +47,7 @@ from .errors import InputError
 from .network import ContactNetwork
 from . import stiffness as S
 
-__all__ = ["StrainResponse", "Moduli", "affine_forces", "strain_response", "moduli", "love_stress",
+__all__ = ["StrainResponse", "Moduli", "affine_forces", "strain_response", "moduli", "periodic_excess", "love_stress",
            "shear_modes"]
 
 
@@ -245,6 +245,17 @@ def shear_modes(d: int):
     return modes
 
 
+def periodic_excess(net: ContactNetwork):
+    """``(core, z, z_iso)``: the rattler-free network (grains with fewer than ``d + 1`` contacts removed,
+    repeatedly), its contact number ``z = 2 N_c / N`` and the isostatic count of a frictionless periodic pack
+    ``z_iso = 2 (d (N - 1) + 1) / N`` (see :class:`Moduli`). Any normal law: the count is geometric."""
+    core, _ = net.without_rattlers(net.dim + 1)
+    N, d = core.n_grains, core.dim
+    if N == 0:
+        return core, 0.0, float("nan")
+    return core, 2.0 * core.n_contacts / N, 2.0 * (d * (N - 1) + 1) / N
+
+
 def moduli(net: ContactNetwork, *, k_n=None, prestress=True, amplitude=1.0) -> Moduli:
     """Bulk and shear moduli of a periodic frictionless pack (linear response; see the module notes).
 
@@ -254,7 +265,7 @@ def moduli(net: ContactNetwork, *, k_n=None, prestress=True, amplitude=1.0) -> M
     _check_periodic(net)
     if not (amplitude > 0 and np.isfinite(amplitude)):
         raise InputError(f"amplitude {amplitude}: expected a strain amplitude > 0")
-    core, _ = net.without_rattlers(net.dim + 1)
+    core, z, z_iso = periodic_excess(net)
     if core.n_contacts == 0 or core.n_grains < 2:
         raise InputError("no grain keeps d + 1 contacts: the pack is not jammed")
     sm = S.build(core, k_n=k_n, k_t=0.0, friction=0.0, prestress=prestress)
@@ -269,5 +280,4 @@ def moduli(net: ContactNetwork, *, k_n=None, prestress=True, amplitude=1.0) -> M
         gas.append(-comb(r.affine_stress_change) / amplitude)
     N, Nc = core.n_grains, core.n_contacts
     return Moduli(float(bulk), float(np.mean(gs)), float(bulk_aff), float(np.mean(gas)), tuple(map(float, gs)),
-                  float(np.trace(love_stress(core)) / d), float(sm.k_n), int(N), int(Nc), 2.0 * Nc / N,
-                  2.0 * (d * (N - 1) + 1) / N, bool(prestress))
+                  float(np.trace(love_stress(core)) / d), float(sm.k_n), int(N), int(Nc), z, z_iso, bool(prestress))

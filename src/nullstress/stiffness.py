@@ -84,9 +84,13 @@ def stiffness_parameters(network: ContactNetwork, k_n=None, k_t=None, friction=N
     Raises
     ------
     InputError
-        If a value is neither given nor recorded in the metadata.
+        If a value is neither given nor recorded in the metadata, or the pack's normal law is not hooke.
     """
     md = network.metadata
+    law = md.get("normal_law", "hooke")
+    if law != "hooke":
+        raise InputError(f"the network's normal law is {law!r}: the stiffness matrix is for hooke contacts "
+                         f"(f = k_n δ); make the pack with the hooke law")
     out = []
     for name, val, keys in (("k_n", k_n, ("k_n", "kn")), ("k_t", k_t, ("k_t", "kt")),
                             ("friction", friction, ("friction", "mu"))):

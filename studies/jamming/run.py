@@ -87,6 +87,49 @@ def crossing_contacts(net):
     return [int(np.sum(np.abs(raw[:, a] - net.branch_vectors[:, a]) > 1e-9)) for a in range(net.dim)]
 
 
+def measure_seed(p, seed, pressures, normal, checks, tmp):
+    """One pack (seed) at every pressure with the ``normal`` contact law: per point z, z − z_iso, p/k_n, φ
+    (and the moduli for hooke contacts); per seed the fits. ``checks``: a list to append each file's
+    netcheck line to, or None."""
+    t = time.time()
+    prm = IsotropicParams(dim=p["dim"], grains=p["grains"], seed=seed, stiffness=p["stiffness"],
+                          radii=p["radii"], aspect=p["aspect"], normal=normal)
+    nets = isotropic_series(pressures, params=prm, phi_start=p["phi_start"])
+    pts = []
+    for P, net in zip(pressures, nets):
+        md = net.metadata
+        q = {"P": P, "p_kn": md["pressure_over_kn"], "phi": md["iso_phi"], "res": md["static_residual"],
+             "fire": md["fire_iterations"], "cross": crossing_contacts(net),
+             "periodic": bool(np.all(net.periodic)), "walls": int(net.n_walls)}
+        if normal == "hooke":
+            m, m0 = MO.moduli(net), MO.moduli(net, prestress=False)
+            q.update({"N": m.grains, "z": m.z, "dz": m.z - m.z_iso, "B": m.bulk / m.k_n, "G": m.shear / m.k_n,
+                      "GB": m.ratio, "GB0": m0.ratio})
+        else:  # the count moduli() makes (no stiffness matrix for hertz contacts)
+            core, z, z_iso = MO.periodic_excess(net)
+            q.update({"N": core.n_grains, "z": z, "dz": z - z_iso})
+        pts.append(q)
+        if checks is not None:
+            checks.append(netcheck(net, tmp))
+    phi_c, alpha = fit_jamming_point([q["phi"] for q in pts], [q["p_kn"] for q in pts])
+    for q in pts:
+        q["dphi"] = q["phi"] - phi_c
+    b_p, _ = C.fit_power([q["p_kn"] for q in pts], [q["dz"] for q in pts])
+    b_phi, _ = C.fit_power([q["dphi"] for q in pts], [q["dz"] for q in pts])
+    hi = pts[1:] if len(pts) > 3 else pts  # without the lowest pressure (finite-size check)
+    b_p_hi, _ = C.fit_power([q["p_kn"] for q in hi], [q["dz"] for q in hi])
+    rec = {"seed": seed, "normal": normal, "phi_c": phi_c, "alpha": alpha, "beta_p": b_p, "beta_p_upper": b_p_hi,
+           "beta_phi": b_phi, "points": pts}
+    if normal == "hooke":
+        rec["slope_GB"], _ = C.fit_power([q["dz"] for q in pts], [q["GB"] for q in pts])
+        rec["slope_GB0"], _ = C.fit_power([q["dz"] for q in pts], [q["GB0"] for q in pts])
+    rec["seconds"] = time.time() - t
+    print(f"jamming {normal} seed {seed}: {rec['seconds']:.0f} s, φ_c {phi_c:.5f}, α {alpha:.3f}, β_p {b_p:.3f}, "
+          f"β_φ {b_phi:.3f}" + (f", G/B slope {rec['slope_GB']:.3f}" if normal == "hooke" else ""),
+          file=sys.stderr, flush=True)
+    return rec
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -95,65 +138,57 @@ def main():
     per, rows, checks = [], [], []
     with tempfile.TemporaryDirectory(prefix="jamming-") as tmp:
         for seed in p["seeds"]:
-            t = time.time()
-            prm = IsotropicParams(dim=p["dim"], grains=p["grains"], seed=seed, stiffness=p["stiffness"],
-                                  radii=p["radii"], aspect=p["aspect"])
-            nets = isotropic_series(pressures, params=prm, phi_start=p["phi_start"])
-            pts = []
-            for P, net in zip(pressures, nets):
-                md = net.metadata
-                m = MO.moduli(net)
-                m0 = MO.moduli(net, prestress=False)
-                pts.append({"P": P, "p_kn": md["pressure_over_kn"], "phi": md["iso_phi"], "N": m.grains,
-                            "z": m.z, "dz": m.z - m.z_iso, "B": m.bulk / m.k_n, "G": m.shear / m.k_n,
-                            "GB": m.ratio, "GB0": m0.ratio, "res": md["static_residual"],
-                            "fire": md["fire_iterations"], "cross": crossing_contacts(net),
-                            "periodic": bool(np.all(net.periodic)), "walls": int(net.n_walls)})
-                if seed == p["seeds"][0]:
-                    checks.append(netcheck(net, tmp))
-            phi_c, alpha = fit_jamming_point([q["phi"] for q in pts], [q["p_kn"] for q in pts])
-            for q in pts:
-                q["dphi"] = q["phi"] - phi_c
-            b_p, _ = C.fit_power([q["p_kn"] for q in pts], [q["dz"] for q in pts])
-            b_phi, _ = C.fit_power([q["dphi"] for q in pts], [q["dz"] for q in pts])
-            hi = pts[1:] if len(pts) > 3 else pts  # without the lowest pressure (finite-size check)
-            b_p_hi, _ = C.fit_power([q["p_kn"] for q in hi], [q["dz"] for q in hi])
-            s_gb, _ = C.fit_power([q["dz"] for q in pts], [q["GB"] for q in pts])
-            s_gb0, _ = C.fit_power([q["dz"] for q in pts], [q["GB0"] for q in pts])
-            rec = {"seed": seed, "phi_c": phi_c, "alpha": alpha, "beta_p": b_p, "beta_p_upper": b_p_hi, "beta_phi": b_phi,
-                   "slope_GB": s_gb, "slope_GB0": s_gb0, "points": pts, "seconds": time.time() - t}
+            rec = measure_seed(p, seed, pressures, "hooke", checks if seed == p["seeds"][0] else None, tmp)
             per.append(rec)
-            for q in pts:
+            for q in rec["points"]:
                 rows.append([seed, f"{q['P']:g}", f"{q['p_kn']:.3e}", f"{q['phi']:.5f}", f"{q['dphi']:.2e}",
                              q["N"], f"{q['z']:.4f}", f"{q['dz']:.4f}", f"{q['B']:.4f}", f"{q['G']:.4f}",
                              f"{q['GB']:.4f}", f"{q['GB0']:.4f}", f"{q['res']:.1e}", q["fire"],
                              f"{q['cross'][0]}/{q['cross'][1]}"])
-            print(f"jamming seed {seed}: {rec['seconds']:.0f} s, φ_c {phi_c:.5f}, α {alpha:.3f}, β_p {b_p:.3f}, "
-                  f"β_φ {b_phi:.3f}, G/B slope {s_gb:.3f}", file=sys.stderr, flush=True)
+        hz = p.get("hertz")
+        hper = [measure_seed(p, seed, pressures, "hertz", None, tmp) for seed in (hz or {}).get("seeds", [])]
 
     n = len(per)
     allpts = [q for r in per for q in r["points"]]
     claims = []
     src = "O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003) (jamming literature, not the paper)"
+
+    def negative_control(key, v, e, lo, hi, verdict):
+        """The harmonic row's rule applied to the Hertzian packs (the README's addendum): the row keeps its
+        verdict only if the rule rejects them (not supported); otherwise it is inconclusive. Returns the
+        verdict and the note's sentence."""
+        if not hper:
+            return verdict, ""
+        vh, eh = C.mean_sem([r[key] for r in hper])
+        ctl = C.window_verdict(vh, eh, lo, hi)
+        sep = abs(v - vh) / math.hypot(e, eh)
+        note = (f"; negative control (the Hertzian packs, {len(hper)} seeds, the same fit): {C.fmt(vh, eh)}, "
+                f"by this row's rule {ctl}, {sep:.1f} standard errors from this row's value")
+        return (verdict if ctl == "not supported" else "inconclusive"), note
+
     v, e = C.mean_sem([r["beta_p"] for r in per])
+    verdict, ctl = negative_control("beta_p", v, e, 0.4, 0.6, C.window_verdict(v, e, 0.4, 0.6))
     claims.append(C.claim(
         "calibration (jamming literature): z − z_c ∝ p^(1/2) in periodic frictionless packs without gravity (2D)",
         "exponent β of z − z_iso = A (p/k_n)^β (rattlers removed), fitted per pack over "
         f"{len(pressures)} pressures", v, e, "β in [0.4, 0.6] (1/2 for harmonic contacts, p ∝ Δφ)",
-        C.window_verdict(v, e, 0.4, 0.6), f"p/k_n from {min(q['p_kn'] for q in allpts):.2g} to "
+        verdict, f"p/k_n from {min(q['p_kn'] for q in allpts):.2g} to "
         f"{max(q['p_kn'] for q in allpts):.2g}; N = {p['grains']} {p['radii']} disks; without the lowest "
-        f"pressure (N² p/k_n larger): {C.fmt(*C.mean_sem([r['beta_p_upper'] for r in per]))}", packs=n, source=src,
-        rule="window_verdict(0.4, 0.6) on β"))
+        f"pressure (N² p/k_n larger): {C.fmt(*C.mean_sem([r['beta_p_upper'] for r in per]))}" + ctl, packs=n,
+        source=src, rule="window_verdict(0.4, 0.6) on β" + (", and the same rule rejects the Hertzian packs "
+                                                              "(else inconclusive)" if hper else "")))
     v, e = C.mean_sem([r["beta_phi"] for r in per])
     claims.append(C.claim(
         "calibration (jamming literature): z − z_c ∝ Δφ^(1/2) in periodic frictionless packs without gravity (2D)",
         "exponent of z − z_iso = A (φ − φ_c)^β, φ_c per pack from p = A (φ − φ_c)^α", v, e, "β in [0.4, 0.6]",
         C.window_verdict(v, e, 0.4, 0.6), "", packs=n, source=src, rule="window_verdict(0.4, 0.6) on β"))
     v, e = C.mean_sem([r["alpha"] for r in per])
+    verdict, ctl = negative_control("alpha", v, e, 0.8, 1.2, C.window_verdict(v, e, 0.8, 1.2))
     claims.append(C.claim(
         "calibration (jamming literature): p ∝ Δφ for harmonic contacts (2D)",
         "exponent α of p/k_n = A (φ − φ_c)^α (three-parameter fit per pack)", v, e, "α in [0.8, 1.2] (1 for harmonic)",
-        C.window_verdict(v, e, 0.8, 1.2), "", packs=n, source=src, rule="window_verdict(0.8, 1.2) on α"))
+        verdict, ctl[2:], packs=n, source=src, rule="window_verdict(0.8, 1.2) on α" + (
+            ", and the same rule rejects the Hertzian packs (else inconclusive)" if hper else "")))
     v, e = C.mean_sem([r["phi_c"] for r in per])
     claims.append(C.claim(
         "calibration (jamming literature): bidisperse 1:1.4 disks jam at φ_c ≈ 0.842",
@@ -171,6 +206,30 @@ def main():
         f"G/B from {min(q['GB'] for q in allpts):.3g} to {max(q['GB'] for q in allpts):.3g}",
         packs=n, source="Ellenbroek, van Hecke & van Saarloos, PRE 80, 061307 (2009); O'Hern et al. 2003",
         rule="window_verdict(0.7, 1.3) on the slope"))
+    if hper:
+        hsrc = ("O'Hern, Silbert, Liu & Nagel, PRE 68, 011306 (2003): harmonic and Hertzian contacts, p ∝ Δφ^α "
+                "(α = 1, 3/2), z − z_c ∝ Δφ^(1/2) for both (jamming literature, not the paper)")
+        hpts = [q for r in hper for q in r["points"]]
+        for key, what, lo, hi, exp, role in (
+                ("alpha", "exponent α of p/k_n = A (φ − φ_c)^α (three-parameter fit per pack)", 1.3, 1.7,
+                 "p ∝ Δφ^(3/2)", "the negative control of the harmonic α row"),
+                ("beta_phi", "exponent of z − z_iso = A (φ − φ_c)^β, φ_c per pack from p = A (φ − φ_c)^α", 0.4, 0.6,
+                 "z − z_c ∝ Δφ^(1/2) (as for harmonic contacts)", "the positive control of the harmonic β (Δφ) row"),
+                ("beta_p", "exponent β of z − z_iso = A (p/k_n)^β (rattlers removed), fitted per pack over "
+                 f"{len(pressures)} pressures", 0.25, 0.4, "z − z_c ∝ p^(1/3)",
+                 "the negative control of the harmonic β (p) row")):
+            v, e = C.mean_sem([r[key] for r in hper])
+            claims.append(C.claim(
+                f"calibration (jamming literature), Hertzian contacts: {exp} in periodic frictionless packs without "
+                "gravity (2D)", what + " (LAMMPS hertz, f = k_n sqrt(δ/d) δ)", v, e, f"in [{lo}, {hi}]",
+                C.window_verdict(v, e, lo, hi), f"{role} (README addendum); p/k_n "
+                f"from {min(q['p_kn'] for q in hpts):.2g} to {max(q['p_kn'] for q in hpts):.2g}", packs=len(hper),
+                source=hsrc, rule=f"window_verdict({lo}, {hi})"))
+        hworst = max(q["res"] for q in hpts)
+        claims.append(C.claim(
+            "periodic Hertzian jamming packs are static (no gravity: relative to the mean contact force)",
+            "max over packs of max |net force| / mean contact force", hworst, None, "< 1e-6 (ftol)",
+            "supported" if hworst < 1e-6 else "not supported", f"{len(hpts)} packs", kind="verification"))
     worst = max(q["res"] for q in allpts)
     claims.append(C.claim(
         "periodic jamming packs are static (no gravity: relative to the mean contact force)",
@@ -206,8 +265,16 @@ def main():
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+        fig, ax = plt.subplots(1, 3 if hper else 2, figsize=(15 if hper else 10, 4))
+        for r in hper:  # the Hertzian control: the same Δφ law (left), another p law (right)
+            ax[0].loglog([q["dphi"] for q in r["points"]], [q["dz"] for q in r["points"]], "s:", ms=3, color="0.6",
+                         label="Hertzian" if r is hper[0] else None)
+            ax[2].loglog([q["p_kn"] for q in r["points"]], [q["dz"] for q in r["points"]], "s:", ms=3, color="0.6",
+                         label="Hertzian" if r is hper[0] else None)
         for r in per:
+            if hper:
+                ax[2].loglog([q["p_kn"] for q in r["points"]], [q["dz"] for q in r["points"]], "o-", ms=4, color="C0",
+                             label="harmonic" if r is per[0] else None)
             dphi = np.array([q["dphi"] for q in r["points"]])
             ax[0].loglog(dphi, [q["dz"] for q in r["points"]], "o-", ms=4, label=f"seed {r['seed']}")
             ax[1].loglog([q["dz"] for q in r["points"]], [q["GB"] for q in r["points"]], "o-", ms=4)
@@ -221,6 +288,14 @@ def main():
             zs = np.geomspace(dz.min(), dz.max(), 10)
             ax[1].loglog(zs, np.median([q["GB"] / q["dz"] for q in allpts if q["dz"] > 0]) * zs, "k--",
                          label="∝ Δz")
+        if hper:
+            for arm, slope, ls in ((allpts, 0.5, "k--"), ([q for r in hper for q in r["points"]], 1 / 3, "k-.")):
+                ps = np.array([q["p_kn"] for q in arm])
+                xs = np.geomspace(ps.min(), ps.max(), 10)
+                c = np.median([q["dz"] / q["p_kn"] ** slope for q in arm if q["dz"] > 0])
+                ax[2].loglog(xs, c * xs ** slope, ls, label=f"∝ p^{'½' if slope == 0.5 else '⅓'}")
+            ax[2].set(xlabel="p / k_n", ylabel="z − z_iso", title="the pressure exponent: 1/2 harmonic, 1/3 Hertzian")
+            ax[2].legend(fontsize=7)
         ax[0].set(xlabel="φ − φ_c", ylabel="z − z_iso", title=f"N = {p['grains']}, {p['radii']}")
         ax[1].set(xlabel="z − z_iso", ylabel="G / B", title="stiffness-matrix moduli")
         from matplotlib.ticker import NullFormatter
@@ -242,7 +317,14 @@ def main():
            + C.md_table(["seed", "φ_c", "α", "β (p)", "β (p), upper pressures", "β (Δφ)", "slope G/B", "slope G/B₀", "seconds"],
                         [[r["seed"], f"{r['phi_c']:.5f}", f"{r['alpha']:.3f}", f"{r['beta_p']:.3f}",
                           f"{r['beta_p_upper']:.3f}", f"{r['beta_phi']:.3f}", f"{r['slope_GB']:.3f}", f"{r['slope_GB0']:.3f}",
-                          f"{r['seconds']:.0f}"] for r in per]))
+                          f"{r['seconds']:.0f}"] for r in per])
+           + ("\n\n### Per seed, Hertzian contacts (the negative control)\n\n"
+              + C.md_table(["seed", "φ_c", "α", "β (p)", "β (p), upper pressures", "β (Δφ)", "z − z_iso by pressure",
+                            "seconds"],
+                           [[r["seed"], f"{r['phi_c']:.5f}", f"{r['alpha']:.3f}", f"{r['beta_p']:.3f}",
+                             f"{r['beta_p_upper']:.3f}", f"{r['beta_phi']:.3f}",
+                             ", ".join(f"{q['dz']:.4f}" for q in r["points"]), f"{r['seconds']:.0f}"] for r in hper])
+              if hper else ""))
     C.write_results(HERE, "jamming", claims, sec, figs, p, time.time() - t0)
     print(C.tables([{"study": "jamming", "claims": claims}]))
 

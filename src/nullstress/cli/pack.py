@@ -39,6 +39,10 @@ def register(sub):
     p.add_argument("--periodic-only", action="store_true",
                    help="isotropic: stop after the compression and write the fully periodic, gravity-free, "
                         "force-balanced pack (FIRE at constant box) instead of loading it on a floor")
+    p.add_argument("--normal", choices=["hooke", "hertz"], default="hooke",
+                   help="normal contact law: hooke (default, f = k_n overlap; every route) or hertz (f = k_n "
+                        "sqrt(overlap/d) overlap between two mean grains; --protocol isotropic --periodic-only "
+                        "only, the Hertzian control of studies/jamming; no stiffness response)")
     p.add_argument("--batch", type=positive_int, default=20, metavar="B", help="rain: grains per batch; default 20")
     p.add_argument("--freeze", type=positive, default=10.0, metavar="D",
                    help="rain: freeze grains deeper than D diameters below the top while raining; default 10")
@@ -192,6 +196,10 @@ def run_pack(args):
     if args.periodic_only and args.protocol != "isotropic":
         from ..errors import InputError
         raise InputError("--periodic-only applies to --protocol isotropic: add --protocol isotropic or drop it")
+    if args.normal != "hooke" and not args.periodic_only:
+        from ..errors import InputError
+        raise InputError(f"--normal {args.normal} applies to --protocol isotropic --periodic-only (every other "
+                         f"route is hooke): add both or drop --normal")
     if args.fire_maxiter is not None and params.settle != "fire":   # with --continue, the settle is FILE's
         from ..errors import InputError
         raise InputError("--fire-maxiter is the iteration budget of --settle fire: add --settle fire (or "
@@ -206,7 +214,7 @@ def run_pack(args):
             from ..packing.isotropic import isotropic
             net = isotropic(dim=params.dim, grains=params.grains, seed=params.seed, stiffness=params.stiffness,
                             pressure=args.pressure, radii=params.radii, log=stem.with_suffix(".log"),
-                            progress=update, periodic_only=args.periodic_only)
+                            progress=update, periodic_only=args.periodic_only, normal=args.normal)
         elif params.protocol == "rain":
             from ..packing.rain import from_pour_params, rain
             net = rain(from_pour_params(params, batch=args.batch, freeze=args.freeze),

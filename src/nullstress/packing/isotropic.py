@@ -36,8 +36,12 @@ from ..errors import InputError, SettleError
 from ..network import ContactNetwork
 from .pour import PourParams, PourRecord, lammps_variables
 
-__all__ = ["IsotropicParams", "isotropic", "isotropic_series", "isotropic_variables", "periodic_residual",
+__all__ = ["NORMAL_LAWS", "IsotropicParams", "isotropic", "isotropic_series", "isotropic_variables", "periodic_residual",
            "pack_pressure"]
+
+# normal contact law -> the exponent α of p ∝ (φ - φ_c)^α it gives near jamming (O'Hern, Silbert, Liu & Nagel,
+# PRE 68, 011306 (2003): α = (exponent of f in the overlap)); isotropic_series aims its rescalings with it
+NORMAL_LAWS = {"hooke": 1.0, "hertz": 1.5}
 
 
 @dataclass
@@ -59,6 +63,9 @@ class IsotropicParams:
         pour's default, growing as sqrt(kappa))
     erate : slow-compression strain rate per lj time unit; plo : accept the relaxed pressure once
         >= plo * pressure; ke_iso : relaxed once KE per grain < ke_iso m g d; iso_steps : compression budget
+    normal : the normal contact law, ``"hooke"`` (``f = k_n δ``, every other route of the package) or
+        ``"hertz"`` (``f = k_n sqrt(δ/d) δ`` between two mean grains, LAMMPS ``hertz`` with ``k_N = 2 k_n / d``;
+        the fully periodic packs of :func:`isotropic_series` only, the Hertzian control of ``studies/jamming``)
     """
 
     dim: int = 2
@@ -79,6 +86,7 @@ class IsotropicParams:
     plo: float = 0.5
     ke_iso: float = 1e-10
     iso_steps: int = 2_000_000
+    normal: str = "hooke"
 
     def validated(self) -> "IsotropicParams":
         """A copy with checked values; raises :class:`InputError` on bad input."""
@@ -93,6 +101,8 @@ class IsotropicParams:
             raise InputError(f"--pressure {p.pressure}: expected P d^(dim-1)/(m g) > 0, e.g. 10")
         if not (p.aspect > 0 and math.isfinite(p.aspect)):
             raise InputError(f"--aspect {p.aspect}: expected box height / width > 0, e.g. 0.5")
+        if p.normal not in NORMAL_LAWS:
+            raise InputError(f"normal {p.normal!r}: expected one of {', '.join(NORMAL_LAWS)}")
         if not p.erate > 0 or not 0 < p.plo <= 1 or not p.ke_iso > 0 or int(p.iso_steps) < 1:
             raise InputError(f"erate={p.erate}, plo={p.plo}, ke_iso={p.ke_iso}, iso_steps={p.iso_steps}: expected "
                              f"erate > 0, 0 < plo <= 1, ke_iso > 0, iso_steps >= 1")
@@ -113,7 +123,7 @@ def isotropic_variables(p: IsotropicParams) -> dict:
     v.pop("width")  # set by the compression
     v.update({"pressure": float(p.pressure), "phi": float(p.phi or 0.0), "aspect": float(p.aspect),
               "erate": float(p.erate), "plo": float(p.plo), "ke_iso": float(p.ke_iso),
-              "iso_steps": int(p.iso_steps)})
+              "iso_steps": int(p.iso_steps), "normal": p.normal})
     return v
 
 
@@ -152,6 +162,9 @@ def isotropic(dim=2, grains=300, seed=1, stiffness=1e4, pressure=10.0, phi=None,
     """
     p = (params or IsotropicParams(dim=dim, grains=grains, seed=seed, stiffness=stiffness, pressure=pressure,
                                    phi=phi, **kw)).validated()
+    if p.normal != "hooke" and not periodic_only:
+        raise InputError(f"normal {p.normal!r} is for the fully periodic packs only (the gravity settle and "
+                         f"every response are hooke): use periodic_only=True or normal='hooke'")
     if periodic_only:
         if p.phi is not None:
             raise InputError("periodic_only compresses to a pressure: give --pressure, not --phi")
@@ -213,7 +226,8 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
     fraction, then step the packing fraction towards jamming): ``isotropic.lmp`` compresses the random
     gas to ``phi_start`` (above jamming) and relaxes it; then, from the highest target pressure down, the
     box and every grain are rescaled (``change_box ... remap``) to a packing fraction estimated from the
-    linear law ``p ∝ φ - φ_c`` of harmonic contacts (secant on the last two jammed states), and FIRE
+    law ``p ∝ (φ - φ_c)^α`` of the contact law (α = 1 harmonic, 3/2 Hertzian, :data:`NORMAL_LAWS`; a secant
+    in ``p^(1/α)`` on the last two jammed states), and FIRE
     minimises the elastic energy at constant box (contact damping off, no drag, as ``settle_fire.lmp``)
     until ``max |net force| < ftol/10 * mean contact force``. A state is accepted once its pressure lies
     within a factor ``accept`` of the target; its measured pressure is what is recorded.
@@ -275,10 +289,12 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
                 raise SettleError(f"isotropic compression to phi = {phi_start:g}: {err}")
             kn, d = sim.number("kn"), base.dim
             unit = sim.number("mref") * base.gravity / sim.number("dmean") ** (d - 1)  # m g / d^(dim-1)
+            aexp = NORMAL_LAWS[base.normal]  # p ∝ (φ - φ_c)^aexp: p^(1/aexp) is linear in φ near jamming
             sim.commands(["compute cprop all property/local patom1 patom2 cutoff radius",
                           "compute cpl all pair/local fx fy fz p1 p2 p3 p10 p11 p12 cutoff radius",
-                          "unfix iso_visc", f"pair_coeff * * hooke {kn!r} 0.0 tangential linear_nohistory 0.0 0.0 "
-                          "damping mass_velocity", "min_style fire", "min_modify norm max"], "isotropic")
+                          "unfix iso_visc", f"pair_coeff * * {base.normal} {sim.number('kn_law')!r} 0.0 tangential "
+                          "linear_nohistory 0.0 0.0 damping mass_velocity", "min_style fire", "min_modify norm max"],
+                         "isotropic")
             state = _fire(sim, base, fire_maxiter)
             if state["p"] <= 0 or not state["residual"] < base.ftol:
                 raise SettleError(f"the pack is not jammed at phi_start = {phi_start:g}: raise phi_start")
@@ -294,14 +310,15 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
                         raise SettleError(f"pressure {target:g} not reached in {tries} rescalings (last p = "
                                           f"{state['p'] / unit:.4g} at phi {state['phi']:.6f}): raise tries or accept")
                     ref = state if state["p"] > 0 else jammed[-1]
+                    q = lambda x: x ** (1.0 / aexp)  # noqa: E731  (linear in φ near jamming)
                     if len(jammed) >= 2 and abs(jammed[-1]["phi"] - jammed[-2]["phi"]) > 1e-9:
                         a, b = jammed[-2], jammed[-1]
-                        slope = (b["p"] - a["p"]) / (b["phi"] - a["phi"])
+                        slope = (q(b["p"]) - q(a["p"])) / (b["phi"] - a["phi"])
                     else:  # first step: jamming near 0.84 (2D) / 0.64 (3D)
-                        slope = ref["p"] / max(ref["phi"] - (0.84 if d == 2 else 0.64), 1e-3)
+                        slope = q(ref["p"]) / max(ref["phi"] - (0.84 if d == 2 else 0.64), 1e-3)
                     if not slope > 0:
-                        slope = ref["p"] / 1e-2
-                    phi_new = ref["phi"] + (tp - ref["p"]) / slope
+                        slope = q(ref["p"]) / 1e-2
+                    phi_new = ref["phi"] + (q(tp) - q(ref["p"])) / slope
                     if phi_new <= phi_lo:  # below a packing fraction already found unjammed: bisect
                         phi_new = 0.5 * (phi_lo + ref["phi"])
                     phi_new = min(max(phi_new, 0.3), ref["phi"] + 0.05)
@@ -331,6 +348,7 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
                 md = PourRecord(kn, 0.0, sim.number("dt"), sim.step, time.perf_counter() - t0, sim.version,
                                 1).metadata(pp, lv)
                 md.update({"protocol": "isotropic", "periodic_only": True, "gravity": 0.0, "k_t": 0.0,
+                           "normal_law": base.normal, "k_n_lammps": sim.number("kn_law"),
                            "lammps_script": "lammps_inputs/isotropic.lmp", "iso_target": "pressure",
                            "iso_target_value": float(target), "iso_phi": float(state["phi"]),
                            "iso_pressure": float(state["p"] / unit), "iso_phi_start": float(phi_start),
