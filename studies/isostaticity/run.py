@@ -3,6 +3,7 @@
 ``python studies/isostaticity/run.py [--quick]``. See README.md.
 """
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -44,6 +45,60 @@ def fixed_depth(raw, slab):
             "slab_grains": int(m.sum())}
 
 
+# the frictional negative control of the two μ = 0 exponent rows (README addendum; frictional_control.py)
+EXPONENT_ROWS = ("§2 (with soft contacts): the frictionless excess vanishes like sqrt(overlap)",
+                 "§2 (with soft contacts) at a fixed depth: the excess coordination vanishes like sqrt(overlap)")
+CONTROL_FILE = HERE / "results" / "frictional_control.json"
+CONTROL_RULE = ", and the window rejects the frictional negative control (else inconclusive)"
+
+
+def control_file(size):
+    """The committed frictional control of this size (``frictional_control.json``), or None."""
+    if not CONTROL_FILE.exists():
+        return None
+    doc = json.loads(CONTROL_FILE.read_text())
+    return doc if doc.get("size") == size else None
+
+
+def apply_control(claims, ctl):
+    """``claims`` with the two μ = 0 exponent rows re-decided by the control (their verdict kept if the
+    control passed, i.e. the window rejected the frictional packs, else inconclusive; a sentence and the rule
+    added) and the control's own row after them. ``claims`` carry the verdicts of their own rules."""
+    out, at = [], None
+    for c in claims:
+        if c["claim"] == ctl["row"]["claim"]:
+            continue
+        if c["claim"] in EXPONENT_ROWS:
+            c = dict(c)
+            kept = ctl["row"]["verdict"] == "supported"
+            c["verdict"] = c["verdict"] if kept else "inconclusive"
+            c["note"] = (c.get("note", "") + f" Negative control (frictional packs, the same fit, {ctl['row']['packs']} "
+                         f"seeds): b = {C.fmt(ctl['b'], ctl['b_sem'])}, by this row's window "
+                         f"{ctl['window_verdict_0.4_0.6']}: {'verdict kept' if kept else 'so this row is inconclusive'} "
+                         "(frictional_control.json).")
+            c["rule"] = c.get("rule", "") + CONTROL_RULE
+            at = len(out) + 1
+        out.append(c)
+    if at is None:
+        raise SystemExit("the claims have none of the exponent rows the frictional control decides")
+    return out[:at] + [ctl["row"]] + out[at:]
+
+
+def pack_record(sp, raw, slab):
+    """One pack's row of the excess table: the rattler-free network (fewer than 2 contacts removed,
+    repeatedly) and its counts, mean overlap strain, bulk δZ = Z_bulk − 2d, and (μ = 0) the fixed-depth slab's."""
+    net = raw.without_rattlers(2)[0]
+    cnt = I.count(net)
+    gamma = float(np.mean(net.overlaps / (net.radii[net.pairs[:, 0]] + net.radii[net.pairs[:, 1]])))
+    rec = {"mu": sp["friction"], "kappa": sp["stiffness"], "seed": sp["seed"], "M": cnt["M"],
+           "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
+           "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma,
+           # bulk coordination excess (grains >= 2 d from walls and top): no surface grains, not integer-limited
+           "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim,
+           **(fixed_depth(raw, slab) if sp["friction"] == 0.0 else {})}
+    return net, rec
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -52,14 +107,7 @@ def main():
     packs = C.campaign_packs(HERE, "lammps_" + p["size"], p["lammps"], timeout=900 if args.quick else 3600)
     recs = []
     for sp, raw in packs:
-        net = raw.without_rattlers(2)[0]
-        cnt = I.count(net)
-        gamma = float(np.mean(net.overlaps / (net.radii[net.pairs[:, 0]] + net.radii[net.pairs[:, 1]])))
-        rec = {"mu": sp["friction"], "kappa": sp["stiffness"], "seed": sp["seed"], "M": cnt["M"],
-               "rattlers": raw.n_grains - net.n_grains, "excess": cnt["excess_per_grain"], "Z": cnt["Z_with_walls"],
-               "self_stress": cnt["self_stress"], "soft": cnt["soft_modes"], "overlap": gamma,
-               # bulk coordination excess (grains >= 2 d from walls and top): no surface grains, not integer-limited
-               "dZ_bulk": net.bulk_stats(2.0)["Z_bulk"] - 2 * net.dim, **(fixed_depth(raw, p["slab_depth"]) if sp["friction"] == 0.0 else {})}
+        net, rec = pack_record(sp, raw, p["slab_depth"])
         if sp["friction"] == 0.0:
             try:
                 sol = I.solve_forces(net)
@@ -236,6 +284,9 @@ def main():
     p = {**p, "pour_core_seconds": round(pour_s, 1), "pours": len(packs)}
     sec = (f"Pours: {len(packs)} packs, {pour_s:.0f} core-seconds of LAMMPS in all (the sum of each pour's "
            f"`/metadata/wall_time_s`; {pour_s / 3600:.1f} core-hours); the time above is this analysis run's.\n\n" + sec)
+    ctl = control_file(p["size"])
+    if ctl is not None:  # the frictional negative control (README addendum), from its committed file
+        claims = apply_control(claims, ctl)
     C.write_results(HERE, "isostaticity", claims, sec, figs, p, time.time() - t0)
     print(C.tables([{"study": "isostaticity", "claims": claims}]))
 
