@@ -42,6 +42,9 @@ def test_static_periodic_gravity_free(series):
     for net in series:
         md = net.metadata
         assert md["protocol"] == "isotropic" and md["periodic_only"] and md["gravity"] == 0.0
+        # the minimiser's hooke k_n is the pour's to the last bit (a 15-digit rounding of it changed every
+        # FIRE path and the committed jamming numbers)
+        assert md["normal_law"] == "hooke" and md["k_n_lammps"] == md["k_n"]
         assert np.all(net.periodic) and net.n_walls == 0 and not np.any(net.fixed)
         assert np.all(net.body_forces == 0)
         assert np.all(net.normal_forces > 0) and np.all(net.tangential_forces == 0)

@@ -290,9 +290,12 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
             kn, d = sim.number("kn"), base.dim
             unit = sim.number("mref") * base.gravity / sim.number("dmean") ** (d - 1)  # m g / d^(dim-1)
             aexp = NORMAL_LAWS[base.normal]  # p ∝ (φ - φ_c)^aexp: p^(1/aexp) is linear in φ near jamming
+            # LAMMPS's k_N of the law (isotropic.lmp's kn_law), from kn itself: the hooke value stays kn to the
+            # last bit (sim.number("kn_law") comes back rounded to 15 digits, which changes the FIRE path)
+            k_law = kn if base.normal == "hooke" else 2.0 * kn / sim.number("dmean")
             sim.commands(["compute cprop all property/local patom1 patom2 cutoff radius",
                           "compute cpl all pair/local fx fy fz p1 p2 p3 p10 p11 p12 cutoff radius",
-                          "unfix iso_visc", f"pair_coeff * * {base.normal} {sim.number('kn_law')!r} 0.0 tangential "
+                          "unfix iso_visc", f"pair_coeff * * {base.normal} {k_law!r} 0.0 tangential "
                           "linear_nohistory 0.0 0.0 damping mass_velocity", "min_style fire", "min_modify norm max"],
                          "isotropic")
             state = _fire(sim, base, fire_maxiter)
@@ -348,7 +351,7 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
                 md = PourRecord(kn, 0.0, sim.number("dt"), sim.step, time.perf_counter() - t0, sim.version,
                                 1).metadata(pp, lv)
                 md.update({"protocol": "isotropic", "periodic_only": True, "gravity": 0.0, "k_t": 0.0,
-                           "normal_law": base.normal, "k_n_lammps": sim.number("kn_law"),
+                           "normal_law": base.normal, "k_n_lammps": k_law,
                            "lammps_script": "lammps_inputs/isotropic.lmp", "iso_target": "pressure",
                            "iso_target_value": float(target), "iso_phi": float(state["phi"]),
                            "iso_pressure": float(state["p"] / unit), "iso_phi_start": float(phi_start),
