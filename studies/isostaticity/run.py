@@ -72,7 +72,7 @@ def apply_control(claims, ctl):
             c = dict(c)
             kept = ctl["row"]["verdict"] == "supported"
             c["verdict"] = c["verdict"] if kept else "inconclusive"
-            c["note"] = (c.get("note", "") + f" Negative control (frictional packs, the same fit, {ctl['row']['packs']} "
+            c["note"] = (c.get("note", "").rstrip().rstrip(".") + f". Negative control (frictional packs, the same fit, {ctl['row']['packs']} "
                          f"seeds): b = {C.fmt(ctl['b'], ctl['b_sem'])}, by this row's window "
                          f"{ctl['window_verdict_0.4_0.6']}: {'verdict kept' if kept else 'so this row is inconclusive'} "
                          "(frictional_control.json).")
