@@ -103,7 +103,7 @@ def main():
     old = []
     for c in doc["claims"]:
         if c["claim"] in R.EXPONENT_ROWS:
-            c = {**c, "note": c.get("note", "").split(" Negative control (frictional packs")[0],
+            c = {**c, "note": c.get("note", "").split(R.CONTROL_NOTE)[0],
                  "rule": c.get("rule", "").replace(R.CONTROL_RULE, ""),
                  "verdict": prev.get("verdicts_before_control", {}).get(c["claim"], c["verdict"])}
         old.append(c)

@@ -50,6 +50,7 @@ EXPONENT_ROWS = ("§2 (with soft contacts): the frictionless excess vanishes lik
                  "§2 (with soft contacts) at a fixed depth: the excess coordination vanishes like sqrt(overlap)")
 CONTROL_FILE = HERE / "results" / "frictional_control.json"
 CONTROL_RULE = ", and the window rejects the frictional negative control (else inconclusive)"
+CONTROL_NOTE = ". Negative control (frictional packs"   # how the sentence apply_control adds to a note begins
 
 
 def control_file(size):
@@ -72,7 +73,7 @@ def apply_control(claims, ctl):
             c = dict(c)
             kept = ctl["row"]["verdict"] == "supported"
             c["verdict"] = c["verdict"] if kept else "inconclusive"
-            c["note"] = (c.get("note", "").rstrip().rstrip(".") + f". Negative control (frictional packs, the same fit, {ctl['row']['packs']} "
+            c["note"] = (c.get("note", "").rstrip().rstrip(".") + CONTROL_NOTE + f", the same fit, {ctl['row']['packs']} "
                          f"seeds): b = {C.fmt(ctl['b'], ctl['b_sem'])}, by this row's window "
                          f"{ctl['window_verdict_0.4_0.6']}: {'verdict kept' if kept else 'so this row is inconclusive'} "
                          "(frictional_control.json).")
