@@ -188,6 +188,19 @@ def test_hertz_pack_is_further_from_jamming_at_the_same_pressure(series, hertz_s
 
 
 @pytest.mark.lammps
+def test_hertz_file_passes_netcheck_and_reads_back(hertz_series, tmp_path):
+    """The Hertzian pack's file passes the independent checker and keeps its contact law on reading back."""
+    path = tmp_path / "hertz.h5"
+    io.write_network(path, hertz_series[1])
+    out = subprocess.run([sys.executable, str(netcheck_path()), str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    rep = json.loads(out.stdout.replace("NaN", "null"))
+    assert rep["normal_unit_err"] < 1e-12 and rep["min_normal_force"] > 0 and rep["max_tangential_over_normal"] == 0
+    back = io.read_network(path)
+    assert back.metadata["normal_law"] == "hertz" and back.metadata["k_n_lammps"] == hertz_series[1].metadata["k_n_lammps"]
+
+
+@pytest.mark.lammps
 def test_stiffness_matrix_refuses_a_hertz_pack(hertz_series):
     with pytest.raises(InputError, match="hooke"):
         moduli(hertz_series[0])
