@@ -26,12 +26,21 @@ def netcheck_path():
 
 def study_script(study, script):
     """A study's script (``studies/<study>/<script>.py``) as a module, its folder on ``sys.path`` (the scripts
-    import their siblings by name, as when run from there)."""
+    import their siblings by name, as when run from there). Two studies' siblings share names (``run``): the
+    sibling modules a script imports are its own, bound in it, and are taken out of ``sys.modules`` again (any
+    earlier module of that name put back), so the next study's ``import run`` finds its own."""
     folder = Path(__file__).resolve().parents[1] / "studies" / study
+    names = {f.stem for f in folder.glob("*.py")}
+    saved = {n: sys.modules.pop(n) for n in names if n in sys.modules}
     sys.path.insert(0, str(folder))
-    spec = importlib.util.spec_from_file_location(f"{study}_{script}", folder / f"{script}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    try:
+        spec = importlib.util.spec_from_file_location(f"{study}_{script}", folder / f"{script}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        for n in names:
+            sys.modules.pop(n, None)
+        sys.modules.update(saved)
     return mod
 
 
