@@ -41,6 +41,12 @@ def committed_rows(md_text):
     return out
 
 
+def table_fmt(values):
+    """Mean ± standard error over packs, formatted as run.py's excess table formats them."""
+    v = np.asarray(values, float)
+    return C.fmt(v.mean(), v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else None)
+
+
 def main():
     args = C.options(__doc__)
     p = C.load_spec(HERE, args.quick)
@@ -69,8 +75,7 @@ def main():
     repro = {}
     for k in kappas:
         def col(key):
-            v = np.array([r[key] for r in recs if r["kappa"] == k], float)
-            return C.fmt(v.mean(), v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else None)
+            return table_fmt([r[key] for r in recs if r["kappa"] == k])
         ov = np.mean([r["overlap"] for r in recs if r["kappa"] == k])
         mine = [col("excess"), col("Z"), col("dZ_bulk"), f"{ov:.2e}"]
         repro[f"{k:g}"] = {"measured": mine, "committed": committed.get(f"{k:g}"),
@@ -79,7 +84,7 @@ def main():
     # the pours' cost as run.py counts it: each pack's /metadata wall_time_s, summed
     seconds = float(sum(float(raw.metadata.get("wall_time_s", 0.0)) for _, raw in packs))
 
-    by_k = {f"{k:g}": C.fmt(*C.mean_sem([r["Z_bulk_minus_iso"] for r in recs if r["kappa"] == k])) for k in kappas}
+    by_k = {f"{k:g}": table_fmt([r["Z_bulk_minus_iso"] for r in recs if r["kappa"] == k]) for k in kappas}
     control = C.claim(
         CONTROL, "exponent b of Z_bulk − (d+1) ∝ overlap^b (μ = 0.5, the μ = 0 rows' fit), per seed across kappa",
         bm, bse, "b < 0.4, outside the μ = 0 rows' window [0.4, 0.6] (the excess tends to z_c(μ) − (d+1) > 0)",

@@ -290,9 +290,13 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
             kn, d = sim.number("kn"), base.dim
             unit = sim.number("mref") * base.gravity / sim.number("dmean") ** (d - 1)  # m g / d^(dim-1)
             aexp = NORMAL_LAWS[base.normal]  # p ∝ (φ - φ_c)^aexp: p^(1/aexp) is linear in φ near jamming
-            # LAMMPS's k_N of the law (isotropic.lmp's kn_law), from kn itself: the hooke value stays kn to the
-            # last bit (sim.number("kn_law") comes back rounded to 15 digits, which changes the FIRE path)
-            k_law = kn if base.normal == "hooke" else 2.0 * kn / sim.number("dmean")
+
+            def q(x):
+                return x ** (1.0 / aexp)
+            # LAMMPS's k_N of the law: kn times isotropic.lmp's kn_factor (1 hooke, 2/d hertz), so that hooke
+            # keeps kn to the last bit (a LAMMPS variable defined from v_kn holds it at 15 digits only, which
+            # changes every FIRE path)
+            k_law = kn * sim.number("kn_factor")
             sim.commands(["compute cprop all property/local patom1 patom2 cutoff radius",
                           "compute cpl all pair/local fx fy fz p1 p2 p3 p10 p11 p12 cutoff radius",
                           "unfix iso_visc", f"pair_coeff * * {base.normal} {k_law!r} 0.0 tangential "
@@ -313,7 +317,6 @@ def isotropic_series(pressures, *, params: IsotropicParams | None = None, log=No
                         raise SettleError(f"pressure {target:g} not reached in {tries} rescalings (last p = "
                                           f"{state['p'] / unit:.4g} at phi {state['phi']:.6f}): raise tries or accept")
                     ref = state if state["p"] > 0 else jammed[-1]
-                    q = lambda x: x ** (1.0 / aexp)  # noqa: E731  (linear in φ near jamming)
                     if len(jammed) >= 2 and abs(jammed[-1]["phi"] - jammed[-2]["phi"]) > 1e-9:
                         a, b = jammed[-2], jammed[-1]
                         slope = (q(b["p"]) - q(a["p"])) / (b["phi"] - a["phi"])
