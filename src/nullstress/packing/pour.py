@@ -210,7 +210,8 @@ SETTLE_PROTOCOLS = {
     "md": "fall with contact damping for fallfac free-fall times, fix viscous until max|f| < ftol m g and "
           "KE < kevisc, then an undamped static test (lammps_inputs/settle_chunk.lmp)",
     "fire": "fall with contact damping for fire_switch of the md fall phase, FIRE minimisation of elastic plus "
-            "gravitational energy (gravity and flat walls as fix addforce, contact damping off; "
+            "gravitational energy (gravity as fix efield on a charge q = m, flat walls as fix addforce, contact "
+            "damping off; "
             "lammps_inputs/settle_fire.lmp), then the md static test with the full force field",
 }
 
