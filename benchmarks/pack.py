@@ -104,10 +104,12 @@ def fire_cost(text):
 
 
 def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, sides="walls", friction=0.0,
-                factor=None, tmax=None, baseline=INPUTS_BASELINE):
+                factor=None, tmax=None, baseline=INPUTS_BASELINE, sort=None):
     kw = dict(ROUTES[route])
     if tmax is not None:
         kw["fire_tmax"] = float(tmax)
+    if sort is not None:
+        kw["sort_every"] = int(sort)
     if friction > 0 and kw.get("settle") == "fire":
         print(f"# {route}: FIRE needs frictionless contacts (--friction {friction:g}): skipped", file=sys.stderr)
         return None
@@ -117,7 +119,8 @@ def bench_route(n, kappa, seed, route, width, nprocs, from_kappa, tmp, dim=2, si
         kw["from_stiffness"] = from_kappa
         if factor is not None:
             kw["continuation_factor"] = float(factor)
-    label = (route if factor is None else f"{route}x{factor:g}") + ("" if tmax is None else f"-t{tmax:g}")
+    label = ((route if factor is None else f"{route}x{factor:g}") + ("" if tmax is None else f"-t{tmax:g}")
+             + ("" if sort is None else f"-s{sort:d}"))
     log = Path(tmp) / f"{label}_{n}_{kappa:g}_{seed}_{nprocs}.log"
     inputs = engine.INPUTS
     if route.endswith("-base"):
@@ -165,11 +168,13 @@ def compare(args):
                         # continuation routes once per --factors value (labelled route x factor); others once
                         cont = "from_stiffness" in ROUTES[route] and args.factors
                         tms = args.fire_tmax if (args.fire_tmax and ROUTES[route]["settle"] == "fire") else [None]
-                        for factor, tmax in ((f, t) for f in (args.factors if cont else [None]) for t in tms):
+                        sorts = args.sort_every if (args.sort_every and not route.endswith("-base")) else [None]
+                        for factor, tmax, sort in ((f, t, s) for f in (args.factors if cont else [None])
+                                                   for t in tms for s in sorts):
                             for p in args.ranks:
                                 r = bench_route(n, kappa, seed, route, width, p, args.from_stiffness, tmp,
                                                 dim=args.dim, sides=args.sides, friction=args.friction,
-                                                factor=factor, tmax=tmax, baseline=args.baseline_commit)
+                                                factor=factor, tmax=tmax, baseline=args.baseline_commit, sort=sort)
                                 if r is None:
                                     continue
                                 rows.append(r)
@@ -219,6 +224,9 @@ def main(argv=None):
     ap.add_argument("--factors", type=float, nargs="+", default=None, metavar="R",
                     help="--compare: continuation factors (kappa ratio of successive stages, > 1) to run each "
                          "continuation route with, one row each (route xR); default: the pour's 10")
+    ap.add_argument("--sort-every", type=int, nargs="+", default=None, metavar="N",
+                    help="--compare: LAMMPS atom sort intervals (steps; 0 never, the default) to run each route "
+                         "but the *-base ones with, one row each (route-sN)")
     ap.add_argument("--fire-tmax", type=float, nargs="+", default=None, metavar="T",
                     help="--compare: FIRE's largest step (units of the time step; default 10) to run each FIRE "
                          "route with, one row each (route-tT)")

@@ -212,6 +212,7 @@ BAD_CONTINUE = [
     (["--continue", "soft.h5", "--stiffness", "1e4", "--grains", "50"], "drop --grains"),
     (["--continue", "soft.h5", "--stiffness", "1e4", "--from-stiffness", "1e2"], "drop --from-stiffness"),
     (["--continue", "soft.h5", "--stiffness", "1e4", "--protocol", "rain"], "drop --protocol"),
+    (["--continue", "soft.h5", "--stiffness", "1e4", "--sort-every", "1000"], "drop --sort-every"),
 ]
 
 
@@ -241,6 +242,38 @@ def test_continue_from_a_direct_pour(start_packs, tmp_path, capsys):
 
 
 @pytest.mark.lammps
+def test_continuation_of_a_file_that_predates_sort_every(start_packs):
+    """A pack written before --sort-every existed records no param_sort_every: it was unsorted (0), so an
+    unsorted continuation may start from it and a sorted one may not."""
+    from nullstress.packing.pour import continuation_start
+    net = io.read_network(start_packs / "soft.h5")
+    assert net.metadata["param_sort_every"] == 0 and net.metadata["sort_every"] == 0
+    for key in ("param_sort_every", "sort_every"):
+        del net.metadata[key]
+    base = dict(grains=40, width=8, seed=3, settle="fire", stiffness=1e4, from_stiffness=1e3)
+    assert continuation_start(PourParams(**base), net).kappa == 1e3
+    with pytest.raises(InputError, match="poured with sort_every = 0, this continuation needs sort_every = 1000"):
+        continuation_start(PourParams(**base, sort_every=1000), net)
+
+
+@pytest.mark.lammps
+def test_sorted_pour_is_static_and_another_pack_of_the_ensemble(tmp_path):
+    """--sort-every N sorts the atoms in LAMMPS (atom_modify sort N): the continuation still meets the static
+    criterion with the full force field, f = k_n overlap at the final kappa, the floor carries the weight; the
+    sort reaches LAMMPS (the summation order changes, so the pack is not the unsorted one bit for bit)."""
+    kw = dict(settle="fire", stiffness=1e5, from_stiffness=1e4, **SMALL)
+    plain = pour(PourParams(**kw))
+    net = pour(PourParams(**kw, sort_every=100), log=tmp_path / "sorted.log")
+    assert net.max_residual() < FTOL and _floor_balance(net) < FTOL
+    np.testing.assert_allclose(net.normal_forces, _mref(1e5) * net.overlaps, rtol=1e-6, atol=F_REST)
+    assert net.metadata["sort_every"] == 100 and net.metadata["param_sort_every"] == 100
+    assert plain.metadata["sort_every"] == 0
+    assert "atom_modify     map array sort 100 0.0" in (tmp_path / "sorted.log").read_text()
+    assert not (plain.n_grains == net.n_grains and np.array_equal(plain.positions, net.positions))
+    assert abs(plain.summary()["excess_per_grain"] - net.summary()["excess_per_grain"]) < 0.05
+
+
+@pytest.mark.lammps
 def test_continue_takes_a_fire_budget(start_packs, tmp_path, capsys):
     """--fire-maxiter is a budget, which a continuation may change: with --continue of a FIRE pack it needs no
     --settle (the settle is the file's) and is the budget of the new stages (too small here: refused)."""
@@ -265,6 +298,8 @@ BAD = [
     (["--settle", "fire", "--fire-maxiter", "0"], "--fire-maxiter"),
     (["--resume"], "add --stages all"),
     (["--continue", "missing.h5", "--resume", "--stiffness", "1e5"], "give one of them"),
+    (["--sort-every", "-1"], "--sort-every -1: expected a whole number of steps >= 0"),
+    (["--protocol", "isotropic", "--sort-every", "1000"], "isotropic.lmp never sorts"),
 ]
 
 

@@ -56,6 +56,8 @@ PARAMETERS = {p.name: p for p in (
     Parameter("fire_maxiter", "int", "FIRE iteration budget of each stage of a LAMMPS pour (settle fire)",
               lambda v: v >= 1, "an iteration budget >= 1"),
     Parameter("from_stiffness", "float", "stiffness continuation of a LAMMPS pour: the kappa it starts from"),
+    Parameter("sort_every", "int", "LAMMPS spatial sort of the atoms every N steps in a pour (0: never, the "
+              "default; the pack then differs in round-off)", lambda v: v >= 0, "a step count >= 0"),
     Parameter("stages", "str", "a continuation's earlier stages: final (only pack.h5) or all (also "
               "pack.kappa<K>.h5 for each earlier kappa)", lambda v: v in ("final", "all"), "final or all"),
     Parameter("floor", "any", "floor of a sequential pack (see `nullstress sequential --help`)"),
@@ -152,7 +154,8 @@ def _flags(*names, step=None):
 BUILTIN = {
     "pack": Operation("pack", (("pack", "--np", "{np}", "--out", "{out}", "--json"),), "pack.h5",
                       _flags("dim", "grains", "friction", "seed", "width", "stiffness", "radii", "sides",
-                             "protocol", "max_steps", "settle", "fire_maxiter", "from_stiffness", "stages"),
+                             "protocol", "max_steps", "settle", "fire_maxiter", "from_stiffness", "stages",
+                             "sort_every"),
                       mpi=True),
     "sequential": Operation("sequential", (("sequential", "--out", "{out}", "--json"),), "pack.h5",
                             _flags("dim", "grains", "width", "seed", "radii", "sides", "floor")),

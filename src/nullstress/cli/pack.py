@@ -55,6 +55,11 @@ def register(sub):
     p.add_argument("--fire-maxiter", type=positive_int, default=None, metavar="N",
                    help="fire: iteration budget of each FIRE minimisation (one per stiffness stage); default "
                         "500000. A pack that misses the static criterion within it is refused")
+    p.add_argument("--sort-every", type=int, default=None, metavar="N",
+                   help="sort the atoms in memory by position every N steps (LAMMPS atom_modify sort N); "
+                        "default 0: never, as every committed study's packs were made. 1000 makes large packs "
+                        "1.4-1.7x faster per step, but the pack differs from the unsorted one in round-off (another "
+                        "pack of the same ensemble); recorded in /metadata sort_every")
     p.add_argument("--from-stiffness", type=float, default=None, metavar="KAPPA0",
                    help="stiffness continuation: pour at KAPPA0, then raise kappa x10 per step to --stiffness, "
                         "settling again after each step (e.g. --stiffness 1e6 --from-stiffness 1e4)")
@@ -101,7 +106,8 @@ def stage_file(stem, kappa) -> Path:
 #: the protocol options of `pack` and their defaults: with --continue the protocol is the file's, so these
 #: must be left at their defaults (or equal the file's)
 PROTOCOL_DEFAULTS = {"dim": 2, "grains": 300, "friction": 0.0, "seed": 1, "width": None, "radii": "uniform:0.2",
-                     "sides": "walls", "protocol": "bulk", "settle": "md", "from_stiffness": None}
+                     "sides": "walls", "protocol": "bulk", "settle": "md", "from_stiffness": None,
+                     "sort_every": None}
 
 
 def continue_params(args, start):
@@ -114,7 +120,8 @@ def continue_params(args, start):
                          f"expected a pack.h5 or FILE.kappa<K>.h5 written by nullstress pack")
     file_value = {"dim": md.get("dim"), "grains": md.get("grains"), "friction": md.get("friction"),
                   "seed": md.get("seed"), "width": md.get("width"), "radii": md.get("radii"),
-                  "sides": md.get("sides"), "protocol": md.get("protocol"), "settle": md.get("settle")}
+                  "sides": md.get("sides"), "protocol": md.get("protocol"), "settle": md.get("settle"),
+                  "sort_every": int(md.get("param_sort_every", 0))}
     for name, default in PROTOCOL_DEFAULTS.items():
         given = getattr(args, name)
         if given != default and given != file_value.get(name):
@@ -134,6 +141,7 @@ def continue_params(args, start):
                       from_stiffness=float(md.get("from_stiffness", kappa)),
                       continuation_factor=float(md["param_cont_factor"]),
                       fire_switch=float(md["param_fire_switch"]),
+                      sort_every=int(md.get("param_sort_every", 0)),
                       **({} if args.fire_maxiter is None else {"fire_maxiter": args.fire_maxiter})).validated()
 
 
@@ -160,7 +168,7 @@ def run_pack(args):
                             width=args.width, stiffness=args.stiffness, radii=args.radii, sides=args.sides,
                             protocol="bulk" if args.protocol == "isotropic" else args.protocol,
                             max_steps=args.max_steps, settle=args.settle,
-                            from_stiffness=args.from_stiffness,
+                            from_stiffness=args.from_stiffness, sort_every=args.sort_every or 0,
                             **({} if args.fire_maxiter is None else {"fire_maxiter": args.fire_maxiter})).validated()
     ladder = stiffness_ladder(params)
     staged = []
@@ -193,6 +201,10 @@ def run_pack(args):
         from ..errors import InputError
         raise InputError("--protocol isotropic makes frictionless packs (periodic sides) on one rank: "
                          "drop --friction and --np")
+    if args.sort_every and args.protocol == "isotropic":
+        from ..errors import InputError
+        raise InputError("--sort-every applies to the pours under gravity (--protocol bulk or rain); "
+                         "lammps_inputs/isotropic.lmp never sorts: drop --sort-every")
     if args.periodic_only and args.protocol != "isotropic":
         from ..errors import InputError
         raise InputError("--periodic-only applies to --protocol isotropic: add --protocol isotropic or drop it")

@@ -93,6 +93,11 @@ class PourParams:
         one seed of four. The budget only decides whether a pack is refused: LAMMPS on one rank is
         deterministic, so a pack that converges within both budgets is the same pack
     fire_tmax : FIRE's largest time step in units of the dynamics' time step (``min_modify tmax``); 10
+    sort_every : LAMMPS's spatial sort of the atoms in memory every N steps (``atom_modify sort N 0.0``); 0
+        (default): never, as every committed study's packs were made. N > 0 (1000 is LAMMPS's own default)
+        makes the contact loops of large packs 1.4-1.7x faster (benchmarks/README.md) but changes the order of
+        the force sums, so the trajectory differs in round-off: another pack of the same ensemble, not this
+        one bit for bit. Recorded in ``/metadata`` (``sort_every``)
     """
 
     dim: int = 2
@@ -116,6 +121,7 @@ class PourParams:
     fire_switch: float = 0.5
     fire_maxiter: int = 500_000
     fire_tmax: float = 10.0
+    sort_every: int = 0
 
     def validated(self) -> "PourParams":
         """A copy with defaults filled in; raises :class:`InputError` on bad input."""
@@ -180,6 +186,10 @@ def _check_settle(p):
     if not (p.fire_tmax >= 1 and math.isfinite(p.fire_tmax)):
         raise InputError(f"fire_tmax={p.fire_tmax}: expected FIRE's largest step in units of the time step, "
                          ">= 1 (default 10)")
+    if int(p.sort_every) != p.sort_every or p.sort_every < 0:
+        raise InputError(f"--sort-every {p.sort_every}: expected a whole number of steps >= 0 between two "
+                         f"spatial sorts of the atoms (0: never, the default; e.g. 1000)")
+    p.sort_every = int(p.sort_every)
 
 
 def stiffness_ladder(p: PourParams) -> list:
@@ -202,6 +212,7 @@ def lammps_variables(p: PourParams) -> dict:
             "restitution": float(p.restitution), "ftol": float(p.ftol), "ketol": float(p.ketol),
             "max_steps": int(p.max_steps), "settle": p.settle, "fire_switch": float(p.fire_switch),
             "fire_maxiter": int(p.fire_maxiter), "fire_tmax": float(p.fire_tmax),
+            "sort_every": int(p.sort_every),
             "cont_factor": float(p.continuation_factor),
             "kappa_start": float(p.from_stiffness or 0.0)}
 
@@ -260,7 +271,7 @@ class PourRecord:
                    "settle": p.settle, "settle_protocol": SETTLE_PROTOCOLS[p.settle],
                    "force_evaluations": int(self.steps),
                    "stiffness_protocol": "continuation" if p.from_stiffness is not None else "direct",
-                   "continuation_factor": float(p.continuation_factor)})
+                   "continuation_factor": float(p.continuation_factor), "sort_every": int(p.sort_every)})
         if p.from_stiffness is not None:
             md["from_stiffness"] = float(p.from_stiffness)
         if p.settle == "fire":
@@ -395,6 +406,10 @@ class ContinuationStart:
     fall_steps: int
 
 
+#: the value a ``param_*`` that a file does not record had when it was written (options added later)
+_UNRECORDED = {"sort_every": 0}
+
+
 def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the start pack") -> ContinuationStart:
     """Check that ``start`` is the static pack of an earlier stage of ``p``'s continuation and say where.
 
@@ -429,7 +444,7 @@ def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the st
     for key, value in want.items():
         if key in _BUDGETS:
             continue
-        have = md.get(f"param_{key}")
+        have = md.get(f"param_{key}", _UNRECORDED.get(key))
         same = (have == value if isinstance(value, str) else
                 have is not None and math.isclose(float(have), float(value), rel_tol=1e-12, abs_tol=0.0))
         if not same:
