@@ -255,7 +255,8 @@ def analyse_pack_3d(net, p) -> dict:
     md = net.metadata
     s = net.summary()
     keep = ("seed", "stiffness", "stiffness_protocol", "from_stiffness", "settle", "fire_iterations", "steps",
-            "wall_time_s", "nprocs", "width", "grains", "friction", "nullstress_version", "git_commit")
+            "wall_time_s", "nprocs", "width", "grains", "friction", "nullstress_version", "git_commit",
+            "sort_every", "fire_maxiter", "stage_fire_iterations")
     return {"seed": int(md["seed"]), "stiffness": float(md["stiffness"]),
             "lambda": float(rs.meanfield_lambda(net.without_rattlers()[0])), "top": rs.pile_height(net),
             "edges": [float(e) for e in edges], "sources": int(p["sources"]), "heights": rows,
