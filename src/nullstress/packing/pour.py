@@ -95,7 +95,7 @@ class PourParams:
     fire_tmax : FIRE's largest time step in units of the dynamics' time step (``min_modify tmax``); 10
     sort_every : LAMMPS's spatial sort of the atoms in memory every N steps (``atom_modify sort N 0.0``); 0
         (default): never, as every committed study's packs were made. N > 0 (1000 is LAMMPS's own default)
-        makes the contact loops of large packs 1.4-1.7x faster (benchmarks/README.md) but changes the order of
+        makes the FIRE iterations of large packs 1.4-1.6x cheaper (benchmarks/README.md) but changes the order of
         the force sums, so the trajectory differs in round-off: another pack of the same ensemble, not this
         one bit for bit. Recorded in ``/metadata`` (``sort_every``)
     """
