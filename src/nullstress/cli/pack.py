@@ -238,7 +238,8 @@ def run_pack(args):
                     return network
                 return network.replace(metadata={**network.metadata, "continued_from_file": str(start_path)})
 
-            def keep(kappa, network):   # written as they come: a continuation's earlier packs
+            def keep(kappa, network):   # a continuation's earlier packs, written as they come (on several
+                # ranks when LAMMPS ends or is stopped: until then they are in its dumps)
                 io.write_network(stage_file(stem, kappa), mark(network), overwrite=args.overwrite)
             net = mark(pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
                             dumps=str(stem) if args.dump else None, stage_networks=keep if staged else None,

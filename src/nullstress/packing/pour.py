@@ -12,6 +12,7 @@ the extracted contact forces below ``ftol`` (:meth:`ContactNetwork.max_residual`
 from __future__ import annotations
 
 import math
+import re
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -626,22 +627,9 @@ def _check_inserted(n, p):
                          f"use a wider channel (--width) or fewer grains")
 
 
-def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None):
-    import os
-    import re
-    from .. import engine, io
-    prefix = dumps or str(Path(tmp) / "pack")
-    stage_prefix = str(Path(tmp) / "stage")   # the earlier stages' dumps (stage_dumps 1), read back below
-    t_wall = time.time()
-    extra = {}
-    if st is not None:   # pour.lmp's from_data branch: load the start pack, raise kappa from there
-        extra = {**engine.write_data_file(st.network, Path(tmp) / "start.data"), "from_data": 1,
-                 "start_kappa": st.kappa}
-    steps, wall = engine.run_lmp_mpi(nprocs, {**lvars, "python_driver": 0, "write_dumps": 1, "dumps": prefix,
-                                              **({"stage_dumps": 1, "stage_prefix": stage_prefix} if stage_networks else {}),
-                                              **extra},
-                                     logp, progress=progress)
-    text = logp.read_text(errors="replace")
+def _mpi_log(p, text, lvars, st):
+    """What a ``pour.lmp`` log of LAMMPS on several ranks says about the pour so far: the contact law of each
+    stage, the stages finished (with the start file's own first), the fall steps and the stage dumps written."""
     m = re.search(r"^nullstress-params kn (\S+) kt (\S+) etan \S+ dt (\S+) inserted (\d+)", text, re.M)
     kn, kt, dt, n = float(m.group(1)), float(m.group(2)), float(m.group(3)), int(m.group(4))
     _check_inserted(n, p)
@@ -650,6 +638,7 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
         kn, dt = float(ms.group(1)), float(ms.group(2))
         kt = kn * float(lvars.get("ktratio", 2 / 7))
         laws.append((kn, kt, dt))
+    final_law = laws[-1]
     stages, last = [], 0
     fire = [int(x) for x in re.findall(r"^nullstress-fire kappa \S+ iterations (\d+)", text, re.M)]
     for k, ms in enumerate(re.finditer(r"^nullstress-stage kappa (\S+) step (\d+)", text, re.M)):
@@ -661,33 +650,74 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
     prior = ()
     if st is not None:   # the start's own stages come first; laws[0] is the start's contact law
         prior, fall, laws = st.stages, st.fall_steps, laws[1:]
-        steps += sum(s_["steps"] for s_ in prior)
-    stages = list(prior) + stages
-    ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
+    marks = re.findall(r"^nullstress-stage-dumps kappa (\S+) prefix (\S+)", text, re.M)
+    return {"laws": laws, "final_law": final_law, "stages": list(prior) + stages, "prior": prior, "fall": fall,
+            "marks": marks}
+
+
+def _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st):
+    """Every earlier stage whose dumps LAMMPS wrote, as pour_session's keep() records it (the pour that stage
+    is; its wall time is when LAMMPS wrote its dumps), handed to ``stage_networks(kappa, network)``."""
+    import os
+    from .. import io
+    prior = log["prior"]
+    for k, (kap, pre) in enumerate(log["marks"]):
+        kappa = float(kap)
+        pk = stage_params(p, kappa)
+        st_k = tuple(log["stages"][:len(prior) + k + 1])
+        kn_k, kt_k, dt_k = log["laws"][k]
+        net_k = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
+                                     gravity=p.gravity, dim=p.dim)
+        rec_k = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in st_k),
+                           os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, log["fall"])
+        md_k = rec_k.metadata(pk)
+        md_k["stage_of"] = float(p.stiffness)
+        _mark_continued(md_k, st)
+        net_k = net_k.replace(metadata=md_k)
+        res_k = net_k.max_residual()
+        if not res_k < p.ftol:
+            raise SettleError(f"LAMMPS on {nprocs} ranks: the kappa = {kappa:g} stage was static in LAMMPS, "
+                              f"but the residual recomputed from its dumps is {res_k:.3g} mg (needed < {p.ftol:g})")
+        stage_networks(kappa, net_k)
+
+
+def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None):
+    from .. import engine, io
+    prefix = dumps or str(Path(tmp) / "pack")
+    stage_prefix = str(Path(tmp) / "stage")   # the earlier stages' dumps (stage_dumps 1), read back below
+    t_wall = time.time()
+    extra = {}
+    if st is not None:   # pour.lmp's from_data branch: load the start pack, raise kappa from there
+        extra = {**engine.write_data_file(st.network, Path(tmp) / "start.data"), "from_data": 1,
+                 "start_kappa": st.kappa}
     with engine.Simulation() as sim:
         version = sim.version
+    try:
+        steps, wall = engine.run_lmp_mpi(nprocs, {**lvars, "python_driver": 0, "write_dumps": 1, "dumps": prefix,
+                                                  **({"stage_dumps": 1, "stage_prefix": stage_prefix}
+                                                     if stage_networks else {}),
+                                                  **extra},
+                                         logp, progress=progress)
+    except BaseException:
+        # interrupted (a signal, a timeout) or failed after some stages: the stages LAMMPS finished are whole
+        # static packs in their dumps, which live in ``tmp`` and would go with it. Hand them on as a run that
+        # ends normally does (``nullstress pack --stages all`` writes them, and --resume continues from there)
+        if stage_networks is not None and Path(logp).exists():
+            try:
+                _mpi_stage_networks(p, _mpi_log(p, Path(logp).read_text(errors="replace"), lvars, st), nprocs,
+                                    t_wall, version, stage_networks, st)
+            except Exception as e:   # never hide why the run stopped
+                import warnings
+                warnings.warn(f"the finished stages of the interrupted run could not be kept: {e}", RuntimeWarning)
+        raise
+    text = logp.read_text(errors="replace")
+    log = _mpi_log(p, text, lvars, st)
+    kn, kt, dt = log["final_law"]
+    stages, fall = log["stages"], log["fall"]
+    steps += sum(s_["steps"] for s_ in log["prior"])
+    ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
     if stage_networks is not None:
-        # every earlier stage, as pour_session's keep() records it (the pour that stage is); its wall time is
-        # when LAMMPS wrote its dumps
-        marks = re.findall(r"^nullstress-stage-dumps kappa (\S+) prefix (\S+)", text, re.M)
-        for k, (kap, pre) in enumerate(marks):
-            kappa = float(kap)
-            pk = stage_params(p, kappa)
-            st_k = tuple(stages[:len(prior) + k + 1])
-            kn_k, kt_k, dt_k = laws[k]
-            net_k = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
-                                         gravity=p.gravity, dim=p.dim)
-            rec_k = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in st_k),
-                               os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, fall)
-            md_k = rec_k.metadata(pk)
-            md_k["stage_of"] = float(p.stiffness)
-            _mark_continued(md_k, st)
-            net_k = net_k.replace(metadata=md_k)
-            res_k = net_k.max_residual()
-            if not res_k < p.ftol:
-                raise SettleError(f"LAMMPS on {nprocs} ranks: the kappa = {kappa:g} stage was static in LAMMPS, "
-                                  f"but the residual recomputed from its dumps is {res_k:.3g} mg (needed < {p.ftol:g})")
-            stage_networks(kappa, net_k)
+        _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st)
     net = io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
                                gravity=p.gravity, dim=p.dim)
     md = PourRecord(kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs, tuple(stages), fall).metadata(
