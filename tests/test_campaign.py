@@ -432,6 +432,54 @@ def test_interrupted_continuation_job_resumes_from_its_stages(tmp_path):
 
 
 @pytest.mark.lammps
+@pytest.mark.mpi
+def test_stopped_campaign_keeps_the_stages_its_mpi_pour_finished(tmp_path):
+    """SIGTERM to the runner while a `stages = "all"` pour runs on two ranks: the runner asks the command to
+    stop (SIGTERM) before it kills the group, so the stages LAMMPS finished (in its dumps until the pour
+    ends) become stage files, whole static packs; nothing of the job keeps running; the next run continues
+    from the stiffest of them."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(textwrap.dedent('''\
+        [campaign]
+        name = "ladder"
+        operations = ["pack"]
+        timeout = 300
+        [parameters]
+        dim = 2
+        grains = 60
+        width = 8.0
+        seed = 5
+        settle = "fire"
+        from_stiffness = 1e3
+        stiffness = 1e6
+        stages = "all"
+        '''))
+    cli("init", spec, tmp_path / "c")
+    _, project = cp.open_campaign(tmp_path / "c")
+    (job,) = list(project)
+    env = {**os.environ, "NULLSTRESS_CAMPAIGN_NP": "2"}
+    runner = subprocess.Popen(NS + ["campaign", "run", str(tmp_path / "c"), "--no-progress"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = Path(job.fn("pack.log"))
+    t0 = time.time()
+    while not (log.exists() and "nullstress-stage-dumps kappa 10000" in log.read_text(errors="replace")):
+        assert runner.poll() is None and time.time() - t0 < 120, "LAMMPS never wrote the 1e4 stage"
+        time.sleep(0.02)
+    runner.send_signal(signal.SIGTERM)
+    runner.wait(timeout=120)
+    kept = sorted(q.name for q in Path(job.path).glob("pack.kappa*.h5"))
+    assert kept[:2] == ["pack.kappa1e+03.h5", "pack.kappa1e+04.h5"] and not Path(job.fn("pack.h5")).exists()
+    for name in kept:
+        assert io.read_network(job.fn(name)).max_residual() < 1e-6
+    lock = json.loads(Path(job.fn(".nullstress.lock")).read_text() or "{}")
+    assert not lock.get("pgid") or not pid_alive(lock["pgid"])
+    cli("run", tmp_path / "c", "--no-progress", env=env)
+    again = io.read_network(job.fn("pack.h5"))
+    assert again.metadata["continued_from_stiffness"] >= 1e4
+    assert again.metadata["stiffness_stages"] == [1e3, 1e4, 1e5, 1e6] and again.max_residual() < 1e-6
+
+
+@pytest.mark.lammps
 def test_lammps_pack_campaign_with_a_failing_pour(tmp_path):
     """A 60-grain 2D pour per job; a step budget of 10 makes LAMMPS stop short: that job fails with the
     command's message, the other finishes, and its pack balances to the settle criterion."""

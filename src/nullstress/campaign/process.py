@@ -28,6 +28,10 @@ def _pdeathsig():
 
 _SET_PDEATHSIG = _pdeathsig()
 
+#: seconds a stopped runner gives its command to stop by itself (SIGTERM) before it kills the command's group
+#: (a 2e4-sphere pour on two ranks halts LAMMPS within 100 FIRE iterations and writes its finished stages)
+STOP_GRACE = 60.0
+
 
 def _alive_group_of(job_id, pgid):
     """True if process group ``pgid`` exists and its leader is a run of job ``job_id`` (checked in /proc)."""
@@ -195,9 +199,18 @@ def _run_command(argv, job, step_name, timeout, fh, record, limit=None):
         proc.wait()
         raise _Failure(f"timed out after {limit or timeout:g} s (process group killed)", _tail(err_path)) from None
     except BaseException:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+        # the runner is stopped (Ctrl-C, SIGTERM): ask the command to stop as it stops itself (SIGTERM: a pour
+        # halts LAMMPS and keeps the stage files it finished, also those of its MPI ranks), then make sure
+        # nothing of its group outlives the runner
+        try:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=STOP_GRACE)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
         raise
     # The command has exited; ranks or helpers it left in its group must not outlive it.
     with contextlib.suppress(ProcessLookupError, PermissionError):

@@ -702,10 +702,10 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
         # interrupted (a signal, a timeout) or failed after some stages: the stages LAMMPS finished are whole
         # static packs in their dumps, which live in ``tmp`` and would go with it. Hand them on as a run that
         # ends normally does (``nullstress pack --stages all`` writes them, and --resume continues from there)
-        if stage_networks is not None and Path(logp).exists():
+        text = Path(logp).read_text(errors="replace") if stage_networks is not None and Path(logp).exists() else ""
+        if "nullstress-stage-dumps" in text:   # (no finished stage, nothing to keep)
             try:
-                _mpi_stage_networks(p, _mpi_log(p, Path(logp).read_text(errors="replace"), lvars, st), nprocs,
-                                    t_wall, version, stage_networks, st)
+                _mpi_stage_networks(p, _mpi_log(p, text, lvars, st), nprocs, t_wall, version, stage_networks, st)
             except Exception as e:   # never hide why the run stopped
                 import warnings
                 warnings.warn(f"the finished stages of the interrupted run could not be kept: {e}", RuntimeWarning)
