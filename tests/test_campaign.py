@@ -391,13 +391,10 @@ def test_job_script_command_runs_the_chain(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ LAMMPS
-@pytest.mark.lammps
-def test_interrupted_continuation_job_resumes_from_its_stages(tmp_path):
-    """A `stages = "all"` pour job cut off after its 1e4 stage (what a killed run leaves: the finished stage
-    files, a partial log, no pack.h5 and no result) runs again from that stage file, not from the pour, and
-    ends at the same pack as the uninterrupted job."""
+def ladder_spec(tmp_path, kappa):
+    """A one-job campaign: a 60-disk FIRE continuation from kappa 1e3 to ``kappa`` keeping every stage."""
     spec = tmp_path / "s.toml"
-    spec.write_text(textwrap.dedent('''\
+    spec.write_text(textwrap.dedent(f'''\
         [campaign]
         name = "ladder"
         operations = ["pack"]
@@ -409,10 +406,18 @@ def test_interrupted_continuation_job_resumes_from_its_stages(tmp_path):
         seed = 5
         settle = "fire"
         from_stiffness = 1e3
-        stiffness = 1e5
+        stiffness = {kappa:g}
         stages = "all"
         '''))
-    cli("init", spec, tmp_path / "c")
+    return spec
+
+
+@pytest.mark.lammps
+def test_interrupted_continuation_job_resumes_from_its_stages(tmp_path):
+    """A `stages = "all"` pour job cut off after its 1e4 stage (what a killed run leaves: the finished stage
+    files, a partial log, no pack.h5 and no result) runs again from that stage file, not from the pour, and
+    ends at the same pack as the uninterrupted job."""
+    cli("init", ladder_spec(tmp_path, 1e5), tmp_path / "c")
     cli("run", tmp_path / "c", "--no-progress")
     _, project = cp.open_campaign(tmp_path / "c")
     (job,) = list(project)
@@ -438,23 +443,7 @@ def test_stopped_campaign_keeps_the_stages_its_mpi_pour_finished(tmp_path):
     stop (SIGTERM) before it kills the group, so the stages LAMMPS finished (in its dumps until the pour
     ends) become stage files, whole static packs; nothing of the job keeps running; the next run continues
     from the stiffest of them."""
-    spec = tmp_path / "s.toml"
-    spec.write_text(textwrap.dedent('''\
-        [campaign]
-        name = "ladder"
-        operations = ["pack"]
-        timeout = 300
-        [parameters]
-        dim = 2
-        grains = 60
-        width = 8.0
-        seed = 5
-        settle = "fire"
-        from_stiffness = 1e3
-        stiffness = 1e6
-        stages = "all"
-        '''))
-    cli("init", spec, tmp_path / "c")
+    cli("init", ladder_spec(tmp_path, 1e6), tmp_path / "c")
     _, project = cp.open_campaign(tmp_path / "c")
     (job,) = list(project)
     env = {**os.environ, "NULLSTRESS_CAMPAIGN_NP": "2"}

@@ -159,23 +159,32 @@ def test_continue_from_a_stage_is_the_uninterrupted_continuation(tmp_path, capsy
 
 
 @pytest.mark.lammps
-def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path):
-    """SIGTERM after the first stage file: the log goes, the finished stage files stay (whole packs) and the
-    message says how to go on; the same command refuses to pour over them; with --resume it continues from
-    the stiffest and ends at the uninterrupted pack."""
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path, ranks):
+    """SIGTERM after the kappa = 1e4 stage: the log goes, the finished stage files stay (whole packs, recorded
+    as stages of the 1e6 pour on its ranks) and the message says how to go on; the same command refuses to
+    pour over them; with --resume it continues from the stiffest and ends at the uninterrupted pack. One rank
+    writes each stage file as the stage ends; on two ranks a finished stage is in LAMMPS's dumps (in a
+    temporary folder) until the pour ends, so the signal comes once LAMMPS has written those dumps."""
     import signal
     import time
     common = [sys.executable, "-m", "nullstress", "pack", "--grains", "60", "--width", "8", "--seed", "5",
-              "--settle", "fire", "--stiffness", "1e6", "--from-stiffness", "1e3", "--stages", "all"]
+              "--settle", "fire", "--stiffness", "1e6", "--from-stiffness", "1e3", "--stages", "all",
+              "--np", str(ranks)]
     ref = tmp_path / "ref.h5"
     subprocess.run([*common, "--out", str(ref)], check=True, capture_output=True)
     run = tmp_path / "run"
     run.mkdir()
-    out = run / "r.h5"
+    out, log = run / "r.h5", run / "r.log"
+
+    def stage_done():
+        if ranks == 1:
+            return (run / "r.kappa1e+04.h5").exists()
+        return log.exists() and "nullstress-stage-dumps kappa 10000" in log.read_text(errors="replace")
     proc = subprocess.Popen([*common, "--out", str(out)], stderr=subprocess.PIPE, text=True)
     t0 = time.time()
-    while not (run / "r.kappa1e+04.h5").exists():
-        assert proc.poll() is None and time.time() - t0 < 120, "the 1e4 stage never appeared"
+    while not stage_done():
+        assert proc.poll() is None and time.time() - t0 < 120, "the 1e4 stage never ended"
         time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
     err = proc.communicate(timeout=60)[1]
@@ -184,7 +193,9 @@ def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path):
     assert "r.log" not in kept and "r.h5" not in kept and "r.kappa1e+03.h5" in kept and "r.kappa1e+04.h5" in kept
     assert "--resume continues from the last" in err
     for name in kept:   # each kept stage is a whole static pack
-        assert io.read_network(run / name).max_residual() < FTOL
+        net = io.read_network(run / name)
+        assert net.max_residual() < FTOL
+        assert net.metadata["stage_of"] == 1e6 and net.metadata["nprocs"] == ranks
     again = subprocess.run([*common, "--out", str(out)], capture_output=True, text=True)
     assert again.returncode == 2 and "pass --resume" in again.stderr.strip().splitlines()[-1]
     assert sorted(q.name for q in run.iterdir()) == kept   # the refusal changed nothing
@@ -192,43 +203,6 @@ def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path):
     a, b = io.read_network(ref), io.read_network(out)
     last = max(float(n.split("kappa")[1][:-3]) for n in kept)
     assert b.metadata["continued_from_stiffness"] == last and b.metadata["stiffness_stages"] == [1e3, 1e4, 1e5, 1e6]
-    assert np.array_equal(a.pairs, b.pairs) and np.abs(a.positions - b.positions).max() < 1e-8
-    assert b.max_residual() < FTOL
-
-
-@pytest.mark.lammps
-@pytest.mark.mpi
-def test_interrupted_continuation_on_two_ranks_keeps_its_finished_stages(tmp_path):
-    """On several ranks a finished stage is in LAMMPS's dumps (in a temporary folder) until the run ends:
-    SIGTERM after LAMMPS wrote the kappa = 1e4 stage must still leave that stage's file and the earlier ones,
-    whole static packs, and --resume must end at the uninterrupted pack."""
-    import signal
-    import time
-    common = [sys.executable, "-m", "nullstress", "pack", "--grains", "60", "--width", "8", "--seed", "5",
-              "--settle", "fire", "--stiffness", "1e6", "--from-stiffness", "1e3", "--stages", "all", "--np", "2"]
-    ref = tmp_path / "ref.h5"
-    subprocess.run([*common, "--out", str(ref)], check=True, capture_output=True)
-    run = tmp_path / "run"
-    run.mkdir()
-    out, log = run / "r.h5", run / "r.log"
-    proc = subprocess.Popen([*common, "--out", str(out)], stderr=subprocess.PIPE, text=True)
-    t0 = time.time()
-    while not (log.exists() and "nullstress-stage-dumps kappa 10000" in log.read_text(errors="replace")):
-        assert proc.poll() is None and time.time() - t0 < 120, "LAMMPS never wrote the 1e4 stage"
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    err = proc.communicate(timeout=60)[1]
-    assert proc.returncode != 0
-    kept = sorted(q.name for q in run.iterdir())
-    assert "r.log" not in kept and "r.h5" not in kept and "r.kappa1e+03.h5" in kept and "r.kappa1e+04.h5" in kept
-    assert "--resume continues from the last" in err
-    for name in kept:   # each kept stage is a whole static pack, recorded as a stage of the 1e6 pour on 2 ranks
-        net = io.read_network(run / name)
-        assert net.max_residual() < FTOL
-        assert net.metadata["stage_of"] == 1e6 and net.metadata["nprocs"] == 2
-    subprocess.run([*common, "--out", str(out), "--resume"], check=True, capture_output=True)
-    a, b = io.read_network(ref), io.read_network(out)
-    assert b.metadata["stiffness_stages"] == [1e3, 1e4, 1e5, 1e6]
     assert np.array_equal(a.pairs, b.pairs) and np.abs(a.positions - b.positions).max() < 1e-8
     assert b.max_residual() < FTOL
 
