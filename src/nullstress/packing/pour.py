@@ -655,34 +655,40 @@ def _mpi_log(p, text, lvars, st):
             "marks": marks}
 
 
+def _mpi_pack(prefix, p, metadata, what) -> ContactNetwork:
+    """The pack in LAMMPS's dumps ``prefix.{atoms,contacts,walls}.dump`` with ``metadata``, refused (``what``,
+    the residual) unless it meets the static criterion recomputed in Python."""
+    from .. import io
+    net = io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
+                               gravity=p.gravity, dim=p.dim).replace(metadata=metadata)
+    res = net.max_residual()
+    if not res < p.ftol:
+        raise SettleError(f"{what}, but the residual recomputed from its dumps is {res:.3g} mg "
+                          f"(needed < {p.ftol:g})")
+    return net
+
+
 def _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st):
     """Every earlier stage whose dumps LAMMPS wrote, as pour_session's keep() records it (the pour that stage
     is; its wall time is when LAMMPS wrote its dumps), handed to ``stage_networks(kappa, network)``."""
     import os
-    from .. import io
     prior = log["prior"]
     for k, (kap, pre) in enumerate(log["marks"]):
         kappa = float(kap)
         pk = stage_params(p, kappa)
         st_k = tuple(log["stages"][:len(prior) + k + 1])
         kn_k, kt_k, dt_k = log["laws"][k]
-        net_k = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
-                                     gravity=p.gravity, dim=p.dim)
         rec_k = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in st_k),
                            os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, log["fall"])
         md_k = rec_k.metadata(pk)
         md_k["stage_of"] = float(p.stiffness)
         _mark_continued(md_k, st)
-        net_k = net_k.replace(metadata=md_k)
-        res_k = net_k.max_residual()
-        if not res_k < p.ftol:
-            raise SettleError(f"LAMMPS on {nprocs} ranks: the kappa = {kappa:g} stage was static in LAMMPS, "
-                              f"but the residual recomputed from its dumps is {res_k:.3g} mg (needed < {p.ftol:g})")
-        stage_networks(kappa, net_k)
+        stage_networks(kappa, _mpi_pack(pre, p, md_k, f"LAMMPS on {nprocs} ranks: the kappa = {kappa:g} stage was "
+                                                      f"static in LAMMPS"))
 
 
 def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None):
-    from .. import engine, io
+    from .. import engine
     prefix = dumps or str(Path(tmp) / "pack")
     stage_prefix = str(Path(tmp) / "stage")   # the earlier stages' dumps (stage_dumps 1), read back below
     t_wall = time.time()
@@ -718,16 +724,9 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
     ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
     if stage_networks is not None:
         _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st)
-    net = io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
-                               gravity=p.gravity, dim=p.dim)
     md = PourRecord(kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs, tuple(stages), fall).metadata(
         p, lvars)
     if ver:
         md["lammps_version_string"] = ver.group(1)
     _mark_continued(md, st)
-    net = net.replace(metadata=md)
-    res = net.max_residual()
-    if not res < p.ftol:
-        raise SettleError(f"LAMMPS on {nprocs} ranks stopped as static after {steps} steps, but the residual "
-                          f"recomputed from its dumps is {res:.3g} mg (needed < {p.ftol:g})")
-    return net
+    return _mpi_pack(prefix, p, md, f"LAMMPS on {nprocs} ranks stopped as static after {steps} steps")
