@@ -158,6 +158,28 @@ def test_restart_keeps_positions_and_contact_history(settled, tmp_path):
 
 
 @pytest.mark.lammps
+def test_restart_of_a_periodic_pack_keeps_the_contacts_across_the_boundary(tmp_path):
+    """read_restart leaves pair granular's global cutoff unset (it is a pair_style setting the file does not
+    hold); restart.lmp sets it again. Without that the neighbour cutoff was uninitialised memory, mostly 0:
+    no ghost atoms, and this periodic pack came back with 154 of its 166 contacts."""
+    p = PourParams(friction=0.5, sides="periodic", **PARAMS).validated()
+    with engine.Simulation(log=tmp_path / "p.log") as sim:
+        sim.run_file("pack_setup.lmp", {**lammps_variables(p), "python_driver": 1}, stage="setup")
+        sim.settle()
+        a = sim.extract()
+        sim.write_restart(tmp_path / "periodic.restart")
+    with engine.Simulation.from_restart(tmp_path / "periodic.restart", log=tmp_path / "r.log",
+                                        variables=lammps_variables(p)) as sim2:
+        b = sim2.extract()
+    # the pack has contacts across the periodic boundary (branch vector shorter than the raw separation)
+    raw = a.positions[a.pairs[:, 1]] - a.positions[a.pairs[:, 0]]
+    assert (np.abs(raw[:, 0]) > p.width / 2).sum() >= 3
+    assert np.array_equal(a.pairs, b.pairs)
+    assert np.allclose(a.tangential_forces, b.tangential_forces, rtol=0, atol=1e-12)
+    assert np.allclose(a.normal_forces, b.normal_forces, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.lammps
 def test_load_network_is_exact_and_static_when_frictionless(tmp_path):
     from nullstress.packing.pour import pour
     p = PourParams(**PARAMS).validated()

@@ -551,7 +551,8 @@ class Simulation:
         # grain-grain contacts: local rows of the two computes line up (both `cutoff radius`) only if both are
         # evaluated now, on the same neighbour list: checked row by row (x_i - x_j of the ids, minimum image, is
         # pair/local's p10..p12). Once, in CI (2026-12-22, after a restart), the rows named different pairs (65
-        # "contacts" of wrong pairs instead of 152; not reproduced in 14 reruns): so the two computes are
+        # "contacts" of wrong pairs instead of 152; not reproduced in 14 reruns; most likely the restart's
+        # uninitialised pair cutoff, fixed in restart.lmp on 2026-12-25): so the two computes are
         # re-created and evaluated again, at most twice, before extract gives up
         for attempt in range(3):
             if attempt:
