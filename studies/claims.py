@@ -162,6 +162,22 @@ def fit_power(x, y):
     return float(fit.beta), float(fit.beta_err)
 
 
+def solver_agreement(net) -> dict:
+    """The isostatic solver's forces against LAMMPS's on one frictionless pack: ``{solver, diff, diff_median}``
+    (mean and median relative difference, grain and wall contacts together, ``isostatic.compare_forces``); a
+    pack whose load excites a soft mode gets the error's name as ``solver`` and NaN differences, and the
+    study goes on."""
+    from nullstress import isostatic as I
+    from nullstress.errors import NullstressError
+    try:
+        sol = I.solve_forces(net)
+    except NullstressError as e:
+        return {"solver": type(e).__name__, "diff": float("nan"), "diff_median": float("nan")}
+    cmp = I.compare_forces(np.concatenate([net.normal_forces, net.wall_normal_forces]),
+                           np.concatenate([sol.normal_forces, sol.wall_normal_forces]))
+    return {"solver": sol.status, "diff": cmp["mean_rel"], "diff_median": cmp["median_rel"]}
+
+
 def fmt(value, error=None) -> str:
     """``value ± error`` with a sensible number of digits."""
     if value is None:

@@ -19,7 +19,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from nullstress import isostatic as I  # noqa: E402
-from nullstress.errors import NullstressError  # noqa: E402
 
 
 
@@ -110,14 +109,7 @@ def main():
     for sp, raw in packs:
         net, rec = pack_record(sp, raw, p["slab_depth"])
         if sp["friction"] == 0.0:
-            try:
-                sol = I.solve_forces(net)
-                fw = np.concatenate([net.normal_forces, net.wall_normal_forces])
-                fs = np.concatenate([sol.normal_forces, sol.wall_normal_forces])
-                cmp = I.compare_forces(fw, fs)
-                rec.update(solver=sol.status, diff=cmp["mean_rel"], diff_median=cmp["median_rel"])
-            except NullstressError as e:                    # a soft mode the load excites: say so, go on
-                rec.update(solver=type(e).__name__, diff=float("nan"), diff_median=float("nan"))
+            rec.update(C.solver_agreement(net))  # a soft mode the load excites: said in 'solver', goes on
             if sp["stiffness"] == max(p["lammps"]["stiffness"]) and sp["seed"] == p["lammps"]["seed"][0]:
                 rec["subregions"] = I.subregion_counts(net, p["subregion_radii"], n_regions=p["subregion_regions"])
         recs.append(rec)

@@ -26,7 +26,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from nullstress import isostatic as I  # noqa: E402
 from nullstress import response as rs  # noqa: E402
-from nullstress.errors import NullstressError  # noqa: E402
 from nullstress.packing.pour import PourParams, stiffness_ladder  # noqa: E402
 
 
@@ -91,14 +90,7 @@ def measure(raw, p):
            "excess_total": cnt["excess_total"], "overlap": overlap,
            "dZ_bulk": net.bulk_stats(p["bulk_margin"])["Z_bulk"] - 2 * net.dim,
            "steps": int(raw.metadata["lammps_steps"])}
-    try:
-        sol = I.solve_forces(net)
-        fw = np.concatenate([net.normal_forces, net.wall_normal_forces])
-        fs = np.concatenate([sol.normal_forces, sol.wall_normal_forces])
-        cmp = I.compare_forces(fw, fs)
-        rec.update(solver=sol.status, diff=cmp["mean_rel"], diff_median=cmp["median_rel"])
-    except NullstressError as e:                      # a soft mode the load excites: say so, go on
-        rec.update(solver=type(e).__name__, diff=float("nan"), diff_median=float("nan"))
+    rec.update(C.solver_agreement(net))  # a soft mode the load excites: said in 'solver', goes on
     # mean-field λ of the support graph (§4), as response.respond computes it; a reference, may fail
     try:
         rec["lambda"] = float(rs.meanfield_lambda(raw, I.support_graph(raw, rule="lowest")))
