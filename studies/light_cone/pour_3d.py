@@ -11,7 +11,7 @@ radial floor profiles; ``run.analyse_pack_3d``) into ``results/arm3d/seed<S>_kap
 are committed. So the arm grows over sittings and fresh clones: commit results/arm3d/ after each seed, and a
 later sitting pours only the seeds without their files. A sitting stopped in the middle of a seed (Ctrl-C, a
 timeout, the end of a session) loses nothing on the same disk: that seed's campaign goes on from its last
-finished stage file (``nullstress pack --resume``). ``run.py`` reads only the committed files: rule R6 is
+finished stage file (``nullstress pack --resume``). ``run.py`` reads only the committed files: rule R7 is
 decided once every seed of every kappa is there, inconclusive before (the row says how many).
 """
 from __future__ import annotations
@@ -46,4 +46,4 @@ if __name__ == "__main__":
               f"({time.time() - t0:.0f} s)", flush=True)
     left = R.missing_3d_seeds(p)
     print(f"3D arm: {len(p['packs3d']['seed']) - len(left)} of {len(p['packs3d']['seed'])} seeds analysed"
-          + (f"; still to pour: {left}" if left else "; run.py now decides R6") + ": commit results/arm3d/")
+          + (f"; still to pour: {left}" if left else "; run.py --arm3d now decides R7") + ": commit results/arm3d/")
