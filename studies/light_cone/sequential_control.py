@@ -105,7 +105,7 @@ def main(argv=None):
              C.fmt(*r["x_peak_over_sqrt_lambda_h"]), C.fmt(*r["dip_index"])]
             for r in res["per_h"]]
     md = (f"# Sequential positive control at {n} packs ({p['size']} size; README \"The sequential positive "
-          f"control at 192 packs\")\n\n√λ = {C.fmt(*res['sqrt_lambda'])} (the packs' own supports); gate E < "
+          f"control at {n} packs\", where one states it)\n\n√λ = {C.fmt(*res['sqrt_lambda'])} (the packs' own supports); gate E < "
           f"{LC.RESOLVED}; resolved h = {', '.join(f'{h:.3g}' for h in res['resolved_h']) or 'none'} d.\n\n"
           + C.md_table(["h (d)", "packs", "sources", "resolution E", "R1", "x_peak/(√λ h)", "dip index"], rows)
           + "\n\n" + "\n".join(f"- {k}: {C.fmt(res[k]['value'], res[k]['sem']) if res[k]['value'] is not None else 'n/a'}"
