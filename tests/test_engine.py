@@ -140,16 +140,20 @@ def test_push_one_grain_and_resettle_obeys_the_sum_rule(settled):
     assert np.isclose(wall_total[1] + net.body_forces.sum(0)[1], -F[1], rtol=0, atol=tol)
 
 
+def _through_restart(sim, p, path):
+    """The network of ``sim``'s state as a fresh simulation reads it back from ``write_restart``."""
+    sim.write_restart(path)
+    with engine.Simulation.from_restart(path, log=path.with_suffix(".log"), variables=lammps_variables(p)) as sim2:
+        return sim2.extract()
+
+
 @pytest.mark.lammps
 def test_restart_keeps_positions_and_contact_history(settled, tmp_path):
     sim, _, p, _, _ = settled
     sim.restart_settle(phase=3)
     sim.settle()
     a = sim.extract()
-    sim.write_restart(tmp_path / "pack.restart")
-    with engine.Simulation.from_restart(tmp_path / "pack.restart", log=tmp_path / "r.log",
-                                        variables=lammps_variables(p)) as sim2:
-        b = sim2.extract()
+    b = _through_restart(sim, p, tmp_path / "pack.restart")
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.pairs, b.pairs)
     # the tangential springs (linear_history) survive the restart
     assert np.abs(a.tangential_forces).max() > 1e-3 * a.mean_weight
@@ -167,10 +171,7 @@ def test_restart_of_a_periodic_pack_keeps_the_contacts_across_the_boundary(tmp_p
         sim.run_file("pack_setup.lmp", {**lammps_variables(p), "python_driver": 1}, stage="setup")
         sim.settle()
         a = sim.extract()
-        sim.write_restart(tmp_path / "periodic.restart")
-    with engine.Simulation.from_restart(tmp_path / "periodic.restart", log=tmp_path / "r.log",
-                                        variables=lammps_variables(p)) as sim2:
-        b = sim2.extract()
+        b = _through_restart(sim, p, tmp_path / "periodic.restart")
     # the pack has contacts across the periodic boundary (branch vector shorter than the raw separation)
     raw = a.positions[a.pairs[:, 1]] - a.positions[a.pairs[:, 0]]
     assert (np.abs(raw[:, 0]) > p.width / 2).sum() >= 3
