@@ -417,7 +417,12 @@ def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pac
     atomic_text(spec_path, text)
     camp.init_campaign(spec_path, directory)
     if run:
-        camp.run_campaign(directory, parallel=parallel, progress=False)
+        # a study script stopped by SIGTERM (the end of a sitting) unwinds like the command line: the runner
+        # asks its pour to stop and gives it STOP_GRACE to keep the stages it finished; without this the
+        # script died at once and the pour was killed with it (PR_SET_PDEATHSIG), its stage dumps unread
+        from nullstress.errors import sigterm_unwinds
+        with sigterm_unwinds():
+            camp.run_campaign(directory, parallel=parallel, progress=False)
     project = signac.get_project(str(directory))
     jobs = sorted(project, key=lambda j: sorted(j.statepoint().items()))
     return [(dict(j.statepoint()), Path(j.path), dict(j.doc)) for j in jobs]

@@ -469,6 +469,39 @@ def test_stopped_campaign_keeps_the_stages_its_mpi_pour_finished(tmp_path):
 
 
 @pytest.mark.lammps
+@pytest.mark.mpi
+def test_stopped_study_script_keeps_the_stages_its_mpi_pour_finished(tmp_path):
+    """The same stop for a study script (studies/claims.campaign_jobs, as light_cone's pour_3d.py runs its seeds):
+    SIGTERM to the script must reach the runner as it does from the command line. Before, the script died at
+    once, PR_SET_PDEATHSIG killed its pour with it, and the 1e5 stage of the 3D arm's seed 1 (1.3e6 FIRE
+    iterations) was left in LAMMPS's dumps."""
+    script = textwrap.dedent(f'''\
+        import sys
+        sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / "studies")!r})
+        import claims as C
+        C.campaign_jobs({str(tmp_path)!r}, "ladder", dict(dim=2, grains=60, width=8.0, seed=5, settle="fire",
+                        from_stiffness=1e3, stiffness=1e6, stages="all"), parallel=1, timeout=300)
+        ''')
+    env = {**os.environ, "NULLSTRESS_CAMPAIGN_NP": "2"}
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    while not (logs := list(tmp_path.glob("results/campaign_ladder_*/workspace/*/pack.log"))) or \
+            "nullstress-stage-dumps kappa 10000" not in logs[0].read_text(errors="replace"):
+        assert proc.poll() is None and time.time() - t0 < 120, "LAMMPS never wrote the 1e4 stage"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=120)
+    job = logs[0].parent
+    kept = sorted(q.name for q in job.glob("pack.kappa*.h5"))
+    assert kept[:2] == ["pack.kappa1e+03.h5", "pack.kappa1e+04.h5"] and not (job / "pack.h5").exists()
+    for name in kept:
+        assert io.read_network(job / name).max_residual() < 1e-6
+    lock = json.loads((job / ".nullstress.lock").read_text() or "{}")
+    assert not lock.get("pgid") or not pid_alive(lock["pgid"])
+
+
+@pytest.mark.lammps
 def test_lammps_pack_campaign_with_a_failing_pour(tmp_path):
     """A 60-grain 2D pour per job; a step budget of 10 makes LAMMPS stop short: that job fails with the
     command's message, the other finishes, and its pack balances to the settle criterion."""

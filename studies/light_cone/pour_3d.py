@@ -22,7 +22,8 @@ import time
 
 import run as R
 
-if __name__ == "__main__":
+
+def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", metavar="S",
                     help="pour only these seeds of [full.packs3d] (default: every seed without its files)")
@@ -47,3 +48,8 @@ if __name__ == "__main__":
     left = R.missing_3d_seeds(p)
     print(f"3D arm: {len(p['packs3d']['seed']) - len(left)} of {len(p['packs3d']['seed'])} seeds analysed"
           + (f"; still to pour: {left}" if left else "; run.py --arm3d now decides R7") + ": commit results/arm3d/")
+
+
+if __name__ == "__main__":
+    from nullstress.errors import run_unwinding
+    sys.exit(run_unwinding(main, "pour_3d.py"))
