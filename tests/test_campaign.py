@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -412,6 +413,26 @@ def ladder_spec(tmp_path, kappa):
     return spec
 
 
+def stop_after_the_1e4_stage(proc, logs):
+    """SIGTERM to ``proc`` (a runner) once its job's two-rank pour (``logs()``: [its pack.log], when there is one)
+    has written the kappa 1e4 stage's dumps; then the stages LAMMPS finished must be whole static stage files
+    in the job, with no pack.h5 and nothing of the job's process group alive."""
+    t0 = time.time()
+    while not ((found := logs()) and found[0].exists()
+               and "nullstress-stage-dumps kappa 10000" in found[0].read_text(errors="replace")):
+        assert proc.poll() is None and time.time() - t0 < 120, "LAMMPS never wrote the 1e4 stage"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=120)
+    job = found[0].parent
+    kept = sorted(q.name for q in job.glob("pack.kappa*.h5"))
+    assert kept[:2] == ["pack.kappa1e+03.h5", "pack.kappa1e+04.h5"] and not (job / "pack.h5").exists()
+    for name in kept:
+        assert io.read_network(job / name).max_residual() < 1e-6
+    lock = json.loads((job / ".nullstress.lock").read_text() or "{}")
+    assert not lock.get("pgid") or not pid_alive(lock["pgid"])
+
+
 @pytest.mark.lammps
 def test_interrupted_continuation_job_resumes_from_its_stages(tmp_path):
     """A `stages = "all"` pour job cut off after its 1e4 stage (what a killed run leaves: the finished stage
@@ -449,19 +470,7 @@ def test_stopped_campaign_keeps_the_stages_its_mpi_pour_finished(tmp_path):
     env = {**os.environ, "NULLSTRESS_CAMPAIGN_NP": "2"}
     runner = subprocess.Popen(NS + ["campaign", "run", str(tmp_path / "c"), "--no-progress"], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    log = Path(job.fn("pack.log"))
-    t0 = time.time()
-    while not (log.exists() and "nullstress-stage-dumps kappa 10000" in log.read_text(errors="replace")):
-        assert runner.poll() is None and time.time() - t0 < 120, "LAMMPS never wrote the 1e4 stage"
-        time.sleep(0.02)
-    runner.send_signal(signal.SIGTERM)
-    runner.wait(timeout=120)
-    kept = sorted(q.name for q in Path(job.path).glob("pack.kappa*.h5"))
-    assert kept[:2] == ["pack.kappa1e+03.h5", "pack.kappa1e+04.h5"] and not Path(job.fn("pack.h5")).exists()
-    for name in kept:
-        assert io.read_network(job.fn(name)).max_residual() < 1e-6
-    lock = json.loads(Path(job.fn(".nullstress.lock")).read_text() or "{}")
-    assert not lock.get("pgid") or not pid_alive(lock["pgid"])
+    stop_after_the_1e4_stage(runner, lambda: [Path(job.fn("pack.log"))])
     cli("run", tmp_path / "c", "--no-progress", env=env)
     again = io.read_network(job.fn("pack.h5"))
     assert again.metadata["continued_from_stiffness"] >= 1e4
@@ -475,30 +484,13 @@ def test_stopped_study_script_keeps_the_stages_its_mpi_pour_finished(tmp_path):
     SIGTERM to the script must reach the runner as it does from the command line. Before, the script died at
     once, PR_SET_PDEATHSIG killed its pour with it, and the 1e5 stage of the 3D arm's seed 1 (1.3e6 FIRE
     iterations) was left in LAMMPS's dumps."""
-    script = textwrap.dedent(f'''\
-        import sys
-        sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / "studies")!r})
-        import claims as C
-        C.campaign_jobs({str(tmp_path)!r}, "ladder", dict(dim=2, grains=60, width=8.0, seed=5, settle="fire",
-                        from_stiffness=1e3, stiffness=1e6, stages="all"), parallel=1, timeout=300)
-        ''')
+    params = tomllib.loads(ladder_spec(tmp_path, 1e6).read_text())["parameters"]
+    script = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[1] / 'studies')!r}); "
+              f"import claims as C; C.campaign_jobs({str(tmp_path)!r}, 'ladder', {params!r}, parallel=1, timeout=300)")
     env = {**os.environ, "NULLSTRESS_CAMPAIGN_NP": "2"}
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    t0 = time.time()
-    while not (logs := list(tmp_path.glob("results/campaign_ladder_*/workspace/*/pack.log"))) or \
-            "nullstress-stage-dumps kappa 10000" not in logs[0].read_text(errors="replace"):
-        assert proc.poll() is None and time.time() - t0 < 120, "LAMMPS never wrote the 1e4 stage"
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=120)
-    job = logs[0].parent
-    kept = sorted(q.name for q in job.glob("pack.kappa*.h5"))
-    assert kept[:2] == ["pack.kappa1e+03.h5", "pack.kappa1e+04.h5"] and not (job / "pack.h5").exists()
-    for name in kept:
-        assert io.read_network(job / name).max_residual() < 1e-6
-    lock = json.loads((job / ".nullstress.lock").read_text() or "{}")
-    assert not lock.get("pgid") or not pid_alive(lock["pgid"])
+    stop_after_the_1e4_stage(proc, lambda: list(tmp_path.glob("results/campaign_ladder_*/workspace/*/pack.log")))
 
 
 @pytest.mark.lammps
