@@ -189,6 +189,12 @@ def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path, ranks):
     proc.send_signal(signal.SIGTERM)
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode != 0
+    # on two ranks the signal may come inside a FIRE, whose stage so far is kept too (its own test below); it is
+    # removed here, so that --resume goes on from the stiffest finished stage, as from a stop outside FIRE
+    partial = sorted(run.glob("r.partial.kappa*.h5"))
+    assert len(partial) <= (ranks > 1)
+    for q in partial:
+        q.unlink()
     kept = sorted(q.name for q in run.iterdir())
     assert "r.log" not in kept and "r.h5" not in kept and "r.kappa1e+03.h5" in kept and "r.kappa1e+04.h5" in kept
     assert "--resume continues from the last" in err
@@ -205,6 +211,83 @@ def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path, ranks):
     assert b.metadata["continued_from_stiffness"] == last and b.metadata["stiffness_stages"] == [1e3, 1e4, 1e5, 1e6]
     assert np.array_equal(a.pairs, b.pairs) and np.abs(a.positions - b.positions).max() < 1e-8
     assert b.max_residual() < FTOL
+
+
+@pytest.mark.lammps
+@pytest.mark.mpi
+def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_path):
+    """SIGTERM while the kappa = 1e5 stage minimises on two ranks: LAMMPS ends its FIRE within 100 iterations
+    and writes that stage so far, kept as r.partial.kappa1e+05.h5 (not static, the stop recorded), beside the
+    finished 1e4 stage; one rank and a run without --resume are refused and change nothing; --resume resumes
+    that FIRE and ends static (recomputed residual, the floor carries the weight, f = k_n overlap at 1e5), with
+    the stop in its history and the stage's iterations before and after it counted once, and the partial file
+    gone."""
+    import signal
+    import time
+    common = [sys.executable, "-m", "nullstress", "pack", "--grains", "400", "--width", "20", "--seed", "5",
+              "--settle", "fire", "--stiffness", "1e5", "--from-stiffness", "1e4", "--stages", "all"]
+    out, log, part = tmp_path / "r.h5", tmp_path / "r.log", tmp_path / "r.partial.kappa1e+05.h5"
+    proc = subprocess.Popen([*common, "--np", "2", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not (log.exists() and "nullstress-stiffness kappa 100000" in log.read_text(errors="replace")):
+        assert proc.poll() is None and time.time() - t0 < 120, "the 1e5 stage never began"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode != 0 and "--resume goes on from it" in err
+    kept = sorted(q.name for q in tmp_path.iterdir())
+    assert kept == ["r.kappa1e+04.h5", "r.partial.kappa1e+05.h5"]
+    stage, stopped = io.read_network(tmp_path / kept[0]), io.read_network(part)
+    md = stopped.metadata
+    assert stage.max_residual() < FTOL and not stopped.max_residual() < FTOL   # minimised half-way
+    n_stop = md["partial_fire_iterations"]
+    assert md["partial_stage"] == 1e5 and md["stiffness"] == 1e5 and md["nprocs"] == 2 and 0 < n_stop
+    assert md["fire_stop_kappa"] == [1e5] and md["fire_stop_iterations"] == [n_stop]
+    assert md["stiffness_stages"] == [1e4] and md["stage_steps"] == stage.metadata["stage_steps"]
+    assert json.loads(subprocess.run([sys.executable, netcheck_path(), str(part)], capture_output=True,
+                                     text=True, check=True).stdout)["grains"] == 400
+    for extra, msg in ((["--np", "2"], "pass --resume"), (["--np", "1", "--resume"], "add --np 2")):
+        bad = subprocess.run([*common, *extra, "--out", str(out)], capture_output=True, text=True)
+        assert bad.returncode == 2 and msg in bad.stderr.strip().splitlines()[-1]
+        assert sorted(q.name for q in tmp_path.iterdir()) == kept   # nothing written or changed
+    subprocess.run([*common, "--np", "2", "--resume", "--out", str(out)], check=True, capture_output=True)
+    b = io.read_network(out)
+    mb = b.metadata
+    assert b.max_residual() < FTOL and abs(_floor_balance(b)) < 10 * FTOL
+    np.testing.assert_allclose(b.normal_forces, _mref(1e5) * b.overlaps, rtol=1e-6, atol=F_REST)
+    assert mb["continued_from_partial"] == 1 and mb["continued_from_file"] == str(part)
+    assert mb["fire_stop_kappa"] == [1e5] and mb["fire_stop_iterations"] == [n_stop]
+    assert mb["stiffness_stages"] == [1e4, 1e5] and mb["stage_steps"][0] == md["stage_steps"][0]
+    assert mb["stage_fire_iterations"][1] > n_stop and mb["lammps_steps"] == sum(mb["stage_steps"])
+    assert not part.exists() and (tmp_path / "r.kappa1e+04.h5").exists()
+
+
+@pytest.mark.lammps
+@pytest.mark.mpi
+def test_fire_out_of_its_budget_keeps_the_stage_so_far_for_a_larger_budget(tmp_path):
+    """A two-rank FIRE stage that runs out of --fire-maxiter is refused with its numbers, and that stage so far
+    is kept (r.partial.kappa1e+04.h5: the first stage, after the fall); --resume with the same budget is refused
+    before LAMMPS (the stage's budget counts its every FIRE), with a larger one it resumes that FIRE and ends
+    static, the stop and the whole stage's iterations recorded."""
+    common = [sys.executable, "-m", "nullstress", "pack", "--grains", "200", "--width", "14", "--seed", "2",
+              "--settle", "fire", "--stiffness", "1e5", "--from-stiffness", "1e4", "--stages", "all", "--np", "2",
+              "--out", str(tmp_path / "r.h5")]
+    first = subprocess.run([*common, "--fire-maxiter", "2000"], capture_output=True, text=True)
+    assert first.returncode != 0 and "FIRE stopped after 2000 iterations" in first.stderr.strip().splitlines()[-1]
+    part = tmp_path / "r.partial.kappa1e+04.h5"
+    md = io.read_network(part).metadata
+    assert md["partial_stage"] == 1e4 and md["partial_fire_iterations"] == 2000 and "stiffness_stages" not in md
+    assert md["fire_fall_steps"] > 0
+    same = subprocess.run([*common, "--fire-maxiter", "2000", "--resume"], capture_output=True, text=True)
+    assert same.returncode == 2 and "raise --fire-maxiter above 2000" in same.stderr.strip().splitlines()[-1]
+    subprocess.run([*common, "--fire-maxiter", "500000", "--resume"], check=True, capture_output=True)
+    b = io.read_network(tmp_path / "r.h5")
+    mb = b.metadata
+    assert b.max_residual() < FTOL and abs(_floor_balance(b)) < 10 * FTOL
+    assert mb["fire_stop_kappa"] == [1e4] and mb["fire_stop_iterations"] == [2000]
+    assert mb["stage_fire_iterations"][0] > 2000 and mb["fire_fall_steps"] == md["fire_fall_steps"]
+    assert mb["stiffness_stages"] == [1e4, 1e5] and mb["lammps_steps"] == sum(mb["stage_steps"])
+    assert io.read_network(tmp_path / "r.kappa1e+04.h5").max_residual() < FTOL and not part.exists()
 
 
 @pytest.fixture(scope="module")

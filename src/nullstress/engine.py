@@ -66,7 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, LammpsError, SettleError
+from .errors import InputError, LammpsError, SettleError, Terminated
 from .network import ContactNetwork
 
 __all__ = ["INPUTS", "Simulation", "SettleReport", "preload_mpi", "lammps_module", "lammps_version",
@@ -750,7 +750,12 @@ class Simulation:
 _SETTLE_RE = re.compile(r"^nullstress-settle step (\d+) phase (\d) ke_mgd (\S+) fmax_mg (\S+)")
 
 
-def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=None, timeout=None):
+#: seconds a stopped MPI pour is given to end its FIRE minimisation and write the stage so far (well inside the
+#: campaign runner's STOP_GRACE of 60 s, after which the whole process group is killed)
+HALT_WAIT = 30.0
+
+
+def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=None, timeout=None, stop_file=None):
     """Run ``mpirun -np P lmp -in lammps_inputs/SCRIPT -var ...`` and follow its log.
 
     Parameters
@@ -762,6 +767,11 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
         LAMMPS log file (the screen goes to ``/dev/null``).
     progress : callable(step, phase, ke_mgd, max_force_mg) or None
         Called for each settle chunk LAMMPS reports in its log.
+    stop_file : path or None
+        Passed to the script as ``stop_file`` (with ``stop_halt 1``). If this process is interrupted (Ctrl-C,
+        SIGTERM turned into an exception) while LAMMPS runs, the file is created and LAMMPS gets up to
+        :data:`HALT_WAIT` seconds to end by itself (``pour.lmp`` stops its FIRE minimisation within 100
+        iterations and writes the stage so far) before it is killed; the interruption is raised either way.
 
     Returns
     -------
@@ -774,6 +784,9 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
     """
     cmd = [str(mpirun_path()), "-np", str(int(nprocs)), str(lmp_path()), "-in", str(INPUTS / script),
            "-log", str(log), "-screen", "none", "-nocite", "-var", "inputs", str(INPUTS)]
+    if stop_file is not None:
+        Path(stop_file).unlink(missing_ok=True)
+        variables = {**variables, "stop_halt": 1, "stop_file": str(stop_file)}
     for k, v in variables.items():
         cmd += ["-var", str(k), _fmt(v)]
     env = dict(os.environ)
@@ -781,25 +794,33 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
     t0 = time.perf_counter()
     seen, last = 0, 0
     with mpi_process(cmd, env=env) as proc:
-        while True:
-            try:
-                proc.wait(timeout=0.3)
-                done = True
-            except subprocess.TimeoutExpired:
-                done = False
-            if Path(log).exists():
-                lines = Path(log).read_text(errors="replace").splitlines()
-                for ln in lines[seen:]:
-                    m = _SETTLE_RE.match(ln)
-                    if m:
-                        last = int(m.group(1))
-                        if progress is not None:
-                            progress(last, int(m.group(2)), float(m.group(3)), float(m.group(4)))
-                seen = len(lines)
-            if done:
-                break
-            if timeout is not None and time.perf_counter() - t0 > timeout:
-                raise LammpsError(f"mpirun did not finish within {timeout} s", script=script, stage="mpirun")
+        try:
+            while True:
+                try:
+                    proc.wait(timeout=0.3)
+                    done = True
+                except subprocess.TimeoutExpired:
+                    done = False
+                if Path(log).exists():
+                    lines = Path(log).read_text(errors="replace").splitlines()
+                    for ln in lines[seen:]:
+                        m = _SETTLE_RE.match(ln)
+                        if m:
+                            last = int(m.group(1))
+                            if progress is not None:
+                                progress(last, int(m.group(2)), float(m.group(3)), float(m.group(4)))
+                    seen = len(lines)
+                if done:
+                    break
+                if timeout is not None and time.perf_counter() - t0 > timeout:
+                    raise LammpsError(f"mpirun did not finish within {timeout} s", script=script, stage="mpirun")
+        except (KeyboardInterrupt, Terminated):
+            # interrupted (Ctrl-C, SIGTERM): ask LAMMPS to stop by itself first
+            if stop_file is not None and proc.poll() is None:
+                Path(stop_file).touch()
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=HALT_WAIT)
+            raise
     err = proc.stderr_text
     text = Path(log).read_text(errors="replace") if Path(log).exists() else ""
     errs = [ln for ln in text.splitlines() if ln.startswith("ERROR")]

@@ -76,7 +76,11 @@ def register(sub):
     p.add_argument("--resume", action="store_true",
                    help="with --stages all: if finished stage files of this same pour are there (an "
                         "interrupted or failed run keeps them), continue from the stiffest of them instead of "
-                        "pouring again, replacing the interrupted run's log; without them, pour as usual")
+                        "pouring again, replacing the interrupted run's log; without them, pour as usual. On "
+                        "several ranks a run stopped (Ctrl-C, SIGTERM) inside a FIRE minimisation also keeps that "
+                        "stage so far as FILE.partial.kappa<K>.h5 (not static): --resume then resumes its FIRE "
+                        "(velocities and FIRE's step restart; recorded as /metadata fire_stop_kappa, "
+                        "fire_stop_iterations)")
     p.add_argument("--np", type=positive_int, default=1, metavar="P", dest="nprocs",
                    help="MPI ranks (the mpich wheel's mpirun); default 1")
     p.add_argument("--dump", action="store_true",
@@ -101,6 +105,24 @@ def _progress_bar(max_steps):
 def stage_file(stem, kappa) -> Path:
     """``FILE.kappa<K>.h5`` of an earlier stage of a continuation written to ``FILE.h5`` (``--stages all``)."""
     return Path(f"{stem}.kappa{kappa:.0e}.h5")
+
+
+def partial_files(stem) -> list:
+    """``FILE.partial.kappa<K>.h5``: the stage a stopped ``--stages all`` run on several ranks was in, inside its
+    FIRE minimisation (not static), by kappa; ``--resume`` goes on from the stiffest."""
+    from ..errors import InputError
+    out = []
+    for f in Path(stem).parent.glob(Path(stem).name + ".partial.kappa*.h5"):
+        try:
+            out.append((float(f.name[len(Path(stem).name) + len(".partial.kappa"):-len(".h5")]), f))
+        except ValueError:
+            raise InputError(f"{f}: not a partial stage file of nullstress pack (FILE.partial.kappa<K>.h5); "
+                             f"move it away") from None
+    return [f for _, f in sorted(out)]
+
+
+def partial_file(stem, kappa) -> Path:
+    return Path(f"{stem}.partial.kappa{kappa:.0e}.h5")
 
 
 #: the protocol options of `pack` and their defaults: with --continue the protocol is the file's, so these
@@ -184,15 +206,24 @@ def run_pack(args):
             k0 = float(start.metadata["stiffness"])
             staged = [stage_file(stem, k) for k in ladder[:-1] if k > k0 * (1 + 1e-12)]
         done = [f for f in staged if f.exists()]
-        if done and args.resume and not args.overwrite:
-            start_path = done[-1]           # the stiffest finished stage of the interrupted run
-            start = io.read_network(start_path)
-            staged = staged[staged.index(start_path) + 1:]
-        elif done and not args.overwrite:
-            raise InputError(f"{done[-1]} exists (a finished stage of an earlier run): pass --resume to continue "
-                             f"from it, or --overwrite to pour again")
+        parts = partial_files(stem)
+        if (done or parts) and args.resume and not args.overwrite:
+            k_done = float(io.read_network(done[-1]).metadata["stiffness"]) if done else -1.0
+            part = [f for f in parts if float(io.read_network(f).metadata["partial_stage"]) > k_done * (1 + 1e-12)]
+            if part:   # stopped inside the FIRE of the stage after the stiffest finished one: resume that FIRE
+                start_path = part[-1]
+                start = io.read_network(start_path)
+                k_part = float(start.metadata["partial_stage"])
+                staged = [f for f, k in zip(staged, ladder) if k >= k_part * (1 - 1e-12)]
+            else:
+                start_path = done[-1]           # the stiffest finished stage of the interrupted run
+                start = io.read_network(start_path)
+                staged = staged[staged.index(start_path) + 1:]
+        elif (done or parts) and not args.overwrite:
+            raise InputError(f"{(done or parts)[-1]} exists (a stage of an earlier run): pass --resume to "
+                             f"continue from it, or --overwrite to pour again")
     if start is not None:   # is it a stage of this pour? (one line naming the file, before LAMMPS starts)
-        continuation_start(params, start, name=str(start_path))
+        continuation_start(params, start, name=str(start_path), nprocs=args.nprocs)
     # fail before spending LAMMPS time: the network, its LAMMPS log, the dumps and the stage files all
     # respect --overwrite (--resume replaces the interrupted run's log and dumps)
     out = check_outputs([args.out, *staged], args.overwrite)
@@ -241,13 +272,24 @@ def run_pack(args):
             def keep(kappa, network):   # a continuation's earlier packs, written as they come (on several
                 # ranks when LAMMPS ends or is stopped: until then they are in its dumps)
                 io.write_network(stage_file(stem, kappa), mark(network), overwrite=args.overwrite)
+
+            def keep_partial(kappa, network):   # stopped inside a FIRE: the stage so far replaces any older one
+                f = partial_file(stem, kappa)
+                io.write_network(f, mark(network), overwrite=True)
+                for old in partial_files(stem):
+                    if old != f:
+                        old.unlink(missing_ok=True)
+            if args.stages == "all" and args.overwrite:   # an earlier run's partial stage is not this run's
+                for old in partial_files(stem):
+                    old.unlink()
             net = mark(pour(params, log=stem.with_suffix(".log"), progress=update, nprocs=args.nprocs,
                             dumps=str(stem) if args.dump else None, stage_networks=keep if staged else None,
-                            start=start))
+                            start=start, partial_network=keep_partial if args.stages == "all" else None))
     except (KeyboardInterrupt, Terminated):
-        # an interrupted run keeps no partial file: its log and dumps would block the re-run without
-        # --overwrite. Finished stage files are whole static packs (written atomically): they stay, and
-        # --resume continues from them
+        # an interrupted run keeps no partial output of its own: its log and dumps would block the re-run
+        # without --overwrite. Finished stage files are whole static packs (written atomically), and so is the
+        # stage a stop ended inside its FIRE on several ranks (FILE.partial.kappa<K>.h5, not static): they
+        # stay, and --resume continues from them
         for side in (stem.with_suffix(".log"), *dumps):
             Path(side).unlink(missing_ok=True)
         _say_kept(staged, args)
@@ -258,6 +300,9 @@ def run_pack(args):
     finally:
         bar.close()
     io.write_network(out, net, overwrite=args.overwrite)
+    if args.stages == "all" and args.protocol == "bulk":   # the pour is whole: a stopped stage of it is done
+        for old in partial_files(stem):
+            old.unlink()
     s = network_summary(out)
     s["log"] = str(stem.with_suffix(".log"))
     if args.dump:
@@ -272,6 +317,10 @@ def run_pack(args):
 
 def _say_kept(staged, args):
     kept = [str(f) for f in staged if Path(f).exists()]
+    part = partial_files(Path(args.out).with_suffix("")) if args.stages == "all" else []
     if kept:
         print(f"nullstress pack: kept the finished stages {', '.join(kept)}; the same command with --resume "
               f"continues from the last", file=sys.stderr)
+    if part:
+        print(f"nullstress pack: kept the stage stopped inside its FIRE minimisation, {part[-1]} (not static); "
+              f"the same command with --resume goes on from it", file=sys.stderr)

@@ -243,6 +243,9 @@ class PourRecord:
     stages : one dict per stiffness stage: ``kappa``, ``steps`` (force evaluations of the stage), ``fire_iterations``
     fall_steps : steps of real dynamics before the first FIRE minimisation (``settle="fire"``), else 0
     python_s : wall time outside LAMMPS runs, or None
+    fire_stops : ``(kappa, fire_iterations)`` of every FIRE minimisation that was stopped and later resumed from a
+        partial file (:func:`pour`'s ``partial_network``): the stage and its iterations at the stop. A resumed
+        FIRE starts again with zero velocities and FIRE's initial time step and mixing (one reset of its state)
     """
 
     kn: float
@@ -255,6 +258,7 @@ class PourRecord:
     stages: tuple = ()
     fall_steps: int = 0
     python_s: float | None = None
+    fire_stops: tuple = ()
 
     def metadata(self, p: PourParams, lvars: dict | None = None) -> dict:
         lvars = lammps_variables(p) if lvars is None else lvars
@@ -283,6 +287,9 @@ class PourRecord:
             md["stiffness_stages"] = [float(s["kappa"]) for s in self.stages]
             md["stage_steps"] = [int(s["steps"]) for s in self.stages]
             md["stage_fire_iterations"] = [int(s.get("fire_iterations", 0)) for s in self.stages]
+        if self.fire_stops:   # FIRE minimisations stopped (the end of a sitting) and resumed from a partial file
+            md["fire_stop_kappa"] = [float(k) for k, _ in self.fire_stops]
+            md["fire_stop_iterations"] = [int(n) for _, n in self.fire_stops]
         if self.python_s is not None:
             md["python_time_s"] = float(self.python_s)
         return md
@@ -398,6 +405,10 @@ class ContinuationStart:
     kappa : float
     stages : tuple             the stages that made it (``kappa``, ``steps``, ``fire_iterations``)
     fall_steps : int           its fall before the first FIRE minimisation
+    partial : dict or None     a stage stopped inside its FIRE minimisation (a ``FILE.partial.kappa<K>.h5``):
+                               ``steps`` and ``fire_iterations`` of the stage at ``kappa`` so far; the
+                               continuation resumes that FIRE instead of raising kappa
+    fire_stops : tuple         ``(kappa, fire_iterations)`` of every earlier stop inside a FIRE (PourRecord)
     """
 
     network: ContactNetwork
@@ -405,18 +416,24 @@ class ContinuationStart:
     kappa: float
     stages: tuple
     fall_steps: int
+    partial: dict | None = None
+    fire_stops: tuple = ()
 
 
 #: the value a ``param_*`` that a file does not record had when it was written (options added later)
 _UNRECORDED = {"sort_every": 0}
 
 
-def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the start pack") -> ContinuationStart:
+def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the start pack",
+                       nprocs: int | None = None) -> ContinuationStart:
     """Check that ``start`` is the static pack of an earlier stage of ``p``'s continuation and say where.
 
     ``start`` must be a frictionless pour (a frictional pack's tangential springs would be lost in the file),
     without fixed grains, at a kappa on ``p``'s ladder below ``p.stiffness``, made with the same protocol as
     that stage (:func:`stage_params`: every ``param_*`` of its metadata equal, budgets aside).
+
+    A partial file (``/metadata/partial_stage``: a stage stopped inside its FIRE on several ranks) may be at any
+    stage of the ladder, the last too; it resumes only on several ranks (``nprocs``, when given, must be > 1).
 
     Raises
     ------
@@ -436,8 +453,17 @@ def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the st
                          f"a pour on a flat floor")
     kappa = float(md["stiffness"])
     ladder = stiffness_ladder(p)
-    hits = [i for i, k in enumerate(ladder[:-1]) if abs(k - kappa) <= 1e-9 * k]
+    partial = md.get("partial_stage") is not None   # a stage stopped inside its FIRE: any stage, the last too
+    if partial and p.settle != "fire":
+        raise InputError(f"{name}: a stage stopped inside its FIRE minimisation resumes only with --settle fire")
+    if partial and nprocs == 1:   # (pour.lmp's resume_fire; the in-process settle has no such branch)
+        raise InputError(f"{name}: a stage stopped inside its FIRE minimisation on several ranks resumes on "
+                         f"several ranks: add --np {int(md.get('nprocs', 2))} (the ranks it ran on)")
+    hits = [i for i, k in enumerate(ladder if partial else ladder[:-1]) if abs(k - kappa) <= 1e-9 * k]
     if not hits:
+        if partial:
+            raise InputError(f"{name}: a FIRE stopped at kappa {kappa:g}, which is not a stage of this "
+                             f"continuation ({', '.join(f'{k:g}' for k in ladder)}); expected the same command")
         raise InputError(f"{name}: its kappa {kappa:g} is not an earlier stage of this continuation "
                          f"({', '.join(f'{k:g}' for k in ladder)}); expected one of "
                          f"{', '.join(f'{k:g}' for k in ladder[:-1])} below --stiffness {p.stiffness:g}")
@@ -451,13 +477,20 @@ def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the st
         if not same:
             raise InputError(f"{name}: poured with {key} = {have!r}, this continuation needs {key} = {value!r}; "
                              f"expected a stage of the same pour (or drop the option that changes {key})")
-    ks = [float(k) for k in md.get("stiffness_stages", [kappa])]
-    steps = [int(x) for x in md.get("stage_steps", [md.get("lammps_steps", 0)])]
+    ks = [float(k) for k in md.get("stiffness_stages", [] if partial else [kappa])]
+    steps = [int(x) for x in md.get("stage_steps", [] if partial else [md.get("lammps_steps", 0)])]
     fire = md.get("stage_fire_iterations")
     if fire is None:   # files written before stage_fire_iterations: the total on the last stage
-        fire = [0] * (len(ks) - 1) + [int(md.get("fire_iterations", 0))]
+        fire = [0] * (len(ks) - 1) + [int(md.get("fire_iterations", 0))] if ks else []
     stages = tuple({"kappa": k, "steps": n, "fire_iterations": int(f)} for k, n, f in zip(ks, steps, fire))
-    return ContinuationStart(start, hits[0], kappa, stages, int(md.get("fire_fall_steps", 0)))
+    stops = tuple((float(k), int(n)) for k, n in zip(md.get("fire_stop_kappa", []),
+                                                     md.get("fire_stop_iterations", [])))
+    part = ({"steps": int(md["partial_steps"]), "fire_iterations": int(md["partial_fire_iterations"])}
+            if partial else None)
+    if part and part["fire_iterations"] >= p.fire_maxiter:   # (the budget of a stage counts its every FIRE)
+        raise InputError(f"{name}: its stage has had {part['fire_iterations']} FIRE iterations, its whole budget "
+                         f"--fire-maxiter {p.fire_maxiter}: raise --fire-maxiter above {part['fire_iterations']}")
+    return ContinuationStart(start, hits[0], kappa, stages, int(md.get("fire_fall_steps", 0)), part, stops)
 
 
 def stage_params(p: PourParams, kappa: float) -> PourParams:
@@ -490,7 +523,7 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
     from .. import engine
     p = (params or PourParams(**kw)).validated()
     lvars = lammps_variables(p)
-    st = None if start is None else continuation_start(p, start)
+    st = None if start is None else continuation_start(p, start, nprocs=1)
     t0 = time.perf_counter()
     sim = engine.Simulation(log=log)
     try:
@@ -540,6 +573,9 @@ def _mark_continued(md: dict, st: "ContinuationStart | None") -> None:
     if st is not None:
         md["continued_from_stiffness"] = float(st.kappa)
         md["continued_from_steps"] = int(sum(s_["steps"] for s_ in st.stages))
+        if st.partial is not None:   # from inside that stage's FIRE (a partial file), not from its static pack
+            md["continued_from_partial"] = 1
+            md["continued_from_steps"] += int(st.partial["steps"])
 
 
 def load_session(network: ContactNetwork, *, restart=None, log=None, phase: int = 2, max_steps=None):
@@ -569,7 +605,7 @@ def load_session(network: ContactNetwork, *, restart=None, log=None, phase: int 
 
 
 def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: int = 1, dumps=None,
-         stage_networks=None, start: ContactNetwork | None = None, **kw) -> ContactNetwork:
+         stage_networks=None, start: ContactNetwork | None = None, partial_network=None, **kw) -> ContactNetwork:
     """Pour and settle a pack in LAMMPS; return its contact network.
 
     Parameters
@@ -590,7 +626,13 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
         Continue ``params``'s stiffness continuation from this static pack of one of its earlier stages
         (:func:`continuation_start`; e.g. a ``FILE.kappa<K>.h5`` of an interrupted ``--stages all`` run) instead
         of pouring. The result records ``continued_from_stiffness``; on one rank LAMMPS starts from the
-        file's positions, so it is the same protocol but not bit for bit the uninterrupted run.
+        file's positions, so it is the same protocol but not bit for bit the uninterrupted run. A partial
+        file (``partial_network``) resumes the FIRE minimisation of its stage.
+    partial_network : callable(kappa, ContactNetwork) or None
+        ``settle="fire"`` on several ranks: if this pour is stopped (Ctrl-C, SIGTERM) inside a FIRE
+        minimisation, LAMMPS ends it within 100 iterations and this receives the stage so far (not static;
+        ``/metadata/partial_stage``), before the interruption is raised. Given as ``start``, it resumes that
+        FIRE with the rest of the stage's ``fire_maxiter`` (``PourRecord.fire_stops`` records every stop).
 
     Returns
     -------
@@ -606,7 +648,7 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     lvars = lammps_variables(p)
     if int(nprocs) < 1:
         raise InputError(f"--np {nprocs}: expected a number of MPI ranks >= 1")
-    st = None if start is None else continuation_start(p, start)
+    st = None if start is None else continuation_start(p, start, nprocs=int(nprocs))
     tmpdir = tempfile.TemporaryDirectory(prefix="nullstress-pour-")
     try:
         logp = Path(log) if log else Path(tmpdir.name) / "log.lammps"
@@ -616,7 +658,8 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
                 if dumps:
                     s.sim.write_dumps(dumps)
                 return s.network
-        return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0, stage_networks, st)
+        return _pour_mpi(p, lvars, logp, progress, dumps, int(nprocs), tmpdir.name, t0, stage_networks, st,
+                         partial_network)
     finally:
         tmpdir.cleanup()
 
@@ -649,10 +692,26 @@ def _mpi_log(p, text, lvars, st):
         if p.settle == "fire" else 0
     prior = ()
     if st is not None:   # the start's own stages come first; laws[0] is the start's contact law
-        prior, fall, laws = st.stages, st.fall_steps, laws[1:]
+        prior, fall = st.stages, st.fall_steps
+        if st.partial is None:
+            laws = laws[1:]
+        elif stages:     # a resumed FIRE (laws[0] is its stage's law): the stage's steps before the stop count
+            stages[0] = {**stages[0], "steps": stages[0]["steps"] + st.partial["steps"],
+                         "fire_iterations": stages[0]["fire_iterations"] + st.partial["fire_iterations"]}
     marks = re.findall(r"^nullstress-stage-dumps kappa (\S+) prefix (\S+)", text, re.M)
-    return {"laws": laws, "final_law": final_law, "stages": list(prior) + stages, "prior": prior, "fall": fall,
-            "marks": marks}
+    out = {"laws": laws, "final_law": final_law, "stages": list(prior) + stages, "prior": prior, "fall": fall,
+           "marks": marks, "stops": () if st is None else st.fire_stops, "partial": None}
+    # stopped inside a FIRE (the stop file): the stage so far, counted from the last finished stage (or from
+    # the stop this run resumed, if it is still that stage)
+    mp = re.search(r"^nullstress-partial kappa (\S+) step (\d+) fire_iterations (\d+)", text, re.M)
+    md = re.search(r"^nullstress-partial-dumps kappa \S+ prefix (\S+)", text, re.M)
+    if mp and md:
+        steps_k, fire_k = int(mp.group(2)) - last, int(mp.group(3))
+        if st is not None and st.partial is not None and not stages:
+            steps_k, fire_k = steps_k + st.partial["steps"], fire_k + st.partial["fire_iterations"]
+        out["partial"] = {"kappa": float(mp.group(1)), "steps": steps_k, "fire_iterations": fire_k,
+                          "prefix": md.group(1), "law": laws[len(stages)]}
+    return out
 
 
 def _mpi_pack(prefix, p, metadata, what) -> ContactNetwork:
@@ -679,7 +738,8 @@ def _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st):
         st_k = tuple(log["stages"][:len(prior) + k + 1])
         kn_k, kt_k, dt_k = log["laws"][k]
         rec_k = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in st_k),
-                           os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, log["fall"])
+                           os.path.getmtime(pre + ".atoms.dump") - t_wall, version, nprocs, st_k, log["fall"],
+                           fire_stops=tuple(log["stops"]))
         md_k = rec_k.metadata(pk)
         md_k["stage_of"] = float(p.stiffness)
         _mark_continued(md_k, st)
@@ -687,7 +747,34 @@ def _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st):
                                                       f"static in LAMMPS"))
 
 
-def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None):
+def _mpi_partial(p, log, nprocs, t_wall, version, partial_network, st):
+    """The stage LAMMPS was stopped in, inside its FIRE minimisation (``nullstress-partial`` in the log), handed
+    to ``partial_network(kappa, network)``: not static, its metadata that of the stage's pour (:func:`stage_params`)
+    with ``partial_stage`` (its kappa), ``partial_steps`` and ``partial_fire_iterations`` (the stage so far) and
+    the stop among ``fire_stop_*``; :func:`continuation_start` resumes it."""
+    import os
+
+    from .. import io
+    part = log["partial"]
+    kappa = part["kappa"]
+    done = tuple(log["stages"])
+    stops = tuple(log["stops"]) + ((kappa, part["fire_iterations"]),)
+    kn_k, kt_k, dt_k = part["law"]
+    rec = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in done) + part["steps"],
+                     os.path.getmtime(part["prefix"] + ".atoms.dump") - t_wall, version, nprocs, done, log["fall"],
+                     fire_stops=stops)
+    md = rec.metadata(stage_params(p, kappa))
+    md.update({"stage_of": float(p.stiffness), "partial_stage": kappa, "partial_steps": int(part["steps"]),
+               "partial_fire_iterations": int(part["fire_iterations"])})
+    _mark_continued(md, st)
+    pre = part["prefix"]
+    net = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
+                               gravity=p.gravity, dim=p.dim)
+    partial_network(kappa, net.replace(metadata=md))
+
+
+def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None,
+              partial_network=None):
     from .. import engine
     prefix = dumps or str(Path(tmp) / "pack")
     stage_prefix = str(Path(tmp) / "stage")   # the earlier stages' dumps (stage_dumps 1), read back below
@@ -696,6 +783,10 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
     if st is not None:   # pour.lmp's from_data branch: load the start pack, raise kappa from there
         extra = {**engine.write_data_file(st.network, Path(tmp) / "start.data"), "from_data": 1,
                  "start_kappa": st.kappa}
+        if st.partial is not None:   # ... or FIRE again at its kappa, with what is left of the stage's budget
+            extra.update(resume_fire=1, fire_maxiter=max(1, int(p.fire_maxiter) - st.partial["fire_iterations"]))
+    if partial_network is not None and p.settle == "fire":   # a stop ends FIRE and writes the stage so far
+        extra.update(partial_prefix=str(Path(tmp) / "partial"))
     with engine.Simulation() as sim:
         version = sim.version
     try:
@@ -703,15 +794,22 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
                                                   **({"stage_dumps": 1, "stage_prefix": stage_prefix}
                                                      if stage_networks else {}),
                                                   **extra},
-                                         logp, progress=progress)
+                                         logp, progress=progress,
+                                         stop_file=Path(tmp) / "stop" if "partial_prefix" in extra else None)
     except BaseException:
         # interrupted (a signal, a timeout) or failed after some stages: the stages LAMMPS finished are whole
         # static packs in their dumps, which live in ``tmp`` and would go with it. Hand them on as a run that
-        # ends normally does (``nullstress pack --stages all`` writes them, and --resume continues from there)
-        text = Path(logp).read_text(errors="replace") if stage_networks is not None and Path(logp).exists() else ""
-        if "nullstress-stage-dumps" in text:   # (no finished stage, nothing to keep)
+        # ends normally does (``nullstress pack --stages all`` writes them, and --resume continues from there),
+        # and the stage a stop ended inside its FIRE, as a partial file to resume from
+        keeping = stage_networks is not None or partial_network is not None
+        text = Path(logp).read_text(errors="replace") if keeping and Path(logp).exists() else ""
+        if "nullstress-stage-dumps" in text or "nullstress-partial-dumps" in text:   # (else nothing to keep)
             try:
-                _mpi_stage_networks(p, _mpi_log(p, text, lvars, st), nprocs, t_wall, version, stage_networks, st)
+                log = _mpi_log(p, text, lvars, st)
+                if stage_networks is not None:
+                    _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st)
+                if partial_network is not None and log["partial"] is not None:
+                    _mpi_partial(p, log, nprocs, t_wall, version, partial_network, st)
             except Exception as e:   # never hide why the run stopped
                 import warnings
                 warnings.warn(f"the finished stages of the interrupted run could not be kept: {e}", RuntimeWarning)
@@ -720,12 +818,12 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
     log = _mpi_log(p, text, lvars, st)
     kn, kt, dt = log["final_law"]
     stages, fall = log["stages"], log["fall"]
-    steps += sum(s_["steps"] for s_ in log["prior"])
+    steps += sum(s_["steps"] for s_ in log["prior"]) + (st.partial["steps"] if st and st.partial else 0)
     ver = re.search(r"^LAMMPS \((.*)\)", text, re.M)
     if stage_networks is not None:
         _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st)
-    md = PourRecord(kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs, tuple(stages), fall).metadata(
-        p, lvars)
+    md = PourRecord(kn, kt, dt, steps, time.perf_counter() - t0, version, nprocs, tuple(stages), fall,
+                    fire_stops=tuple(log["stops"])).metadata(p, lvars)
     if ver:
         md["lammps_version_string"] = ver.group(1)
     _mark_continued(md, st)
