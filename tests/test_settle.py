@@ -246,6 +246,9 @@ def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_
     assert md["stiffness_stages"] == [1e4] and md["stage_steps"] == stage.metadata["stage_steps"]
     assert json.loads(subprocess.run([sys.executable, netcheck_path(), str(part)], capture_output=True,
                                      text=True, check=True).stdout)["grains"] == 400
+    info = json.loads(subprocess.run([sys.executable, "-m", "nullstress", "info", str(part), "--json"],
+                                     capture_output=True, text=True, check=True).stdout)
+    assert info["static"] is False and info["partial_stage"] == 1e5   # what `nullstress info` tells a user
     for extra, msg in ((["--np", "2"], "pass --resume"), (["--np", "1", "--resume"], "add --np 2")):
         bad = subprocess.run([*common, *extra, "--out", str(out)], capture_output=True, text=True)
         assert bad.returncode == 2 and msg in bad.stderr.strip().splitlines()[-1]

@@ -13,9 +13,12 @@ def network_summary(path) -> dict:
     s = {"file": str(path)}
     s.update(net.summary())
     md = net.metadata
-    for k in ("protocol", "friction", "stiffness", "seed", "lammps_steps", "wall_time_s"):
+    for k in ("protocol", "friction", "stiffness", "seed", "lammps_steps", "wall_time_s", "partial_stage",
+              "partial_fire_iterations", "fire_stop_iterations"):
         if k in md:
             s[k] = md[k]
+    if "partial_stage" in md:   # FILE.partial.kappa<K>.h5: a stage stopped inside its FIRE (docs/format.md)
+        s["static"] = False
     sup = io.read_support(path)
     if sup is not None:
         s["support_rule"] = sup.rule
