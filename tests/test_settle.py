@@ -189,10 +189,10 @@ def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path, ranks):
     proc.send_signal(signal.SIGTERM)
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode != 0
-    # on two ranks the signal may come inside a FIRE, whose stage so far is kept too (its own test below); it is
+    # the signal may come inside a FIRE, whose stage so far is kept too (its own test below); it is
     # removed here, so that --resume goes on from the stiffest finished stage, as from a stop outside FIRE
     partial = sorted(run.glob("r.partial.kappa*.h5"))
-    assert len(partial) <= (ranks > 1)
+    assert len(partial) <= 1
     for q in partial:
         q.unlink()
     kept = sorted(q.name for q in run.iterdir())
@@ -214,20 +214,21 @@ def test_interrupted_continuation_keeps_its_stages_and_resumes(tmp_path, ranks):
 
 
 @pytest.mark.lammps
-@pytest.mark.mpi
-def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_path):
-    """SIGTERM while the kappa = 1e5 stage minimises on two ranks: LAMMPS ends its FIRE within 100 iterations
-    and writes that stage so far, kept as r.partial.kappa1e+05.h5 (not static, the stop recorded), beside the
-    finished 1e4 stage; one rank and a run without --resume are refused and change nothing; --resume resumes
-    that FIRE and ends static (recomputed residual, the floor carries the weight, f = k_n overlap at 1e5), with
-    the stop in its history and the stage's iterations before and after it counted once, and the partial file
-    gone."""
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_path, ranks):
+    """SIGTERM while the kappa = 1e5 stage minimises: LAMMPS ends its FIRE within 100 iterations and that stage
+    so far is kept as r.partial.kappa1e+05.h5 (not static, the stop recorded; on two ranks pour.lmp writes its
+    dumps, on one Python extracts it), beside the finished 1e4 stage; a run without --resume is refused and
+    changes nothing; --resume resumes that FIRE and ends static (recomputed residual, the floor carries the
+    weight, f = k_n overlap at 1e5), with the stop in its history and the stage's iterations before and after
+    it counted once, and the partial file gone."""
     import signal
     import time
     common = [sys.executable, "-m", "nullstress", "pack", "--grains", "400", "--width", "20", "--seed", "5",
-              "--settle", "fire", "--stiffness", "1e5", "--from-stiffness", "1e4", "--stages", "all"]
+              "--settle", "fire", "--stiffness", "1e5", "--from-stiffness", "1e4", "--stages", "all",
+              "--np", str(ranks)]
     out, log, part = tmp_path / "r.h5", tmp_path / "r.log", tmp_path / "r.partial.kappa1e+05.h5"
-    proc = subprocess.Popen([*common, "--np", "2", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([*common, "--out", str(out)], stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while not (log.exists() and "nullstress-stiffness kappa 100000" in log.read_text(errors="replace")):
         assert proc.poll() is None and time.time() - t0 < 120, "the 1e5 stage never began"
@@ -241,7 +242,7 @@ def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_
     md = stopped.metadata
     assert stage.max_residual() < FTOL and not stopped.max_residual() < FTOL   # minimised half-way
     n_stop = md["partial_fire_iterations"]
-    assert md["partial_stage"] == 1e5 and md["stiffness"] == 1e5 and md["nprocs"] == 2 and 0 < n_stop
+    assert md["partial_stage"] == 1e5 and md["stiffness"] == 1e5 and md["nprocs"] == ranks and 0 < n_stop
     assert md["fire_stop_kappa"] == [1e5] and md["fire_stop_iterations"] == [n_stop]
     assert md["stiffness_stages"] == [1e4] and md["stage_steps"] == stage.metadata["stage_steps"]
     assert json.loads(subprocess.run([sys.executable, netcheck_path(), str(part)], capture_output=True,
@@ -249,11 +250,10 @@ def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_
     info = json.loads(subprocess.run([sys.executable, "-m", "nullstress", "info", str(part), "--json"],
                                      capture_output=True, text=True, check=True).stdout)
     assert info["static"] is False and info["partial_stage"] == 1e5   # what `nullstress info` tells a user
-    for extra, msg in ((["--np", "2"], "pass --resume"), (["--np", "1", "--resume"], "add --np 2")):
-        bad = subprocess.run([*common, *extra, "--out", str(out)], capture_output=True, text=True)
-        assert bad.returncode == 2 and msg in bad.stderr.strip().splitlines()[-1]
-        assert sorted(q.name for q in tmp_path.iterdir()) == kept   # nothing written or changed
-    subprocess.run([*common, "--np", "2", "--resume", "--out", str(out)], check=True, capture_output=True)
+    bad = subprocess.run([*common, "--out", str(out)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "pass --resume" in bad.stderr.strip().splitlines()[-1]
+    assert sorted(q.name for q in tmp_path.iterdir()) == kept   # nothing written or changed
+    subprocess.run([*common, "--resume", "--out", str(out)], check=True, capture_output=True)
     b = io.read_network(out)
     mb = b.metadata
     assert b.max_residual() < FTOL and abs(_floor_balance(b)) < 10 * FTOL
@@ -266,15 +266,15 @@ def test_pour_stopped_inside_its_fire_keeps_the_stage_so_far_and_resumes_it(tmp_
 
 
 @pytest.mark.lammps
-@pytest.mark.mpi
-def test_fire_out_of_its_budget_keeps_the_stage_so_far_for_a_larger_budget(tmp_path):
-    """A two-rank FIRE stage that runs out of --fire-maxiter is refused with its numbers, and that stage so far
-    is kept (r.partial.kappa1e+04.h5: the first stage, after the fall); --resume with the same budget is refused
-    before LAMMPS (the stage's budget counts its every FIRE), with a larger one it resumes that FIRE and ends
-    static, the stop and the whole stage's iterations recorded."""
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_fire_out_of_its_budget_keeps_the_stage_so_far_for_a_larger_budget(tmp_path, ranks):
+    """A FIRE stage that runs out of --fire-maxiter is refused with its numbers, and that stage so far is kept
+    (r.partial.kappa1e+04.h5: the first stage, after the fall); --resume with the same budget is refused before
+    LAMMPS (the stage's budget counts its every FIRE), with a larger one it resumes that FIRE and ends static,
+    the stop and the whole stage's iterations recorded."""
     common = [sys.executable, "-m", "nullstress", "pack", "--grains", "200", "--width", "14", "--seed", "2",
-              "--settle", "fire", "--stiffness", "1e5", "--from-stiffness", "1e4", "--stages", "all", "--np", "2",
-              "--out", str(tmp_path / "r.h5")]
+              "--settle", "fire", "--stiffness", "1e5", "--from-stiffness", "1e4", "--stages", "all",
+              "--np", str(ranks), "--out", str(tmp_path / "r.h5")]
     first = subprocess.run([*common, "--fire-maxiter", "2000"], capture_output=True, text=True)
     assert first.returncode != 0 and "FIRE stopped after 2000 iterations" in first.stderr.strip().splitlines()[-1]
     part = tmp_path / "r.partial.kappa1e+04.h5"

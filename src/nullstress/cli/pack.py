@@ -76,8 +76,8 @@ def register(sub):
     p.add_argument("--resume", action="store_true",
                    help="with --stages all: if finished stage files of this same pour are there (an "
                         "interrupted or failed run keeps them), continue from the stiffest of them instead of "
-                        "pouring again, replacing the interrupted run's log; without them, pour as usual. On "
-                        "several ranks a run stopped (Ctrl-C, SIGTERM) inside a FIRE minimisation also keeps that "
+                        "pouring again, replacing the interrupted run's log; without them, pour as usual. A run "
+                        "stopped (Ctrl-C, SIGTERM) inside a FIRE minimisation, or out of its FIRE budget, also keeps that "
                         "stage so far as FILE.partial.kappa<K>.h5 (not static): --resume then resumes its FIRE "
                         "(velocities and FIRE's step restart; recorded as /metadata fire_stop_kappa, "
                         "fire_stop_iterations)")
@@ -108,7 +108,7 @@ def stage_file(stem, kappa) -> Path:
 
 
 def partial_files(stem) -> list:
-    """``FILE.partial.kappa<K>.h5``: the stage a stopped ``--stages all`` run on several ranks was in, inside its
+    """``FILE.partial.kappa<K>.h5``: the stage a stopped ``--stages all`` run was in, inside its
     FIRE minimisation (not static), by kappa; ``--resume`` goes on from the stiffest."""
     from ..errors import InputError
     out = []
@@ -223,7 +223,7 @@ def run_pack(args):
             raise InputError(f"{(done or parts)[-1]} exists (a stage of an earlier run): pass --resume to "
                              f"continue from it, or --overwrite to pour again")
     if start is not None:   # is it a stage of this pour? (one line naming the file, before LAMMPS starts)
-        continuation_start(params, start, name=str(start_path), nprocs=args.nprocs)
+        continuation_start(params, start, name=str(start_path))
     # fail before spending LAMMPS time: the network, its LAMMPS log, the dumps and the stage files all
     # respect --overwrite (--resume replaces the interrupted run's log and dumps)
     out = check_outputs([args.out, *staged], args.overwrite)
@@ -288,7 +288,7 @@ def run_pack(args):
     except (KeyboardInterrupt, Terminated):
         # an interrupted run keeps no partial output of its own: its log and dumps would block the re-run
         # without --overwrite. Finished stage files are whole static packs (written atomically), and so is the
-        # stage a stop ended inside its FIRE on several ranks (FILE.partial.kappa<K>.h5, not static): they
+        # stage a stop ended inside its FIRE (FILE.partial.kappa<K>.h5, not static): they
         # stay, and --resume continues from them
         for side in (stem.with_suffix(".log"), *dumps):
             Path(side).unlink(missing_ok=True)

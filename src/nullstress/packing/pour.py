@@ -328,7 +328,8 @@ class PourSession:
         return iter((self.sim, self.network, self.report))
 
 
-def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "ContinuationStart | None" = None):
+def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "ContinuationStart | None" = None,
+                on_partial=None):
     """Settle the pour set up in ``sim`` (``pack_setup.lmp`` run) by ``p.settle``, through every stiffness stage.
 
     ``md``: :meth:`Simulation.settle` (fall, viscous, static test). ``fire``: ``fire_switch`` of the fall phase
@@ -339,7 +340,12 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
     ``on_stage(kappa, report, stages, fall_steps)`` is called after every stage but the last, in the static
     state of that stage (e.g. to keep the intermediate packs of a continuation, :func:`pour_session`).
     With ``start`` (:func:`continuation_start`, its pack loaded in ``sim``) the stages up to ``start.index``
-    are the start's own and the settle begins by raising kappa to the next one.
+    are the start's own and the settle begins by raising kappa to the next one; a partial ``start`` (a stage
+    stopped inside its FIRE) is already at its stage's kappa, and the settle begins by that stage's FIRE, with
+    what is left of its ``fire_maxiter``. ``on_partial(kappa, stages, fall, steps, fire_iterations)`` is called
+    in the state where a FIRE stopped, by a signal (Ctrl-C, SIGTERM: the stop file ends it within 100
+    iterations) or out of its budget, before the interruption or the :class:`SettleError` is raised:
+    ``steps`` and ``fire_iterations`` are that stage's so far.
 
     Returns ``(SettleReport, stages, fall_steps)``; the steps of ``stages`` count from the start of ``sim``.
 
@@ -349,10 +355,11 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
         A stage is not static within its budget, or FIRE stops above ``ftol`` (its numbers in the message).
     """
     from .. import engine
-    from ..errors import SettleError
+    from ..errors import SettleError, Terminated
     stages, fall = [], 0
     ladder = stiffness_ladder(p)
-    first = 0 if start is None else start.index + 1
+    resume = start is not None and start.partial is not None
+    first = 0 if start is None else start.index + (0 if resume else 1)
     if start is not None:
         fall = start.fall_steps
     for i, kappa in enumerate(ladder):
@@ -360,10 +367,11 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
             continue
         s0 = sim.step
         fire_it = 0
-        if i > 0:
+        before = start.partial if resume and i == first else {"steps": 0, "fire_iterations": 0}
+        if i > 0 and not (resume and i == first):
             sim.set_stiffness(kappa)
         if p.settle == "fire":
-            if i == 0:
+            if i == 0 and not resume:
                 fall = int(math.ceil(p.fire_switch * sim.number("fall_steps")))
                 chunk = int(sim.number("chunk"))
                 done = 0
@@ -373,18 +381,39 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
                     done += n
                     if progress is not None:
                         progress(sim.step, 1, sim.number("kerel"), sim.number("frel"))
-            sim.run_file(engine.INPUTS / "settle_fire.lmp", stage="fire")
+            budget = int(p.fire_maxiter) - before["fire_iterations"]   # the stage's budget counts its every FIRE
+            sim.commands(["variable fire_maxiter delete", f"variable fire_maxiter index {budget}"], "fire")
+
+            def stopped():   # the state where this FIRE stopped, handed on (the stage so far)
+                if on_partial is not None:
+                    sim.command("run 0", "partial")
+                    on_partial(float(kappa), tuple(stages), fall, before["steps"] + int(sim.step - s0),
+                               before["fire_iterations"] + int(sim.number("fire_iter")))
+            f0 = sim.step
+            try:
+                sim.run_file(engine.INPUTS / "settle_fire.lmp", stage="fire")
+            except (KeyboardInterrupt, Terminated):
+                # raised as LAMMPS returned: if it had started this FIRE, the stop file ended it and the script
+                # went on to its end (the dynamics force field back)
+                if sim.has_variable("fire_start") and sim.number("fire_start") >= f0:
+                    stopped()
+                raise
+            finally:
+                sim.commands(["variable fire_maxiter delete", f"variable fire_maxiter index {int(p.fire_maxiter)}"],
+                             "fire")
             fire_it = int(sim.number("fire_iter"))
             fm = sim.number("fire_fmax")
             if not fm < p.ftol:
-                raise SettleError(f"FIRE stopped after {fire_it} iterations at kappa {kappa:g} with max |net force| "
-                                  f"= {fm:.3g} m g (needed < {p.ftol:g}): raise --fire-maxiter (now {p.fire_maxiter}), "
-                                  f"or use --settle md")
+                stopped()
+                raise SettleError(f"FIRE stopped after {before['fire_iterations'] + fire_it} iterations at kappa "
+                                  f"{kappa:g} with max |net force| = {fm:.3g} m g (needed < {p.ftol:g}): raise "
+                                  f"--fire-maxiter (now {p.fire_maxiter}), or use --settle md")
             sim.restart_settle(phase=3, extra_steps=p.max_steps)
         elif i > 0:
             sim.restart_settle(phase=2, extra_steps=p.max_steps)
         rep = sim.settle(progress=progress)
-        stages.append({"kappa": float(kappa), "steps": int(sim.step - s0), "fire_iterations": fire_it})
+        stages.append({"kappa": float(kappa), "steps": before["steps"] + int(sim.step - s0),
+                       "fire_iterations": before["fire_iterations"] + fire_it})
         if on_stage is not None and i < len(ladder) - 1:
             on_stage(float(kappa), rep, tuple(stages), fall)
     return rep, stages, fall
@@ -424,16 +453,15 @@ class ContinuationStart:
 _UNRECORDED = {"sort_every": 0}
 
 
-def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the start pack",
-                       nprocs: int | None = None) -> ContinuationStart:
+def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the start pack") -> ContinuationStart:
     """Check that ``start`` is the static pack of an earlier stage of ``p``'s continuation and say where.
 
     ``start`` must be a frictionless pour (a frictional pack's tangential springs would be lost in the file),
     without fixed grains, at a kappa on ``p``'s ladder below ``p.stiffness``, made with the same protocol as
     that stage (:func:`stage_params`: every ``param_*`` of its metadata equal, budgets aside).
 
-    A partial file (``/metadata/partial_stage``: a stage stopped inside its FIRE on several ranks) may be at any
-    stage of the ladder, the last too; it resumes only on several ranks (``nprocs``, when given, must be > 1).
+    A partial file (``/metadata/partial_stage``: a stage stopped inside its FIRE) may be at any stage of the
+    ladder, the last too, and resumes on any number of ranks.
 
     Raises
     ------
@@ -456,9 +484,6 @@ def continuation_start(p: PourParams, start: ContactNetwork, name: str = "the st
     partial = md.get("partial_stage") is not None   # a stage stopped inside its FIRE: any stage, the last too
     if partial and p.settle != "fire":
         raise InputError(f"{name}: a stage stopped inside its FIRE minimisation resumes only with --settle fire")
-    if partial and nprocs == 1:   # (pour.lmp's resume_fire; the in-process settle has no such branch)
-        raise InputError(f"{name}: a stage stopped inside its FIRE minimisation on several ranks resumes on "
-                         f"several ranks: add --np {int(md.get('nprocs', 2))} (the ranks it ran on)")
     hits = [i for i, k in enumerate(ladder if partial else ladder[:-1]) if abs(k - kappa) <= 1e-9 * k]
     if not hits:
         if partial:
@@ -503,7 +528,7 @@ def stage_params(p: PourParams, kappa: float) -> PourParams:
 
 
 def pour_session(params: PourParams | None = None, *, log=None, progress=None, stage_networks=None,
-                 start: ContactNetwork | None = None, **kw) -> PourSession:
+                 start: ContactNetwork | None = None, partial_network=None, **kw) -> PourSession:
     """Pour and settle a pack in this process and keep the LAMMPS instance: the one in-process pour.
 
     Set-up (``pack_setup.lmp``), the insertion check, :func:`settle_pack`, the metadata record and the
@@ -513,7 +538,8 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
     continuation, with the metadata of the pour it is (:func:`stage_params`; ``/metadata/stage_of`` is the
     final kappa): one continuation to 1e6 from 1e4 then also gives the packs at 1e4 and 1e5.
     ``start``: continue the continuation from this static pack of one of its earlier stages
-    (:func:`continuation_start`) instead of pouring: its configuration is loaded and kappa raised from there.
+    (:func:`continuation_start`) instead of pouring: its configuration is loaded and kappa raised from there
+    (or, from a partial file, its stage's FIRE resumed). ``partial_network(kappa, network)``: see :func:`pour`.
 
     Raises
     ------
@@ -523,7 +549,7 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
     from .. import engine
     p = (params or PourParams(**kw)).validated()
     lvars = lammps_variables(p)
-    st = None if start is None else continuation_start(p, start, nprocs=1)
+    st = None if start is None else continuation_start(p, start)
     t0 = time.perf_counter()
     sim = engine.Simulation(log=log)
     try:
@@ -535,27 +561,37 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
         _check_inserted(int(sim.lmp.get_natoms()), p)
         t_set = time.perf_counter()
         prior = () if st is None else st.stages
-        prior_steps = sum(s_["steps"] for s_ in prior)
+        stops = () if st is None else st.fire_stops
+        # the start's steps: its finished stages, and the part of a stage it was stopped inside (partial)
+        prior_steps = sum(s_["steps"] for s_ in prior) + (st.partial["steps"] if st and st.partial else 0)
 
         def keep(kappa, rep_k, stages_k, fall_k):
             pk = stage_params(p, kappa)
             rec_k = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), prior_steps + rep_k.steps,
-                               time.perf_counter() - t0, sim.version, 1, prior + stages_k, fall_k)
+                               time.perf_counter() - t0, sim.version, 1, prior + stages_k, fall_k, fire_stops=stops)
             md_k = rec_k.metadata(pk)
             md_k["stage_of"] = float(p.stiffness)
             _mark_continued(md_k, st)
             stage_networks(kappa, sim.extract(metadata=md_k))
 
-        rep, stages, fall = settle_pack(sim, p, progress, on_stage=keep if stage_networks else None, start=st)
+        def keep_partial(kappa, stages_k, fall_k, steps_k, fire_k):
+            done = prior + stages_k
+            rec_k = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"),
+                               sum(s_["steps"] for s_ in done) + steps_k, time.perf_counter() - t0, sim.version, 1,
+                               done, fall_k, fire_stops=stops + ((kappa, fire_k),))
+            partial_network(kappa, sim.extract(metadata=_partial_metadata(p, kappa, rec_k, steps_k, fire_k, st)))
+
+        rep, stages, fall = settle_pack(sim, p, progress, on_stage=keep if stage_networks else None, start=st,
+                                        on_partial=keep_partial if partial_network and p.settle == "fire" else None)
         t_run = time.perf_counter()
         rec = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"), prior_steps + rep.steps, t_run - t0,
-                         sim.version, 1, prior + tuple(stages), fall)
+                         sim.version, 1, prior + tuple(stages), fall, fire_stops=stops)
         md = rec.metadata(p, lvars)
         net = sim.extract(metadata=md)
         t_end = time.perf_counter()
         # share of the time not spent in LAMMPS runs (set-up parsing, extraction, checks): benchmarks/pack.py
         rec = PourRecord(rec.kn, rec.kt, rec.dt, rec.steps, t_end - t0, rec.version, 1, rec.stages, fall,
-                         python_s=(t_set - t0) + (t_end - t_run))
+                         python_s=(t_set - t0) + (t_end - t_run), fire_stops=stops)
         md = rec.metadata(p, lvars)
         _mark_continued(md, st)
         exits = int(sim.number("visc_budget_exits")) if sim.has_variable("visc_budget_exits") else 0
@@ -629,10 +665,11 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
         file's positions, so it is the same protocol but not bit for bit the uninterrupted run. A partial
         file (``partial_network``) resumes the FIRE minimisation of its stage.
     partial_network : callable(kappa, ContactNetwork) or None
-        ``settle="fire"`` on several ranks: if this pour is stopped (Ctrl-C, SIGTERM) inside a FIRE
-        minimisation, LAMMPS ends it within 100 iterations and this receives the stage so far (not static;
-        ``/metadata/partial_stage``), before the interruption is raised. Given as ``start``, it resumes that
-        FIRE with the rest of the stage's ``fire_maxiter`` (``PourRecord.fire_stops`` records every stop).
+        ``settle="fire"``: if this pour is stopped (Ctrl-C, SIGTERM) inside a FIRE minimisation, LAMMPS ends it
+        within 100 iterations, and if a FIRE runs out of ``fire_maxiter``, this receives that stage so far (not
+        static; ``/metadata/partial_stage``) before the interruption or the error is raised. Given as
+        ``start``, it resumes that FIRE with the rest of the stage's ``fire_maxiter`` (``PourRecord.fire_stops``
+        records every stop). On several ranks ``pour.lmp`` writes it (label ``partial``), on one rank Python.
 
     Returns
     -------
@@ -648,13 +685,14 @@ def pour(params: PourParams | None = None, *, log=None, progress=None, nprocs: i
     lvars = lammps_variables(p)
     if int(nprocs) < 1:
         raise InputError(f"--np {nprocs}: expected a number of MPI ranks >= 1")
-    st = None if start is None else continuation_start(p, start, nprocs=int(nprocs))
+    st = None if start is None else continuation_start(p, start)
     tmpdir = tempfile.TemporaryDirectory(prefix="nullstress-pour-")
     try:
         logp = Path(log) if log else Path(tmpdir.name) / "log.lammps"
         t0 = time.perf_counter()
         if int(nprocs) == 1:
-            with pour_session(p, log=logp, progress=progress, stage_networks=stage_networks, start=start) as s:
+            with pour_session(p, log=logp, progress=progress, stage_networks=stage_networks, start=start,
+                              partial_network=partial_network) as s:
                 if dumps:
                     s.sim.write_dumps(dumps)
                 return s.network
@@ -747,6 +785,17 @@ def _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st):
                                                       f"static in LAMMPS"))
 
 
+def _partial_metadata(p, kappa, rec: PourRecord, steps, fire_iterations, st) -> dict:
+    """``/metadata`` of a stage stopped inside its FIRE (a partial file): that of the stage's pour
+    (:func:`stage_params`, ``rec`` holding the finished stages and every stop) with ``partial_stage`` (its kappa),
+    ``partial_steps`` and ``partial_fire_iterations`` (the stage so far); :func:`continuation_start` resumes it."""
+    md = rec.metadata(stage_params(p, kappa))
+    md.update({"stage_of": float(p.stiffness), "partial_stage": float(kappa), "partial_steps": int(steps),
+               "partial_fire_iterations": int(fire_iterations)})
+    _mark_continued(md, st)
+    return md
+
+
 def _mpi_partial(p, log, nprocs, t_wall, version, partial_network, st):
     """The stage LAMMPS was stopped in, inside its FIRE minimisation (``nullstress-partial`` in the log), handed
     to ``partial_network(kappa, network)``: not static, its metadata that of the stage's pour (:func:`stage_params`)
@@ -763,10 +812,7 @@ def _mpi_partial(p, log, nprocs, t_wall, version, partial_network, st):
     rec = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in done) + part["steps"],
                      os.path.getmtime(part["prefix"] + ".atoms.dump") - t_wall, version, nprocs, done, log["fall"],
                      fire_stops=stops)
-    md = rec.metadata(stage_params(p, kappa))
-    md.update({"stage_of": float(p.stiffness), "partial_stage": kappa, "partial_steps": int(part["steps"]),
-               "partial_fire_iterations": int(part["fire_iterations"])})
-    _mark_continued(md, st)
+    md = _partial_metadata(p, kappa, rec, part["steps"], part["fire_iterations"], st)
     pre = part["prefix"]
     net = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
                                gravity=p.gravity, dim=p.dim)
