@@ -77,8 +77,9 @@ def register(sub):
                    help="with --stages all: if finished stage files of this same pour are there (an "
                         "interrupted or failed run keeps them), continue from the stiffest of them instead of "
                         "pouring again, replacing the interrupted run's log; without them, pour as usual. A run "
-                        "stopped (Ctrl-C, SIGTERM) inside a FIRE minimisation, or out of its FIRE budget, also keeps that "
-                        "stage so far as FILE.partial.kappa<K>.h5 (not static): --resume then resumes its FIRE "
+                        "stopped (Ctrl-C, SIGTERM) inside a FIRE minimisation, or out of its FIRE budget, also "
+                        "keeps that stage so far as FILE.partial.kappa<K>.h5 (not static): --resume then resumes "
+                        "its FIRE "
                         "(velocities and FIRE's step restart; recorded as /metadata fire_stop_kappa, "
                         "fire_stop_iterations)")
     p.add_argument("--np", type=positive_int, default=1, metavar="P", dest="nprocs",
@@ -107,22 +108,15 @@ def stage_file(stem, kappa) -> Path:
     return Path(f"{stem}.kappa{kappa:.0e}.h5")
 
 
-def partial_files(stem) -> list:
-    """``FILE.partial.kappa<K>.h5``: the stage a stopped ``--stages all`` run was in, inside its
-    FIRE minimisation (not static), by kappa; ``--resume`` goes on from the stiffest."""
-    from ..errors import InputError
-    out = []
-    for f in Path(stem).parent.glob(Path(stem).name + ".partial.kappa*.h5"):
-        try:
-            out.append((float(f.name[len(Path(stem).name) + len(".partial.kappa"):-len(".h5")]), f))
-        except ValueError:
-            raise InputError(f"{f}: not a partial stage file of nullstress pack (FILE.partial.kappa<K>.h5); "
-                             f"move it away") from None
-    return [f for _, f in sorted(out)]
-
-
 def partial_file(stem, kappa) -> Path:
+    """``FILE.partial.kappa<K>.h5``: the stage a stopped ``--stages all`` run was in, inside its FIRE
+    minimisation (not static); ``--resume`` goes on from it."""
     return Path(f"{stem}.partial.kappa{kappa:.0e}.h5")
+
+
+def partial_files(stem) -> list:
+    """Every partial stage file of ``FILE`` on disk (normally at most one: a new one replaces the others)."""
+    return sorted(Path(stem).parent.glob(Path(stem).name + ".partial.kappa*.h5"))
 
 
 #: the protocol options of `pack` and their defaults: with --continue the protocol is the file's, so these
@@ -201,27 +195,26 @@ def run_pack(args):
         if params.from_stiffness is None:
             raise InputError("--stages all keeps the earlier stages of a stiffness continuation: give "
                              "--from-stiffness KAPPA0 (or use --stages final)")
-        staged = [stage_file(stem, k) for k in ladder[:-1]]
+        ks = ladder[:-1]
         if start is not None:   # the stages after FILE's
             k0 = float(start.metadata["stiffness"])
-            staged = [stage_file(stem, k) for k in ladder[:-1] if k > k0 * (1 + 1e-12)]
-        done = [f for f in staged if f.exists()]
-        parts = partial_files(stem)
+            ks = [k for k in ks if k > k0 * (1 + 1e-12)]
+        staged = [stage_file(stem, k) for k in ks]
+        done = [k for k in ks if stage_file(stem, k).exists()]          # finished stages, by kappa
+        parts = [k for k in ladder if partial_file(stem, k).exists()]   # a stage stopped inside its FIRE
         if (done or parts) and args.resume and not args.overwrite:
-            k_done = float(io.read_network(done[-1]).metadata["stiffness"]) if done else -1.0
-            part = [f for f in parts if float(io.read_network(f).metadata["partial_stage"]) > k_done * (1 + 1e-12)]
-            if part:   # stopped inside the FIRE of the stage after the stiffest finished one: resume that FIRE
-                start_path = part[-1]
-                start = io.read_network(start_path)
-                k_part = float(start.metadata["partial_stage"])
-                staged = [f for f, k in zip(staged, ladder) if k >= k_part * (1 - 1e-12)]
-            else:
-                start_path = done[-1]           # the stiffest finished stage of the interrupted run
-                start = io.read_network(start_path)
-                staged = staged[staged.index(start_path) + 1:]
+            later = [k for k in parts if not done or k > done[-1] * (1 + 1e-12)]
+            if later:   # stopped inside the FIRE of a stage after the stiffest finished one: resume that FIRE
+                k_from, start_path = later[-1], partial_file(stem, later[-1])
+                staged = [stage_file(stem, k) for k in ks if k >= k_from * (1 - 1e-12)]
+            else:       # the stiffest finished stage of the interrupted run
+                k_from, start_path = done[-1], stage_file(stem, done[-1])
+                staged = [stage_file(stem, k) for k in ks if k > k_from * (1 + 1e-12)]
+            start = io.read_network(start_path)
         elif (done or parts) and not args.overwrite:
-            raise InputError(f"{(done or parts)[-1]} exists (a stage of an earlier run): pass --resume to "
-                             f"continue from it, or --overwrite to pour again")
+            last = stage_file(stem, done[-1]) if done else partial_file(stem, parts[-1])
+            raise InputError(f"{last} exists (a stage of an earlier run): pass --resume to continue from it, "
+                             f"or --overwrite to pour again")
     if start is not None:   # is it a stage of this pour? (one line naming the file, before LAMMPS starts)
         continuation_start(params, start, name=str(start_path))
     # fail before spending LAMMPS time: the network, its LAMMPS log, the dumps and the stage files all
@@ -322,5 +315,5 @@ def _say_kept(staged, args):
         print(f"nullstress pack: kept the finished stages {', '.join(kept)}; the same command with --resume "
               f"continues from the last", file=sys.stderr)
     if part:
-        print(f"nullstress pack: kept the stage stopped inside its FIRE minimisation, {part[-1]} (not static); "
-              f"the same command with --resume goes on from it", file=sys.stderr)
+        print(f"nullstress pack: kept the stage stopped inside its FIRE minimisation, {', '.join(map(str, part))} "
+              f"(not static); the same command with --resume goes on from it", file=sys.stderr)

@@ -381,8 +381,10 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
                     done += n
                     if progress is not None:
                         progress(sim.step, 1, sim.number("kerel"), sim.number("frel"))
-            budget = int(p.fire_maxiter) - before["fire_iterations"]   # the stage's budget counts its every FIRE
-            sim.commands(["variable fire_maxiter delete", f"variable fire_maxiter index {budget}"], "fire")
+            def budget(n):   # a resumed stage's FIRE gets what its earlier FIRE left of the stage's budget
+                sim.commands(["variable fire_maxiter delete", f"variable fire_maxiter index {int(n)}"], "fire")
+            if before["fire_iterations"]:
+                budget(p.fire_maxiter - before["fire_iterations"])
 
             def stopped():   # the state where this FIRE stopped, handed on (the stage so far)
                 if on_partial is not None:
@@ -399,8 +401,8 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
                     stopped()
                 raise
             finally:
-                sim.commands(["variable fire_maxiter delete", f"variable fire_maxiter index {int(p.fire_maxiter)}"],
-                             "fire")
+                if before["fire_iterations"]:
+                    budget(p.fire_maxiter)
             fire_it = int(sim.number("fire_iter"))
             fm = sim.number("fire_fmax")
             if not fm < p.ftol:
@@ -575,11 +577,10 @@ def pour_session(params: PourParams | None = None, *, log=None, progress=None, s
             stage_networks(kappa, sim.extract(metadata=md_k))
 
         def keep_partial(kappa, stages_k, fall_k, steps_k, fire_k):
-            done = prior + stages_k
-            rec_k = PourRecord(sim.number("kn"), sim.number("kt"), sim.number("dt"),
-                               sum(s_["steps"] for s_ in done) + steps_k, time.perf_counter() - t0, sim.version, 1,
-                               done, fall_k, fire_stops=stops + ((kappa, fire_k),))
-            partial_network(kappa, sim.extract(metadata=_partial_metadata(p, kappa, rec_k, steps_k, fire_k, st)))
+            md_k = _partial_metadata(p, kappa, (sim.number("kn"), sim.number("kt"), sim.number("dt")),
+                                     time.perf_counter() - t0, sim.version, 1, prior + stages_k, fall_k, stops,
+                                     steps_k, fire_k, st)
+            partial_network(kappa, sim.extract(metadata=md_k))
 
         rep, stages, fall = settle_pack(sim, p, progress, on_stage=keep if stage_networks else None, start=st,
                                         on_partial=keep_partial if partial_network and p.settle == "fire" else None)
@@ -752,12 +753,17 @@ def _mpi_log(p, text, lvars, st):
     return out
 
 
-def _mpi_pack(prefix, p, metadata, what) -> ContactNetwork:
-    """The pack in LAMMPS's dumps ``prefix.{atoms,contacts,walls}.dump`` with ``metadata``, refused (``what``,
-    the residual) unless it meets the static criterion recomputed in Python."""
+def _read_dumps(prefix, p) -> ContactNetwork:
+    """The pack in LAMMPS's dumps ``prefix.{atoms,contacts,walls}.dump`` (pack_output.lmp)."""
     from .. import io
-    net = io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
-                               gravity=p.gravity, dim=p.dim).replace(metadata=metadata)
+    return io.read_lammps_dumps(prefix + ".atoms.dump", prefix + ".contacts.dump", prefix + ".walls.dump",
+                                gravity=p.gravity, dim=p.dim)
+
+
+def _mpi_pack(prefix, p, metadata, what) -> ContactNetwork:
+    """The pack in LAMMPS's dumps ``prefix.*`` with ``metadata``, refused (``what``, the residual) unless it
+    meets the static criterion recomputed in Python."""
+    net = _read_dumps(prefix, p).replace(metadata=metadata)
     res = net.max_residual()
     if not res < p.ftol:
         raise SettleError(f"{what}, but the residual recomputed from its dumps is {res:.3g} mg "
@@ -785,10 +791,14 @@ def _mpi_stage_networks(p, log, nprocs, t_wall, version, stage_networks, st):
                                                       f"static in LAMMPS"))
 
 
-def _partial_metadata(p, kappa, rec: PourRecord, steps, fire_iterations, st) -> dict:
+def _partial_metadata(p, kappa, law, wall, version, nprocs, done, fall, stops, steps, fire_iterations,
+                      st) -> dict:
     """``/metadata`` of a stage stopped inside its FIRE (a partial file): that of the stage's pour
-    (:func:`stage_params`, ``rec`` holding the finished stages and every stop) with ``partial_stage`` (its kappa),
-    ``partial_steps`` and ``partial_fire_iterations`` (the stage so far); :func:`continuation_start` resumes it."""
+    (:func:`stage_params`; ``law`` = its ``(k_n, k_t, dt)``, ``done`` the finished stages, ``stops`` the earlier
+    stops, this one added) with ``partial_stage`` (its kappa), ``partial_steps`` and ``partial_fire_iterations``
+    (the stage so far); :func:`continuation_start` resumes it."""
+    rec = PourRecord(*law, sum(s_["steps"] for s_ in done) + steps, wall, version, nprocs, tuple(done), fall,
+                     fire_stops=tuple(stops) + ((float(kappa), int(fire_iterations)),))
     md = rec.metadata(stage_params(p, kappa))
     md.update({"stage_of": float(p.stiffness), "partial_stage": float(kappa), "partial_steps": int(steps),
                "partial_fire_iterations": int(fire_iterations)})
@@ -802,21 +812,11 @@ def _mpi_partial(p, log, nprocs, t_wall, version, partial_network, st):
     with ``partial_stage`` (its kappa), ``partial_steps`` and ``partial_fire_iterations`` (the stage so far) and
     the stop among ``fire_stop_*``; :func:`continuation_start` resumes it."""
     import os
-
-    from .. import io
     part = log["partial"]
-    kappa = part["kappa"]
-    done = tuple(log["stages"])
-    stops = tuple(log["stops"]) + ((kappa, part["fire_iterations"]),)
-    kn_k, kt_k, dt_k = part["law"]
-    rec = PourRecord(kn_k, kt_k, dt_k, sum(s_["steps"] for s_ in done) + part["steps"],
-                     os.path.getmtime(part["prefix"] + ".atoms.dump") - t_wall, version, nprocs, done, log["fall"],
-                     fire_stops=stops)
-    md = _partial_metadata(p, kappa, rec, part["steps"], part["fire_iterations"], st)
-    pre = part["prefix"]
-    net = io.read_lammps_dumps(pre + ".atoms.dump", pre + ".contacts.dump", pre + ".walls.dump",
-                               gravity=p.gravity, dim=p.dim)
-    partial_network(kappa, net.replace(metadata=md))
+    md = _partial_metadata(p, part["kappa"], part["law"],
+                           os.path.getmtime(part["prefix"] + ".atoms.dump") - t_wall, version, nprocs,
+                           log["stages"], log["fall"], log["stops"], part["steps"], part["fire_iterations"], st)
+    partial_network(part["kappa"], _read_dumps(part["prefix"], p).replace(metadata=md))
 
 
 def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=None, st=None,
