@@ -1,5 +1,6 @@
 """Campaigns on signac + signac-flow: spec validation, resume after SIGKILL, failures that stay local, the run
-lock, timeouts that kill the whole process group, reports with failed jobs, SLURM scripts from submit --pretend.
+lock, timeouts that stop (SIGTERM) and then kill the whole process group, reports with failed jobs, SLURM
+scripts from submit --pretend.
 
 Most operations here are tiny: a pocket disk (the closed-form three-disk network of tests/test_network.py)
 written by a helper script, then the real ``nullstress info`` on it. The LAMMPS tests pour a 60-grain 2D pack.
@@ -25,10 +26,16 @@ NS = [sys.executable, "-m", "nullstress"]
 
 # Writes the pocket disk of angle THETA to OUT through io.write_network (atomic: a .part file, then rename).
 # While the file HOLD exists it sits inside the atomic write, so a test can kill it midway; it records its pid,
-# and appends "seed pid runner" to RUNS so a test can count executions and tell which runner made each.
+# and appends "seed pid runner" to RUNS so a test can count executions and tell which runner made each. A SIGTERM
+# ends it at once (as the default action does), after it appends "seed" to RUNS.term: who was asked to stop.
 MAKE = textwrap.dedent('''\
-    import os, sys, time
+    import os, signal, sys, time
     out, theta, seed, hold, runs = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
+    def asked_to_stop(*_):
+        with open(runs + ".term", "a") as fh:
+            fh.write(f"{seed}\\n")
+        os._exit(143)
+    signal.signal(signal.SIGTERM, asked_to_stop)
     with open(runs, "a") as fh:  # first, before the imports (seconds on a loaded machine)
         fh.write(f"{seed} {os.getpid()} {os.environ.get('NULLSTRESS_CAMPAIGN_RUNNER', '-')}\\n")
     import numpy as np
@@ -336,7 +343,7 @@ def test_two_runners_never_run_the_same_job(tmp_path):
     assert st["done"] == 4
 
 
-def test_timeout_kills_the_process_group(tmp_path):
+def test_timeout_stops_then_kills_the_process_group(tmp_path):
     (tmp_path / "hold").touch()
     (tmp_path / "hold.1").touch()
     # only the make has the short timeout: the probe (`nullstress info`) has 30 s. The timeout leaves the
@@ -345,7 +352,11 @@ def test_timeout_kills_the_process_group(tmp_path):
     cli("run", tmp_path / "c", "--no-progress")
     jobs = jobs_by_seed(tmp_path / "c")
     f = jobs[1].doc["failures"]["make"]
-    assert f["error"] == "timed out after 6 s (process group killed)" and 5.9 < f["seconds"] < 20
+    assert f["error"] == "timed out after 6 s (stopped by SIGTERM, then its process group killed)"
+    assert 5.9 < f["seconds"] < 20
+    # it was asked to stop (SIGTERM: a pour then keeps the stage it was minimising, tests/test_settle.py) before
+    # the group was killed
+    assert (tmp_path / "runs.txt.term").read_text().split() == ["1"]
     pid = int((tmp_path / "runs.txt").read_text().split("\n")[runs(tmp_path).index(1)].split()[1])
     assert not pid_alive(pid)
     assert "probe" in jobs[2].doc["results"] and not list((tmp_path / "c").rglob("*.part"))

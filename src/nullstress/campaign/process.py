@@ -177,8 +177,26 @@ class _Failure(Exception):
         self.reason, self.tail, self.returncode = reason, tail, returncode
 
 
+def _stop_group(proc):
+    """Stop a command as it stops itself, then make sure nothing of its process group outlives it.
+
+    SIGTERM to the group, up to ``STOP_GRACE`` for the command to end (a pour halts LAMMPS and keeps the stage
+    files it finished and the stage it was minimising, also on several MPI ranks), then SIGKILL to the group.
+    Used both when the runner is stopped and when the command runs out of its timeout.
+    """
+    try:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=STOP_GRACE)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
 def _run_command(argv, job, step_name, timeout, fh, record, limit=None):
-    """Run one command in its own process group; kill the group on timeout or interruption."""
+    """Run one command in its own process group; stop it (``_stop_group``) on timeout or interruption."""
     logs = Path(job.path) / LOG_DIR
     logs.mkdir(exist_ok=True)
     out_path, err_path = logs / f"{step_name}.out", logs / f"{step_name}.err"
@@ -194,23 +212,11 @@ def _run_command(argv, job, step_name, timeout, fh, record, limit=None):
     try:
         rc = proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        raise _Failure(f"timed out after {limit or timeout:g} s (process group killed)", _tail(err_path)) from None
+        _stop_group(proc)
+        raise _Failure(f"timed out after {limit or timeout:g} s (stopped by SIGTERM, then its process group "
+                       "killed)", _tail(err_path)) from None
     except BaseException:
-        # the runner is stopped (Ctrl-C, SIGTERM): ask the command to stop as it stops itself (SIGTERM: a pour
-        # halts LAMMPS and keeps the stage files it finished, also those of its MPI ranks), then make sure
-        # nothing of its group outlives the runner
-        try:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(timeout=STOP_GRACE)
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        _stop_group(proc)   # the runner is stopped (Ctrl-C, SIGTERM)
         raise
     # The command has exited; ranks or helpers it left in its group must not outlive it.
     with contextlib.suppress(ProcessLookupError, PermissionError):
