@@ -265,6 +265,7 @@ def run_pack(args):
             def keep(kappa, network):   # a continuation's earlier packs, written as they come (on several
                 # ranks when LAMMPS ends or is stopped: until then they are in its dumps)
                 io.write_network(stage_file(stem, kappa), mark(network), overwrite=args.overwrite)
+                partial_file(stem, kappa).unlink(missing_ok=True)   # that stage stopped earlier is now done
 
             def keep_partial(kappa, network):   # stopped inside a FIRE: the stage so far replaces any older one
                 f = partial_file(stem, kappa)
