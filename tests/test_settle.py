@@ -371,6 +371,23 @@ def test_sorted_pour_is_static_and_another_pack_of_the_ensemble(tmp_path):
 
 
 @pytest.mark.lammps
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_continuation_of_a_sorted_pour_sorts(tmp_path, ranks):
+    """A continuation from a stage of a sorted pour (what --resume and --continue run: load.lmp, on one rank or
+    in pour.lmp's from_data branch) sorts as its pour did, so the file's recorded sort_every is what ran; it
+    ends static at the new kappa."""
+    kw = dict(settle="fire", sort_every=100, **SMALL)
+    start = pour(PourParams(**kw, stiffness=1e4), nprocs=ranks)
+    log = tmp_path / "cont.log"
+    net = pour(PourParams(**kw, stiffness=1e5, from_stiffness=1e4), start=start, log=log, nprocs=ranks)
+    text = log.read_text()
+    assert "read_data" in text and "atom_modify     map array sort 100 0.0" in text   # load.lmp's line
+    assert "map array sort 0 0.0" not in text
+    assert net.metadata["sort_every"] == 100 and net.metadata["continued_from_stiffness"] == 1e4
+    assert net.max_residual() < FTOL and _floor_balance(net) < FTOL
+
+
+@pytest.mark.lammps
 def test_continue_takes_a_fire_budget(start_packs, tmp_path, capsys):
     """--fire-maxiter is a budget, which a continuation may change: with --continue of a FIRE pack it needs no
     --settle (the settle is the file's) and is the budget of the new stages (too small here: refused)."""

@@ -57,9 +57,10 @@ def register(sub):
                         "500000. A pack that misses the static criterion within it is refused")
     p.add_argument("--sort-every", type=int, default=None, metavar="N",
                    help="sort the atoms in memory by position every N steps (LAMMPS atom_modify sort N); "
-                        "default 0: never, as every committed study's packs were made. 1000 makes FIRE iterations "
-                        "of large packs 1.4-1.6x cheaper, but the pack differs from the unsorted one in round-off (another "
-                        "pack of the same ensemble); recorded in /metadata sort_every")
+                        "default 0: never. 1000 makes one FIRE iteration of a large pack 1.3-1.6x cheaper, but the "
+                        "pack differs from the unsorted one in round-off (another pack of the same ensemble) and "
+                        "may need more iterations (2D, three seeds: 1.5-1.7x; docs/lammps.md); recorded in "
+                        "/metadata sort_every")
     p.add_argument("--from-stiffness", type=float, default=None, metavar="KAPPA0",
                    help="stiffness continuation: pour at KAPPA0, then raise kappa x10 per step to --stiffness, "
                         "settling again after each step (e.g. --stiffness 1e6 --from-stiffness 1e4)")
