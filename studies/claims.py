@@ -399,24 +399,27 @@ def campaign_jobs(study_dir: Path, name: str, parameters: dict, operations=("pac
     The workspace is ``results/campaign_<name>_<hash of the spec>/`` (not committed): a rerun skips the
     operations already done, a killed run redoes only the unfinished jobs, and a failed job keeps its
     reason in its ``job.doc`` (reported here on stderr by the callers that miss its output).
-    ``run=False`` runs nothing: the jobs as they are (an unfinished job has no output yet).
+    ``run=False`` runs and writes nothing: the jobs as they are (an unfinished job has no output yet; no
+    workspace for this spec, no jobs).
     """
     from nullstress import campaign as camp
     import hashlib
     import signac
 
     res = Path(study_dir) / "results"
-    res.mkdir(exist_ok=True)
     spec = {"campaign": {"name": name, "operations": list(operations), "timeout": timeout, "attempts": 2, "np": 1},
             "parameters": parameters}
     text = camp.to_toml(spec)
     # one workspace per spec: campaign init refuses a changed spec in an existing workspace, and a
     # changed spec must not reuse results made with other parameters
     directory = res / f"campaign_{name}_{hashlib.sha1(text.encode()).hexdigest()[:8]}"
-    spec_path = res / f"campaign_{name}.toml"
-    atomic_text(spec_path, text)
-    camp.init_campaign(spec_path, directory)
+    if not run and not directory.exists():
+        return []
     if run:
+        res.mkdir(exist_ok=True)
+        spec_path = res / f"campaign_{name}.toml"
+        atomic_text(spec_path, text)
+        camp.init_campaign(spec_path, directory)
         # a study script stopped by SIGTERM (the end of a sitting) unwinds like the command line: the runner
         # asks its pour to stop and gives it STOP_GRACE to keep the stages it finished; without this the
         # script died at once and the pour was killed with it (PR_SET_PDEATHSIG), its stage dumps unread

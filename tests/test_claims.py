@@ -102,3 +102,13 @@ def test_claim_rejects_unknown_verdicts_and_kinds():
         C.claim("c", "m", 1.0, None, "1", "probably")
     with pytest.raises(ValueError, match="expected one of"):
         C.claim("c", "m", 1.0, None, "1", "supported", kind="opinion")
+
+
+def test_campaign_jobs_that_runs_nothing_writes_nothing(tmp_path):
+    """``campaign_jobs(run=False)`` (what the study scripts' cost and status queries call) of a campaign never
+    run returns no jobs and leaves the study's folder as it was: no results/ folder, toml or workspace (it used
+    to write the spec and initialise an empty workspace, so a query with another timeout made one)."""
+    params = {"dim": 2, "grains": 30, "seed": [1, 2]}
+    assert C.campaign_jobs(tmp_path, "query", params, run=False) == []
+    assert C.campaign_seconds(tmp_path, "query", params) == 0.0
+    assert list(tmp_path.iterdir()) == []
