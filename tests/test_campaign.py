@@ -377,7 +377,7 @@ def test_submit_pretend_writes_a_slurm_script(tmp_path):
         lines = script.splitlines()
         sbatch = [ln for ln in lines if ln.startswith("#SBATCH")]
         assert "#SBATCH --ntasks=4" in sbatch and "#SBATCH --nodes=1" in sbatch
-        assert "#SBATCH -t 03:00:00" in sbatch  # pack + solve, 1.5 h each
+        assert "#SBATCH -t 03:02:00" in sbatch  # pack + solve, 1.5 h each and STOP_GRACE (60 s) after each
         first_cmd = next(i for i, ln in enumerate(lines) if ln and not ln.startswith("#"))
         assert max(i for i, ln in enumerate(lines) if ln.startswith("#SBATCH")) < first_cmd
         assert f"cd {project.path}" in script and "export NULLSTRESS_CAMPAIGN_NP=4" in script

@@ -12,7 +12,7 @@ from pathlib import Path
 
 
 from ..errors import InputError
-from .process import attempts_left, doc_error, execute, is_done, is_locked
+from .process import STOP_GRACE, attempts_left, doc_error, execute, is_done, is_locked
 from .slurm import _pretend_environment, install_template, submit
 from .spec import ENV_NP, ENV_RUNNER, GROUP, SPEC_NAME, _value_str, current_np, load_spec
 
@@ -47,7 +47,8 @@ def project_class(spec):
             operation.__name__ = op.name
             operation.__doc__ = f"campaign operation {op.name}: {op.steps}"
             directives = {"np": (lambda job: current_np(spec)) if op.mpi else 1,
-                          "walltime": (op.timeout or spec.timeout) / 3600.0}
+                          # the timeout, and the grace a timed-out command gets to stop by itself
+                          "walltime": ((op.timeout or spec.timeout) + STOP_GRACE) / 3600.0}
             f = CampaignProject.operation(operation, name=op.name, directives=directives)
             f = chain(f)
             f = CampaignProject.pre(lambda job: all(is_done(job, n) for n in needs), tag=f"inputs:{op.name}")(f)
