@@ -3,7 +3,8 @@
     python studies/light_cone/stage_change.py A.kappa1e+04.h5 B.kappa1e+05.h5 --out results/stage_change_seed1.json
 
 Both files are stages of one pour (the same grains by id). Prints and writes the displacement of every grain
-between them (minimum image, in mean diameters d), the contacts kept, opened and formed, and the mean overlap.
+between them (minimum image, in mean diameters d), the contacts kept, opened and formed, the mean overlap, and
+where the second file's residual forces sit (by depth; a partial stage file is not static).
 """
 from __future__ import annotations
 
@@ -29,7 +30,19 @@ def stage_change(a, b) -> dict:
                                "max": float(u.max())},
             "contacts": [len(pa), len(pb)], "contacts_kept": len(pa & pb), "contacts_opened": len(pa - pb),
             "contacts_formed": len(pb - pa),
-            "mean_overlap_d": [float(np.mean(n.normal_forces) / n.metadata["k_n"] / d) for n in (a, b)]}
+            "mean_overlap_d": [float(np.mean(n.normal_forces) / n.metadata["k_n"] / d) for n in (a, b)],
+            "second_residuals": residual_profile(b)}
+
+
+def residual_profile(net, band=2.0) -> dict:
+    """Where a (not static) pack's out-of-balance forces sit: the grains above 1e-4 m g, and the rms residual
+    (m g) of the grains in each ``band`` of depth below the highest grain centre (the top band first)."""
+    r = net.residuals()
+    depth = net.positions[:, -1].max() - net.positions[:, -1]
+    bands = np.floor(depth / band).astype(int)
+    rms = [float(np.sqrt(np.mean(r[bands == k] ** 2))) for k in range(bands.max() + 1) if np.any(bands == k)]
+    return {"max_mg": float(r.max()), "grains_above_1e-4_mg": int(np.count_nonzero(r > 1e-4)),
+            "band_d": band, "rms_mg_by_depth_band": rms}
 
 
 def main():
