@@ -179,10 +179,11 @@ def solver_agreement(net) -> dict:
 
 
 def fmt(value, error=None) -> str:
-    """``value ± error`` with a sensible number of digits."""
-    if value is None:
+    """``value ± error`` with a sensible number of digits: ``n/a`` for a missing or non-finite value, the value
+    alone when the error is missing or not finite (one pack: no error bar to show, never ``± nan``)."""
+    if value is None or not math.isfinite(value):
         return "n/a"
-    if error is None:
+    if error is None or not math.isfinite(error):
         return f"{value:.4g}"
     return f"{value:.4g} ± {error:.2g}"
 

@@ -112,3 +112,11 @@ def test_campaign_jobs_that_runs_nothing_writes_nothing(tmp_path):
     assert C.campaign_jobs(tmp_path, "query", params, run=False) == []
     assert C.campaign_seconds(tmp_path, "query", params) == 0.0
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("value, error, expected", [
+    (0.33684, None, "0.3368"), (0.33684, float("nan"), "0.3368"), (0.33684, 0.0123, "0.3368 ± 0.012"),
+    (float("nan"), 0.1, "n/a"), (float("inf"), float("nan"), "n/a"), (None, None, "n/a")])
+def test_fmt_shows_no_nan_error_and_no_infinite_value(value, error, expected):
+    """One pack has no error bar: the value stands alone (never '± nan'); a value that is not a number is 'n/a'."""
+    assert C.fmt(value, error) == expected

@@ -83,3 +83,15 @@ def test_a_file_of_another_analysis_is_refused(pack3d, tmp_path, monkeypatch):
     R.write_arm3d([({"seed": 1, "stiffness": 1e4}, pack3d)], p)
     with pytest.raises(SystemExit, match="analysed with other parameters"):
         R.arm_3d({**p, "sources": 8}, 0.0)
+
+
+def test_lstar_text_gives_the_bound_when_the_cuts_do_not_bracket_it():
+    """ℓ* = inf (D > 1 at every cut) is stated as a lower bound at the deepest cut, 0 as an upper bound at the
+    shallowest, as the ℓ* figure draws them; a bracketed ℓ* is its estimate. Never 'inf ± nan'."""
+    from nullstress.stats import Estimate
+    R = _study()
+    cuts = {4.0: None, 16.0: None, 30.5: None}
+    assert R._lstar_text(Estimate(float("inf"), float("nan"), 6), cuts).startswith("> 30.5 d (not bracketed")
+    assert R._lstar_text(Estimate(0.0, 0.0, 6), cuts).startswith("< 4 d (not bracketed")
+    assert R._lstar_text(Estimate(15.67, 2.8, 6), cuts) == "= 15.67 ± 2.8 d"
+    assert R._lstar_text(Estimate(15.67, 2.8, 6), cuts, unit="") == "15.67 ± 2.8"

@@ -415,6 +415,18 @@ def r7_note(v) -> str:
                      for h, e in sorted(v["r7"].items()))
 
 
+def _lstar_text(e, d_of_z, unit=" d"):
+    """``= v ± s d``, or the bound when ℓ* is not bracketed by the cut depths ``d_of_z`` (its keys): ``inf``
+    means D stayed above 1 at the deepest cut, ``0`` that it was below 1 at the shallowest (as in the figure).
+    ``unit=""`` for a table cell whose header carries the unit (``v ± s``, ``> z``)."""
+    zz = sorted(d_of_z)
+    if e.value == np.inf and zz:
+        return f"> {max(zz):.3g}{unit} (not bracketed: D > 1 at every cut)"
+    if e.value == 0 and zz:
+        return f"< {min(zz):.3g}{unit} (not bracketed: D < 1 at every cut)"
+    return f"= {C.fmt(e.value, e.sem)}{unit}" if unit else C.fmt(e.value, e.sem)
+
+
 def ring_claims_r7(res3d, kappas, r6=None) -> list:
     """Rule R7 on the 3D arm (README, amended before its first pour): one claim row per kappa of ``kappas``,
     decided only when that kappa has all its packs; R6's outcome (``r6``, :func:`ring_claim`) is kept in the
@@ -701,9 +713,9 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
                           "slope of log ℓ* against log(1/δZ_bulk) over kappa", sl_, sem_s,
                           f"rule R4: slope ± 2 sem inside [{lo}, {hi}] (1: paper §6.3 and Ellenbroek et al.)",
                           verdict3(ok_l, bad_l),
-                          "; ".join(f"kappa={k:g}: ℓ* = {C.fmt(ls[k].value, ls[k].sem)} d, 1/δZ = {i:.3g} d"
+                          "; ".join(f"kappa={k:g}: ℓ* {_lstar_text(ls[k], lsD[k])}, 1/δZ = {i:.3g} d"
                                     for k, i in zip(kappas, inv))
-                          + f"; frictional control: ℓ* = {C.fmt(ls['friction'].value, ls['friction'].sem)} d",
+                          + f"; frictional control: ℓ* {_lstar_text(ls['friction'], lsD['friction'])}",
                           packs=min(len(dz[k]) for k in kappas), source=SRC_LSTAR))
     k3 = [float(k) for k in p["packs3d"]["stiffness"]] if p.get("packs3d") else []
     if k3:
@@ -746,7 +758,7 @@ def finish(p, t0, hs, X, Xcut, arms, stats, ls, lsD, dz, ratios, fem, checks, ka
     sec += "\n\n### Controls under the same rules\n\n" + controls_table(arms, stats, hs)
     sec += ("\n\n### ℓ*\n\n" + C.md_table(["set", "1/δZ_bulk (d)", "ℓ* (d)", "D(z) at the cut depths z (d)"],
             [[k if isinstance(k, str) else f"kappa={k:g}",
-              f"{1 / np.mean(dz[k]):.3g}" if k in dz else "–", C.fmt(ls[k].value, ls[k].sem),
+              f"{1 / np.mean(dz[k]):.3g}" if k in dz else "–", _lstar_text(ls[k], lsD[k], unit=""),
               ", ".join(f"{z:g}: {e.value:.2f}" for z, e in lsD[k].items())] for k in ls]))
     sec += "\n\n### Constitutive law (R5): bulk σxx/σyy against λ of the pack's own τ\n\n" + C.md_table(
         ["set", "packs", "σxx/σyy", "λ", "(σxx/σyy)/λ"],
