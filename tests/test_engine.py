@@ -255,3 +255,27 @@ def test_extract_recreates_the_contact_computes_when_their_rows_disagree(settled
     monkeypatch.setattr(engine, "_misaligned", lambda L, dx, dxij: 1)
     with pytest.raises(RuntimeError, match="three times"):
         sim.extract()
+
+
+def test_log_follower_reads_each_line_once_as_the_log_grows(tmp_path):
+    """LogFollower reads only what a log gained, keeps a half-written line until its end arrives, and turns
+    thermo rows into physics.lmp's kerel and frel (totals: KE per grain over m g d, max |f| over m g)."""
+    log = tmp_path / "x.log"
+    seen = []
+    fol = engine.LogFollower(log, lambda *a: seen.append(a), gravity=2.0, label="kappa 1e+04")
+    assert fol.poll() == 0 and seen == []   # no log yet
+    head = "   Step        Atoms         c_ke          c_rke          c_fmax         c_mave         c_rave    \n"
+    row = "      1000         100   4.0            1.0            0.5            0.25           0.5    \n"
+    log.write_text("LAMMPS (22 Jul 2025)\n" + head + row[:20])
+    fol.poll()
+    assert seen == []   # the row is not whole yet
+    with open(log, "a") as f:
+        f.write(row[20:] + "Loop time of 1 on 1 procs\nnullstress-stiffness kappa 100000 kn 7 dt 1 step 1000\n"
+                + "nullstress-settle step 1500 phase 3 ke_mgd 1.0e-12 fmax_mg 3.0e-07\n" + head
+                + row.replace("1000", "2000", 1))
+    assert fol.poll() == 2000 and fol.settle_step == 1500
+    ke, fm = (4.0 + 1.0) / 100 / (0.25 * 2.0 * 2 * 0.5), 0.5 / (0.25 * 2.0)
+    assert seen == [(1000, "kappa 1e+04", pytest.approx(ke), pytest.approx(fm)), (1500, 3, 1e-12, 3e-7),
+                    (2000, "kappa 100000", pytest.approx(ke), pytest.approx(fm))]
+    fol.poll()
+    assert len(seen) == 3   # nothing read twice

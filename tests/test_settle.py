@@ -7,6 +7,7 @@ and every contact force is the hooke law k_n * overlap of the final stiffness (k
 """
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -291,6 +292,35 @@ def test_fire_out_of_its_budget_keeps_the_stage_so_far_for_a_larger_budget(tmp_p
     assert mb["stage_fire_iterations"][0] > 2000 and mb["fire_fall_steps"] == md["fire_fall_steps"]
     assert mb["stiffness_stages"] == [1e4, 1e5] and mb["lammps_steps"] == sum(mb["stage_steps"])
     assert io.read_network(tmp_path / "r.kappa1e+04.h5").max_residual() < FTOL and not part.exists()
+
+
+@pytest.mark.lammps
+@pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_progress_goes_on_through_every_fire_stage(tmp_path, ranks):
+    """A FIRE minimisation is one LAMMPS call that prints no settle report: its progress comes from its thermo
+    rows in the log (engine.LogFollower). Each stage of a continuation reports steps inside its FIRE, labelled
+    with its kappa, with max |f| in m g falling to the criterion: among each stage's reports is the value its
+    FIRE ended on (the log's nullstress-fire line), and the steps never go back within a run."""
+    seen = []
+    net = pour(PourParams(settle="fire", stiffness=1e5, from_stiffness=1e4, **SMALL),
+               log=tmp_path / "p.log", nprocs=ranks, progress=lambda *a: seen.append(a))
+    md = net.metadata
+    fall, its = md["fire_fall_steps"], md["stage_fire_iterations"]
+    by_stage = {}
+    for step, phase, ke, fm in seen:
+        if isinstance(phase, str):
+            by_stage.setdefault(phase.removeprefix("FIRE, "), []).append((step, fm))
+    assert sorted(by_stage) == ["kappa 10000", "kappa 100000"], by_stage.keys()
+    first = [s for s, _ in by_stage["kappa 10000"]]
+    assert max(first) > fall + 0.5 * its[0]   # inside the first FIRE, not only the fall
+    steps = [a[0] for a in seen]
+    assert steps == sorted(steps)
+    log = (tmp_path / "p.log").read_text()
+    ends = [float(x) for x in re.findall(r"^nullstress-fire kappa \S+ iterations \d+ fmax_mg (\S+)", log, re.M)]
+    assert len(ends) == 2
+    for (k, rows), end in zip(sorted(by_stage.items(), key=lambda kv: float(kv[0].split()[1])), ends):
+        fm = [f for _, f in rows]   # (on two ranks the stage's label also covers its md static test after FIRE)
+        assert any(f == pytest.approx(end, rel=1e-3) for f in fm) and min(fm) < FTOL < max(fm), k
 
 
 @pytest.fixture(scope="module")

@@ -748,6 +748,95 @@ class Simulation:
 
 # ---------------------------------------------------------------------------------------------- MPI
 _SETTLE_RE = re.compile(r"^nullstress-settle step (\d+) phase (\d) ke_mgd (\S+) fmax_mg (\S+)")
+_STIFFNESS_RE = re.compile(r"^nullstress-stiffness kappa (\S+)")
+#: the header of physics.lmp's ``thermo_style custom step atoms c_ke c_rke c_fmax c_mave c_rave``
+_THERMO_HEAD_RE = re.compile(r"^\s*Step\s+Atoms\s+c_ke\s+c_rke\s+c_fmax\s+c_mave\s+c_rave\s*$")
+
+
+class LogFollower:
+    """Follows a LAMMPS log as it grows and reports progress from it: ``progress(step, phase, ke_mgd,
+    max_force_mg)`` for every ``nullstress-settle`` report (``phase`` 1-3, settle_chunk.lmp) and for every thermo
+    row of physics.lmp's ``thermo_style`` (``phase`` the label of the stage, ``"kappa 1e+05"`` after
+    stiffen.lmp's ``nullstress-stiffness`` line, else ``label``). A FIRE minimisation reports nothing else:
+    without its thermo rows a pour's progress stood still for the hours of a large stage.
+
+    Thermo rows are totals (``thermo_modify norm no``), so ``ke_mgd = (c_ke + c_rke) / atoms / (c_mave g 2
+    c_rave)`` and ``max_force_mg = c_fmax / (c_mave g)``, physics.lmp's ``kerel`` and ``frel`` (the units of
+    the settle reports); ``flush yes`` writes each row as it comes. ``poll()``
+    reads only what was added since the last call (complete lines; a log of a long run is never read again
+    whole) and returns the last step seen; ``settle_step`` is the step of the last settle report.
+    """
+
+    def __init__(self, path, progress=None, gravity: float = 1.0, label: str | None = None):
+        self.path, self.progress, self.gravity, self.label = Path(path), progress, float(gravity), label
+        self.offset, self.rest, self.thermo, self.step, self.settle_step = 0, b"", False, 0, 0
+
+    def poll(self) -> int:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except FileNotFoundError:
+            return self.step
+        self.offset += len(data)
+        *lines, self.rest = (self.rest + data).split(b"\n")
+        for ln in lines:
+            self._line(ln.decode(errors="replace"))
+        return self.step
+
+    def _report(self, step, phase, ke, fm):
+        self.step = step
+        if self.progress is not None:
+            self.progress(step, phase, ke, fm)
+
+    def _line(self, ln: str):
+        m = _SETTLE_RE.match(ln)
+        if m:
+            self.thermo, self.settle_step = False, int(m.group(1))
+            self._report(self.settle_step, int(m.group(2)), float(m.group(3)), float(m.group(4)))
+            return
+        m = _STIFFNESS_RE.match(ln)
+        if m:
+            self.thermo, self.label = False, f"kappa {float(m.group(1)):g}"
+            return
+        if _THERMO_HEAD_RE.match(ln):
+            self.thermo = True
+            return
+        if self.thermo:
+            parts = ln.split()
+            try:
+                step, atoms, ke, rke, fmax, mave, rave = (float(x) for x in parts)
+            except ValueError:   # not a row of 7 numbers: the run's table has ended
+                self.thermo = False
+                return
+            mg = mave * self.gravity
+            if mg > 0 and rave > 0 and atoms > 0:
+                self._report(int(step), self.label or "run", (ke + rke) / atoms / (mg * 2.0 * rave), fmax / mg)
+
+
+@contextlib.contextmanager
+def following(log, progress, gravity: float = 1.0, label: str | None = None, every: float = 0.5):
+    """A :class:`LogFollower` polled every ``every`` s by a daemon thread while the block runs (one long LAMMPS
+    call in this process, e.g. a FIRE minimisation, reports its thermo rows as it goes); nothing without a log
+    or a ``progress``."""
+    if log is None or progress is None:
+        yield None
+        return
+    fol = LogFollower(log, progress, gravity, label)
+    fol.offset = Path(log).stat().st_size if Path(log).exists() else 0   # only what this block adds
+    done = threading.Event()
+
+    def run():
+        while not done.wait(every):
+            fol.poll()
+    t = threading.Thread(target=run, name="nullstress-log-follow", daemon=True)
+    t.start()
+    try:
+        yield fol
+    finally:
+        done.set()
+        t.join()
+        fol.poll()   # the rows written since the thread's last look (the minimisation's last row among them)
 
 
 #: seconds a stopped MPI pour is given to end its FIRE minimisation and write the stage so far (well inside the
@@ -755,7 +844,8 @@ _SETTLE_RE = re.compile(r"^nullstress-settle step (\d+) phase (\d) ke_mgd (\S+) 
 HALT_WAIT = 30.0
 
 
-def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=None, timeout=None, stop_file=None):
+def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=None, timeout=None, stop_file=None,
+                label=None):
     """Run ``mpirun -np P lmp -in lammps_inputs/SCRIPT -var ...`` and follow its log.
 
     Parameters
@@ -766,7 +856,9 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
     log : path
         LAMMPS log file (the screen goes to ``/dev/null``).
     progress : callable(step, phase, ke_mgd, max_force_mg) or None
-        Called for each settle chunk LAMMPS reports in its log.
+        Called for each settle chunk and each thermo row LAMMPS writes to its log (:class:`LogFollower`).
+    label : str or None
+        The phase reported with thermo rows before the log names a stage's kappa (e.g. ``"kappa 1e+04"``).
     stop_file : path or None
         Passed to the script as ``stop_file`` (with ``stop_halt 1``). If this process is interrupted (Ctrl-C,
         SIGTERM turned into an exception) while LAMMPS runs, the file is created and LAMMPS gets up to
@@ -792,7 +884,7 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
-    seen, last = 0, 0
+    fol = LogFollower(log, progress, float(variables.get("g", 1.0)), label)
     with mpi_process(cmd, env=env) as proc:
         try:
             while True:
@@ -801,15 +893,7 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
                     done = True
                 except subprocess.TimeoutExpired:
                     done = False
-                if Path(log).exists():
-                    lines = Path(log).read_text(errors="replace").splitlines()
-                    for ln in lines[seen:]:
-                        m = _SETTLE_RE.match(ln)
-                        if m:
-                            last = int(m.group(1))
-                            if progress is not None:
-                                progress(last, int(m.group(2)), float(m.group(3)), float(m.group(4)))
-                    seen = len(lines)
+                fol.poll()
                 if done:
                     break
                 if timeout is not None and time.perf_counter() - t0 > timeout:
@@ -830,7 +914,7 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
             raise SettleError(msg.removeprefix("ERROR: "))
         raise LammpsError(msg, script=str(INPUTS / script), stage=f"mpirun -np {nprocs}")
     m = re.findall(r"^nullstress-static step (\d+)", text, re.M)
-    return (int(m[-1]) if m else last), time.perf_counter() - t0
+    return (int(m[-1]) if m else fol.settle_step), time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------------------------------------- child processes

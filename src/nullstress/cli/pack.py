@@ -94,8 +94,10 @@ def register(sub):
 
 def _progress_bar(max_steps):
     from tqdm import tqdm
+    # a FIRE stage reports a thermo row every 1000 steps (engine.LogFollower): twice a second on a terminal,
+    # every 30 s into a file (a campaign job's logs/pack.err keeps hours of a pour's progress, not megabytes)
     bar = tqdm(total=max_steps, unit="step", file=sys.stderr, dynamic_ncols=True, leave=False,
-               desc="settling", mininterval=0.5)
+               desc="settling", mininterval=0.5 if sys.stderr.isatty() else 30.0)
     names = {1: "fall", 2: "viscous", 3: "static test"}
 
     def update(step, phase, ke, fm):

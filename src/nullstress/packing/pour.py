@@ -393,7 +393,8 @@ def settle_pack(sim, p: PourParams, progress=None, on_stage=None, start: "Contin
                                before["fire_iterations"] + int(sim.number("fire_iter")))
             f0 = sim.step
             try:
-                sim.run_file(engine.INPUTS / "settle_fire.lmp", stage="fire")
+                with engine.following(sim.log, progress, p.gravity, f"kappa {kappa:g}"):
+                    sim.run_file(engine.INPUTS / "settle_fire.lmp", stage="fire")
             except (KeyboardInterrupt, Terminated):
                 # raised as LAMMPS returned: if it had started this FIRE, the stop file ended it and the script
                 # went on to its end (the dynamics force field back)
@@ -841,7 +842,8 @@ def _pour_mpi(p, lvars, logp, progress, dumps, nprocs, tmp, t0, stage_networks=N
                                                      if stage_networks else {}),
                                                   **extra},
                                          logp, progress=progress,
-                                         stop_file=Path(tmp) / "stop" if "partial_prefix" in extra else None)
+                                         stop_file=Path(tmp) / "stop" if "partial_prefix" in extra else None,
+                                         label=f"kappa {st.kappa if st is not None else stiffness_ladder(p)[0]:g}")
     except BaseException:
         # interrupted (a signal, a timeout) or failed after some stages: the stages LAMMPS finished are whole
         # static packs in their dumps, which live in ``tmp`` and would go with it. Hand them on as a run that
