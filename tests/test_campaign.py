@@ -7,6 +7,7 @@ written by a helper script, then the real ``nullstress info`` on it. The LAMMPS 
 """
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -47,6 +48,8 @@ MAKE = textwrap.dedent('''\
                                         gravity=1.0, metadata={"protocol": "pocket", "seed": seed})
     W = net.masses[2]
     net = net.with_forces([W / (2 * np.cos(th))] * 2, [])   # the pocket-disk closed form
+    sys.stderr.write("making:   0%| 0/2\\rmaking:  50%| 1/2\\r")   # a progress bar's last state, as tqdm leaves it
+    sys.stderr.flush()
     with io.atomic_output(out) as tmp:
         io.write_network(tmp, net, overwrite=True)
         t0 = time.time()
@@ -217,6 +220,29 @@ def test_run_resume_and_closed_form(tmp_path):
         assert json.loads(Path(job.fn("info.json")).read_text())["grains"] == 1
     cli("run", tmp_path / "c")
     assert len(runs(tmp_path)) == 4  # nothing redone
+
+
+def test_status_of_a_running_job_says_what_it_is_doing(tmp_path):
+    """`campaign status` of a running job names its step, for how long it has run, and the last progress its
+    command reported (the bar's state at the end of logs/<step>.err)."""
+    (tmp_path / "hold").touch()
+    (tmp_path / "hold.1").touch()   # seed 1 sits inside its atomic write until hold.1 is removed
+    cli("init", pocket_spec(tmp_path, seeds=[1, 2]), tmp_path / "c")
+    jobs = jobs_by_seed(tmp_path / "c")
+    runner = subprocess.Popen(NS + ["campaign", "run", str(tmp_path / "c"), "--parallel", "1", "--no-progress"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.time()
+        while not list(Path(jobs[1].path).glob(".*.part")):
+            assert time.time() - t0 < 60 and runner.poll() is None, "the job never got going"
+            time.sleep(0.05)
+        st = json.loads(cli("status", tmp_path / "c", "--json").stdout)
+    finally:
+        (tmp_path / "hold").unlink()
+        runner.wait(timeout=60)
+    by_seed = {j["seed"]: j for j in st["job_states"]}
+    assert by_seed[1]["state"] == "running" and by_seed[2]["state"] != "running"
+    assert re.fullmatch(r"make for \d+ min \d\d s: making:  50%\| 1/2", by_seed[1]["detail"]), by_seed[1]["detail"]
 
 
 def test_sigkill_midway_then_resume_redoes_only_that_job(tmp_path):

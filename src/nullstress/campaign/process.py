@@ -83,6 +83,32 @@ def is_locked(job):
         os.close(fd)
 
 
+def running_detail(job) -> str:
+    """What a running job is doing, for ``campaign status``: the step its runner recorded in the job's lock, for
+    how long, and the last progress its command reported (the end of ``logs/<step>.err`` after its last carriage
+    return or newline: the state of a progress bar, e.g. a pour's step, stage and max |f|); "" when the lock
+    holds no record yet."""
+    try:
+        rec = json.loads(Path(job.path, LOCK_NAME).read_text() or "{}")
+    except (OSError, json.JSONDecodeError):
+        return ""
+    step = rec.get("step") or rec.get("operation")
+    if not step:
+        return ""
+    out = str(step)
+    if isinstance(rec.get("started"), (int, float)):
+        s = max(0, int(time.time() - rec["started"]))
+        out += f" for {s // 3600} h {s % 3600 // 60:02d} min" if s >= 3600 else f" for {s // 60} min {s % 60:02d} s"
+    try:
+        with open(Path(job.path) / LOG_DIR / f"{step}.err", "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+            tail = f.read().decode(errors="replace")
+    except OSError:
+        return out
+    segs = [x.strip() for x in tail.replace("\r", "\n").split("\n") if x.strip() and not x.startswith("$ ")]
+    return out + (f": {segs[-1][-200:]}" if segs else "")
+
+
 def _write_lock(fh, record):
     fh.seek(0)
     fh.truncate()
@@ -208,7 +234,7 @@ def _run_command(argv, job, step_name, timeout, fh, record, limit=None):
         err.flush()
         proc = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL, cwd=job.path, env=env,
                                 start_new_session=True, preexec_fn=_SET_PDEATHSIG)
-    _write_lock(fh, dict(record, pgid=proc.pid, command=shlex.join(argv)))
+    _write_lock(fh, dict(record, pgid=proc.pid, command=shlex.join(argv), step=step_name))
     try:
         rc = proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:

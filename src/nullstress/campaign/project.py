@@ -12,7 +12,7 @@ from pathlib import Path
 
 
 from ..errors import InputError
-from .process import STOP_GRACE, attempts_left, doc_error, execute, is_done, is_locked
+from .process import STOP_GRACE, attempts_left, doc_error, execute, is_done, is_locked, running_detail
 from .slurm import _pretend_environment, install_template, submit
 from .spec import ENV_NP, ENV_RUNNER, GROUP, SPEC_NAME, _value_str, current_np, load_spec
 
@@ -128,7 +128,7 @@ def job_state(job, spec):
     if len(done) == len(spec.operations):
         return "done", ""
     if is_locked(job):
-        return "running", ""
+        return "running", running_detail(job)
     for o in spec.operations:
         f = failures.get(o.name)
         if f and not f.get("resolved") and o.name not in results:
