@@ -39,7 +39,8 @@ def register(sub):
     p.add_argument("--periodic-only", action="store_true",
                    help="isotropic: stop after the compression and write the fully periodic, gravity-free, "
                         "force-balanced pack (FIRE at constant box) instead of loading it on a floor")
-    p.add_argument("--normal", choices=["hooke", "hertz"], default="hooke",
+    from ..packing.isotropic import NORMAL_LAWS   # the contact laws the isotropic route knows: one place
+    p.add_argument("--normal", choices=list(NORMAL_LAWS), default="hooke",
                    help="normal contact law: hooke (default, f = k_n overlap; every route) or hertz (f = k_n "
                         "sqrt(overlap/d) overlap between two mean grains; --protocol isotropic --periodic-only "
                         "only, the Hertzian control of studies/jamming; no stiffness response)")
