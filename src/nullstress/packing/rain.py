@@ -213,7 +213,7 @@ def _rain_mpi(p, lvars, logp, progress, dumps, nprocs, tmp):
     t0 = time.perf_counter()
     prefix = dumps or str(Path(tmp) / "rain")
     steps, _ = engine.run_lmp_mpi(nprocs, {**lvars, "python_driver": 0, "write_dumps": 1, "dumps": prefix},
-                                  logp, script="rain.lmp", progress=progress)
+                                  logp, script="rain.lmp", progress=progress, label="rain")
     text = logp.read_text(errors="replace")
     m = re.search(r"^nullstress-params kn (\S+) kt (\S+) etan \S+ dt (\S+)", text, re.M)
     frozen = [int(x) for x in re.findall(r"^nullstress-rain batch \d+ .* frozen (\d+)", text, re.M)]
