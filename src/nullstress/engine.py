@@ -756,7 +756,7 @@ _THERMO_HEAD_RE = re.compile(r"^\s*Step\s+Atoms\s+c_ke\s+c_rke\s+c_fmax\s+c_mave
 class LogFollower:
     """Follows a LAMMPS log as it grows and reports progress from it: ``progress(step, phase, ke_mgd,
     max_force_mg)`` for every ``nullstress-settle`` report (``phase`` 1-3, settle_chunk.lmp) and for every thermo
-    row of physics.lmp's ``thermo_style`` (``phase`` the label of the stage, ``"kappa 1e+05"`` after
+    row of physics.lmp's ``thermo_style`` (``phase`` the label of the stage, ``"kappa 100000"`` after
     stiffen.lmp's ``nullstress-stiffness`` line, else ``label``). A FIRE minimisation reports nothing else:
     without its thermo rows a pour's progress stood still for the hours of a large stage.
 
@@ -858,7 +858,7 @@ def run_lmp_mpi(nprocs: int, variables: dict, log, script="pour.lmp", progress=N
     progress : callable(step, phase, ke_mgd, max_force_mg) or None
         Called for each settle chunk and each thermo row LAMMPS writes to its log (:class:`LogFollower`).
     label : str or None
-        The phase reported with thermo rows before the log names a stage's kappa (e.g. ``"kappa 1e+04"``).
+        The phase reported with thermo rows before the log names a stage's kappa (e.g. ``"kappa 10000"``).
     stop_file : path or None
         Passed to the script as ``stop_file`` (with ``stop_halt 1``). If this process is interrupted (Ctrl-C,
         SIGTERM turned into an exception) while LAMMPS runs, the file is created and LAMMPS gets up to
