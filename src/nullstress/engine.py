@@ -828,7 +828,10 @@ def following(log, progress, gravity: float = 1.0, label: str | None = None, eve
 
     def run():
         while not done.wait(every):
-            fol.poll()
+            try:
+                fol.poll()
+            except Exception:   # a progress display that fails must not end the pour (the last poll reports it)
+                return
     t = threading.Thread(target=run, name="nullstress-log-follow", daemon=True)
     t.start()
     try:
