@@ -13,6 +13,10 @@ later sitting pours only the seeds without their files. A sitting stopped in the
 timeout, the end of a session) loses nothing on the same disk: that seed's campaign goes on from its last
 finished stage file (``nullstress pack --resume``). ``run.py`` reads only the committed files: rule R7 is
 decided once every seed of every kappa is there, inconclusive before (the row says how many).
+
+While a seed pours (hours per stage), ``nullstress campaign status
+studies/light_cone/results/campaign_packs3d_ladder_full_seed<S>_*`` says for how long, at which step and stage,
+and at what max |f| / m g (the last state of the pour's progress bar in its job's ``logs/pack.err``).
 """
 from __future__ import annotations
 
