@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
 import sys
 import tempfile
 import time
@@ -32,24 +31,12 @@ from nullstress import engine
 from nullstress.errors import SettleError
 from nullstress.packing.pour import PourParams, pour
 
+from fire_stall import edited_inputs  # noqa: E402  (benchmarks/ is the script's folder)
+
 EQUAL = [(r"^min_style       fire", "set             group all mass $(c_mave)\nmin_style       fire"),
          (r"^unfix           fireg", "variable        firemreal atom q\nset             group all mass v_firemreal\n"
                                      "unfix           fireg")]
 VARIANTS = {"default": ({}, []), "equal": ({}, EQUAL), "equal-t14": ({"fire_tmax": 14.0}, EQUAL)}
-
-
-def variant_inputs(tmp: Path, edits) -> Path:
-    """A copy of ``lammps_inputs/`` whose settle_fire.lmp has ``edits``."""
-    out = tmp / "lammps_inputs"
-    shutil.copytree(engine.INPUTS, out)
-    f = out / "settle_fire.lmp"
-    text = f.read_text()
-    for pat, rep in edits:
-        text, n = re.subn(pat, lambda m: rep, text, count=1, flags=re.M)
-        if n != 1:
-            raise SystemExit(f"settle_fire.lmp: the line {pat!r} is not there (the script is out of date)")
-    f.write_text(text)
-    return out
 
 
 def main(argv=None):
@@ -77,7 +64,7 @@ def main(argv=None):
         for v in a.variants:
             kw, edits = VARIANTS[v]
             with tempfile.TemporaryDirectory(prefix="nullstress-firemass-") as tmp:
-                old, engine.INPUTS = engine.INPUTS, variant_inputs(Path(tmp), edits)
+                old, engine.INPUTS = engine.INPUTS, edited_inputs(Path(tmp), edits)
                 t0 = time.perf_counter()
                 try:
                     net = pour(PourParams(dim=a.dim, grains=a.grains, width=a.width, seed=seed, sides="periodic",

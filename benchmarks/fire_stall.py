@@ -56,8 +56,9 @@ VARIANTS = {
 }
 
 
-def variant_inputs(tmp: Path, edits, dump: Path, every: int) -> Path:
-    """A copy of ``lammps_inputs/`` whose settle_fire.lmp has ``edits`` and dumps forces every ``every`` iterations."""
+def edited_inputs(tmp: Path, edits) -> Path:
+    """A copy of ``lammps_inputs/`` in ``tmp`` whose settle_fire.lmp has ``edits`` ((line pattern, replacement),
+    each line there exactly once; also benchmarks/fire_mass.py's)."""
     out = tmp / "lammps_inputs"
     if out.exists():
         shutil.rmtree(out)
@@ -68,6 +69,15 @@ def variant_inputs(tmp: Path, edits, dump: Path, every: int) -> Path:
         text, n = re.subn(pat, lambda m: rep, text, count=1, flags=re.M)
         if n != 1:
             raise SystemExit(f"settle_fire.lmp: the line {pat!r} of this variant is not there (the script is out of date)")
+    f.write_text(text)
+    return out
+
+
+def variant_inputs(tmp: Path, edits, dump: Path, every: int) -> Path:
+    """A copy of ``lammps_inputs/`` whose settle_fire.lmp has ``edits`` and dumps forces every ``every`` iterations."""
+    out = edited_inputs(tmp, edits)
+    f = out / "settle_fire.lmp"
+    text = f.read_text()
     text, n = re.subn(r"^label           fire_rezone", f"dump fstall all custom {every} {dump}.* id x y z fx fy fz\n"
                       "dump_modify fstall sort id\nlabel           fire_rezone", text, count=1, flags=re.M)
     assert n == 1
