@@ -2,6 +2,8 @@
 
 Small packs (100 grains, 2D) so the whole file runs in seconds. Nothing here mocks LAMMPS.
 """
+import time
+
 import numpy as np
 import pytest
 
@@ -279,3 +281,35 @@ def test_log_follower_reads_each_line_once_as_the_log_grows(tmp_path):
                     (2000, "kappa 100000", pytest.approx(ke), pytest.approx(fm))]
     fol.poll()
     assert len(seen) == 3   # nothing read twice
+
+
+def test_a_failing_progress_callback_does_not_stop_the_block_it_follows(tmp_path, monkeypatch):
+    """engine.following: a progress display that raises ends the follower thread quietly (no uncaught thread
+    error, no traceback beside a pour's progress); the block (a pour's FIRE call) runs to its end, and the error
+    comes out of the block's last poll, in the caller's thread."""
+    import threading
+    uncaught = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: uncaught.append(args.exc_type))
+    log = tmp_path / "x.log"
+    head = "   Step        Atoms         c_ke          c_rke          c_fmax         c_mave         c_rave    \n"
+    row = "      1000         100   4.0            1.0            0.5            0.25           0.5    \n"
+    log.write_text("")
+    calls, body_done = [], []
+
+    def broken(*a):
+        calls.append(a)
+        raise ValueError("display gone")
+
+    with pytest.raises(ValueError, match="display gone"):
+        with engine.following(log, broken, every=0.01):
+            log.write_text(head + row)
+            t0 = time.time()
+            while not calls and time.time() - t0 < 10:   # the thread reads the row and its callback fails
+                time.sleep(0.01)
+            with open(log, "a") as f:
+                f.write(row.replace("1000", "2000", 1))
+            time.sleep(0.1)                               # the thread has ended: it reads no more
+            assert len(calls) == 1
+            body_done.append(True)
+    assert body_done == [True] and [c[0] for c in calls] == [1000, 2000]   # the last poll read the new row
+    assert uncaught == []

@@ -309,7 +309,7 @@ def test_progress_goes_on_through_every_fire_stage(tmp_path, ranks):
     by_stage = {}
     for step, phase, ke, fm in seen:
         if isinstance(phase, str):
-            by_stage.setdefault(phase.removeprefix("FIRE, "), []).append((step, fm))
+            by_stage.setdefault(phase, []).append((step, fm))
     assert sorted(by_stage) == ["kappa 10000", "kappa 100000"], by_stage.keys()
     first = [s for s, _ in by_stage["kappa 10000"]]
     assert max(first) > fall + 0.5 * its[0]   # inside the first FIRE, not only the fall

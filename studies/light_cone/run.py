@@ -396,7 +396,7 @@ def ring_claim(res3d, kappas=()):
         on_all = against_all = False
     return C.claim("§4.2 in 3D: a frictionless pack carries a point force on a floor ring r = √λ h",
                    f"ring index of the mean radial floor profile, kappa = {kap:g}, h = {hd:g} d "
-                   f"({res3d[kap]['n_packs']} pack{'s' if res3d[kap]['n_packs'] != 1 else ''})", e.value, e.sem,
+                   f"({_packs(res3d[kap]['n_packs'])})", e.value, e.sem,
                    f"rule R6: ring index + 3 sem < {DIP_TWO_PEAKS} and r_peak/r_ring ± 2 sem inside 1 ± {CONE_WINDOW} "
                    "at every h and kappa (r_ring: the mean-field ring smoothed over d, binned like the data)", "supported" if on_all else ("not supported" if against_all else "inconclusive"),
                    "; ".join(notes), packs=min(v["n_packs"] for v in res3d.values()), source=SRC_CONE)
@@ -413,6 +413,11 @@ def r7_note(v) -> str:
                      f"{e['threshold']:.3g} (half the least elastic layer's, {min(e['elastic'].values()):.3g}; "
                      f"mean-field ring {e['meanfield']:.3g}, Boussinesq {e['boussinesq']:.3g}): {e['outcome']}"
                      for h, e in sorted(v["r7"].items()))
+
+
+def _packs(n) -> str:
+    """``1 pack``, ``2 packs``: the pack count of a 3D row's statistic."""
+    return f"{n} pack" + ("" if n == 1 else "s")
 
 
 def _lstar_text(e, d_of_z, unit=" d"):
@@ -452,7 +457,7 @@ def ring_claims_r7(res3d, kappas, r6=None) -> list:
         verdict = LC.r7_verdict(r7_outcomes(v)) if full else "inconclusive"
         note = ("" if full else f"not decided: {v['n_packs']} of {v['n_wanted']} packs (pour_3d.py makes the rest); ") \
             + r7_note(v) + (f"; R6 (superseded for this arm before its first pour): {r6['verdict']}" if r6 else "")
-        rows.append(C.claim(name, f"interior share of the mean radial floor profile, h = {h0:g} d ({v['n_packs']} pack{'s' if v['n_packs'] != 1 else ''})",
+        rows.append(C.claim(name, f"interior share of the mean radial floor profile, h = {h0:g} d ({_packs(v['n_packs'])})",
                             e.value, e.sem, rule, verdict, note, packs=v["n_packs"], source=SRC_CONE))
     return rows
 
